@@ -1,0 +1,886 @@
+//! The observer bank of one thruster: two diagnostic observers for
+//! isolation, three sliding mode observers for identification, one
+//! `step` per sample.
+
+use crate::config::{BankConfig, FixedGain, SlidingGain, ThresholdMode};
+use crate::design::{FaultRef, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
+use crate::discrete::{
+    equivalent_injection, first_order_hold, implicit_injection_step, phi1, phi2, shaped_weight,
+};
+use crate::isolation::{
+    DiagnosisState, FaultKind, IsolationTiming, Isolator, RESIDUALS, Transition,
+};
+use crate::model::ThrusterParams;
+use crate::threshold::{RunningStats, gaussian_two_sided_quantile};
+
+/// One measurement of one thruster.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Sample time, ns since the Unix epoch (any fixed origin works).
+    pub t_ns: i64,
+    /// Amplifier input voltage u applied from this instant on, V.
+    pub input_v: f64,
+    /// Measured shaft speed y₁ = ω + ω̃, rad/s.
+    pub omega_rad_s: f64,
+    /// Measured armature current y₂ = I, A.
+    pub current_a: f64,
+    /// Vehicle speed η, m/s.
+    pub eta_m_s: f64,
+}
+
+/// Why a sample was rejected. The bank's state is unchanged by a rejection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SampleError {
+    /// A field is NaN or infinite.
+    NonFinite {
+        /// Field name.
+        field: &'static str,
+    },
+    /// A field is beyond the plausibility limits.
+    OutOfRange {
+        /// Field name.
+        field: &'static str,
+        /// The value.
+        value: f64,
+    },
+    /// The sample time equals the previous one.
+    DuplicateTime {
+        /// The repeated time, ns.
+        t_ns: i64,
+    },
+    /// The sample time is before the previous one.
+    TimeWentBackwards {
+        /// This sample's time, ns.
+        t_ns: i64,
+        /// The previous accepted sample's time, ns.
+        last_ns: i64,
+    },
+}
+
+/// Rejection reasons as counters name them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RejectReason {
+    /// [`SampleError::NonFinite`].
+    NonFinite,
+    /// [`SampleError::OutOfRange`].
+    OutOfRange,
+    /// [`SampleError::DuplicateTime`].
+    DuplicateTime,
+    /// [`SampleError::TimeWentBackwards`].
+    TimeWentBackwards,
+}
+
+impl RejectReason {
+    /// All reasons, for counters.
+    pub const ALL: [RejectReason; 4] = [
+        RejectReason::NonFinite,
+        RejectReason::OutOfRange,
+        RejectReason::DuplicateTime,
+        RejectReason::TimeWentBackwards,
+    ];
+
+    /// Stable snake-case name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RejectReason::NonFinite => "non_finite",
+            RejectReason::OutOfRange => "out_of_range",
+            RejectReason::DuplicateTime => "duplicate_time",
+            RejectReason::TimeWentBackwards => "time_went_backwards",
+        }
+    }
+}
+
+impl SampleError {
+    /// The counter this rejection goes to.
+    pub fn reason(&self) -> RejectReason {
+        match self {
+            SampleError::NonFinite { .. } => RejectReason::NonFinite,
+            SampleError::OutOfRange { .. } => RejectReason::OutOfRange,
+            SampleError::DuplicateTime { .. } => RejectReason::DuplicateTime,
+            SampleError::TimeWentBackwards { .. } => RejectReason::TimeWentBackwards,
+        }
+    }
+}
+
+impl std::fmt::Display for SampleError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SampleError::NonFinite { field } => write!(f, "{field} is not finite"),
+            SampleError::OutOfRange { field, value } => {
+                write!(f, "{field} = {value} is out of range")
+            }
+            SampleError::DuplicateTime { t_ns } => {
+                write!(f, "sample time {t_ns} ns repeats the previous one")
+            }
+            SampleError::TimeWentBackwards { t_ns, last_ns } => {
+                write!(
+                    f,
+                    "sample time {t_ns} ns is before the previous {last_ns} ns"
+                )
+            }
+        }
+    }
+}
+
+impl std::error::Error for SampleError {}
+
+/// Why a bank cannot be built.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BankError {
+    /// Bad thruster parameters.
+    Params(crate::model::InvalidParams),
+    /// The reduced-order design failed.
+    Design(crate::design::DesignError),
+    /// A fixed gain violates Theorem 1 or 2 over the envelope.
+    Gain(String),
+    /// A configuration value is out of its domain.
+    Config(String),
+}
+
+impl std::fmt::Display for BankError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BankError::Params(e) => e.fmt(f),
+            BankError::Design(e) => write!(f, "reduced-order design: {e}"),
+            BankError::Gain(s) => write!(f, "sliding mode gain refused: {s}"),
+            BankError::Config(s) => write!(f, "invalid bank configuration: {s}"),
+        }
+    }
+}
+
+impl std::error::Error for BankError {}
+
+/// The identified fault sizes, each from its own sliding mode observer.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Estimates {
+    /// M̃ from SO2 (22)–(23), N·m.
+    pub torque_nm: f64,
+    /// R̃ from SO1 (20)–(21), Ω.
+    pub resistance_ohm: f64,
+    /// ω̃ from SO3 (24), rad/s.
+    pub speed_bias_rad_s: f64,
+}
+
+impl Estimates {
+    /// The estimate of one fault kind with its unit.
+    pub fn of(&self, kind: FaultKind) -> (f64, &'static str) {
+        match kind {
+            FaultKind::Torque => (self.torque_nm, "N·m"),
+            FaultKind::Resistance => (self.resistance_ohm, "Ω"),
+            FaultKind::SpeedSensor => (self.speed_bias_rad_s, "rad/s"),
+        }
+    }
+}
+
+/// What one accepted sample produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Output {
+    /// The sample's time, ns.
+    pub t_ns: i64,
+    /// r₁ (model (17), A) and r₂ (model (18), rad/s).
+    pub residuals: [f64; RESIDUALS],
+    /// Thresholds in force for r₁ and r₂.
+    pub thresholds: [f64; RESIDUALS],
+    /// State after this sample.
+    pub state: DiagnosisState,
+    /// Identified deviations (always filled).
+    pub estimates: Estimates,
+    /// The state change this sample caused, if any.
+    pub transition: Option<Transition>,
+    /// The observers were (re-)initialised at this sample (first sample or gap).
+    pub reinitialised: bool,
+    /// Thresholds are still being learned.
+    pub learning: bool,
+}
+
+impl Output {
+    /// The estimate of the isolated fault with its unit, if one is isolated.
+    pub fn isolated_estimate(&self) -> Option<(FaultKind, f64, &'static str)> {
+        self.state.fault().map(|k| {
+            let (v, unit) = self.estimates.of(k);
+            (k, v, unit)
+        })
+    }
+}
+
+/// Runtime form of a one-dimensional reduced model for the two-channel
+/// thruster: z = R*y, z' = αz + (J* − αR*)y + G*u + C*Ψ + q.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ScalarModel {
+    r_star: [f64; 2],
+    alpha: f64,
+    j_perp: [f64; 2],
+    g_star: f64,
+    c_star: f64,
+}
+
+impl ScalarModel {
+    fn from_design(m: &ReducedModel) -> Self {
+        let r = [m.r_star[0], m.r_star[1]];
+        let norm2 = r[0] * r[0] + r[1] * r[1];
+        let alpha = (m.j_star[0] * r[0] + m.j_star[1] * r[1]) / norm2;
+        Self {
+            r_star: r,
+            alpha,
+            j_perp: [m.j_star[0] - alpha * r[0], m.j_star[1] - alpha * r[1]],
+            g_star: m.g_star[0],
+            c_star: m.c_star.first().copied().unwrap_or(0.0),
+        }
+    }
+
+    /// The innovation rate q over one interval (module docs of
+    /// [`crate::discrete`]).
+    #[inline]
+    fn innovation(&self, c: &IntervalCoefficients, prev: &Point, next: &Point) -> f64 {
+        let z0 = self.r_star[0] * prev.y[0] + self.r_star[1] * prev.y[1];
+        let z1 = self.r_star[0] * next.y[0] + self.r_star[1] * next.y[1];
+        let beta0 = self.j_perp[0] * prev.y[0]
+            + self.j_perp[1] * prev.y[1]
+            + self.g_star * prev.u
+            + self.c_star * prev.psi;
+        let shaped = self.j_perp[0] * (next.y[0] - prev.y[0]) * c.w[0]
+            + self.j_perp[1] * (next.y[1] - prev.y[1]) * c.w[1];
+        let ramp = self.c_star * (next.psi - prev.psi) * c.gamma_ramp;
+        (z1 - c.decay * z0 - c.gamma * beta0 - shaped - ramp) / c.gamma
+    }
+}
+
+/// Interval constants of one model for one sample interval h.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct IntervalCoefficients {
+    decay: f64,
+    gamma: f64,
+    gamma_ramp: f64,
+    w: [f64; 2],
+}
+
+/// What the bank keeps of the previous sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Point {
+    t_ns: i64,
+    y: [f64; 2],
+    u: f64,
+    psi: f64,
+}
+
+/// Index of the models: r₁ model (17), r₂ model (18), and the model of SO3.
+const MODEL_R1: usize = 0;
+const MODEL_R2: usize = 1;
+
+/// A sliding mode observer's gain law.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum GainLaw {
+    /// g|D*| = scale × max(|I|, I_min) (resistance) or scale (others); δ = g|D*|/bandwidth.
+    Adaptive {
+        scale: f64,
+        per_ampere: bool,
+        bandwidth_per_s: f64,
+    },
+    /// Fixed g|D*| and δ.
+    Fixed { gain: f64, delta: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SlidingObserver {
+    model: usize,
+    law: GainLaw,
+    error: f64,
+}
+
+impl SlidingObserver {
+    #[inline]
+    fn step(&mut self, q: f64, h: f64, k: f64, current_a: f64, min_current_a: f64) -> f64 {
+        let (gain, delta) = match self.law {
+            GainLaw::Adaptive {
+                scale,
+                per_ampere,
+                bandwidth_per_s,
+            } => {
+                let g = if per_ampere {
+                    scale * current_a.abs().max(min_current_a)
+                } else {
+                    scale
+                };
+                (g, g / bandwidth_per_s)
+            }
+            GainLaw::Fixed { gain, delta } => (gain, delta),
+        };
+        self.error = implicit_injection_step(self.error, q, h, gain, delta, k);
+        equivalent_injection(self.error, gain, delta, k)
+    }
+}
+
+/// Threshold learning progress.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Thresholds {
+    Ready([f64; RESIDUALS]),
+    Learning {
+        until_ns: Option<i64>,
+        window_ns: i64,
+        z: f64,
+        floor: [f64; RESIDUALS],
+        stats: [RunningStats; RESIDUALS],
+    },
+}
+
+/// The observer bank of one thruster.
+#[derive(Debug, Clone)]
+pub struct Bank {
+    params: ThrusterParams,
+    config: BankConfig,
+    models: [ScalarModel; 3],
+    /// Diagonal of F: the channels' own rates for the inter-sample shapes.
+    channel_rates: [f64; 2],
+    /// SO2 (torque), SO1 (resistance), SO3 (speed bias).
+    sliding: [SlidingObserver; 3],
+    /// D* of d₁ in SO2's model, D* of d₂ in SO1's model, J*D_s in SO3's model.
+    fault_gain: [f64; 3],
+    residuals: [f64; RESIDUALS],
+    thresholds: Thresholds,
+    isolator: Isolator,
+    syndrome: SyndromeMatrix,
+    prev: Option<Point>,
+    cache_h_ns: i64,
+    cache: [IntervalCoefficients; 3],
+    cache_diag: (f64, f64),
+    warm_until_ns: i64,
+    estimates: Estimates,
+    max_gap_ns: i64,
+    warmup_ns: i64,
+}
+
+fn seconds_to_ns(s: f64) -> i64 {
+    (s * 1e9).round() as i64
+}
+
+impl Bank {
+    /// Builds the bank: synthesises the reduced models (17), (18) and SO3's
+    /// model from the thruster's matrices, checks the gains against the
+    /// envelope and derives the thresholds.
+    pub fn new(params: ThrusterParams, config: BankConfig) -> Result<Self, BankError> {
+        params.validate().map_err(BankError::Params)?;
+        validate_config(&config)?;
+        let system = params.linear_system();
+        let design = |decoupled: &[FaultRef], sensor| {
+            system
+                .reduced_model(decoupled, sensor, RANK_TOLERANCE)
+                .map_err(BankError::Design)
+        };
+        // One residual per actuator fault, insensitive to it (Section 5).
+        let m17 = design(&[FaultRef::Actuator(0)], None)?;
+        let m18 = design(&[FaultRef::Actuator(1)], None)?;
+        // SO3 needs R* D_s = 0 (Section 3.2).
+        let m_sensor = design(&[], Some(0))?;
+        let syndrome = SyndromeMatrix::from_models(&[m17.clone(), m18.clone()]);
+        if let Some(&(a, b)) = syndrome.indistinguishable().first() {
+            return Err(BankError::Config(format!(
+                "the residual bank cannot tell fault {a} from fault {b}: S = {:?}",
+                syndrome.rows
+            )));
+        }
+        let models = [
+            ScalarModel::from_design(&m17),
+            ScalarModel::from_design(&m18),
+            ScalarModel::from_design(&m_sensor),
+        ];
+        let sensor_model = if m_sensor.r_star == m17.r_star {
+            MODEL_R1
+        } else {
+            2
+        };
+
+        let env = config.envelope;
+        let gains = config.observers;
+        let i_max = env.current_limit_a(&params);
+        // |D* d| bounds over the envelope: d₁ = −M̃/J, d₂ = −R̃I/Lm, d_s = ω̃.
+        let d_torque = m18.d_star[0];
+        let d_resistance = m17.d_star[1];
+        let jd_s = m_sensor.j_star_d_s[0];
+        let law = |which: &str,
+                   cfg: &SlidingGain,
+                   d_star: f64,
+                   bound: f64,
+                   bound_text: String,
+                   per_ampere_scale: Option<f64>|
+         -> Result<GainLaw, BankError> {
+            match cfg.fixed {
+                Some(FixedGain { g, delta }) => {
+                    if !(g > bound) {
+                        return Err(BankError::Gain(format!(
+                            "{which}: g = {g} cannot hold {bound_text}: Theorem {} needs g > {bound:.6}",
+                            if which.starts_with("SO3") { 2 } else { 1 }
+                        )));
+                    }
+                    Ok(GainLaw::Fixed {
+                        gain: g * d_star.abs(),
+                        delta,
+                    })
+                }
+                None => Ok(match per_ampere_scale {
+                    Some(per_a) => GainLaw::Adaptive {
+                        scale: gains.gain_margin * d_star.abs() * per_a,
+                        per_ampere: true,
+                        bandwidth_per_s: cfg.bandwidth_per_s,
+                    },
+                    None => GainLaw::Adaptive {
+                        scale: gains.gain_margin * d_star.abs() * bound,
+                        per_ampere: false,
+                        bandwidth_per_s: cfg.bandwidth_per_s,
+                    },
+                }),
+            }
+        };
+        let torque_bound = env.max_torque_nm / params.j;
+        let resistance_bound = env.max_resistance_ohm * i_max / params.lm;
+        let sliding = [
+            SlidingObserver {
+                model: MODEL_R2,
+                law: law(
+                    "SO2 (torque, eq. 22)",
+                    &gains.torque,
+                    d_torque,
+                    torque_bound,
+                    format!(
+                        "M~ = {} N·m: |d1| = M~/J = {torque_bound:.6}",
+                        env.max_torque_nm
+                    ),
+                    None,
+                )?,
+                error: 0.0,
+            },
+            SlidingObserver {
+                model: MODEL_R1,
+                law: law(
+                    "SO1 (resistance, eq. 20)",
+                    &gains.resistance,
+                    d_resistance,
+                    resistance_bound,
+                    format!(
+                        "R~ = {} Ω at I = {i_max:.1} A: |d2| = R~·I/Lm = {resistance_bound:.6}",
+                        env.max_resistance_ohm
+                    ),
+                    Some(env.max_resistance_ohm / params.lm),
+                )?,
+                error: 0.0,
+            },
+            SlidingObserver {
+                model: sensor_model,
+                law: law(
+                    "SO3 (speed sensor, eq. 24)",
+                    &gains.speed_bias,
+                    jd_s,
+                    env.max_speed_bias_rad_s,
+                    format!("ω~ = {} rad/s", env.max_speed_bias_rad_s),
+                    None,
+                )?,
+                error: 0.0,
+            },
+        ];
+
+        let model_thresholds = model_thresholds(&params, &config, &models);
+        let det = config.detection;
+        let thresholds = match det.thresholds {
+            ThresholdMode::Model => Thresholds::Ready(model_thresholds),
+            ThresholdMode::Fixed { r1_a, r2_rad_s } => Thresholds::Ready([r1_a, r2_rad_s]),
+            ThresholdMode::Learn {
+                window_s,
+                false_alarm_rate,
+            } => Thresholds::Learning {
+                until_ns: None,
+                window_ns: seconds_to_ns(window_s),
+                z: gaussian_two_sided_quantile(false_alarm_rate),
+                floor: model_thresholds.map(|t| 0.1 * t),
+                stats: [RunningStats::default(); RESIDUALS],
+            },
+        };
+        let isolator = Isolator::new(
+            &syndrome,
+            IsolationTiming {
+                debounce_ns: seconds_to_ns(det.debounce_s),
+                clear_after_ns: seconds_to_ns(det.clear_after_s),
+                hysteresis: det.hysteresis,
+            },
+        );
+        let f = system.f;
+        Ok(Self {
+            params,
+            config,
+            models,
+            channel_rates: [f[(0, 0)], f[(1, 1)]],
+            sliding,
+            fault_gain: [d_torque, d_resistance, jd_s],
+            residuals: [0.0; RESIDUALS],
+            thresholds,
+            isolator,
+            syndrome,
+            prev: None,
+            cache_h_ns: 0,
+            cache: [IntervalCoefficients::default(); 3],
+            cache_diag: (0.0, 0.0),
+            warm_until_ns: i64::MIN,
+            estimates: Estimates::default(),
+            max_gap_ns: seconds_to_ns(det.max_gap_s),
+            warmup_ns: seconds_to_ns(det.warmup_s),
+        })
+    }
+
+    /// The thruster parameters.
+    pub fn params(&self) -> &ThrusterParams {
+        &self.params
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &BankConfig {
+        &self.config
+    }
+
+    /// The syndrome matrix of the residual bank.
+    pub fn syndrome(&self) -> &SyndromeMatrix {
+        &self.syndrome
+    }
+
+    /// Current diagnosis state.
+    pub fn state(&self) -> DiagnosisState {
+        self.isolator.state()
+    }
+
+    /// Latest estimates.
+    pub fn estimates(&self) -> Estimates {
+        self.estimates
+    }
+
+    /// Time of the last accepted sample, ns.
+    pub fn last_sample_ns(&self) -> Option<i64> {
+        self.prev.map(|p| p.t_ns)
+    }
+
+    /// Thresholds in force (None while learning).
+    pub fn thresholds(&self) -> Option<[f64; RESIDUALS]> {
+        match self.thresholds {
+            Thresholds::Ready(t) => Some(t),
+            Thresholds::Learning { .. } => None,
+        }
+    }
+
+    /// Forgets the previous sample: the next one re-initialises the
+    /// observers (used by the service when a stream is known to have lost
+    /// samples). The diagnosis state is kept.
+    pub fn resynchronise(&mut self) {
+        self.prev = None;
+    }
+
+    fn validate(&self, s: &Sample) -> Result<(), SampleError> {
+        let lim = &self.config.limits;
+        let fields = [
+            ("input_v", s.input_v, lim.max_input_v),
+            ("omega_rad_s", s.omega_rad_s, lim.max_speed_rad_s),
+            ("current_a", s.current_a, lim.max_current_a),
+            ("eta_m_s", s.eta_m_s, lim.max_vehicle_speed_m_s),
+        ];
+        for (field, value, limit) in fields {
+            if !value.is_finite() {
+                return Err(SampleError::NonFinite { field });
+            }
+            if value.abs() > limit {
+                return Err(SampleError::OutOfRange { field, value });
+            }
+        }
+        if let Some(prev) = self.prev {
+            if s.t_ns == prev.t_ns {
+                return Err(SampleError::DuplicateTime { t_ns: s.t_ns });
+            }
+            if s.t_ns < prev.t_ns {
+                return Err(SampleError::TimeWentBackwards {
+                    t_ns: s.t_ns,
+                    last_ns: prev.t_ns,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn coefficients(&mut self, h_ns: i64) -> f64 {
+        let h = h_ns as f64 * 1e-9;
+        if h_ns != self.cache_h_ns {
+            for (c, m) in self.cache.iter_mut().zip(&self.models) {
+                let x = m.alpha * h;
+                *c = IntervalCoefficients {
+                    decay: x.exp(),
+                    gamma: h * phi1(x),
+                    gamma_ramp: h * phi2(x),
+                    w: [
+                        shaped_weight(m.alpha, self.channel_rates[0], h),
+                        shaped_weight(m.alpha, self.channel_rates[1], h),
+                    ],
+                };
+            }
+            self.cache_diag = first_order_hold(self.config.observers.diagnostic_gain_per_s, h);
+            self.cache_h_ns = h_ns;
+        }
+        h
+    }
+
+    fn reinitialise(&mut self, point: Point) {
+        self.prev = Some(point);
+        self.residuals = [0.0; RESIDUALS];
+        for so in &mut self.sliding {
+            so.error = 0.0;
+        }
+        self.warm_until_ns = point.t_ns.saturating_add(self.warmup_ns);
+        if let Thresholds::Learning {
+            until_ns,
+            window_ns,
+            ..
+        } = &mut self.thresholds
+            && until_ns.is_none()
+        {
+            *until_ns = Some(point.t_ns.saturating_add(*window_ns));
+        }
+    }
+
+    /// Processes one sample. A rejected sample leaves the bank untouched.
+    pub fn step(&mut self, sample: &Sample) -> Result<Output, SampleError> {
+        self.validate(sample)?;
+        let point = Point {
+            t_ns: sample.t_ns,
+            y: [sample.omega_rad_s, sample.current_a],
+            u: sample.input_v,
+            psi: self.params.load_torque(sample.omega_rad_s, sample.eta_m_s),
+        };
+        let reinitialised = match self.prev {
+            Some(prev) if sample.t_ns - prev.t_ns <= self.max_gap_ns => {
+                self.advance(&prev, &point, sample.t_ns - prev.t_ns);
+                self.prev = Some(point);
+                false
+            }
+            _ => {
+                self.reinitialise(point);
+                true
+            }
+        };
+        let (thresholds, learning) = self.update_thresholds(sample.t_ns);
+        let frozen = learning || sample.t_ns < self.warm_until_ns;
+        let transition = self
+            .isolator
+            .update(sample.t_ns, self.residuals, thresholds, frozen);
+        Ok(Output {
+            t_ns: sample.t_ns,
+            residuals: self.residuals,
+            thresholds,
+            state: self.isolator.state(),
+            estimates: self.estimates,
+            transition,
+            reinitialised,
+            learning,
+        })
+    }
+
+    /// One interval of every observer.
+    #[inline]
+    fn advance(&mut self, prev: &Point, next: &Point, h_ns: i64) {
+        let h = self.coefficients(h_ns);
+        let q = [
+            self.models[0].innovation(&self.cache[0], prev, next),
+            self.models[1].innovation(&self.cache[1], prev, next),
+            if self.sliding[2].model == 2 {
+                self.models[2].innovation(&self.cache[2], prev, next)
+            } else {
+                0.0
+            },
+        ];
+        // Diagnostic observers (19): r' = −K_D r + q, exact for held q.
+        let (decay, gain) = self.cache_diag;
+        for (r, &qi) in self.residuals.iter_mut().zip(&q) {
+            *r = decay * *r + gain * qi;
+        }
+        let k = self.config.observers.feedback_gain_per_s;
+        let min_i = self.config.observers.min_current_a;
+        let current = next.y[1];
+        let mut injected = [0.0; 3];
+        for (out, so) in injected.iter_mut().zip(&mut self.sliding) {
+            *out = so.step(q[so.model], h, k, current, min_i);
+        }
+        // v_eq − Ke = D* d at the sliding equilibrium:
+        // M̃ = −J d₁ (23), R̃ = −Lm d₂/I (21), ω̃ = −q/(J*D_s) (24).
+        self.estimates.torque_nm = -self.params.j * injected[0] / self.fault_gain[0];
+        if current.abs() >= min_i {
+            self.estimates.resistance_ohm =
+                -self.params.lm * injected[1] / (self.fault_gain[1] * current);
+        }
+        self.estimates.speed_bias_rad_s = -injected[2] / self.fault_gain[2];
+    }
+
+    fn update_thresholds(&mut self, t_ns: i64) -> ([f64; RESIDUALS], bool) {
+        match &mut self.thresholds {
+            Thresholds::Ready(t) => (*t, false),
+            Thresholds::Learning {
+                until_ns,
+                z,
+                floor,
+                stats,
+                ..
+            } => {
+                for (s, &r) in stats.iter_mut().zip(&self.residuals) {
+                    s.push(r);
+                }
+                if until_ns.is_some_and(|until| t_ns >= until) {
+                    let mut learned = [0.0; RESIDUALS];
+                    for i in 0..RESIDUALS {
+                        learned[i] =
+                            (stats[i].mean().abs() + *z * stats[i].std_dev()).max(floor[i]);
+                    }
+                    self.thresholds = Thresholds::Ready(learned);
+                    (learned, false)
+                } else {
+                    ([f64::INFINITY; RESIDUALS], true)
+                }
+            }
+        }
+    }
+}
+
+/// Half the steady residual |q/K_D| of the smallest fault each residual must
+/// see, at the nominal operating point (steady state at the nominal input).
+fn model_thresholds(
+    params: &ThrusterParams,
+    config: &BankConfig,
+    models: &[ScalarModel; 3],
+) -> [f64; RESIDUALS] {
+    let det = &config.detection;
+    let kd = config.observers.diagnostic_gain_per_s;
+    let (omega0, current0) = params.steady_state(det.nominal_input_v, 0.0);
+    let mut out = [f64::INFINITY; RESIDUALS];
+    for (i, m) in models.iter().take(RESIDUALS).enumerate() {
+        // q of each fault at its minimum size: actuator faults enter as R*D d.
+        let d1 = -det.min_torque_nm / params.j;
+        let d2 = -det.min_resistance_ohm * current0 / params.lm;
+        let torque = m.r_star[0] * d1;
+        let resistance = m.r_star[1] * d2;
+        // A sensor error ω̃ shifts y₁: q = −J*D_s ω̃ − C*(Ψ(ω+ω̃) − Ψ(ω)).
+        let w = det.min_speed_bias_rad_s;
+        let j_ds = m.alpha * m.r_star[0] + m.j_perp[0];
+        let sensor = -j_ds * w
+            - m.c_star * (params.load_torque(omega0 + w, 0.0) - params.load_torque(omega0, 0.0));
+        for q in [torque, resistance, sensor] {
+            if q.abs() > 1e-12 {
+                out[i] = out[i].min(0.5 * q.abs() / kd);
+            }
+        }
+    }
+    out
+}
+
+fn validate_config(c: &BankConfig) -> Result<(), BankError> {
+    let positive = [
+        (
+            "observers.diagnostic_gain_per_s",
+            c.observers.diagnostic_gain_per_s,
+        ),
+        ("observers.gain_margin", c.observers.gain_margin),
+        (
+            "observers.torque.bandwidth_per_s",
+            c.observers.torque.bandwidth_per_s,
+        ),
+        (
+            "observers.resistance.bandwidth_per_s",
+            c.observers.resistance.bandwidth_per_s,
+        ),
+        (
+            "observers.speed_bias.bandwidth_per_s",
+            c.observers.speed_bias.bandwidth_per_s,
+        ),
+        ("observers.min_current_a", c.observers.min_current_a),
+        ("envelope.max_torque_nm", c.envelope.max_torque_nm),
+        ("envelope.max_resistance_ohm", c.envelope.max_resistance_ohm),
+        (
+            "envelope.max_speed_bias_rad_s",
+            c.envelope.max_speed_bias_rad_s,
+        ),
+        ("envelope.max_input_v", c.envelope.max_input_v),
+        ("detection.max_gap_s", c.detection.max_gap_s),
+        ("detection.min_torque_nm", c.detection.min_torque_nm),
+        (
+            "detection.min_resistance_ohm",
+            c.detection.min_resistance_ohm,
+        ),
+        (
+            "detection.min_speed_bias_rad_s",
+            c.detection.min_speed_bias_rad_s,
+        ),
+    ];
+    for (name, v) in positive {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(BankError::Config(format!(
+                "{name} = {v} must be finite and > 0"
+            )));
+        }
+    }
+    let non_negative = [
+        (
+            "observers.feedback_gain_per_s",
+            c.observers.feedback_gain_per_s,
+        ),
+        ("detection.debounce_s", c.detection.debounce_s),
+        ("detection.clear_after_s", c.detection.clear_after_s),
+        ("detection.warmup_s", c.detection.warmup_s),
+    ];
+    for (name, v) in non_negative {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(BankError::Config(format!(
+                "{name} = {v} must be finite and >= 0"
+            )));
+        }
+    }
+    if !(c.detection.hysteresis > 0.0 && c.detection.hysteresis <= 1.0) {
+        return Err(BankError::Config(format!(
+            "detection.hysteresis = {} must be in (0, 1]",
+            c.detection.hysteresis
+        )));
+    }
+    if let Some(i) = c.envelope.max_current_a
+        && !(i.is_finite() && i > 0.0)
+    {
+        return Err(BankError::Config(format!(
+            "envelope.max_current_a = {i} must be > 0"
+        )));
+    }
+    for (name, g) in [
+        ("torque", c.observers.torque.fixed),
+        ("resistance", c.observers.resistance.fixed),
+        ("speed_bias", c.observers.speed_bias.fixed),
+    ] {
+        if let Some(FixedGain { g, delta }) = g
+            && !(g.is_finite() && delta.is_finite() && delta > 0.0)
+        {
+            return Err(BankError::Config(format!(
+                "observers.{name}.fixed: g = {g} and delta = {delta} must be finite, delta > 0"
+            )));
+        }
+    }
+    match c.detection.thresholds {
+        ThresholdMode::Model => {}
+        ThresholdMode::Fixed { r1_a, r2_rad_s } => {
+            if !(r1_a > 0.0 && r2_rad_s > 0.0 && r1_a.is_finite() && r2_rad_s.is_finite()) {
+                return Err(BankError::Config(
+                    "fixed thresholds must be finite and > 0".into(),
+                ));
+            }
+        }
+        ThresholdMode::Learn {
+            window_s,
+            false_alarm_rate,
+        } => {
+            if !(window_s > 0.0 && window_s.is_finite()) {
+                return Err(BankError::Config(format!(
+                    "learn window_s = {window_s} must be > 0"
+                )));
+            }
+            if !(false_alarm_rate > 0.0 && false_alarm_rate < 1.0) {
+                return Err(BankError::Config(format!(
+                    "false_alarm_rate = {false_alarm_rate} must be in (0, 1)"
+                )));
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,218 @@
+//! Sampled-data discretisation of the observers.
+//!
+//! # Why not forward Euler
+//!
+//! Model (17) contains the measured current multiplied by Rm/Lm = 2500 s⁻¹
+//! (an electrical time constant of 0.4 ms), while samples arrive every
+//! 0.1–20 ms. Evaluating the right-hand side of (19)–(24) once per sample
+//! integrates the current as if it jumped at the sample instants: after a
+//! control step the real current settles within 0.4 ms, the Euler sum keeps
+//! the whole step for the whole interval, and the difference looks like a
+//! fault. At 1 kHz this error is about half of the speed-sensor signature
+//! (kw/Lm)·ω̃, and with the injection gains Theorem 1 requires, Euler is not
+//! even stable.
+//!
+//! # What is done instead
+//!
+//! Every reduced model m of the bank is a scalar equation in its output
+//! z = R* y (Section 2, H = I, F* = 0):
+//!
+//! ```text
+//! z' = α z + β(t) + q(t),    α = J* R*ᵀ / |R*|²,
+//! β  = (J* − α R*) y + G* u + C* Ψ(y, η),
+//! ```
+//!
+//! where q collects what the nominal model does not explain: q = D* d for an
+//! actuator fault and q = −J* D_s d_s for a sensor fault (13)–(14). Over one
+//! sample interval [0, h] the variation of constants gives exactly
+//!
+//! ```text
+//! z(h) = e^{αh} z(0) + ∫₀ʰ e^{α(h−s)} (β(s) + q) ds.
+//! ```
+//!
+//! with q held over the interval. The inputs are reconstructed between the
+//! samples as follows:
+//!
+//! * u is held (zero-order hold: the sample at t_k carries the voltage
+//!   applied from t_k on);
+//! * every measured channel y_j moves from its sample to the next along the
+//!   shape of its own dynamics, y_j(s) = y_j(0) + Δy_j χ_j(s) with
+//!   χ_j(s) = (e^{f_j s} − 1)/(e^{f_j h} − 1), f_j = F_jj. That is the exact
+//!   path of a channel whose forcing is constant over the interval: the
+//!   current settles within 0.4 ms of a control step instead of ramping, and
+//!   the slow shaft speed (f₁ = −kv/J) moves linearly;
+//! * Ψ is interpolated linearly (first-order hold).
+//!
+//! The integral then has closed forms in terms of φ₁(x) = (eˣ−1)/x and
+//! φ₂(x) = (eˣ−1−x)/x²:
+//!
+//! ```text
+//! ∫₀ʰ e^{α(h−s)} ds            = h φ₁(αh)                 =: Γ
+//! ∫₀ʰ e^{α(h−s)} s/h ds        = h φ₂(αh)                 =: Γ₁
+//! ∫₀ʰ e^{α(h−s)} χ_j(s) ds     = (e^{αh} h φ₁((f_j−α)h) − Γ) / (e^{f_j h} − 1) =: W_j
+//! ```
+//!
+//! (W_j → Γ₁ as f_j → 0), and solving for the held q gives the model's
+//! innovation rate over the interval,
+//!
+//! ```text
+//! q = [z(h) − e^{αh} z(0) − Γ β(0) − Σ_j (J*−αR*)_j Δy_j W_j − C* ΔΨ Γ₁] / Γ,
+//! ```
+//!
+//! which is exact for held faults and inputs and reduces to the continuous
+//! value as h → 0. Both kinds of observer are then scalar ODEs driven by q:
+//!
+//! * the diagnostic observer (19) has r' = −K_D r + q, discretised exactly
+//!   ([`first_order_hold`]);
+//! * the sliding mode observer (8)/(14) with the injection (10) has
+//!   e' = −G e/(|e|+δ) − K e − q, G = g|D*|, solved by the implicit
+//!   (backward Euler) step of [`implicit_injection_step`], whose root is in
+//!   closed form. That step is unconditionally stable for every h, G and δ,
+//!   and its fixed point is the continuous one, so a held fault is identified
+//!   without bias at any rate.
+
+/// φ₁(x) = (eˣ − 1)/x, with φ₁(0) = 1.
+#[inline]
+pub fn phi1(x: f64) -> f64 {
+    if x.abs() < 1e-5 {
+        1.0 + x * (0.5 + x / 6.0)
+    } else {
+        x.exp_m1() / x
+    }
+}
+
+/// φ₂(x) = (eˣ − 1 − x)/x², with φ₂(0) = 1/2.
+#[inline]
+pub fn phi2(x: f64) -> f64 {
+    if x.abs() < 1e-2 {
+        0.5 + x * (1.0 / 6.0 + x * (1.0 / 24.0 + x * (1.0 / 120.0 + x / 720.0)))
+    } else {
+        (x.exp_m1() - x) / (x * x)
+    }
+}
+
+/// W = ∫₀ʰ e^{α(h−s)} χ(s) ds for the channel shape χ(s) = (e^{fs}−1)/(e^{fh}−1).
+#[inline]
+pub fn shaped_weight(alpha: f64, f: f64, h: f64) -> f64 {
+    let fh = f * h;
+    if fh.abs() < 1e-6 {
+        // χ(s) → s/h.
+        return h * phi2(alpha * h);
+    }
+    let gamma = h * phi1(alpha * h);
+    ((alpha * h).exp() * h * phi1((f - alpha) * h) - gamma) / fh.exp_m1()
+}
+
+/// Exact discretisation of r' = −k r + q with q held over h:
+/// returns (e^{−kh}, (1 − e^{−kh})/k).
+#[inline]
+pub fn first_order_hold(k: f64, h: f64) -> (f64, f64) {
+    let x = -k * h;
+    (x.exp(), h * phi1(x))
+}
+
+/// One backward-Euler step of e' = −G e/(|e|+δ) − K e − q over h.
+///
+/// The new error solves `a e + b e/(|e|+δ) = c` with a = 1 + hK, b = hG and
+/// c = e₀ − hq. The left side is odd and strictly increasing in e, so the
+/// root is unique and has the sign of c; for c ≥ 0 it is the positive root of
+/// `a e² + (aδ + b − c) e − cδ = 0`, taken in the cancellation-free form.
+#[inline]
+pub fn implicit_injection_step(e0: f64, q: f64, h: f64, gain: f64, delta: f64, k: f64) -> f64 {
+    let a = 1.0 + h * k;
+    let b = h * gain;
+    let c = e0 - h * q;
+    let mag = c.abs();
+    let p = a * delta + b - mag;
+    let disc = (p * p + 4.0 * a * mag * delta).sqrt();
+    let root = if p > 0.0 {
+        2.0 * mag * delta / (p + disc)
+    } else {
+        (disc - p) / (2.0 * a)
+    };
+    root.copysign(c)
+}
+
+/// The equivalent output injection (10) less the linear feedback, v_eq − K e:
+/// at the sliding equilibrium it equals q.
+#[inline]
+pub fn equivalent_injection(e: f64, gain: f64, delta: f64, k: f64) -> f64 {
+    -gain * e / (e.abs() + delta) - k * e
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Numerical ∫₀ʰ e^{α(h−s)} g(s) ds by composite Simpson.
+    fn simpson(alpha: f64, h: f64, g: impl Fn(f64) -> f64) -> f64 {
+        let n = 20_000;
+        let dx = h / n as f64;
+        let f = |s: f64| (alpha * (h - s)).exp() * g(s);
+        let mut sum = f(0.0) + f(h);
+        for i in 1..n {
+            let w = if i % 2 == 1 { 4.0 } else { 2.0 };
+            sum += w * f(i as f64 * dx);
+        }
+        sum * dx / 3.0
+    }
+
+    #[test]
+    fn closed_forms_match_quadrature() {
+        for &(alpha, f, h) in &[
+            (-2500.0, -0.027, 1e-3),
+            (-2500.0, -0.027, 1e-2),
+            (-0.027, -2500.0, 1e-3),
+            (-0.027, -2500.0, 1e-4),
+            (-0.027, -0.027, 2e-2),
+            (-2500.0, -2500.0, 1e-3),
+            (3.0, -40.0, 0.05),
+        ] {
+            let gamma = simpson(alpha, h, |_| 1.0);
+            let gamma1 = simpson(alpha, h, |s| s / h);
+            let w = simpson(alpha, h, |s| (f * s).exp_m1() / (f * h).exp_m1());
+            let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
+            assert!(rel(h * phi1(alpha * h), gamma) < 1e-9, "Γ at {alpha} {h}");
+            assert!(rel(h * phi2(alpha * h), gamma1) < 1e-9, "Γ₁ at {alpha} {h}");
+            assert!(
+                rel(shaped_weight(alpha, f, h), w) < 1e-7,
+                "W at {alpha} {f} {h}"
+            );
+        }
+    }
+
+    #[test]
+    fn phi_series_and_closed_forms_agree_at_the_switch() {
+        for x in [1e-5f64, -1e-5, 1e-2, -1e-2] {
+            let lo = x * (1.0 - 1e-9);
+            let hi = x * (1.0 + 1e-9);
+            // |φ₁'|, |φ₂'| < 1 near 0: the branches agree up to the step in x.
+            let allowed = (hi - lo).abs() + 1e-15;
+            assert!((phi1(lo) - phi1(hi)).abs() < allowed, "φ₁ at {x}");
+            assert!((phi2(lo) - phi2(hi)).abs() < allowed, "φ₂ at {x}");
+        }
+    }
+
+    #[test]
+    fn implicit_step_solves_its_equation_and_keeps_the_fixed_point() {
+        for &(e0, q, h, g, d, k) in &[
+            (0.0, 50.0, 1e-3, 400.0, 1.0, 0.1),
+            (0.3, -1e5, 1e-2, 2e5, 1e-3, 0.1),
+            (-5.0, 0.0, 1e-4, 1.0, 1.0, 0.1),
+        ] {
+            let e = implicit_injection_step(e0, q, h, g, d, k);
+            let residual = e - e0 - h * (equivalent_injection(e, g, d, k) - q);
+            assert!(
+                residual.abs() < 1e-9 * (1.0 + e0.abs() + h * q.abs()),
+                "{residual}"
+            );
+        }
+        // Held q inside the gain: iterating converges to v_eq − K e = q exactly.
+        let (q, g, d, k) = (123.0, 400.0, 0.5, 0.1);
+        let mut e = 0.0;
+        for _ in 0..10_000 {
+            e = implicit_injection_step(e, q, 1e-3, g, d, k);
+        }
+        assert!((equivalent_injection(e, g, d, k) - q).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,28 @@
+//! fleetdiag's diagnosis core: fault detection, isolation and identification
+//! for underwater-vehicle thrusters after Zuev, Zhirabok and Filaretov,
+//! "Fault identification in underwater vehicle thrusters via sliding mode
+//! observers" (AMCS 2020). Equation numbers in the docs are the paper's.
+//!
+//! The core is pure: no I/O, no clock (time comes from the samples), no
+//! async runtime. The service, the offline replay, the simulator's scoring
+//! and the benchmarks all drive the same [`Bank`].
+//!
+//! * [`model`]: the thruster model (16) and its parameters;
+//! * [`design`]: reduced-order synthesis (Sections 2–4), general in n;
+//! * [`discrete`]: the sampled-data discretisation of the observers;
+//! * [`isolation`]: syndrome-matrix isolation with debounce and hysteresis;
+//! * [`threshold`]: thresholds learned from healthy data;
+//! * [`bank`]: one thruster's observer bank, one `step` per sample.
+
+pub mod bank;
+pub mod config;
+pub mod design;
+pub mod discrete;
+pub mod isolation;
+pub mod model;
+pub mod threshold;
+
+pub use bank::{Bank, BankError, Estimates, Output, RejectReason, Sample, SampleError};
+pub use config::BankConfig;
+pub use isolation::{DiagnosisState, FaultKind, Transition};
+pub use model::ThrusterParams;
