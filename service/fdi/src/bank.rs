@@ -5,7 +5,7 @@
 use crate::config::{BankConfig, FixedGain, SlidingGain, ThresholdMode};
 use crate::design::{FaultRef, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
 use crate::discrete::{
-    equivalent_injection, first_order_hold, implicit_injection_step, phi1, phi2, shaped_weight,
+    channel_weights, equivalent_injection, first_order_hold, implicit_injection_step, phi1, phi2,
 };
 use crate::isolation::{
     DiagnosisState, FaultKind, IsolationTiming, Isolator, RESIDUALS, Transition,
@@ -229,19 +229,27 @@ impl ScalarModel {
     }
 
     /// The innovation rate q over one interval (module docs of
-    /// [`crate::discrete`]).
+    /// [`crate::discrete`]); `drift[j]` is the known drift c₁ of channel
+    /// j's forcing over the interval.
     #[inline]
-    fn innovation(&self, c: &IntervalCoefficients, prev: &Point, next: &Point) -> f64 {
+    fn innovation(
+        &self,
+        c: &IntervalCoefficients,
+        prev: &Point,
+        next: &Point,
+        drift: &[f64; 2],
+    ) -> f64 {
         let z0 = self.r_star[0] * prev.y[0] + self.r_star[1] * prev.y[1];
         let z1 = self.r_star[0] * next.y[0] + self.r_star[1] * next.y[1];
         let beta0 = self.j_perp[0] * prev.y[0]
             + self.j_perp[1] * prev.y[1]
             + self.g_star * prev.u
             + self.c_star * prev.psi;
-        let shaped = self.j_perp[0] * (next.y[0] - prev.y[0]) * c.w[0]
-            + self.j_perp[1] * (next.y[1] - prev.y[1]) * c.w[1];
+        let paths = self.j_perp[0]
+            * (c.w_delta[0] * (next.y[0] - prev.y[0]) + c.w_drift[0] * drift[0])
+            + self.j_perp[1] * (c.w_delta[1] * (next.y[1] - prev.y[1]) + c.w_drift[1] * drift[1]);
         let ramp = self.c_star * (next.psi - prev.psi) * c.gamma_ramp;
-        (z1 - c.decay * z0 - c.gamma * beta0 - shaped - ramp) / c.gamma
+        (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp) / c.gamma
     }
 }
 
@@ -251,7 +259,9 @@ struct IntervalCoefficients {
     decay: f64,
     gamma: f64,
     gamma_ramp: f64,
-    w: [f64; 2],
+    /// [`channel_weights`] of both channels.
+    w_delta: [f64; 2],
+    w_drift: [f64; 2],
 }
 
 /// What the bank keeps of the previous sample.
@@ -329,8 +339,17 @@ pub struct Bank {
     params: ThrusterParams,
     config: BankConfig,
     models: [ScalarModel; 3],
-    /// Diagonal of F: the channels' own rates for the inter-sample shapes.
-    channel_rates: [f64; 2],
+    /// F and C of (1) for the inter-sample paths of the channels (u is held,
+    /// so G adds no drift).
+    f: [[f64; 2]; 2],
+    c_psi: [f64; 2],
+    /// The model whose output is channel j, if any: the trend of its
+    /// innovation is the trend of the channel's unexplained forcing.
+    channel_model: [Option<usize>; 2],
+    /// Innovation q of every model on the last interval.
+    innovation: [f64; 3],
+    /// Its change over the last two intervals, for the minmod trend.
+    innovation_change: [[f64; 2]; 3],
     /// SO2 (torque), SO1 (resistance), SO3 (speed bias).
     sliding: [SlidingObserver; 3],
     /// D* of d₁ in SO2's model, D* of d₂ in SO1's model, J*D_s in SO3's model.
@@ -347,6 +366,19 @@ pub struct Bank {
     estimates: Estimates,
     max_gap_ns: i64,
     warmup_ns: i64,
+}
+
+/// The smaller of two slopes when they agree in sign, else 0: a trend is
+/// only extrapolated where it is smooth, never across a step or noise.
+#[inline]
+fn minmod(a: f64, b: f64) -> f64 {
+    if a * b <= 0.0 {
+        0.0
+    } else if a.abs() < b.abs() {
+        a
+    } else {
+        b
+    }
 }
 
 fn seconds_to_ns(s: f64) -> i64 {
@@ -501,12 +533,22 @@ impl Bank {
                 hysteresis: det.hysteresis,
             },
         );
-        let f = system.f;
+        let f = &system.f;
+        let channel_model = [0, 1].map(|j| {
+            models
+                .iter()
+                .position(|m| m.r_star[j] == 1.0 && m.r_star[1 - j] == 0.0)
+        });
+        let c = &system.nonlinear[0].c;
         Ok(Self {
             params,
             config,
             models,
-            channel_rates: [f[(0, 0)], f[(1, 1)]],
+            f: [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]],
+            c_psi: [c[0], c[1]],
+            channel_model,
+            innovation: [0.0; 3],
+            innovation_change: [[0.0; 2]; 3],
             sliding,
             fault_gain: [d_torque, d_resistance, jd_s],
             residuals: [0.0; RESIDUALS],
@@ -604,14 +646,14 @@ impl Bank {
         if h_ns != self.cache_h_ns {
             for (c, m) in self.cache.iter_mut().zip(&self.models) {
                 let x = m.alpha * h;
+                let w0 = channel_weights(m.alpha, self.f[0][0], h);
+                let w1 = channel_weights(m.alpha, self.f[1][1], h);
                 *c = IntervalCoefficients {
                     decay: x.exp(),
                     gamma: h * phi1(x),
                     gamma_ramp: h * phi2(x),
-                    w: [
-                        shaped_weight(m.alpha, self.channel_rates[0], h),
-                        shaped_weight(m.alpha, self.channel_rates[1], h),
-                    ],
+                    w_delta: [w0.0, w1.0],
+                    w_drift: [w0.1, w1.1],
                 };
             }
             self.cache_diag = first_order_hold(self.config.observers.diagnostic_gain_per_s, h);
@@ -626,6 +668,8 @@ impl Bank {
         for so in &mut self.sliding {
             so.error = 0.0;
         }
+        self.innovation = [0.0; 3];
+        self.innovation_change = [[0.0; 2]; 3];
         self.warm_until_ns = point.t_ns.saturating_add(self.warmup_ns);
         if let Thresholds::Learning {
             until_ns,
@@ -679,11 +723,26 @@ impl Bank {
     #[inline]
     fn advance(&mut self, prev: &Point, next: &Point, h_ns: i64) {
         let h = self.coefficients(h_ns);
+        // Each channel's known forcing drift: slower channels' changes
+        // through F, and its own SO's identified trend (module docs of
+        // `discrete`).
+        let mut drift = [0.0; 2];
+        for (j, dj) in drift.iter_mut().enumerate() {
+            let i = 1 - j;
+            if self.f[i][i].abs() < self.f[j][j].abs() {
+                *dj = self.f[j][i] * (next.y[i] - prev.y[i]);
+            }
+            *dj += self.c_psi[j] * (next.psi - prev.psi);
+            if let Some(m) = self.channel_model[j] {
+                let [last, before] = self.innovation_change[m];
+                *dj += minmod(last, before);
+            }
+        }
         let q = [
-            self.models[0].innovation(&self.cache[0], prev, next),
-            self.models[1].innovation(&self.cache[1], prev, next),
+            self.models[0].innovation(&self.cache[0], prev, next, &drift),
+            self.models[1].innovation(&self.cache[1], prev, next, &drift),
             if self.sliding[2].model == 2 {
-                self.models[2].innovation(&self.cache[2], prev, next)
+                self.models[2].innovation(&self.cache[2], prev, next, &drift)
             } else {
                 0.0
             },
@@ -699,6 +758,15 @@ impl Bank {
         let mut injected = [0.0; 3];
         for (out, so) in injected.iter_mut().zip(&mut self.sliding) {
             *out = so.step(q[so.model], h, k, current, min_i);
+        }
+        for ((last, change), &value) in self
+            .innovation
+            .iter_mut()
+            .zip(&mut self.innovation_change)
+            .zip(&q)
+        {
+            *change = [value - *last, change[0]];
+            *last = value;
         }
         // v_eq − Ke = D* d at the sliding equilibrium:
         // M̃ = −J d₁ (23), R̃ = −Lm d₂/I (21), ω̃ = −q/(J*D_s) (24).

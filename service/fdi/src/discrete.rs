@@ -36,11 +36,20 @@
 //! * u is held (zero-order hold: the sample at t_k carries the voltage
 //!   applied from t_k on);
 //! * every measured channel y_j moves from its sample to the next along the
-//!   shape of its own dynamics, y_j(s) = y_j(0) + Δy_j χ_j(s) with
-//!   χ_j(s) = (e^{f_j s} − 1)/(e^{f_j h} − 1), f_j = F_jj. That is the exact
-//!   path of a channel whose forcing is constant over the interval: the
-//!   current settles within 0.4 ms of a control step instead of ramping, and
-//!   the slow shaft speed (f₁ = −kv/J) moves linearly;
+//!   path of its own dynamics y_j' = f_j y_j + c₀ + c₁ s/h, f_j = F_jj
+//!   ([`channel_weights`]), with the held forcing c₀ fixed by the next
+//!   sample. The drift c₁ collects what is known to ramp over the interval:
+//!   the coupling to channels *slower* than this one (F_ji Δy_i for
+//!   |F_ii| < |F_jj|: the back-EMF of the slow shaft speed in the current's
+//!   row), and the trend of the channel's unexplained forcing, which is the
+//!   innovation q of the model whose output is that channel (a fault that
+//!   grows, such as a heating winding),
+//!   extrapolated from the last two intervals through a minmod limiter so
+//!   that a step or noise is never extrapolated. Faster channels are not a ramp but a jump
+//!   that settles within their own time constant, so they stay in the held
+//!   forcing. After a control step the current thus settles within 0.4 ms
+//!   instead of ramping over the interval, and the shaft speed, whose
+//!   forcing follows the settled current, moves almost linearly;
 //! * Ψ is interpolated linearly (first-order hold).
 //!
 //! The integral then has closed forms in terms of φ₁(x) = (eˣ−1)/x and
@@ -49,14 +58,14 @@
 //! ```text
 //! ∫₀ʰ e^{α(h−s)} ds            = h φ₁(αh)                 =: Γ
 //! ∫₀ʰ e^{α(h−s)} s/h ds        = h φ₂(αh)                 =: Γ₁
-//! ∫₀ʰ e^{α(h−s)} χ_j(s) ds     = (e^{αh} h φ₁((f_j−α)h) − Γ) / (e^{f_j h} − 1) =: W_j
+//! ∫₀ʰ e^{α(h−s)} (y_j(s) − y_j(0)) ds = W_Δ,j Δy_j + W_c,j c₁,j    (channel_weights)
 //! ```
 //!
-//! (W_j → Γ₁ as f_j → 0), and solving for the held q gives the model's
-//! innovation rate over the interval,
+//! and solving for the held q gives the model's innovation rate over the
+//! interval,
 //!
 //! ```text
-//! q = [z(h) − e^{αh} z(0) − Γ β(0) − Σ_j (J*−αR*)_j Δy_j W_j − C* ΔΨ Γ₁] / Γ,
+//! q = [z(h) − e^{αh} z(0) − Γ β(0) − Σ_j (J*−αR*)_j (W_Δ,j Δy_j + W_c,j c₁,j) − C* ΔΨ Γ₁] / Γ,
 //! ```
 //!
 //! which is exact for held faults and inputs and reduces to the continuous
@@ -71,36 +80,87 @@
 //!   and its fixed point is the continuous one, so a held fault is identified
 //!   without bias at any rate.
 
+/// φₙ(x) = Σₖ xᵏ/(k+n)!, the functions of exponential integrators:
+/// φ₀ = eˣ, φₙ₊₁(x) = (φₙ(x) − 1/n!)/x, and
+/// ∫₀ʰ e^{α(h−s)} sⁿ ds = n! hⁿ⁺¹ φₙ₊₁(αh).
+///
+/// The series is used for |x| < 1/2 (where the recurrence would cancel),
+/// the recurrence elsewhere.
+pub fn phi(n: u32, x: f64) -> f64 {
+    if x.abs() < 0.5 {
+        let mut term = 1.0;
+        for k in 1..=n {
+            term /= f64::from(k);
+        }
+        let mut sum = 0.0;
+        for k in 0..20 {
+            sum += term;
+            term *= x / f64::from(k + n + 1);
+        }
+        sum
+    } else {
+        let mut value = x.exp();
+        let mut factorial = 1.0;
+        for k in 0..n {
+            if k > 0 {
+                factorial *= f64::from(k);
+            }
+            value = (value - 1.0 / factorial) / x;
+        }
+        value
+    }
+}
+
 /// φ₁(x) = (eˣ − 1)/x, with φ₁(0) = 1.
 #[inline]
 pub fn phi1(x: f64) -> f64 {
-    if x.abs() < 1e-5 {
-        1.0 + x * (0.5 + x / 6.0)
-    } else {
-        x.exp_m1() / x
-    }
+    phi(1, x)
 }
 
 /// φ₂(x) = (eˣ − 1 − x)/x², with φ₂(0) = 1/2.
 #[inline]
 pub fn phi2(x: f64) -> f64 {
-    if x.abs() < 1e-2 {
-        0.5 + x * (1.0 / 6.0 + x * (1.0 / 24.0 + x * (1.0 / 120.0 + x / 720.0)))
-    } else {
-        (x.exp_m1() - x) / (x * x)
-    }
+    phi(2, x)
 }
 
-/// W = ∫₀ʰ e^{α(h−s)} χ(s) ds for the channel shape χ(s) = (e^{fs}−1)/(e^{fh}−1).
-#[inline]
-pub fn shaped_weight(alpha: f64, f: f64, h: f64) -> f64 {
+/// Mₙ = ∫₀ʰ e^{α(h−s)} sⁿ ds.
+fn moment(n: u32, alpha: f64, h: f64) -> f64 {
+    let factorial: f64 = (1..=n).map(f64::from).product();
+    factorial * h.powi(n as i32 + 1) * phi(n + 1, alpha * h)
+}
+
+/// Weights of a channel's inter-sample path in a model's exact integral.
+///
+/// Channel j obeys y' = f y + c₀ + c₁ s/h on the interval, with f = F_jj, a
+/// held forcing c₀ (unknown: it is whatever makes the path meet the next
+/// sample) and a known forcing drift c₁:
+///
+/// ```text
+/// y(s) − y(0) = s φ₁(fs) a + (s²/h) φ₂(fs) c₁,   a = f y(0) + c₀,
+/// y(h) − y(0) = Δy  ⇒  a = (Δy − h φ₂(fh) c₁) / (h φ₁(fh)).
+/// ```
+///
+/// Returns (W_Δ, W_c) with ∫₀ʰ e^{α(h−s)} (y(s) − y(0)) ds = W_Δ Δy + W_c c₁:
+/// W_Δ = K₁/(h φ₁(fh)), W_c = K₂ − K₁ φ₂(fh)/φ₁(fh), where
+/// K₁ = ∫ e^{α(h−s)} s φ₁(fs) ds and K₂ = ∫ e^{α(h−s)} (s²/h) φ₂(fs) ds.
+pub fn channel_weights(alpha: f64, f: f64, h: f64) -> (f64, f64) {
     let fh = f * h;
-    if fh.abs() < 1e-6 {
-        // χ(s) → s/h.
-        return h * phi2(alpha * h);
-    }
-    let gamma = h * phi1(alpha * h);
-    ((alpha * h).exp() * h * phi1((f - alpha) * h) - gamma) / fh.exp_m1()
+    let (k1, k2) = if fh.abs() < 1e-3 {
+        // Taylor in f: s φ₁(fs) = s + f s²/2 + f² s³/6 + …
+        let m = |n| moment(n, alpha, h);
+        (
+            m(1) + f * m(2) / 2.0 + f * f * m(3) / 6.0,
+            (m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0) / h,
+        )
+    } else {
+        // ∫ e^{α(h−s)} e^{fs} ds = e^{αh} h φ₁((f−α)h).
+        let p0 = (alpha * h).exp() * h * phi1((f - alpha) * h);
+        let gamma = h * phi1(alpha * h);
+        let m1 = moment(1, alpha, h);
+        ((p0 - gamma) / f, (p0 - gamma - f * m1) / (f * f * h))
+    };
+    let (p1, p2) = (phi1(fh), phi2(fh));
+    (k1 / (h * p1), k2 - k1 * p2 / p1)
 }
 
 /// Exact discretisation of r' = −k r + q with q held over h:
@@ -170,26 +230,32 @@ mod tests {
         ] {
             let gamma = simpson(alpha, h, |_| 1.0);
             let gamma1 = simpson(alpha, h, |s| s / h);
-            let w = simpson(alpha, h, |s| (f * s).exp_m1() / (f * h).exp_m1());
             let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
             assert!(rel(h * phi1(alpha * h), gamma) < 1e-9, "Γ at {alpha} {h}");
             assert!(rel(h * phi2(alpha * h), gamma1) < 1e-9, "Γ₁ at {alpha} {h}");
+            // A path with a = 3, c₁ = −2: compare W_Δ·Δy + W_c·c₁ with quadrature.
+            let (a, c1) = (3.0, -2.0);
+            let path = |s: f64| s * phi1(f * s) * a + s * s / h * phi2(f * s) * c1;
+            let dy = path(h);
+            let (w_delta, w_drift) = channel_weights(alpha, f, h);
+            let exact = simpson(alpha, h, path);
             assert!(
-                rel(shaped_weight(alpha, f, h), w) < 1e-7,
-                "W at {alpha} {f} {h}"
+                rel(w_delta * dy + w_drift * c1, exact) < 1e-7,
+                "path at {alpha} {f} {h}"
             );
         }
     }
 
     #[test]
     fn phi_series_and_closed_forms_agree_at_the_switch() {
-        for x in [1e-5f64, -1e-5, 1e-2, -1e-2] {
+        for x in [0.5f64, -0.5] {
             let lo = x * (1.0 - 1e-9);
             let hi = x * (1.0 + 1e-9);
             // |φ₁'|, |φ₂'| < 1 near 0: the branches agree up to the step in x.
             let allowed = (hi - lo).abs() + 1e-15;
             assert!((phi1(lo) - phi1(hi)).abs() < allowed, "φ₁ at {x}");
             assert!((phi2(lo) - phi2(hi)).abs() < allowed, "φ₂ at {x}");
+            assert!((phi(4, lo) - phi(4, hi)).abs() < allowed, "φ₄ at {x}");
         }
     }
 

@@ -12,8 +12,9 @@
 //!                      └──quiet──▶ Cleared ◀──quiet── Isolated / Unisolable
 //! ```
 //!
-//! and an isolated fault whose pattern settles on another column is
-//! re-isolated. Cleared behaves like Healthy until the next detection.
+//! and an isolated fault whose pattern gains a flag and settles on another
+//! column is re-isolated (a pattern that only loses flags is the fault's
+//! signature fading as it ends: the residuals decay at different speeds). Cleared behaves like Healthy until the next detection.
 
 use serde::{Deserialize, Serialize};
 
@@ -187,6 +188,15 @@ impl Isolator {
         found.map_or(DiagnosisState::Unisolable, DiagnosisState::Isolated)
     }
 
+    /// Whether the pattern is a strict subset of the isolated fault's
+    /// column: its signature fading as the fault ends (the residuals decay
+    /// at different speeds), not a different fault.
+    fn fading(&self, kind: FaultKind) -> bool {
+        let column = self.columns[kind.column()];
+        let pattern = self.pattern();
+        pattern != column && pattern.iter().zip(&column).all(|(&p, &c)| p <= c)
+    }
+
     /// Feeds the residuals of one sample. With `frozen` (warm-up after a
     /// (re-)initialisation, or threshold learning) the flags are tracked but
     /// no transition happens and the debounce restarts.
@@ -231,6 +241,7 @@ impl Isolator {
             }
             DiagnosisState::Healthy | DiagnosisState::Cleared => self.state,
             _ if quiet => DiagnosisState::Cleared,
+            DiagnosisState::Isolated(kind) if any && stable && self.fading(kind) => self.state,
             _ if any && stable => self.outcome(),
             _ => self.state,
         };
@@ -299,9 +310,20 @@ mod tests {
         assert_eq!(iso.state(), DiagnosisState::Detected);
         let t = iso.update(80, [2.0, 2.0], th, false).expect("isolated");
         assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::SpeedSensor));
+        // (1,0) is a subset of the speed sensor's (1,1): a fading signature.
         iso.update(90, [2.0, 0.0], th, false);
-        let t = iso.update(140, [2.0, 0.0], th, false).expect("re-isolated");
+        assert!(
+            iso.update(140, [2.0, 0.0], th, false).is_none(),
+            "fading, kept"
+        );
+        // A new flag on top of an isolated fault's column re-isolates.
+        let mut iso = isolator();
+        iso.update(0, [2.0, 0.0], th, false);
+        let t = iso.update(60, [2.0, 0.0], th, false).expect("isolated");
         assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::Resistance));
+        iso.update(70, [2.0, 2.0], th, false);
+        let t = iso.update(130, [2.0, 2.0], th, false).expect("re-isolated");
+        assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::SpeedSensor));
     }
 
     #[test]

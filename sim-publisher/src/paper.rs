@@ -1,0 +1,159 @@
+//! Reproduction of Section 5 of the paper: the simulated thruster with one
+//! fault at a time, diagnosed by the core's [`Bank`], scored against the
+//! injected truth.
+
+use fleetdiag_fdi::{Bank, BankConfig, BankError, DiagnosisState, FaultKind};
+
+use crate::scenario::{FaultSpec, ThrusterRun, paper_fault};
+
+/// Settling time after each onset or end before errors are scored, s.
+pub const SETTLING_S: f64 = 0.5;
+
+/// Every sample of a run: truth, estimate of the scored fault, residuals, state.
+#[derive(Debug, Clone, Default)]
+pub struct Trace {
+    /// Time since the start, s.
+    pub t_s: Vec<f64>,
+    /// Injected value of the scored fault.
+    pub truth: Vec<f64>,
+    /// Its SO's estimate.
+    pub estimate: Vec<f64>,
+    /// r₁, r₂.
+    pub residuals: Vec<[f64; 2]>,
+    /// Diagnosis state.
+    pub states: Vec<DiagnosisState>,
+}
+
+/// The score of one single-fault run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FaultScore {
+    /// The injected fault.
+    pub kind: FaultKind,
+    /// Sample rate, Hz.
+    pub rate_hz: f64,
+    /// Every fault kind the bank isolated during the run, in order.
+    pub isolated_as: Vec<FaultKind>,
+    /// Transitions that happened before the onset.
+    pub early_events: usize,
+    /// Delay from onset to the first detection, s.
+    pub detection_delay_s: Option<f64>,
+    /// Delay from onset to the first isolation, s.
+    pub isolation_delay_s: Option<f64>,
+    /// Largest |estimate − truth| after settling, % of the amplitude.
+    pub max_error_pct: f64,
+    /// RMS of the same, %.
+    pub rms_error_pct: f64,
+    /// Whether the fault was cleared after its end (true if it has no end).
+    pub cleared_after_end: bool,
+}
+
+impl FaultScore {
+    /// Isolated, and only as its own kind.
+    pub fn correctly_isolated(&self) -> bool {
+        !self.isolated_as.is_empty() && self.isolated_as.iter().all(|&k| k == self.kind)
+    }
+}
+
+/// The estimate of `kind` in an output.
+pub fn estimate_of(kind: FaultKind, e: &fleetdiag_fdi::Estimates) -> f64 {
+    e.of(kind).0
+}
+
+/// Runs one scenario through a fresh bank and scores the fault `scored`.
+pub fn score_run(
+    run: &ThrusterRun,
+    scored: &FaultSpec,
+    config: BankConfig,
+) -> Result<(FaultScore, Trace), BankError> {
+    let mut bank = Bank::new(run.params, config)?;
+    let mut trace = Trace::default();
+    let mut isolated_as = Vec::new();
+    let mut early_events = 0;
+    let mut detection = None;
+    let mut isolation = None;
+    let mut cleared_at = None;
+    let mut sq_sum = 0.0;
+    let mut count = 0usize;
+    let mut max_err = 0.0f64;
+    let end = scored.end_s;
+    let scored_window = |t: f64| {
+        let after_onset = t >= scored.start_s + SETTLING_S && end.is_none_or(|e| t < e);
+        let after_end = end.is_some_and(|e| t >= e + SETTLING_S);
+        after_onset || after_end
+    };
+    let mut failure = None;
+    run.simulate(|rec| {
+        let out = match bank.step(&rec.sample) {
+            Ok(o) => o,
+            Err(e) => {
+                failure.get_or_insert(e);
+                return;
+            }
+        };
+        let truth = match scored.kind {
+            FaultKind::Torque => rec.truth.torque_nm,
+            FaultKind::Resistance => rec.truth.resistance_ohm,
+            FaultKind::SpeedSensor => rec.truth.speed_bias_rad_s,
+        };
+        let est = estimate_of(scored.kind, &out.estimates);
+        if let Some(tr) = out.transition {
+            if rec.t_s < scored.start_s {
+                early_events += 1;
+            }
+            match tr.to {
+                DiagnosisState::Detected if rec.t_s >= scored.start_s => {
+                    detection.get_or_insert(rec.t_s - scored.start_s);
+                }
+                DiagnosisState::Isolated(k) => {
+                    isolated_as.push(k);
+                    isolation.get_or_insert(rec.t_s - scored.start_s);
+                }
+                DiagnosisState::Cleared => cleared_at = Some(rec.t_s),
+                _ => {}
+            }
+        }
+        if scored_window(rec.t_s) {
+            let err = (est - truth).abs();
+            max_err = max_err.max(err);
+            sq_sum += err * err;
+            count += 1;
+        }
+        trace.t_s.push(rec.t_s);
+        trace.truth.push(truth);
+        trace.estimate.push(est);
+        trace.residuals.push(out.residuals);
+        trace.states.push(out.state);
+    });
+    if let Some(e) = failure {
+        return Err(BankError::Config(format!("simulated sample rejected: {e}")));
+    }
+    let amplitude = scored.amplitude();
+    let cleared_after_end = match end {
+        None => true,
+        Some(e) => {
+            cleared_at.is_some_and(|c| c >= e)
+                && !trace.states.last().is_some_and(|s| s.is_active())
+        }
+    };
+    Ok((
+        FaultScore {
+            kind: scored.kind,
+            rate_hz: run.rate_hz,
+            isolated_as,
+            early_events,
+            detection_delay_s: detection,
+            isolation_delay_s: isolation,
+            max_error_pct: 100.0 * max_err / amplitude,
+            rms_error_pct: 100.0 * (sq_sum / count.max(1) as f64).sqrt() / amplitude,
+            cleared_after_end,
+        },
+        trace,
+    ))
+}
+
+/// The paper's scenario for one fault at one rate, with the default bank.
+pub fn reproduce(kind: FaultKind, rate_hz: f64) -> Result<(FaultScore, Trace), BankError> {
+    let fault = paper_fault(kind);
+    let run = ThrusterRun::paper(vec![fault], rate_hz);
+    score_run(&run, &fault, BankConfig::default())
+}

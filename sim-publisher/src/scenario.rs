@@ -1,0 +1,322 @@
+//! Fault scenarios, control-input and vehicle-speed profiles, and the sampled
+//! simulation of one thruster.
+
+use fleetdiag_fdi::{FaultKind, Sample, ThrusterParams};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use crate::plant::{FaultValues, Plant};
+
+/// Time course of a fault between its start and end.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "shape", deny_unknown_fields)]
+pub enum FaultShape {
+    /// Full magnitude from start to end.
+    Step,
+    /// Linear from 0 at start to the magnitude after `rise_s`, then held.
+    Ramp {
+        /// Rise time, s.
+        rise_s: f64,
+    },
+    /// Smoothstep 3x²−2x³ from 0 to the magnitude over `rise_s`, then held.
+    SmoothStep {
+        /// Rise time, s.
+        rise_s: f64,
+    },
+    /// magnitude · sin(2π (t − start)/period_s).
+    Sine {
+        /// Period, s.
+        period_s: f64,
+    },
+    /// On for `on_s`, off for `off_s`, repeating from start.
+    Intermittent {
+        /// On time, s.
+        on_s: f64,
+        /// Off time, s.
+        off_s: f64,
+    },
+}
+
+/// One injected fault.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultSpec {
+    /// Which fault.
+    pub kind: FaultKind,
+    /// Its time course.
+    #[serde(flatten)]
+    pub shape: FaultShape,
+    /// Amplitude in the fault's unit: N·m, Ω or rad/s.
+    pub magnitude: f64,
+    /// Onset, s from the start of the run.
+    pub start_s: f64,
+    /// End, s; `None` means until the end of the run.
+    pub end_s: Option<f64>,
+}
+
+impl FaultSpec {
+    /// The fault's value at time t (0 outside [start, end)).
+    pub fn value(&self, t_s: f64) -> f64 {
+        if t_s < self.start_s || self.end_s.is_some_and(|end| t_s >= end) {
+            return 0.0;
+        }
+        let x = t_s - self.start_s;
+        let unit = match self.shape {
+            FaultShape::Step => 1.0,
+            FaultShape::Ramp { rise_s } => (x / rise_s).min(1.0),
+            FaultShape::SmoothStep { rise_s } => {
+                let s = (x / rise_s).min(1.0);
+                s * s * (3.0 - 2.0 * s)
+            }
+            FaultShape::Sine { period_s } => (std::f64::consts::TAU * x / period_s).sin(),
+            FaultShape::Intermittent { on_s, off_s } => {
+                if x % (on_s + off_s) < on_s {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+        };
+        self.magnitude * unit
+    }
+
+    /// Largest |value| over the fault's life: the amplitude errors are scored against.
+    pub fn amplitude(&self) -> f64 {
+        self.magnitude.abs()
+    }
+}
+
+/// Sum of the faults' physical values at t.
+pub fn fault_values(faults: &[FaultSpec], t_s: f64) -> FaultValues {
+    let mut v = FaultValues::default();
+    for f in faults {
+        let x = f.value(t_s);
+        match f.kind {
+            FaultKind::Torque => v.torque_nm += x,
+            FaultKind::Resistance => v.resistance_ohm += x,
+            FaultKind::SpeedSensor => v.speed_bias_rad_s += x,
+        }
+    }
+    v
+}
+
+/// A signal offset + Σ amplitude·sin(2π f t + phase).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SineSum {
+    /// Constant part.
+    pub offset: f64,
+    /// (amplitude, frequency in Hz, phase in rad) terms.
+    pub terms: Vec<(f64, f64, f64)>,
+}
+
+impl SineSum {
+    /// A constant signal.
+    pub fn constant(value: f64) -> Self {
+        Self {
+            offset: value,
+            terms: Vec::new(),
+        }
+    }
+
+    /// The paper's input u(t) = 5 + sin t, V.
+    pub fn paper_input() -> Self {
+        Self {
+            offset: 5.0,
+            terms: vec![(1.0, 1.0 / std::f64::consts::TAU, 0.0)],
+        }
+    }
+
+    /// Value at t.
+    pub fn at(&self, t_s: f64) -> f64 {
+        self.offset
+            + self
+                .terms
+                .iter()
+                .map(|&(a, f, ph)| a * (std::f64::consts::TAU * f * t_s + ph).sin())
+                .sum::<f64>()
+    }
+}
+
+/// Gaussian measurement noise per channel (standard deviations).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Noise {
+    /// On the measured speed, rad/s.
+    pub speed_rad_s: f64,
+    /// On the measured current, A.
+    pub current_a: f64,
+}
+
+/// Everything needed to simulate one thruster.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ThrusterRun {
+    /// Plant parameters.
+    pub params: ThrusterParams,
+    /// Control input u(t), V.
+    pub input_v: SineSum,
+    /// Vehicle speed η(t), m/s.
+    pub eta_m_s: SineSum,
+    /// Injected faults.
+    pub faults: Vec<FaultSpec>,
+    /// Sample rate, Hz.
+    pub rate_hz: f64,
+    /// Duration, s.
+    pub duration_s: f64,
+    /// Measurement noise.
+    pub noise: Noise,
+    /// Seed of the noise.
+    pub seed: u64,
+    /// Time of the first sample, ns since the Unix epoch.
+    pub epoch_ns: i64,
+}
+
+/// One simulated sample with the truth behind it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Record {
+    /// Time since the start of the run, s.
+    pub t_s: f64,
+    /// What the sensors reported.
+    pub sample: Sample,
+    /// The faults acting at the sample instant.
+    pub truth: FaultValues,
+}
+
+/// The paper's single-fault scenario of Section 5 for one fault kind.
+pub fn paper_fault(kind: FaultKind) -> FaultSpec {
+    match kind {
+        // M̃ = 0.2 sin((t − 3)π/4) N·m on 3–7 s.
+        FaultKind::Torque => FaultSpec {
+            kind,
+            shape: FaultShape::Sine { period_s: 8.0 },
+            magnitude: 0.2,
+            start_s: 3.0,
+            end_s: Some(7.0),
+        },
+        // R̃ rising smoothly to 0.1 Ω over 5–10 s, then held.
+        FaultKind::Resistance => FaultSpec {
+            kind,
+            shape: FaultShape::SmoothStep { rise_s: 5.0 },
+            magnitude: 0.1,
+            start_s: 5.0,
+            end_s: None,
+        },
+        // ω̃ = 0.2 rad/s on 4–10 s.
+        FaultKind::SpeedSensor => FaultSpec {
+            kind,
+            shape: FaultShape::Step,
+            magnitude: 0.2,
+            start_s: 4.0,
+            end_s: Some(10.0),
+        },
+    }
+}
+
+impl ThrusterRun {
+    /// The paper's thruster, input 5 + sin t, η = 0, noise-free, 12 s.
+    pub fn paper(faults: Vec<FaultSpec>, rate_hz: f64) -> Self {
+        Self {
+            params: ThrusterParams::PAPER,
+            input_v: SineSum::paper_input(),
+            eta_m_s: SineSum::constant(0.0),
+            faults,
+            rate_hz,
+            duration_s: 12.0,
+            noise: Noise::default(),
+            seed: 0,
+            epoch_ns: 0,
+        }
+    }
+
+    /// Simulates the run and calls `sink` with every sample in time order.
+    pub fn simulate(&self, mut sink: impl FnMut(&Record)) {
+        let mut plant =
+            Plant::at_equilibrium(self.params, self.input_v.at(0.0), self.eta_m_s.at(0.0));
+        let mut rng = StdRng::seed_from_u64(self.seed);
+        let speed_noise = Normal::new(0.0, self.noise.speed_rad_s.max(0.0)).ok();
+        let current_noise = Normal::new(0.0, self.noise.current_a.max(0.0)).ok();
+        let period_ns = (1e9 / self.rate_hz).round() as i64;
+        let samples = (self.duration_s * self.rate_hz).round() as i64;
+        for k in 0..=samples {
+            let t_ns = k * period_ns;
+            let t_s = t_ns as f64 * 1e-9;
+            let truth = fault_values(&self.faults, t_s);
+            let u = self.input_v.at(t_s);
+            let eta = self.eta_m_s.at(t_s);
+            let mut omega = plant.omega_rad_s + truth.speed_bias_rad_s;
+            let mut current = plant.current_a;
+            if let Some(n) = speed_noise {
+                omega += n.sample(&mut rng);
+            }
+            if let Some(n) = current_noise {
+                current += n.sample(&mut rng);
+            }
+            sink(&Record {
+                t_s,
+                sample: Sample {
+                    t_ns: self.epoch_ns + t_ns,
+                    input_v: u,
+                    omega_rad_s: omega,
+                    current_a: current,
+                    eta_m_s: eta,
+                },
+                truth,
+            });
+            let h = period_ns as f64 * 1e-9;
+            plant.advance(
+                t_s,
+                h,
+                u,
+                |t| self.eta_m_s.at(t),
+                |t| fault_values(&self.faults, t),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_fault_shapes() {
+        let m = paper_fault(FaultKind::Torque);
+        assert_eq!(m.value(2.9), 0.0);
+        assert!((m.value(5.0) - 0.2).abs() < 1e-12, "peak at t = 5");
+        assert!((m.value(4.0) - 0.2 * (std::f64::consts::PI / 4.0).sin()).abs() < 1e-12);
+        assert_eq!(m.value(7.0), 0.0);
+        let r = paper_fault(FaultKind::Resistance);
+        assert_eq!(r.value(5.0), 0.0);
+        assert!((r.value(7.5) - 0.05).abs() < 1e-12);
+        assert!((r.value(11.0) - 0.1).abs() < 1e-12);
+        let w = paper_fault(FaultKind::SpeedSensor);
+        assert_eq!(w.value(3.99), 0.0);
+        assert_eq!(w.value(4.0), 0.2);
+        assert_eq!(w.value(10.0), 0.0);
+    }
+
+    #[test]
+    fn intermittent_and_ramp() {
+        let f = FaultSpec {
+            kind: FaultKind::Torque,
+            shape: FaultShape::Intermittent {
+                on_s: 1.0,
+                off_s: 0.5,
+            },
+            magnitude: 2.0,
+            start_s: 1.0,
+            end_s: Some(5.0),
+        };
+        assert_eq!(f.value(1.5), 2.0);
+        assert_eq!(f.value(2.2), 0.0);
+        assert_eq!(f.value(2.6), 2.0);
+        let r = FaultSpec {
+            shape: FaultShape::Ramp { rise_s: 2.0 },
+            ..f
+        };
+        assert!((r.value(2.0) - 1.0).abs() < 1e-12);
+        assert_eq!(r.value(4.0), 2.0);
+    }
+}
