@@ -249,7 +249,7 @@ impl ScalarModel {
             * (c.w_delta[0] * (next.y[0] - prev.y[0]) + c.w_drift[0] * drift[0])
             + self.j_perp[1] * (c.w_delta[1] * (next.y[1] - prev.y[1]) + c.w_drift[1] * drift[1]);
         let ramp = self.c_star * (next.psi - prev.psi) * c.gamma_ramp;
-        (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp) / c.gamma
+        (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp) * c.inv_gamma
     }
 }
 
@@ -258,6 +258,7 @@ impl ScalarModel {
 struct IntervalCoefficients {
     decay: f64,
     gamma: f64,
+    inv_gamma: f64,
     gamma_ramp: f64,
     /// [`channel_weights`] of both channels.
     w_delta: [f64; 2],
@@ -284,7 +285,7 @@ enum GainLaw {
     Adaptive {
         scale: f64,
         per_ampere: bool,
-        bandwidth_per_s: f64,
+        time_constant_s: f64,
     },
     /// Fixed g|D*| and δ.
     Fixed { gain: f64, delta: f64 },
@@ -304,14 +305,14 @@ impl SlidingObserver {
             GainLaw::Adaptive {
                 scale,
                 per_ampere,
-                bandwidth_per_s,
+                time_constant_s,
             } => {
                 let g = if per_ampere {
                     scale * current_a.abs().max(min_current_a)
                 } else {
                     scale
                 };
-                (g, g / bandwidth_per_s)
+                (g, g * time_constant_s)
             }
             GainLaw::Fixed { gain, delta } => (gain, delta),
         };
@@ -352,8 +353,9 @@ pub struct Bank {
     innovation_change: [[f64; 2]; 3],
     /// SO2 (torque), SO1 (resistance), SO3 (speed bias).
     sliding: [SlidingObserver; 3],
-    /// D* of d₁ in SO2's model, D* of d₂ in SO1's model, J*D_s in SO3's model.
-    fault_gain: [f64; 3],
+    /// From v_eq − Ke to the physical estimate: −J/D*₁ (torque),
+    /// −Lm/D*₂ (resistance, before dividing by I), −1/(J*D_s) (speed bias).
+    estimate_scale: [f64; 3],
     residuals: [f64; RESIDUALS],
     thresholds: Thresholds,
     isolator: Isolator,
@@ -452,12 +454,12 @@ impl Bank {
                     Some(per_a) => GainLaw::Adaptive {
                         scale: gains.gain_margin * d_star.abs() * per_a,
                         per_ampere: true,
-                        bandwidth_per_s: cfg.bandwidth_per_s,
+                        time_constant_s: 1.0 / cfg.bandwidth_per_s,
                     },
                     None => GainLaw::Adaptive {
                         scale: gains.gain_margin * d_star.abs() * bound,
                         per_ampere: false,
-                        bandwidth_per_s: cfg.bandwidth_per_s,
+                        time_constant_s: 1.0 / cfg.bandwidth_per_s,
                     },
                 }),
             }
@@ -550,7 +552,7 @@ impl Bank {
             innovation: [0.0; 3],
             innovation_change: [[0.0; 2]; 3],
             sliding,
-            fault_gain: [d_torque, d_resistance, jd_s],
+            estimate_scale: [-params.j / d_torque, -params.lm / d_resistance, -1.0 / jd_s],
             residuals: [0.0; RESIDUALS],
             thresholds,
             isolator,
@@ -651,6 +653,7 @@ impl Bank {
                 *c = IntervalCoefficients {
                     decay: x.exp(),
                     gamma: h * phi1(x),
+                    inv_gamma: 1.0 / (h * phi1(x)),
                     gamma_ramp: h * phi2(x),
                     w_delta: [w0.0, w1.0],
                     w_drift: [w0.1, w1.1],
@@ -770,12 +773,12 @@ impl Bank {
         }
         // v_eq − Ke = D* d at the sliding equilibrium:
         // M̃ = −J d₁ (23), R̃ = −Lm d₂/I (21), ω̃ = −q/(J*D_s) (24).
-        self.estimates.torque_nm = -self.params.j * injected[0] / self.fault_gain[0];
+        let [torque, resistance, speed] = self.estimate_scale;
+        self.estimates.torque_nm = torque * injected[0];
         if current.abs() >= min_i {
-            self.estimates.resistance_ohm =
-                -self.params.lm * injected[1] / (self.fault_gain[1] * current);
+            self.estimates.resistance_ohm = resistance * injected[1] / current;
         }
-        self.estimates.speed_bias_rad_s = -injected[2] / self.fault_gain[2];
+        self.estimates.speed_bias_rad_s = speed * injected[2];
     }
 
     fn update_thresholds(&mut self, t_ns: i64) -> ([f64; RESIDUALS], bool) {

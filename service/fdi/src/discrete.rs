@@ -95,6 +95,9 @@ pub fn phi(n: u32, x: f64) -> f64 {
         let mut sum = 0.0;
         for k in 0..20 {
             sum += term;
+            if term.abs() <= f64::EPSILON * 0.25 * sum.abs() {
+                break;
+            }
             term *= x / f64::from(k + n + 1);
         }
         sum
