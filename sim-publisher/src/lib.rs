@@ -1,6 +1,7 @@
 //! fleetdiag-sim: the simulated thruster fleet. The plant model (16) with
 //! injected faults, fault scenarios, and the paper's reproduction.
 
+pub mod figures;
 pub mod paper;
 pub mod plant;
 pub mod scenario;

@@ -59,12 +59,24 @@ fn rejects_bad_samples_by_reason_without_touching_state() {
     assert_eq!(e.reason(), RejectReason::NonFinite);
     let mut inf = s[2];
     inf.eta_m_s = f64::NEG_INFINITY;
-    assert_eq!(b.step(&inf).expect_err("inf").reason(), RejectReason::NonFinite);
+    assert_eq!(
+        b.step(&inf).expect_err("inf").reason(),
+        RejectReason::NonFinite
+    );
     let mut huge = s[2];
     huge.omega_rad_s = 1e300;
-    assert_eq!(b.step(&huge).expect_err("huge").reason(), RejectReason::OutOfRange);
-    assert_eq!(b.step(&s[1]).expect_err("dup").reason(), RejectReason::DuplicateTime);
-    assert_eq!(b.step(&s[0]).expect_err("back").reason(), RejectReason::TimeWentBackwards);
+    assert_eq!(
+        b.step(&huge).expect_err("huge").reason(),
+        RejectReason::OutOfRange
+    );
+    assert_eq!(
+        b.step(&s[1]).expect_err("dup").reason(),
+        RejectReason::DuplicateTime
+    );
+    assert_eq!(
+        b.step(&s[0]).expect_err("back").reason(),
+        RejectReason::TimeWentBackwards
+    );
     assert_eq!(before, format!("{b:?}"), "a rejection changed the bank");
     let out = b.step(&s[2]).expect("good sample after rejections");
     assert!(!out.reinitialised);
@@ -84,7 +96,11 @@ fn a_gap_reinitialises_instead_of_integrating_across_it() {
     late.omega_rad_s -= 10.0;
     let out = b.step(&late).expect("accepted");
     assert!(out.reinitialised);
-    assert_eq!(out.residuals, [0.0, 0.0], "observers restart on the new state");
+    assert_eq!(
+        out.residuals,
+        [0.0, 0.0],
+        "observers restart on the new state"
+    );
     assert!(out.transition.is_none());
 }
 

@@ -1,0 +1,146 @@
+//! A thruster model file: the `[thruster]` parameters of model (16) and the
+//! optional tuning sections of the bank, all SI units.
+//!
+//! ```toml
+//! [thruster]            # required
+//! kv = 67.5610e-5       # ... as in the README
+//! [envelope]            # optional: largest faults to identify
+//! [observers]           # optional: gains
+//! [detection]           # optional: thresholds, debounce, gaps
+//! [limits]              # optional: sample plausibility
+//! ```
+
+use std::path::Path;
+
+use fleetdiag_fdi::config::{Detection, FaultEnvelope, ObserverGains, SampleLimits};
+use fleetdiag_fdi::{BankConfig, ThrusterParams};
+use serde::{Deserialize, Serialize};
+
+/// The contents of a model file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelFile {
+    /// Parameters of model (16).
+    pub thruster: ThrusterParams,
+    /// Fault envelope.
+    #[serde(default)]
+    pub envelope: FaultEnvelope,
+    /// Observer gains.
+    #[serde(default)]
+    pub observers: ObserverGains,
+    /// Detection and isolation.
+    #[serde(default)]
+    pub detection: Detection,
+    /// Sample plausibility limits.
+    #[serde(default)]
+    pub limits: SampleLimits,
+}
+
+impl Default for ModelFile {
+    fn default() -> Self {
+        Self::from_parts(ThrusterParams::PAPER, BankConfig::default())
+    }
+}
+
+/// Why a model file could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelFileError {
+    /// The file could not be read.
+    #[error("cannot read model file {path}: {source}")]
+    Read {
+        /// The path.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not a valid model.
+    #[error("invalid model file {path}: {message}")]
+    Parse {
+        /// The path.
+        path: String,
+        /// What is wrong, with its location.
+        message: String,
+    },
+}
+
+impl ModelFile {
+    /// Assembles a model file from its parts.
+    pub fn from_parts(thruster: ThrusterParams, bank: BankConfig) -> Self {
+        Self {
+            thruster,
+            envelope: bank.envelope,
+            observers: bank.observers,
+            detection: bank.detection,
+            limits: bank.limits,
+        }
+    }
+
+    /// The bank configuration part.
+    pub fn bank_config(&self) -> BankConfig {
+        BankConfig {
+            envelope: self.envelope,
+            observers: self.observers,
+            detection: self.detection,
+            limits: self.limits,
+        }
+    }
+
+    /// Parses TOML text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ModelFileError> {
+        toml::from_str(text).map_err(|e| ModelFileError::Parse {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Reads and parses a file.
+    pub fn load(path: &Path) -> Result<Self, ModelFileError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ModelFileError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thruster_section_alone_gets_default_tuning() {
+        let text = r#"
+            [thruster]
+            kv = 67.5610e-5
+            j = 0.025
+            rm = 0.65
+            lm = 0.00026
+            kw = 0.135
+            ku = 27.71
+            km = 0.135
+            diameter = 0.178
+            k = [0.015, 0.02, 0.0002, -0.02]
+            rho = 1030.0
+        "#;
+        let m = ModelFile::parse(text, "inline").expect("parses");
+        assert_eq!(m, ModelFile::default());
+    }
+
+    #[test]
+    fn tuning_sections_override_and_unknown_keys_are_refused() {
+        let base = toml::to_string(&ModelFile::default()).expect("serialises");
+        let m = ModelFile::parse(&format!("{base}"), "x").expect("round trip");
+        assert_eq!(m, ModelFile::default());
+        let text = base.replace("debounce_s = 0.05", "debounce_s = 0.2");
+        assert_eq!(
+            ModelFile::parse(&text, "x")
+                .expect("parses")
+                .detection
+                .debounce_s,
+            0.2
+        );
+        let bad = format!("{base}\n[surprise]\nx = 1\n");
+        let err = ModelFile::parse(&bad, "m.toml").expect_err("unknown section");
+        assert!(err.to_string().contains("m.toml"), "{err}");
+    }
+}
