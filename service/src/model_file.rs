@@ -129,7 +129,7 @@ mod tests {
     #[test]
     fn tuning_sections_override_and_unknown_keys_are_refused() {
         let base = toml::to_string(&ModelFile::default()).expect("serialises");
-        let m = ModelFile::parse(&format!("{base}"), "x").expect("round trip");
+        let m = ModelFile::parse(&base, "x").expect("round trip");
         assert_eq!(m, ModelFile::default());
         let text = base.replace("debounce_s = 0.05", "debounce_s = 0.2");
         assert_eq!(

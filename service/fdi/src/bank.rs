@@ -439,7 +439,7 @@ impl Bank {
          -> Result<GainLaw, BankError> {
             match cfg.fixed {
                 Some(FixedGain { g, delta }) => {
-                    if !(g > bound) {
+                    if g.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater) {
                         return Err(BankError::Gain(format!(
                             "{which}: g = {g} cannot hold {bound_text}: Theorem {} needs g > {bound:.6}",
                             if which.starts_with("SO3") { 2 } else { 1 }

@@ -124,5 +124,6 @@ fn steady_state_step_does_not_allocate() {
 #[test]
 fn a_bank_is_small() {
     let size = std::mem::size_of::<Bank>();
+    println!("Bank: {size} bytes");
     assert!(size <= 4096, "Bank is {size} bytes");
 }
