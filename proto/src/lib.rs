@@ -1,2 +1,11 @@
-//! fleetdiag.v1 wire schema. The schema and its prost types arrive with the
-//! service; this crate is the place they will live.
+//! The fleetdiag.v1 wire schema. [`codec`] is the only place that turns
+//! bytes into messages and back.
+
+/// Generated prost types of `fleetdiag/v1/fleetdiag.proto`.
+#[allow(missing_docs, missing_debug_implementations, clippy::all)]
+pub mod v1 {
+    include!(concat!(env!("OUT_DIR"), "/fleetdiag.v1.rs"));
+}
+
+pub mod codec;
+pub mod keys;

@@ -1,8 +1,16 @@
 //! fleetdiag: the fleet thruster diagnosis service. The pure diagnosis core
 //! is the `fleetdiag-fdi` crate (re-exported as [`fdi`]); this crate is the
-//! shell around it: model files and the offline replay so far.
+//! shell around it: configuration, the Zenoh service, the consumer, the
+//! demo, model files and the offline replay.
 
 pub use fleetdiag_fdi as fdi;
+pub use fleetdiag_proto as proto;
 
+pub mod config;
+pub mod demo;
 pub mod model_file;
+pub mod observe;
 pub mod replay;
+pub mod service;
+pub mod watch;
+pub mod wire;

@@ -2,11 +2,12 @@
 
 use std::fs::File;
 use std::io::{BufReader, BufWriter};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use fleetdiag::config::{DOCUMENTED_DEFAULT, ServiceConfig};
 use fleetdiag::fdi::Bank;
 use fleetdiag::model_file::ModelFile;
 
@@ -14,15 +15,75 @@ use fleetdiag::model_file::ModelFile;
 #[command(
     name = "fleetdiag",
     version,
-    about = "Thruster fault diagnosis (Zuev, Zhirabok, Filaretov 2020)"
+    about = "Fleet thruster fault diagnosis over Zenoh (Zuev, Zhirabok, Filaretov 2020)"
 )]
 struct Cli {
     #[command(subcommand)]
     command: Command,
 }
 
+/// Flags that override the config file.
+#[derive(Debug, clap::Args)]
+struct Overrides {
+    /// Zenoh mode: peer, client or router.
+    #[arg(long)]
+    mode: Option<String>,
+    /// Zenoh endpoint to connect to (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Zenoh endpoint to listen on (repeatable).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Worker count (0: one per core).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Prometheus metrics address, e.g. 127.0.0.1:9464.
+    #[arg(long)]
+    metrics_addr: Option<String>,
+    /// Instance id.
+    #[arg(long)]
+    instance_id: Option<String>,
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Runs the service.
+    Run {
+        /// Config file (TOML); `print-config` shows every key. Absent: defaults.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[command(flatten)]
+        overrides: Overrides,
+    },
+    /// Prints the documented default config.
+    PrintConfig,
+    /// Prints the default model file (paper thruster, default tuning).
+    PrintModel,
+    /// Prints the faults active now, then every fault event as it arrives.
+    Watch {
+        /// Key expression of the events.
+        #[arg(long, default_value = fleetdiag::proto::keys::ALL_EVENTS)]
+        key: String,
+        /// Zenoh endpoint to connect to (repeatable).
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        connect: Vec<String>,
+        /// Zenoh mode of the consumer.
+        #[arg(long, default_value = "client")]
+        mode: String,
+    },
+    /// The whole product in one process on loopback: simulated fleet with the
+    /// paper's faults, the service, and a scored summary.
+    Demo {
+        /// Vehicles.
+        #[arg(long, default_value_t = 3)]
+        vehicles: usize,
+        /// Thrusters per vehicle.
+        #[arg(long, default_value_t = 4)]
+        thrusters: usize,
+        /// Simulated time per wall time.
+        #[arg(long, default_value_t = 4.0)]
+        speedup: f64,
+    },
     /// Replays a recorded CSV (t,u,omega,current,eta) through the observer bank.
     Replay {
         /// Thruster model file ([thruster] section, optional tuning). Default: the paper's thruster.
@@ -35,12 +96,145 @@ enum Command {
         #[arg(long)]
         output: PathBuf,
     },
-    /// Prints the default model file (paper thruster, default tuning) as TOML.
-    PrintModel,
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
+}
+
+fn load_config(
+    path: Option<&Path>,
+    o: Overrides,
+) -> anyhow::Result<fleetdiag::config::LoadedConfig> {
+    let (mut config, base) = match path {
+        Some(p) => (
+            ServiceConfig::load(p)?,
+            p.parent().map(Path::to_path_buf).unwrap_or_default(),
+        ),
+        None => (ServiceConfig::default(), PathBuf::from(".")),
+    };
+    if let Some(m) = o.mode {
+        config.zenoh.mode = m;
+    }
+    if !o.connect.is_empty() {
+        config.zenoh.connect = o.connect;
+    }
+    if !o.listen.is_empty() {
+        config.zenoh.listen = o.listen;
+    }
+    if let Some(w) = o.workers {
+        config.service.workers = w;
+    }
+    if let Some(a) = o.metrics_addr {
+        config.service.metrics_addr = a;
+    }
+    if let Some(i) = o.instance_id {
+        config.service.instance_id = i;
+    }
+    Ok(config.resolve(&base)?)
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?)
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Run { config, overrides } => {
+            init_logging();
+            let loaded = load_config(config.as_deref(), overrides)?;
+            runtime()?.block_on(async {
+                let addr = loaded.config.service.metrics_addr.clone();
+                if !addr.is_empty() {
+                    let socket: std::net::SocketAddr = addr
+                        .parse()
+                        .with_context(|| format!("metrics_addr {addr}"))?;
+                    metrics_exporter_prometheus::PrometheusBuilder::new()
+                        .with_http_listener(socket)
+                        .install()
+                        .with_context(|| format!("starting the metrics listener on {addr}"))?;
+                    tracing::info!(%addr, "Prometheus metrics listening");
+                }
+                let report = fleetdiag::service::run(loaded, shutdown_signal(), None).await?;
+                tracing::info!(
+                    instance = report.instance_id,
+                    drained = report.drained,
+                    "stopped"
+                );
+                Ok(())
+            })
+        }
+        Command::PrintConfig => {
+            print!("{DOCUMENTED_DEFAULT}");
+            Ok(())
+        }
+        Command::PrintModel => {
+            print!("{}", toml::to_string(&ModelFile::default())?);
+            Ok(())
+        }
+        Command::Watch { key, connect, mode } => {
+            init_logging();
+            runtime()?.block_on(async {
+                let mut c = zenoh::Config::default();
+                let e = |e: zenoh::Error| anyhow::anyhow!("{e}");
+                c.insert_json5("mode", &format!("{mode:?}")).map_err(e)?;
+                let list: Vec<String> = connect.iter().map(|s| format!("{s:?}")).collect();
+                c.insert_json5("connect/endpoints", &format!("[{}]", list.join(",")))
+                    .map_err(e)?;
+                c.insert_json5("scouting/multicast/enabled", "false")
+                    .map_err(e)?;
+                let session = zenoh::open(c).await.map_err(e)?;
+                let mut out = std::io::stdout();
+                fleetdiag::watch::watch(&session, &key, shutdown_signal(), &mut out).await?;
+                session.close().await.map_err(e)?;
+                Ok(())
+            })
+        }
+        Command::Demo {
+            vehicles,
+            thrusters,
+            speedup,
+        } => {
+            let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,zenoh=error"));
+            let _ = tracing_subscriber::fmt()
+                .with_env_filter(filter)
+                .with_writer(std::io::stderr)
+                .try_init();
+            runtime()?.block_on(async {
+                let opts = fleetdiag::demo::DemoOptions {
+                    vehicles,
+                    thrusters,
+                    speedup,
+                    ..Default::default()
+                };
+                let report = fleetdiag::demo::run(opts).await?;
+                print!("{}", fleetdiag::demo::summary(&report));
+                Ok(())
+            })
+        }
         Command::Replay {
             model,
             input,
@@ -73,10 +267,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             for (t, state, fault) in &summary.transitions {
                 eprintln!("  t = {t:.4} s: {state} {fault}");
             }
-            Ok(())
-        }
-        Command::PrintModel => {
-            print!("{}", toml::to_string(&ModelFile::default())?);
             Ok(())
         }
     }

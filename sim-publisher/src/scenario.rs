@@ -232,47 +232,81 @@ impl ThrusterRun {
 
     /// Simulates the run and calls `sink` with every sample in time order.
     pub fn simulate(&self, mut sink: impl FnMut(&Record)) {
-        let mut plant =
-            Plant::at_equilibrium(self.params, self.input_v.at(0.0), self.eta_m_s.at(0.0));
-        let mut rng = StdRng::seed_from_u64(self.seed);
-        let speed_noise = Normal::new(0.0, self.noise.speed_rad_s.max(0.0)).ok();
-        let current_noise = Normal::new(0.0, self.noise.current_a.max(0.0)).ok();
-        let period_ns = (1e9 / self.rate_hz).round() as i64;
-        let samples = (self.duration_s * self.rate_hz).round() as i64;
-        for k in 0..=samples {
-            let t_ns = k * period_ns;
-            let t_s = t_ns as f64 * 1e-9;
-            let truth = fault_values(&self.faults, t_s);
-            let u = self.input_v.at(t_s);
-            let eta = self.eta_m_s.at(t_s);
-            let mut omega = plant.omega_rad_s + truth.speed_bias_rad_s;
-            let mut current = plant.current_a;
-            if let Some(n) = speed_noise {
-                omega += n.sample(&mut rng);
-            }
-            if let Some(n) = current_noise {
-                current += n.sample(&mut rng);
-            }
-            sink(&Record {
-                t_s,
-                sample: Sample {
-                    t_ns: self.epoch_ns + t_ns,
-                    input_v: u,
-                    omega_rad_s: omega,
-                    current_a: current,
-                    eta_m_s: eta,
-                },
-                truth,
-            });
-            let h = period_ns as f64 * 1e-9;
-            plant.advance(
-                t_s,
-                h,
-                u,
-                |t| self.eta_m_s.at(t),
-                |t| fault_values(&self.faults, t),
-            );
+        for record in self.sampler() {
+            sink(&record);
         }
+    }
+
+    /// The run as an iterator of samples, for interleaving many thrusters.
+    pub fn sampler(&self) -> Sampler {
+        Sampler {
+            plant: Plant::at_equilibrium(self.params, self.input_v.at(0.0), self.eta_m_s.at(0.0)),
+            rng: StdRng::seed_from_u64(self.seed),
+            speed_noise: Normal::new(0.0, self.noise.speed_rad_s.max(0.0)).ok(),
+            current_noise: Normal::new(0.0, self.noise.current_a.max(0.0)).ok(),
+            period_ns: (1e9 / self.rate_hz).round() as i64,
+            samples: (self.duration_s * self.rate_hz).round() as i64,
+            k: 0,
+            run: self.clone(),
+        }
+    }
+}
+
+/// The samples of one [`ThrusterRun`], produced one at a time.
+#[derive(Debug, Clone)]
+pub struct Sampler {
+    run: ThrusterRun,
+    plant: Plant,
+    rng: StdRng,
+    speed_noise: Option<Normal<f64>>,
+    current_noise: Option<Normal<f64>>,
+    period_ns: i64,
+    samples: i64,
+    k: i64,
+}
+
+impl Iterator for Sampler {
+    type Item = Record;
+
+    fn next(&mut self) -> Option<Record> {
+        if self.k > self.samples {
+            return None;
+        }
+        let run = &self.run;
+        let t_ns = self.k * self.period_ns;
+        let t_s = t_ns as f64 * 1e-9;
+        let truth = fault_values(&run.faults, t_s);
+        let u = run.input_v.at(t_s);
+        let eta = run.eta_m_s.at(t_s);
+        let mut omega = self.plant.omega_rad_s + truth.speed_bias_rad_s;
+        let mut current = self.plant.current_a;
+        if let Some(n) = self.speed_noise {
+            omega += n.sample(&mut self.rng);
+        }
+        if let Some(n) = self.current_noise {
+            current += n.sample(&mut self.rng);
+        }
+        let record = Record {
+            t_s,
+            sample: Sample {
+                t_ns: run.epoch_ns + t_ns,
+                input_v: u,
+                omega_rad_s: omega,
+                current_a: current,
+                eta_m_s: eta,
+            },
+            truth,
+        };
+        let h = self.period_ns as f64 * 1e-9;
+        self.plant.advance(
+            t_s,
+            h,
+            u,
+            |t| run.eta_m_s.at(t),
+            |t| fault_values(&run.faults, t),
+        );
+        self.k += 1;
+        Some(record)
     }
 }
 

@@ -1,0 +1,227 @@
+//! Every Zenoh key expression of fleetdiag, built and parsed here only.
+//!
+//! ```text
+//! fleet/{vehicle}/thruster/{thruster}/measurements   MeasurementBatch   (vehicle → service)
+//! fleet/{vehicle}/thruster/{thruster}/model          ThrusterModel      (vehicle → service)
+//! diag/{vehicle}/thruster/{thruster}/events          FaultEvent         (service → consumers)
+//! diag/{vehicle}/thruster/{thruster}/estimates       EstimateUpdate     (service → consumers)
+//! diag/{vehicle}/thruster/{thruster}/status          ThrusterStatus     (queryable; final stale status is also put)
+//! diag/instances/{instance}                          liveliness token of a service instance
+//! ```
+//!
+//! Vehicle, thruster and instance ids are 1–64 characters of
+//! `[A-Za-z0-9_.-]`, so they are always a single, wildcard-free chunk.
+
+/// Subscription of the service to every measurement stream.
+pub const ALL_MEASUREMENTS: &str = "fleet/*/thruster/*/measurements";
+/// Subscription of the service to every model announcement.
+pub const ALL_MODELS: &str = "fleet/*/thruster/*/model";
+/// Every fault event.
+pub const ALL_EVENTS: &str = "diag/*/thruster/*/events";
+/// Every estimate update.
+pub const ALL_ESTIMATES: &str = "diag/*/thruster/*/estimates";
+/// Every status key (the service's queryable).
+pub const ALL_STATUS: &str = "diag/*/thruster/*/status";
+/// Every instance liveliness token.
+pub const ALL_INSTANCES: &str = "diag/instances/*";
+
+/// A thruster's identity in the fleet.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct ThrusterId {
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Thruster id within the vehicle.
+    pub thruster: String,
+}
+
+/// What a fleet key carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FleetChannel {
+    /// `…/measurements`.
+    Measurements,
+    /// `…/model`.
+    Model,
+}
+
+/// What a diag key carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DiagChannel {
+    /// `…/events`.
+    Events,
+    /// `…/estimates`.
+    Estimates,
+    /// `…/status`.
+    Status,
+}
+
+/// Why a key was refused.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct KeyError(pub String);
+
+impl std::fmt::Display for KeyError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "bad key: {}", self.0)
+    }
+}
+
+impl std::error::Error for KeyError {}
+
+/// Whether `id` is a valid vehicle, thruster or instance id.
+pub fn valid_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 64
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'.' | b'-'))
+}
+
+impl ThrusterId {
+    /// A checked id.
+    pub fn new(vehicle: &str, thruster: &str) -> Result<Self, KeyError> {
+        for id in [vehicle, thruster] {
+            if !valid_id(id) {
+                return Err(KeyError(format!("id {id:?} is not 1–64 of [A-Za-z0-9_.-]")));
+            }
+        }
+        Ok(Self {
+            vehicle: vehicle.to_string(),
+            thruster: thruster.to_string(),
+        })
+    }
+
+    fn key(&self, root: &str, leaf: &str) -> String {
+        format!("{root}/{}/thruster/{}/{leaf}", self.vehicle, self.thruster)
+    }
+
+    /// `fleet/{vehicle}/thruster/{thruster}/measurements`.
+    pub fn measurements_key(&self) -> String {
+        self.key("fleet", "measurements")
+    }
+
+    /// `fleet/{vehicle}/thruster/{thruster}/model`.
+    pub fn model_key(&self) -> String {
+        self.key("fleet", "model")
+    }
+
+    /// `diag/{vehicle}/thruster/{thruster}/events`.
+    pub fn events_key(&self) -> String {
+        self.key("diag", "events")
+    }
+
+    /// `diag/{vehicle}/thruster/{thruster}/estimates`.
+    pub fn estimates_key(&self) -> String {
+        self.key("diag", "estimates")
+    }
+
+    /// `diag/{vehicle}/thruster/{thruster}/status`.
+    pub fn status_key(&self) -> String {
+        self.key("diag", "status")
+    }
+}
+
+impl std::fmt::Display for ThrusterId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.vehicle, self.thruster)
+    }
+}
+
+fn parse(key: &str, root: &str) -> Result<(ThrusterId, String), KeyError> {
+    let mut parts = key.split('/');
+    let (Some(r), Some(vehicle), Some("thruster"), Some(thruster), Some(leaf), None) = (
+        parts.next(),
+        parts.next(),
+        parts.next(),
+        parts.next(),
+        parts.next(),
+        parts.next(),
+    ) else {
+        return Err(KeyError(format!(
+            "{key:?} is not {root}/{{vehicle}}/thruster/{{thruster}}/…"
+        )));
+    };
+    if r != root {
+        return Err(KeyError(format!("{key:?} is not under {root}/")));
+    }
+    Ok((ThrusterId::new(vehicle, thruster)?, leaf.to_string()))
+}
+
+/// Parses a `fleet/…` key.
+pub fn parse_fleet_key(key: &str) -> Result<(ThrusterId, FleetChannel), KeyError> {
+    let (id, leaf) = parse(key, "fleet")?;
+    match leaf.as_str() {
+        "measurements" => Ok((id, FleetChannel::Measurements)),
+        "model" => Ok((id, FleetChannel::Model)),
+        other => Err(KeyError(format!(
+            "unknown fleet channel {other:?} in {key:?}"
+        ))),
+    }
+}
+
+/// Parses a `diag/…/thruster/…` key.
+pub fn parse_diag_key(key: &str) -> Result<(ThrusterId, DiagChannel), KeyError> {
+    let (id, leaf) = parse(key, "diag")?;
+    match leaf.as_str() {
+        "events" => Ok((id, DiagChannel::Events)),
+        "estimates" => Ok((id, DiagChannel::Estimates)),
+        "status" => Ok((id, DiagChannel::Status)),
+        other => Err(KeyError(format!(
+            "unknown diag channel {other:?} in {key:?}"
+        ))),
+    }
+}
+
+/// `diag/instances/{instance}`.
+pub fn instance_key(instance: &str) -> Result<String, KeyError> {
+    if !valid_id(instance) {
+        return Err(KeyError(format!(
+            "instance id {instance:?} is not 1–64 of [A-Za-z0-9_.-]"
+        )));
+    }
+    Ok(format!("diag/instances/{instance}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn build_and_parse_round_trip() {
+        let id = ThrusterId::new("auv-7", "t3").expect("valid");
+        assert_eq!(
+            id.measurements_key(),
+            "fleet/auv-7/thruster/t3/measurements"
+        );
+        assert_eq!(
+            parse_fleet_key(&id.measurements_key()),
+            Ok((id.clone(), FleetChannel::Measurements))
+        );
+        assert_eq!(
+            parse_fleet_key(&id.model_key()),
+            Ok((id.clone(), FleetChannel::Model))
+        );
+        assert_eq!(
+            parse_diag_key(&id.status_key()),
+            Ok((id.clone(), DiagChannel::Status))
+        );
+        assert_eq!(
+            parse_diag_key(&id.events_key()),
+            Ok((id, DiagChannel::Events))
+        );
+    }
+
+    #[test]
+    fn bad_keys_are_refused() {
+        for k in [
+            "fleet/auv-7/thruster/measurements",
+            "fleet/auv 7/thruster/t3/measurements",
+            "fleet/auv-7/motor/t3/measurements",
+            "diag/auv-7/thruster/t3/measurements",
+            "fleet/auv-7/thruster/t3/measurements/extra",
+            "fleet//thruster/t3/measurements",
+        ] {
+            assert!(parse_fleet_key(k).is_err(), "{k}");
+        }
+        assert!(instance_key("a/b").is_err());
+        assert_eq!(instance_key("svc-1").as_deref(), Ok("diag/instances/svc-1"));
+    }
+}

@@ -1,0 +1,324 @@
+//! The service's configuration file (TOML). Every field has a default; CLI
+//! flags override the file. `fleetdiag print-config` prints [`DOCUMENTED_DEFAULT`].
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::model_file::ModelFile;
+
+/// How the service joins Zenoh.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohSettings {
+    /// `peer`, `client` or `router`.
+    pub mode: String,
+    /// Endpoints to connect to, e.g. `tcp/127.0.0.1:7447`.
+    pub connect: Vec<String>,
+    /// Endpoints to listen on.
+    pub listen: Vec<String>,
+    /// Multicast scouting (off by default: fleets configure their routers).
+    pub multicast_scouting: bool,
+    /// A full zenoh JSON5 config; the fields above are applied on top.
+    pub config_file: Option<PathBuf>,
+}
+
+impl Default for ZenohSettings {
+    fn default() -> Self {
+        Self {
+            mode: "peer".into(),
+            connect: Vec::new(),
+            listen: Vec::new(),
+            multicast_scouting: false,
+            config_file: None,
+        }
+    }
+}
+
+/// Runtime behaviour of the service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServiceSettings {
+    /// Instance id for events and the liveliness token; empty: `fleetdiag-{pid}`.
+    pub instance_id: String,
+    /// Worker tasks owning the banks; 0: one per core.
+    pub workers: usize,
+    /// Bounded queue between the subscriber and each worker, in batches.
+    /// When full, the newest batch is dropped and counted (`queue_full`).
+    pub queue_capacity: usize,
+    /// A bank with no sample for this long is retired, s.
+    pub idle_timeout_s: f64,
+    /// Rate of `EstimateUpdate`s while a fault is active, per thruster, Hz (sample time).
+    pub estimate_rate_hz: f64,
+    /// Prometheus metrics address, e.g. `127.0.0.1:9464`; empty: off.
+    pub metrics_addr: String,
+    /// Bound on the graceful shutdown, s.
+    pub shutdown_timeout_s: f64,
+}
+
+impl Default for ServiceSettings {
+    fn default() -> Self {
+        Self {
+            instance_id: String::new(),
+            workers: 0,
+            queue_capacity: 1024,
+            idle_timeout_s: 60.0,
+            estimate_rate_hz: 10.0,
+            metrics_addr: String::new(),
+            shutdown_timeout_s: 5.0,
+        }
+    }
+}
+
+/// A model for the thrusters matching a pattern (`*` matches any run of characters).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThrusterPattern {
+    /// Vehicle id pattern, e.g. `auv-*`.
+    pub vehicle: String,
+    /// Thruster id pattern, e.g. `*`.
+    pub thruster: String,
+    /// Model file, relative to the config file's directory.
+    pub model: PathBuf,
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServiceConfig {
+    /// Zenoh connection.
+    pub zenoh: ZenohSettings,
+    /// Service behaviour.
+    pub service: ServiceSettings,
+    /// Per-pattern models, first match wins; then the default model.
+    pub thrusters: Vec<ThrusterPattern>,
+    /// Model file for thrusters no pattern matches; absent: the paper's thruster.
+    pub default_model: Option<PathBuf>,
+}
+
+/// The documented default configuration.
+pub const DOCUMENTED_DEFAULT: &str = r#"# fleetdiag service configuration. Every key is optional; shown are the defaults.
+
+[zenoh]
+mode = "peer"                 # peer | client | router
+connect = []                  # e.g. ["tcp/10.0.0.1:7447"] for a client of a shore router
+listen = []                   # e.g. ["tcp/0.0.0.0:7447"]
+multicast_scouting = false    # fleets configure their routers explicitly
+# config_file = "zenoh.json5" # a full zenoh config; the keys above override it
+
+[service]
+instance_id = ""              # "" = fleetdiag-<pid>; names events and the liveliness token
+workers = 0                   # 0 = one per core; each owns the banks hashed to it
+queue_capacity = 1024         # batches per worker queue; overflow drops the newest batch, counted
+idle_timeout_s = 60.0         # a silent bank is retired and a final stale status published
+estimate_rate_hz = 10.0       # EstimateUpdate rate per thruster while a fault is active
+metrics_addr = ""             # e.g. "127.0.0.1:9464" for Prometheus; "" = off
+shutdown_timeout_s = 5.0      # bound on draining at SIGINT/SIGTERM
+
+# Thruster models: an announcement on fleet/{v}/thruster/{t}/model wins, then
+# the first matching pattern, then default_model, then the paper's thruster.
+# default_model = "models/default.toml"
+# [[thrusters]]
+# vehicle = "auv-*"
+# thruster = "*"
+# model = "models/auv.toml"   # `fleetdiag print-model` writes one
+"#;
+
+/// Why the configuration could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        /// Path.
+        path: String,
+        /// I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not valid.
+    #[error("invalid config {path}: {message}")]
+    Parse {
+        /// Path.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A referenced model file is bad.
+    #[error(transparent)]
+    Model(#[from] crate::model_file::ModelFileError),
+    /// A value is out of range.
+    #[error("invalid config: {0}")]
+    Value(String),
+}
+
+/// `*` glob matching on ids.
+pub fn glob_match(pattern: &str, text: &str) -> bool {
+    match pattern.split_once('*') {
+        None => pattern == text,
+        Some((head, rest)) => {
+            let Some(tail) = text.strip_prefix(head) else {
+                return false;
+            };
+            if rest.is_empty() {
+                return true;
+            }
+            (0..=tail.len()).any(|i| tail.is_char_boundary(i) && glob_match(rest, &tail[i..]))
+        }
+    }
+}
+
+/// The configuration with its model files loaded.
+#[derive(Debug, Clone)]
+pub struct LoadedConfig {
+    /// The file's contents.
+    pub config: ServiceConfig,
+    /// Patterns with their models.
+    pub patterns: Vec<(String, String, ModelFile)>,
+    /// The default model.
+    pub default_model: ModelFile,
+}
+
+impl ServiceConfig {
+    /// Parses TOML text.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.into(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Reads a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Checks values and loads the model files, relative to `base_dir`.
+    pub fn resolve(self, base_dir: &Path) -> Result<LoadedConfig, ConfigError> {
+        let s = &self.service;
+        if !(s.idle_timeout_s > 0.0 && s.estimate_rate_hz > 0.0 && s.shutdown_timeout_s > 0.0) {
+            return Err(ConfigError::Value(
+                "idle_timeout_s, estimate_rate_hz and shutdown_timeout_s must be > 0".into(),
+            ));
+        }
+        if s.queue_capacity == 0 {
+            return Err(ConfigError::Value("queue_capacity must be > 0".into()));
+        }
+        if !s.instance_id.is_empty() && !fleetdiag_proto::keys::valid_id(&s.instance_id) {
+            return Err(ConfigError::Value(format!(
+                "instance_id {:?} must be 1–64 of [A-Za-z0-9_.-]",
+                s.instance_id
+            )));
+        }
+        let load = |p: &Path| ModelFile::load(&base_dir.join(p));
+        let default_model = match &self.default_model {
+            Some(p) => load(p)?,
+            None => ModelFile::default(),
+        };
+        let patterns = self
+            .thrusters
+            .iter()
+            .map(|t| Ok((t.vehicle.clone(), t.thruster.clone(), load(&t.model)?)))
+            .collect::<Result<_, ConfigError>>()?;
+        Ok(LoadedConfig {
+            config: self,
+            patterns,
+            default_model,
+        })
+    }
+}
+
+impl LoadedConfig {
+    /// The model configured for a thruster (announcements aside).
+    pub fn model_for(&self, vehicle: &str, thruster: &str) -> &ModelFile {
+        self.patterns
+            .iter()
+            .find(|(v, t, _)| glob_match(v, vehicle) && glob_match(t, thruster))
+            .map_or(&self.default_model, |(_, _, m)| m)
+    }
+
+    /// The instance id in force.
+    pub fn instance_id(&self) -> String {
+        if self.config.service.instance_id.is_empty() {
+            format!("fleetdiag-{}", std::process::id())
+        } else {
+            self.config.service.instance_id.clone()
+        }
+    }
+
+    /// Number of workers in force.
+    pub fn workers(&self) -> usize {
+        match self.config.service.workers {
+            0 => std::thread::available_parallelism().map_or(2, |n| n.get()),
+            n => n,
+        }
+    }
+
+    /// The zenoh configuration.
+    pub fn zenoh_config(&self) -> Result<zenoh::Config, ConfigError> {
+        let z = &self.config.zenoh;
+        let bad = |e: zenoh::Error| ConfigError::Value(format!("zenoh: {e}"));
+        let mut c = match &z.config_file {
+            Some(p) => zenoh::Config::from_file(p).map_err(bad)?,
+            None => zenoh::Config::default(),
+        };
+        let json = |v: &Vec<String>| serde_json_list(v);
+        c.insert_json5("mode", &format!("{:?}", z.mode))
+            .map_err(bad)?;
+        if !z.connect.is_empty() {
+            c.insert_json5("connect/endpoints", &json(&z.connect))
+                .map_err(bad)?;
+        }
+        if !z.listen.is_empty() {
+            c.insert_json5("listen/endpoints", &json(&z.listen))
+                .map_err(bad)?;
+        }
+        c.insert_json5(
+            "scouting/multicast/enabled",
+            if z.multicast_scouting {
+                "true"
+            } else {
+                "false"
+            },
+        )
+        .map_err(bad)?;
+        Ok(c)
+    }
+}
+
+fn serde_json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn documented_default_is_the_default() {
+        assert_eq!(
+            ServiceConfig::parse(DOCUMENTED_DEFAULT, "default").expect("parses"),
+            ServiceConfig::default()
+        );
+    }
+
+    #[test]
+    fn globs() {
+        assert!(glob_match("auv-*", "auv-7"));
+        assert!(glob_match("*", "anything"));
+        assert!(glob_match("a*c*e", "abcde"));
+        assert!(!glob_match("auv-*", "rov-1"));
+        assert!(!glob_match("t1", "t10"));
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_refused() {
+        assert!(ServiceConfig::parse("[service]\nworkerz = 2\n", "x").is_err());
+        let c = ServiceConfig::parse("[service]\nqueue_capacity = 0\n", "x").expect("parses");
+        assert!(c.resolve(Path::new(".")).is_err());
+    }
+}
