@@ -10,7 +10,7 @@
 
 use std::collections::HashMap;
 use std::future::Future;
-use std::hash::{BuildHasher, Hash, Hasher};
+use std::hash::BuildHasher;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -395,9 +395,7 @@ struct Router {
 
 impl Router {
     fn worker_of(&self, id: &ThrusterId) -> usize {
-        let mut h = self.hasher.build_hasher();
-        id.hash(&mut h);
-        (h.finish() % self.work.len() as u64) as usize
+        (self.hasher.hash_one(id) % self.work.len() as u64) as usize
     }
 
     /// Never blocks: a full queue drops the item, counted.

@@ -1,1 +1,154 @@
-//! End-to-end tests over real Zenoh sessions arrive with the service.
+//! Harness for end-to-end tests: a real service reading a real config file,
+//! and real Zenoh peer sessions on `tcp/127.0.0.1:<free port>` with
+//! multicast scouting off.
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use fleetdiag::config::ServiceConfig;
+use fleetdiag::service::RunReport;
+use fleetdiag_proto::codec;
+use fleetdiag_proto::v1;
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+
+/// Every await in the tests is bounded by this.
+pub const TIMEOUT: Duration = Duration::from_secs(30);
+
+/// A free TCP port on loopback.
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    l.local_addr().expect("addr").port()
+}
+
+/// A running service instance.
+#[derive(Debug)]
+pub struct Service {
+    /// Endpoint it listens on.
+    pub endpoint: String,
+    /// Its instance id.
+    pub instance: String,
+    stop: Option<oneshot::Sender<()>>,
+    join: Option<JoinHandle<anyhow::Result<RunReport>>>,
+}
+
+impl Service {
+    /// Writes `extra` (TOML, appended after the [zenoh] section) into a config
+    /// file in `dir`, loads it the way `fleetdiag run --config` does, and
+    /// starts the service listening on a fresh port.
+    pub async fn start(dir: &Path, extra: &str) -> Service {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let text = format!(
+            "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\nmulticast_scouting = false\n\n{extra}\n"
+        );
+        let path = dir.join("fleetdiag.toml");
+        std::fs::write(&path, text).expect("write config");
+        let loaded = ServiceConfig::load(&path)
+            .expect("config parses")
+            .resolve(dir)
+            .expect("config resolves");
+        let (stop, stop_rx) = oneshot::channel::<()>();
+        let (ready, ready_rx) = oneshot::channel();
+        let join = tokio::spawn(fleetdiag::service::run(
+            loaded,
+            async {
+                let _ = stop_rx.await;
+            },
+            Some(ready),
+        ));
+        let instance = tokio::time::timeout(TIMEOUT, ready_rx)
+            .await
+            .expect("ready in time")
+            .expect("ready");
+        Service {
+            endpoint,
+            instance,
+            stop: Some(stop),
+            join: Some(join),
+        }
+    }
+
+    /// A peer session connected to the service, once the service is visible.
+    pub async fn peer(&self) -> zenoh::Session {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("mode", "\"peer\"").expect("mode");
+        c.insert_json5("connect/endpoints", &format!("[\"{}\"]", self.endpoint))
+            .expect("connect");
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .expect("scouting");
+        let s = tokio::time::timeout(TIMEOUT, zenoh::open(c))
+            .await
+            .expect("open in time")
+            .expect("open");
+        tokio::time::timeout(
+            TIMEOUT,
+            fleetdiag::demo::wait_for_instance(&s, &self.instance),
+        )
+        .await
+        .expect("visible in time")
+        .expect("visible");
+        s
+    }
+
+    /// Stops the service and waits for its report.
+    pub async fn stop(mut self) -> RunReport {
+        if let Some(s) = self.stop.take() {
+            let _ = s.send(());
+        }
+        let join = self.join.take().expect("running");
+        tokio::time::timeout(TIMEOUT, join)
+            .await
+            .expect("stopped in time")
+            .expect("joined")
+            .expect("ran")
+    }
+}
+
+/// Collected messages of one kind.
+pub type Collected<T> = Arc<Mutex<Vec<T>>>;
+
+/// Subscribes and decodes every message on `key` into a shared vector.
+pub async fn collect<T: Send + 'static>(
+    session: &zenoh::Session,
+    key: &str,
+    decode: fn(&[u8]) -> Result<T, codec::DecodeError>,
+) -> (zenoh::pubsub::Subscriber<()>, Collected<T>) {
+    let out: Collected<T> = Arc::default();
+    let o = out.clone();
+    let sub = session
+        .declare_subscriber(key)
+        .callback(move |s| {
+            if let Ok(m) = decode(&s.payload().to_bytes()) {
+                o.lock().unwrap_or_else(|p| p.into_inner()).push(m);
+            }
+        })
+        .await
+        .expect("subscribe");
+    (sub, out)
+}
+
+/// A snapshot of a collected vector.
+pub fn snapshot<T: Clone>(c: &Collected<T>) -> Vec<T> {
+    c.lock().unwrap_or_else(|p| p.into_inner()).clone()
+}
+
+/// Polls the status of every thruster until their accepted samples sum to
+/// `expected` (or the timeout); returns the last answer.
+pub async fn wait_accepted(
+    session: &zenoh::Session,
+    selector: &str,
+    expected: u64,
+) -> Vec<v1::ThrusterStatus> {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    loop {
+        let statuses = fleetdiag::watch::query_status(session, selector)
+            .await
+            .expect("query");
+        let sum: u64 = statuses.iter().map(|s| s.samples_accepted).sum();
+        if sum >= expected || tokio::time::Instant::now() > deadline {
+            return statuses;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}

@@ -1,0 +1,413 @@
+//! The service over real Zenoh sessions on loopback.
+
+use std::time::Duration;
+
+use fleetdiag_fdi::{FaultKind, ThrusterParams};
+use fleetdiag_proto::codec;
+use fleetdiag_proto::keys::{self, ThrusterId};
+use fleetdiag_proto::v1;
+use fleetdiag_sim::publish::{SimThruster, batch, publish_fleet};
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Record, ThrusterRun, paper_fault};
+use fleetdiag_tests::{Service, TIMEOUT, collect, snapshot, wait_accepted};
+
+const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
+
+fn thruster(vehicle: &str, thruster: &str, faults: Vec<FaultSpec>) -> SimThruster {
+    let mut run = ThrusterRun::paper(faults, 1000.0);
+    run.epoch_ns = EPOCH_NS;
+    SimThruster {
+        id: ThrusterId::new(vehicle, thruster).expect("id"),
+        run,
+    }
+}
+
+fn t_s(ns: i64) -> f64 {
+    (ns - EPOCH_NS) as f64 * 1e-9
+}
+
+fn kind_of(e: &v1::FaultEvent) -> Option<FaultKind> {
+    fleetdiag::wire::kind_from_wire(v1::FaultKind::try_from(e.kind).ok()?)
+}
+
+/// The estimate of `kind` closest in time to `at_s`.
+fn estimate_near(
+    estimates: &[v1::EstimateUpdate],
+    id: &ThrusterId,
+    kind: FaultKind,
+    at_s: f64,
+) -> f64 {
+    let e = estimates
+        .iter()
+        .filter(|e| e.vehicle_id == id.vehicle && e.thruster_id == id.thruster)
+        .min_by(|a, b| {
+            (t_s(a.t_ns) - at_s)
+                .abs()
+                .total_cmp(&(t_s(b.t_ns) - at_s).abs())
+        })
+        .expect("estimates published");
+    assert!(
+        (t_s(e.t_ns) - at_s).abs() < 0.2,
+        "nearest estimate at {}",
+        t_s(e.t_ns)
+    );
+    match kind {
+        FaultKind::Torque => e.torque_nm,
+        FaultKind::Resistance => e.resistance_ohm,
+        FaultKind::SpeedSensor => e.speed_bias_rad_s,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"e2e-faults\"\nworkers = 2\n",
+    )
+    .await;
+    let consumer = service.peer().await;
+    let (_ev, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
+    let (_es, estimates) = collect(&consumer, keys::ALL_ESTIMATES, codec::decode_estimate).await;
+    let fleet = vec![
+        thruster("auv-1", "t0", vec![paper_fault(FaultKind::Torque)]),
+        thruster("auv-1", "t1", vec![paper_fault(FaultKind::Resistance)]),
+        thruster("auv-2", "t0", vec![paper_fault(FaultKind::SpeedSensor)]),
+        thruster("auv-2", "t1", vec![]),
+    ];
+    let sim = service.peer().await;
+    let report = tokio::time::timeout(TIMEOUT, publish_fleet(&sim, &fleet, 100, None))
+        .await
+        .expect("published");
+    assert_eq!(report.failed, 0);
+    let statuses = wait_accepted(&consumer, keys::ALL_STATUS, report.samples).await;
+    assert_eq!(
+        statuses.iter().map(|s| s.samples_accepted).sum::<u64>(),
+        report.samples,
+        "loss"
+    );
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let events = snapshot(&events);
+    let estimates = snapshot(&estimates);
+
+    // (thruster, kind, time of a known truth value, the value).
+    let checks = [
+        (&fleet[0].id, FaultKind::Torque, 5.0, 0.2),
+        (&fleet[1].id, FaultKind::Resistance, 11.5, 0.1),
+        (&fleet[2].id, FaultKind::SpeedSensor, 7.0, 0.2),
+    ];
+    for (id, kind, at, truth) in checks {
+        let mine: Vec<&v1::FaultEvent> = events
+            .iter()
+            .filter(|e| e.vehicle_id == id.vehicle && e.thruster_id == id.thruster)
+            .collect();
+        let isolated: Vec<FaultKind> = mine
+            .iter()
+            .filter(|e| e.to_state == v1::DiagnosisState::Isolated as i32)
+            .filter_map(|e| kind_of(e))
+            .collect();
+        assert_eq!(isolated, vec![kind], "{id}: events {mine:?}");
+        let onset = paper_fault(kind).start_s;
+        assert!(
+            mine.iter().all(|e| t_s(e.detection_ns) >= onset),
+            "{id}: event before onset"
+        );
+        // Sequence numbers start at 1 and are gapless.
+        let seqs: Vec<u64> = mine.iter().map(|e| e.event_sequence).collect();
+        assert_eq!(seqs, (1..=seqs.len() as u64).collect::<Vec<_>>(), "{id}");
+        assert!(mine.iter().all(|e| e.instance_id == "e2e-faults"));
+        let est = estimate_near(&estimates, id, kind, at);
+        assert!(
+            (est - truth).abs() <= 0.02 * truth,
+            "{id}: {kind:?} estimate {est} vs {truth}"
+        );
+    }
+    let healthy = &fleet[3].id;
+    assert!(
+        !events
+            .iter()
+            .any(|e| e.vehicle_id == healthy.vehicle && e.thruster_id == healthy.thruster),
+        "healthy thruster raised an event"
+    );
+    let report = service.stop().await;
+    assert!(report.drained);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn status_queries_answer_with_wildcards() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(dir.path(), "[service]\ninstance_id = \"e2e-status\"\n").await;
+    let session = service.peer().await;
+    let mut fleet = Vec::new();
+    for v in ["auv-7", "auv-8"] {
+        for t in ["t0", "t1", "t2"] {
+            let mut th = thruster(v, t, vec![]);
+            th.run.duration_s = 0.5;
+            fleet.push(th);
+        }
+    }
+    let report = publish_fleet(&session, &fleet, 100, None).await;
+    wait_accepted(&session, keys::ALL_STATUS, report.samples).await;
+    let q = |sel: &'static str| {
+        let s = session.clone();
+        async move {
+            fleetdiag::watch::query_status(&s, sel)
+                .await
+                .expect("query")
+        }
+    };
+    let auv7 = q("diag/auv-7/thruster/*/status").await;
+    assert_eq!(
+        auv7.iter()
+            .map(|s| (s.vehicle_id.as_str(), s.thruster_id.as_str()))
+            .collect::<Vec<_>>(),
+        [("auv-7", "t0"), ("auv-7", "t1"), ("auv-7", "t2")]
+    );
+    let t0s = q("diag/*/thruster/t0/status").await;
+    assert_eq!(
+        t0s.iter()
+            .map(|s| s.vehicle_id.as_str())
+            .collect::<Vec<_>>(),
+        ["auv-7", "auv-8"]
+    );
+    let one = q("diag/auv-8/thruster/t2/status").await;
+    assert_eq!(one.len(), 1);
+    assert_eq!(one[0].samples_accepted, report.samples / 6);
+    assert_eq!(one[0].state, v1::DiagnosisState::Healthy as i32);
+    assert!(!one[0].stale && one[0].rejected.is_empty());
+    assert!(q("diag/auv-9/thruster/*/status").await.is_empty());
+    assert_eq!(q("diag/**").await.len(), 6);
+    service.stop().await;
+}
+
+fn records(run: &ThrusterRun, n: usize) -> Vec<Record> {
+    run.sampler().take(n).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_is_counted_by_reason_and_does_not_disturb_other_thrusters() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"e2e-bad\"\nworkers = 1\n",
+    )
+    .await;
+    let session = service.peer().await;
+    let (_ev, events) = collect(&session, keys::ALL_EVENTS, codec::decode_event).await;
+    let bad = ThrusterId::new("auv-1", "t0").expect("id");
+    let key = bad.measurements_key();
+    let run = thruster("auv-1", "t0", vec![]).run;
+    let recs = records(&run, 1000);
+    let put = |k: String, payload: Vec<u8>| {
+        let s = session.clone();
+        async move { s.put(k, payload).await.expect("put") }
+    };
+    // Garbage bytes, a ragged batch, an empty batch.
+    put(key.clone(), vec![0xff, 0x13, 0x37, 0x00, 0x42]).await;
+    let mut ragged = batch(&bad, 0, &recs[0..10]);
+    ragged.current_a.pop();
+    put(key.clone(), codec::encode(&ragged)).await;
+    put(key.clone(), codec::encode(&batch(&bad, 0, &[]))).await;
+    // Good batch 0, batch 1 with 3 NaN samples, batch 1 again (repeat),
+    // then batch 4 (2 missing), then batch 5 with time going backwards.
+    put(key.clone(), codec::encode(&batch(&bad, 0, &recs[0..100]))).await;
+    let mut nan = batch(&bad, 1, &recs[100..200]);
+    nan.omega_rad_s[5] = f64::NAN;
+    nan.current_a[6] = f64::INFINITY;
+    nan.eta_m_s[7] = f64::NAN;
+    put(key.clone(), codec::encode(&nan)).await;
+    put(key.clone(), codec::encode(&batch(&bad, 1, &recs[100..200]))).await;
+    put(key.clone(), codec::encode(&batch(&bad, 4, &recs[400..500]))).await;
+    put(key.clone(), codec::encode(&batch(&bad, 5, &recs[300..310]))).await;
+    // A batch whose payload claims another vehicle, and keys that do not parse.
+    put(
+        key.clone(),
+        codec::encode(&batch(
+            &ThrusterId::new("auv-2", "t0").expect("id"),
+            6,
+            &recs[500..600],
+        )),
+    )
+    .await;
+    put(
+        "fleet/auv~1/thruster/t0/measurements".into(),
+        codec::encode(&batch(&bad, 0, &recs[0..10])),
+    )
+    .await;
+
+    // Meanwhile a healthy neighbour with a torque fault on the same worker.
+    let good = thruster("auv-1", "t1", vec![paper_fault(FaultKind::Torque)]);
+    let report = publish_fleet(&session, std::slice::from_ref(&good), 100, None).await;
+    let statuses = wait_accepted(&session, &good.id.status_key(), report.samples).await;
+    assert_eq!(statuses.len(), 1);
+    assert_eq!(statuses[0].samples_accepted, report.samples);
+    assert!(
+        statuses[0].rejected.is_empty(),
+        "{:?}",
+        statuses[0].rejected
+    );
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let kinds: Vec<Option<FaultKind>> = snapshot(&events)
+        .iter()
+        .filter(|e| e.thruster_id == "t1" && e.to_state == v1::DiagnosisState::Isolated as i32)
+        .map(kind_of)
+        .collect();
+    assert_eq!(kinds, vec![Some(FaultKind::Torque)], "neighbour disturbed");
+    assert!(
+        snapshot(&events).iter().all(|e| e.thruster_id != "t0"),
+        "bad input raised an event"
+    );
+
+    let st = fleetdiag::watch::query_status(&session, &bad.status_key())
+        .await
+        .expect("query");
+    assert_eq!(st.len(), 1);
+    let count = |reason: &str| {
+        st[0]
+            .rejected
+            .iter()
+            .find(|r| r.reason == reason)
+            .map_or(0, |r| r.count)
+    };
+    assert_eq!(count("undecodable"), 1);
+    assert_eq!(count("ragged_columns"), 1);
+    assert_eq!(count("batch_size"), 1);
+    assert_eq!(count("non_finite"), 3);
+    assert_eq!(count("sequence_repeat"), 1);
+    assert_eq!(count("sequence_gap"), 2);
+    assert_eq!(count("time_went_backwards"), 10);
+    assert_eq!(count("id_mismatch"), 1);
+    // 100 + 97 + 100 accepted.
+    assert_eq!(st[0].samples_accepted, 297);
+    assert!(
+        fleetdiag::watch::query_status(&session, "diag/**")
+            .await
+            .expect("q")
+            .len()
+            == 2,
+        "bad key made a bank"
+    );
+    service.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_idle_bank_is_retired_with_a_final_stale_status() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"e2e-idle\"\nidle_timeout_s = 0.5\n",
+    )
+    .await;
+    let session = service.peer().await;
+    let (_st, finals) = collect(&session, keys::ALL_STATUS, codec::decode_status).await;
+    let mut th = thruster("auv-3", "t4", vec![]);
+    th.run.duration_s = 0.2;
+    let report = publish_fleet(&session, std::slice::from_ref(&th), 50, None).await;
+    let live = wait_accepted(&session, &th.id.status_key(), report.samples).await;
+    assert_eq!(live.len(), 1);
+    assert!(!live[0].stale);
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+    while snapshot(&finals).is_empty() && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let finals = snapshot(&finals);
+    assert_eq!(finals.len(), 1, "{finals:?}");
+    assert!(finals[0].stale);
+    assert_eq!(finals[0].samples_accepted, report.samples);
+    assert!(
+        fleetdiag::watch::query_status(&session, keys::ALL_STATUS)
+            .await
+            .expect("q")
+            .is_empty()
+    );
+    service.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_drains_the_queues_and_publishes_final_statuses() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"e2e-stop\"\nworkers = 1\n",
+    )
+    .await;
+    let consumer = service.peer().await;
+    let (_st, finals) = collect(&consumer, keys::ALL_STATUS, codec::decode_status).await;
+    let fleet: Vec<SimThruster> = (0..8)
+        .map(|i| {
+            let mut t = thruster("auv-5", &format!("t{i}"), vec![]);
+            t.run.duration_s = 2.0;
+            t
+        })
+        .collect();
+    let sim = service.peer().await;
+    let report = publish_fleet(&sim, &fleet, 100, None).await;
+    // Stop as soon as the last batch is on its way: what was queued must
+    // still be processed and counted.
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let run = service.stop().await;
+    assert!(run.drained);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let finals = snapshot(&finals);
+    assert_eq!(finals.len(), fleet.len(), "one final status per bank");
+    assert!(finals.iter().all(|s| s.stale));
+    assert_eq!(
+        finals.iter().map(|s| s.samples_accepted).sum::<u64>(),
+        report.samples
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_announced_model_is_used_for_its_thruster() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(dir.path(), "[service]\ninstance_id = \"e2e-model\"\n").await;
+    let session = service.peer().await;
+    let (_ev, events) = collect(&session, keys::ALL_EVENTS, codec::decode_event).await;
+    // A thruster far from the paper's: without its model the bank would
+    // see a huge mismatch from the first sample.
+    let params = ThrusterParams {
+        kv: 3e-4,
+        j: 0.012,
+        rm: 1.1,
+        lm: 0.0006,
+        kw: 0.09,
+        ku: 24.0,
+        km: 0.09,
+        diameter: 0.12,
+        k: [0.02, 0.015, 0.0, -0.015],
+        rho: 1025.0,
+    };
+    let mut th = thruster(
+        "rov-1",
+        "port",
+        vec![FaultSpec {
+            kind: FaultKind::Torque,
+            shape: FaultShape::Step,
+            magnitude: 0.1,
+            start_s: 3.0,
+            end_s: Some(5.0),
+        }],
+    );
+    th.run.params = params;
+    th.run.duration_s = 6.0;
+    let announcement = fleetdiag::wire::model_to_wire(&th.id, &params, None);
+    session
+        .put(th.id.model_key(), codec::encode(&announcement))
+        .await
+        .expect("put model");
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let report = publish_fleet(&session, std::slice::from_ref(&th), 100, None).await;
+    wait_accepted(&session, &th.id.status_key(), report.samples).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let evs = snapshot(&events);
+    let isolated: Vec<Option<FaultKind>> = evs
+        .iter()
+        .filter(|e| e.to_state == v1::DiagnosisState::Isolated as i32)
+        .map(kind_of)
+        .collect();
+    assert_eq!(isolated, vec![Some(FaultKind::Torque)], "{evs:?}");
+    assert!(
+        evs.iter().all(|e| t_s(e.detection_ns) >= 3.0),
+        "declared before onset: {evs:?}"
+    );
+    service.stop().await;
+}
