@@ -4,7 +4,10 @@
 
 use prost::Message;
 
-use crate::v1::{EstimateUpdate, FaultEvent, MeasurementBatch, ThrusterModel, ThrusterStatus};
+use crate::v1::{
+    EstimateUpdate, FaultEvent, GroundTruth, MeasurementBatch, Recording, ThrusterModel,
+    ThrusterStatus,
+};
 
 /// Largest number of samples in one batch.
 pub const MAX_BATCH_SAMPLES: usize = 1000;
@@ -87,6 +90,16 @@ pub fn decode_event(bytes: &[u8]) -> Result<FaultEvent, DecodeError> {
 
 /// Decodes an estimate update.
 pub fn decode_estimate(bytes: &[u8]) -> Result<EstimateUpdate, DecodeError> {
+    decode(bytes)
+}
+
+/// Decodes a simulator ground truth.
+pub fn decode_truth(bytes: &[u8]) -> Result<GroundTruth, DecodeError> {
+    decode(bytes)
+}
+
+/// Decodes a scorer's recording.
+pub fn decode_recording(bytes: &[u8]) -> Result<Recording, DecodeError> {
     decode(bytes)
 }
 

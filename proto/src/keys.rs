@@ -3,6 +3,7 @@
 //! ```text
 //! fleet/{vehicle}/thruster/{thruster}/measurements   MeasurementBatch   (vehicle → service)
 //! fleet/{vehicle}/thruster/{thruster}/model          ThrusterModel      (vehicle → service)
+//! fleet/{vehicle}/thruster/{thruster}/truth          GroundTruth        (simulator → scorer)
 //! diag/{vehicle}/thruster/{thruster}/events          FaultEvent         (service → consumers)
 //! diag/{vehicle}/thruster/{thruster}/estimates       EstimateUpdate     (service → consumers)
 //! diag/{vehicle}/thruster/{thruster}/status          ThrusterStatus     (queryable; final stale status is also put)
@@ -16,6 +17,8 @@
 pub const ALL_MEASUREMENTS: &str = "fleet/*/thruster/*/measurements";
 /// Subscription of the service to every model announcement.
 pub const ALL_MODELS: &str = "fleet/*/thruster/*/model";
+/// Every simulator ground truth.
+pub const ALL_TRUTH: &str = "fleet/*/thruster/*/truth";
 /// Every fault event.
 pub const ALL_EVENTS: &str = "diag/*/thruster/*/events";
 /// Every estimate update.
@@ -41,6 +44,8 @@ pub enum FleetChannel {
     Measurements,
     /// `…/model`.
     Model,
+    /// `…/truth` (simulator ground truth).
+    Truth,
 }
 
 /// What a diag key carries.
@@ -98,6 +103,11 @@ impl ThrusterId {
         self.key("fleet", "measurements")
     }
 
+    /// `fleet/{vehicle}/thruster/{thruster}/truth`.
+    pub fn truth_key(&self) -> String {
+        self.key("fleet", "truth")
+    }
+
     /// `fleet/{vehicle}/thruster/{thruster}/model`.
     pub fn model_key(&self) -> String {
         self.key("fleet", "model")
@@ -151,6 +161,7 @@ pub fn parse_fleet_key(key: &str) -> Result<(ThrusterId, FleetChannel), KeyError
     match leaf.as_str() {
         "measurements" => Ok((id, FleetChannel::Measurements)),
         "model" => Ok((id, FleetChannel::Model)),
+        "truth" => Ok((id, FleetChannel::Truth)),
         other => Err(KeyError(format!(
             "unknown fleet channel {other:?} in {key:?}"
         ))),

@@ -8,4 +8,5 @@ pub mod v1 {
 }
 
 pub mod codec;
+pub mod convert;
 pub mod keys;

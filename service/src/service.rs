@@ -444,6 +444,8 @@ impl Router {
                     reason: Reason::BadModel,
                 },
             },
+            // Not subscribed: simulator ground truth is for scorers only.
+            FleetChannel::Truth => return,
         };
         self.offer(&id, item);
     }

@@ -21,8 +21,13 @@ fn free_port() -> u16 {
 
 fn http_get(addr: &str, path: &str) -> String {
     let mut s = std::net::TcpStream::connect(addr).expect("connect metrics");
-    s.set_read_timeout(Some(Duration::from_secs(5))).expect("timeout");
-    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").expect("request");
+    s.set_read_timeout(Some(Duration::from_secs(5)))
+        .expect("timeout");
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .expect("request");
     let mut body = String::new();
     let _ = s.read_to_string(&mut body);
     body
@@ -38,8 +43,10 @@ fn metric(text: &str, name: &str) -> f64 {
 async fn peer(endpoint: &str) -> zenoh::Session {
     let mut c = zenoh::Config::default();
     c.insert_json5("mode", "\"peer\"").expect("mode");
-    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).expect("connect");
-    c.insert_json5("scouting/multicast/enabled", "false").expect("scouting");
+    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
+        .expect("connect");
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .expect("scouting");
     zenoh::open(c).await.expect("open")
 }
 
@@ -64,10 +71,13 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
         .expect("spawn");
 
     let session = peer(&endpoint).await;
-    tokio::time::timeout(Duration::from_secs(20), fleetdiag::demo::wait_for_instance(&session, "proc-1"))
-        .await
-        .expect("in time")
-        .expect("service visible");
+    tokio::time::timeout(
+        Duration::from_secs(20),
+        fleetdiag::demo::wait_for_instance(&session, "proc-1"),
+    )
+    .await
+    .expect("in time")
+    .expect("service visible");
     let mut watch_out = Vec::new();
     let (_sub, finals) = {
         let out = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
@@ -92,23 +102,43 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     let report = publish_fleet(&session, std::slice::from_ref(&th), 100, None).await;
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
-        let st = fleetdiag::watch::query_status(&session, &th.id.status_key()).await.expect("query");
-        if st.first().is_some_and(|s| s.samples_accepted == report.samples) {
+        let st = fleetdiag::watch::query_status(&session, &th.id.status_key())
+            .await
+            .expect("query");
+        if st
+            .first()
+            .is_some_and(|s| s.samples_accepted == report.samples)
+        {
             break;
         }
-        assert!(Instant::now() < deadline, "samples not all accepted: {st:?}");
+        assert!(
+            Instant::now() < deadline,
+            "samples not all accepted: {st:?}"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 
     // A late consumer learns the active fault at once from `watch`.
     let stop = tokio::time::sleep(Duration::from_millis(300));
-    fleetdiag::watch::watch(&session, keys::ALL_EVENTS, stop, &mut watch_out).await.expect("watch");
+    fleetdiag::watch::watch(&session, keys::ALL_EVENTS, stop, &mut watch_out)
+        .await
+        .expect("watch");
     let watch_text = String::from_utf8(watch_out).expect("utf-8");
-    assert!(watch_text.contains("1 thrusters known, 1 with an active fault"), "{watch_text}");
-    assert!(watch_text.contains("auv-9") && watch_text.contains("torque"), "{watch_text}");
+    assert!(
+        watch_text.contains("1 thrusters known, 1 with an active fault"),
+        "{watch_text}"
+    );
+    assert!(
+        watch_text.contains("auv-9") && watch_text.contains("torque"),
+        "{watch_text}"
+    );
 
     let text = http_get(&metrics_addr, "/metrics");
-    assert_eq!(metric(&text, "fleetdiag_samples_accepted_total"), report.samples as f64, "{text}");
+    assert_eq!(
+        metric(&text, "fleetdiag_samples_accepted_total"),
+        report.samples as f64,
+        "{text}"
+    );
     assert!(metric(&text, "fleetdiag_events_total") >= 2.0, "{text}");
     assert!(text.contains("fleetdiag_batch_latency_seconds"), "{text}");
 
@@ -122,7 +152,10 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
         if let Some(s) = child.try_wait().expect("wait") {
             break s;
         }
-        assert!(Instant::now() < deadline, "service did not stop within 10 s of SIGTERM");
+        assert!(
+            Instant::now() < deadline,
+            "service did not stop within 10 s of SIGTERM"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
     let mut stderr = String::new();
@@ -134,7 +167,9 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     tokio::time::sleep(Duration::from_millis(200)).await;
     let finals = finals.lock().unwrap_or_else(|p| p.into_inner()).clone();
     assert!(
-        finals.iter().any(|s| s.stale && s.samples_accepted == report.samples),
+        finals
+            .iter()
+            .any(|s| s.stale && s.samples_accepted == report.samples),
         "no final status: {finals:?}"
     );
 }
@@ -146,14 +181,27 @@ fn demo_runs_the_whole_product_and_exits_zero() {
         .output()
         .expect("demo runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.contains("12/12 thrusters diagnosed as injected"), "{stdout}");
-    assert!(stdout.contains("detected → isolated     torque"), "{stdout}");
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("12/12 thrusters diagnosed as injected"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("detected → isolated     torque"),
+        "{stdout}"
+    );
 }
 
 #[test]
 fn print_config_is_a_valid_config() {
-    let out = Command::new(env!("CARGO_BIN_EXE_fleetdiag")).arg("print-config").output().expect("runs");
+    let out = Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
+        .arg("print-config")
+        .output()
+        .expect("runs");
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).expect("utf-8");
     fleetdiag::config::ServiceConfig::parse(&text, "print-config").expect("parses");

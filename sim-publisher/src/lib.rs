@@ -2,7 +2,9 @@
 //! injected faults, fault scenarios, and the paper's reproduction.
 
 pub mod figures;
+pub mod fleet;
 pub mod paper;
 pub mod plant;
 pub mod publish;
 pub mod scenario;
+pub mod score;

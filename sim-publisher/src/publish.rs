@@ -1,11 +1,16 @@
-//! Publishing simulated thrusters over Zenoh as `MeasurementBatch`es on
-//! `fleet/{vehicle}/thruster/{thruster}/measurements`.
+//! Generating and publishing a simulated fleet over Zenoh.
+//!
+//! Generation runs block by block: every thruster advances by one batch, the
+//! thrusters split over worker threads, each batch encoded where it was
+//! simulated. The bytes depend only on the scenario (seed and epoch), never
+//! on the thread count or the pacing.
 
 use std::time::{Duration, Instant};
 
 use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::ThrusterId;
 use fleetdiag_proto::v1::MeasurementBatch;
+use zenoh::qos::CongestionControl;
 
 use crate::scenario::{Record, Sampler, ThrusterRun};
 
@@ -32,6 +37,116 @@ pub fn batch(id: &ThrusterId, sequence: u64, records: &[Record]) -> MeasurementB
     }
 }
 
+struct Stream {
+    id: ThrusterId,
+    sampler: Sampler,
+    sequence: u64,
+    buffer: Vec<Record>,
+}
+
+/// One encoded batch of a block.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Encoded {
+    /// Index of the thruster in the fleet.
+    pub thruster: usize,
+    /// Samples in the batch.
+    pub samples: usize,
+    /// Time of its last sample since the run start, s.
+    pub last_t_s: f64,
+    /// The protobuf bytes.
+    pub payload: Vec<u8>,
+}
+
+/// Block-by-block generator of a fleet's batches.
+pub struct Generator {
+    streams: Vec<Stream>,
+    batch: usize,
+    threads: usize,
+}
+
+impl std::fmt::Debug for Generator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Generator")
+            .field("thrusters", &self.streams.len())
+            .field("batch", &self.batch)
+            .field("threads", &self.threads)
+            .finish()
+    }
+}
+
+impl Generator {
+    /// A generator of batches of `batch` samples over `threads` threads (0: one per core).
+    pub fn new(fleet: &[SimThruster], batch: usize, threads: usize) -> Self {
+        let threads = match threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        };
+        Self {
+            streams: fleet
+                .iter()
+                .map(|t| Stream {
+                    id: t.id.clone(),
+                    sampler: t.run.sampler(),
+                    sequence: 0,
+                    buffer: Vec::with_capacity(batch),
+                })
+                .collect(),
+            batch: batch.max(1),
+            threads: threads.max(1),
+        }
+    }
+
+    /// The next batch of every thruster that still has samples, in fleet
+    /// order; empty when the run is over.
+    pub fn next_block(&mut self) -> Vec<Encoded> {
+        let batch = self.batch;
+        let chunk = self.streams.len().div_ceil(self.threads).max(1);
+        let mut parts: Vec<Vec<Encoded>> = Vec::new();
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .streams
+                .chunks_mut(chunk)
+                .enumerate()
+                .map(|(c, streams)| {
+                    scope.spawn(move || {
+                        let mut out = Vec::with_capacity(streams.len());
+                        for (k, s) in streams.iter_mut().enumerate() {
+                            s.buffer.clear();
+                            s.buffer.extend(s.sampler.by_ref().take(batch));
+                            let Some(last) = s.buffer.last() else {
+                                continue;
+                            };
+                            let last_t_s = last.t_s;
+                            let payload = codec::encode(&self::batch(&s.id, s.sequence, &s.buffer));
+                            s.sequence += 1;
+                            out.push(Encoded {
+                                thruster: c * chunk + k,
+                                samples: s.buffer.len(),
+                                last_t_s,
+                                payload,
+                            });
+                        }
+                        out
+                    })
+                })
+                .collect();
+            for h in handles {
+                parts.push(h.join().unwrap_or_default());
+            }
+        });
+        parts.into_iter().flatten().collect()
+    }
+}
+
+/// How fast to publish.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pacing {
+    /// Simulated time runs this many times faster than wall time (1: real time).
+    Speedup(f64),
+    /// As fast as the transport takes it.
+    MaxRate,
+}
+
 /// What a publishing run did.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PublishReport {
@@ -41,61 +156,166 @@ pub struct PublishReport {
     pub samples: u64,
     /// Batches whose put failed.
     pub failed: u64,
-    /// Wall time, s.
+    /// Batches put while no subscriber matched (router or service away).
+    pub unmatched: u64,
+    /// Wall time so far, s.
     pub elapsed_s: f64,
+    /// Simulated time reached, s.
+    pub simulated_s: f64,
 }
 
-/// Publishes every thruster's run, interleaved in sample time, in batches of
-/// `batch_size`, paced so that simulated time runs `speedup` times faster
-/// than wall time (`None`: as fast as the transport takes it).
+impl PublishReport {
+    /// Achieved samples per second of wall time.
+    pub fn rate(&self) -> f64 {
+        self.samples as f64 / self.elapsed_s.max(1e-9)
+    }
+}
+
+/// Publishes every thruster's run: its ground truth (and, if asked, its
+/// model) first and then every `truth_every_s` of wall time, and its batches
+/// interleaved in sample time. Puts block under congestion rather than drop
+/// silently; a put made while nothing subscribes is counted as unmatched.
+/// `progress` is called about once a second.
+pub async fn publish_fleet_with(
+    session: &zenoh::Session,
+    fleet: &[SimThruster],
+    batch_size: usize,
+    pacing: Pacing,
+    announce_models: bool,
+    mut progress: impl FnMut(&PublishReport),
+) -> PublishReport {
+    let mut report = PublishReport::default();
+    let mut publishers = Vec::with_capacity(fleet.len());
+    for t in fleet {
+        match session
+            .declare_publisher(t.id.measurements_key())
+            .congestion_control(CongestionControl::Block)
+            .await
+        {
+            Ok(p) => publishers.push(Some(p)),
+            Err(e) => {
+                tracing::error!(thruster = %t.id, error = %e, "cannot declare publisher");
+                publishers.push(None);
+            }
+        }
+    }
+    let announce = |session: &zenoh::Session| {
+        let session = session.clone();
+        async move {
+            for t in fleet {
+                let truth = codec::encode(&crate::fleet::ground_truth(t));
+                if let Err(e) = session.put(t.id.truth_key(), truth).await {
+                    tracing::warn!(thruster = %t.id, error = %e, "truth put failed");
+                }
+                if announce_models {
+                    let model = codec::encode(&crate::fleet::model_announcement(t));
+                    if let Err(e) = session.put(t.id.model_key(), model).await {
+                        tracing::warn!(thruster = %t.id, error = %e, "model put failed");
+                    }
+                }
+            }
+        }
+    };
+    announce(session).await;
+    let mut generator = Generator::new(fleet, batch_size, 0);
+    let start = Instant::now();
+    let mut last_progress = Instant::now();
+    let mut last_truth = Instant::now();
+    loop {
+        let block = generator.next_block();
+        if block.is_empty() {
+            break;
+        }
+        let mut block_t = 0.0f64;
+        for e in block {
+            block_t = block_t.max(e.last_t_s);
+            let Some(publisher) = &publishers[e.thruster] else {
+                report.failed += 1;
+                continue;
+            };
+            if publisher
+                .matching_status()
+                .await
+                .is_ok_and(|m| !m.matching())
+            {
+                report.unmatched += 1;
+            }
+            match publisher.put(e.payload).await {
+                Ok(()) => {
+                    report.batches += 1;
+                    report.samples += e.samples as u64;
+                }
+                Err(err) => {
+                    report.failed += 1;
+                    tracing::warn!(error = %err, "put failed");
+                }
+            }
+        }
+        report.simulated_s = block_t;
+        if let Pacing::Speedup(speedup) = pacing {
+            let due = Duration::from_secs_f64(block_t / speedup.max(1e-9));
+            let elapsed = start.elapsed();
+            if due > elapsed {
+                tokio::time::sleep(due - elapsed).await;
+            }
+        }
+        report.elapsed_s = start.elapsed().as_secs_f64();
+        if last_progress.elapsed() >= Duration::from_secs(1) {
+            progress(&report);
+            last_progress = Instant::now();
+        }
+        if last_truth.elapsed() >= Duration::from_secs(2) {
+            announce(session).await;
+            last_truth = Instant::now();
+        }
+    }
+    report.elapsed_s = start.elapsed().as_secs_f64();
+    report
+}
+
+/// [`publish_fleet_with`] without model announcements or progress;
+/// `speedup: None` publishes as fast as the transport takes it.
 pub async fn publish_fleet(
     session: &zenoh::Session,
     fleet: &[SimThruster],
     batch_size: usize,
     speedup: Option<f64>,
 ) -> PublishReport {
-    let batch_size = batch_size.max(1);
-    let mut samplers: Vec<(ThrusterId, String, Sampler)> = fleet
-        .iter()
-        .map(|t| (t.id.clone(), t.id.measurements_key(), t.run.sampler()))
-        .collect();
-    let mut report = PublishReport::default();
-    let start = Instant::now();
-    let mut sequence = 0u64;
-    let mut buffer = Vec::with_capacity(batch_size);
-    loop {
-        let mut any = false;
-        let mut block_t_s = 0.0f64;
-        for (id, key, sampler) in &mut samplers {
-            buffer.clear();
-            buffer.extend(sampler.by_ref().take(batch_size));
-            let Some(last) = buffer.last() else { continue };
-            any = true;
-            block_t_s = block_t_s.max(last.t_s);
-            let payload = codec::encode(&batch(id, sequence, &buffer));
-            match session.put(key.as_str(), payload).await {
-                Ok(()) => {
-                    report.batches += 1;
-                    report.samples += buffer.len() as u64;
-                }
-                Err(e) => {
-                    report.failed += 1;
-                    tracing::warn!(thruster = %id, error = %e, "put failed");
-                }
+    let pacing = speedup.map_or(Pacing::MaxRate, Pacing::Speedup);
+    publish_fleet_with(session, fleet, batch_size, pacing, false, |_| {}).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fleet::Scenario;
+
+    fn all_bytes(fleet: &[SimThruster], threads: usize) -> Vec<Vec<u8>> {
+        let mut g = Generator::new(fleet, 100, threads);
+        let mut out = Vec::new();
+        loop {
+            let block = g.next_block();
+            if block.is_empty() {
+                return out;
             }
-        }
-        if !any {
-            break;
-        }
-        sequence += 1;
-        if let Some(speedup) = speedup {
-            let due = Duration::from_secs_f64(block_t_s / speedup);
-            let elapsed = start.elapsed();
-            if due > elapsed {
-                tokio::time::sleep(due - elapsed).await;
-            }
+            out.extend(block.into_iter().map(|e| e.payload));
         }
     }
-    report.elapsed_s = start.elapsed().as_secs_f64();
-    report
+
+    #[test]
+    fn same_seed_same_bytes_whatever_the_thread_count() {
+        let mut s = Scenario::paper(3, 2);
+        s.duration_s = 1.0;
+        s.noise.current_a = 0.01;
+        s.noise.speed_rad_s = 0.001;
+        s.fleet.parameter_spread = 0.01;
+        let fleet = s.thrusters().expect("ids");
+        let a = all_bytes(&fleet, 1);
+        let b = all_bytes(&s.thrusters().expect("ids"), 3);
+        assert_eq!(a.len(), 6 * 11, "6 thrusters × 11 batches (1001 samples)");
+        assert_eq!(a, b);
+        s.seed += 1;
+        let c = all_bytes(&s.thrusters().expect("ids"), 2);
+        assert_ne!(a, c, "another seed, other noise");
+    }
 }

@@ -11,7 +11,7 @@ use crate::plant::{FaultValues, Plant};
 
 /// Time course of a fault between its start and end.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "shape", deny_unknown_fields)]
+#[serde(rename_all = "snake_case", tag = "shape")]
 pub enum FaultShape {
     /// Full magnitude from start to end.
     Step,
@@ -41,12 +41,10 @@ pub enum FaultShape {
 
 /// One injected fault.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct FaultSpec {
     /// Which fault.
     pub kind: FaultKind,
     /// Its time course.
-    #[serde(flatten)]
     pub shape: FaultShape,
     /// Amplitude in the fault's unit: N·m, Ω or rad/s.
     pub magnitude: f64,
@@ -102,52 +100,181 @@ pub fn fault_values(faults: &[FaultSpec], t_s: f64) -> FaultValues {
     v
 }
 
-/// A signal offset + Σ amplitude·sin(2π f t + phase).
+/// A time signal: the control input u(t), V, or the vehicle speed η(t), m/s.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SineSum {
-    /// Constant part.
-    pub offset: f64,
-    /// (amplitude, frequency in Hz, phase in rad) terms.
-    pub terms: Vec<(f64, f64, f64)>,
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum Signal {
+    /// A constant.
+    Constant {
+        /// The value.
+        value: f64,
+    },
+    /// `before` until `at_s`, `after` from then on.
+    Step {
+        /// Value before.
+        before: f64,
+        /// Value after.
+        after: f64,
+        /// Switching time, s.
+        at_s: f64,
+    },
+    /// Linear from `from` at `start_s` to `to` at `end_s`, constant outside.
+    Ramp {
+        /// Start value.
+        from: f64,
+        /// End value.
+        to: f64,
+        /// Start, s.
+        start_s: f64,
+        /// End, s.
+        end_s: f64,
+    },
+    /// offset + Σ amplitude·sin(2π f t + phase).
+    Sines {
+        /// Constant part.
+        offset: f64,
+        /// (amplitude, frequency in Hz, phase in rad) terms.
+        terms: Vec<(f64, f64, f64)>,
+    },
+    /// A seeded random walk: a knot every `interval_s`, each `step_std`·N(0,1)
+    /// from the previous one, kept within [min, max], linear in between.
+    RandomWalk {
+        /// Value at t = 0.
+        start: f64,
+        /// Standard deviation of one step.
+        step_std: f64,
+        /// Lower bound.
+        min: f64,
+        /// Upper bound.
+        max: f64,
+        /// Knot spacing, s.
+        interval_s: f64,
+        /// Knots, filled by [`Signal::realise`] (empty in a file).
+        #[serde(skip)]
+        knots: std::sync::Arc<Vec<f64>>,
+    },
 }
 
-impl SineSum {
+impl Signal {
     /// A constant signal.
     pub fn constant(value: f64) -> Self {
-        Self {
-            offset: value,
-            terms: Vec::new(),
-        }
+        Signal::Constant { value }
     }
 
     /// The paper's input u(t) = 5 + sin t, V.
     pub fn paper_input() -> Self {
-        Self {
+        Signal::Sines {
             offset: 5.0,
             terms: vec![(1.0, 1.0 / std::f64::consts::TAU, 0.0)],
         }
     }
 
+    /// Draws a random walk's knots for `duration_s` from `seed`; other
+    /// signals are returned unchanged.
+    pub fn realise(&self, duration_s: f64, seed: u64) -> Self {
+        match self {
+            Signal::RandomWalk {
+                start,
+                step_std,
+                min,
+                max,
+                interval_s,
+                ..
+            } => {
+                let n = (duration_s / interval_s).ceil().max(0.0) as usize + 2;
+                let mut rng = StdRng::seed_from_u64(seed);
+                let step = Normal::new(0.0, step_std.abs()).ok();
+                let mut v = start.clamp(*min, *max);
+                let mut knots = Vec::with_capacity(n);
+                for _ in 0..n {
+                    knots.push(v);
+                    if let Some(d) = step {
+                        v = (v + d.sample(&mut rng)).clamp(*min, *max);
+                    }
+                }
+                Signal::RandomWalk {
+                    start: *start,
+                    step_std: *step_std,
+                    min: *min,
+                    max: *max,
+                    interval_s: *interval_s,
+                    knots: std::sync::Arc::new(knots),
+                }
+            }
+            other => other.clone(),
+        }
+    }
+
     /// Value at t.
     pub fn at(&self, t_s: f64) -> f64 {
-        self.offset
-            + self
-                .terms
-                .iter()
-                .map(|&(a, f, ph)| a * (std::f64::consts::TAU * f * t_s + ph).sin())
-                .sum::<f64>()
+        match self {
+            Signal::Constant { value } => *value,
+            Signal::Step {
+                before,
+                after,
+                at_s,
+            } => {
+                if t_s < *at_s {
+                    *before
+                } else {
+                    *after
+                }
+            }
+            Signal::Ramp {
+                from,
+                to,
+                start_s,
+                end_s,
+            } => {
+                let x = ((t_s - start_s) / (end_s - start_s)).clamp(0.0, 1.0);
+                from + (to - from) * x
+            }
+            Signal::Sines { offset, terms } => {
+                offset
+                    + terms
+                        .iter()
+                        .map(|&(a, f, ph)| a * (std::f64::consts::TAU * f * t_s + ph).sin())
+                        .sum::<f64>()
+            }
+            Signal::RandomWalk {
+                start,
+                interval_s,
+                knots,
+                ..
+            } => {
+                if knots.is_empty() {
+                    return *start;
+                }
+                let x = (t_s / interval_s).max(0.0);
+                let i = (x.floor() as usize).min(knots.len() - 1);
+                let j = (i + 1).min(knots.len() - 1);
+                let frac = (x - i as f64).clamp(0.0, 1.0);
+                knots[i] + (knots[j] - knots[i]) * frac
+            }
+        }
     }
 }
 
-/// Gaussian measurement noise per channel (standard deviations).
+/// Measurement noise and quantisation per channel.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Noise {
-    /// On the measured speed, rad/s.
+    /// Gaussian noise σ on the measured speed, rad/s.
     pub speed_rad_s: f64,
-    /// On the measured current, A.
+    /// Gaussian noise σ on the measured current, A.
     pub current_a: f64,
+    /// Quantisation step of the speed reading, rad/s (0: none).
+    pub speed_quantum_rad_s: f64,
+    /// Quantisation step of the current reading, A (0: none).
+    pub current_quantum_a: f64,
+}
+
+fn quantise(x: f64, quantum: f64) -> f64 {
+    if quantum > 0.0 {
+        (x / quantum).round() * quantum
+    } else {
+        x
+    }
 }
 
 /// Everything needed to simulate one thruster.
@@ -156,9 +283,9 @@ pub struct ThrusterRun {
     /// Plant parameters.
     pub params: ThrusterParams,
     /// Control input u(t), V.
-    pub input_v: SineSum,
+    pub input_v: Signal,
     /// Vehicle speed η(t), m/s.
-    pub eta_m_s: SineSum,
+    pub eta_m_s: Signal,
     /// Injected faults.
     pub faults: Vec<FaultSpec>,
     /// Sample rate, Hz.
@@ -219,8 +346,8 @@ impl ThrusterRun {
     pub fn paper(faults: Vec<FaultSpec>, rate_hz: f64) -> Self {
         Self {
             params: ThrusterParams::PAPER,
-            input_v: SineSum::paper_input(),
-            eta_m_s: SineSum::constant(0.0),
+            input_v: Signal::paper_input(),
+            eta_m_s: Signal::constant(0.0),
             faults,
             rate_hz,
             duration_s: 12.0,
@@ -286,6 +413,8 @@ impl Iterator for Sampler {
         if let Some(n) = self.current_noise {
             current += n.sample(&mut self.rng);
         }
+        let omega = quantise(omega, run.noise.speed_quantum_rad_s);
+        let current = quantise(current, run.noise.current_quantum_a);
         let record = Record {
             t_s,
             sample: Sample {
@@ -329,6 +458,48 @@ mod tests {
         assert_eq!(w.value(3.99), 0.0);
         assert_eq!(w.value(4.0), 0.2);
         assert_eq!(w.value(10.0), 0.0);
+    }
+
+    #[test]
+    fn signals() {
+        assert_eq!(Signal::constant(2.0).at(5.0), 2.0);
+        let step = Signal::Step {
+            before: 1.0,
+            after: 3.0,
+            at_s: 2.0,
+        };
+        assert_eq!((step.at(1.9), step.at(2.0)), (1.0, 3.0));
+        let ramp = Signal::Ramp {
+            from: 0.0,
+            to: 10.0,
+            start_s: 1.0,
+            end_s: 3.0,
+        };
+        assert_eq!((ramp.at(0.0), ramp.at(2.0), ramp.at(9.0)), (0.0, 5.0, 10.0));
+        assert!((Signal::paper_input().at(std::f64::consts::FRAC_PI_2) - 6.0).abs() < 1e-12);
+        let walk = Signal::RandomWalk {
+            start: 5.0,
+            step_std: 0.5,
+            min: 4.0,
+            max: 6.0,
+            interval_s: 0.5,
+            knots: Default::default(),
+        };
+        let a = walk.realise(10.0, 3);
+        let b = walk.realise(10.0, 3);
+        let c = walk.realise(10.0, 4);
+        let values: Vec<f64> = (0..200).map(|k| a.at(k as f64 * 0.05)).collect();
+        assert_eq!(
+            values,
+            (0..200).map(|k| b.at(k as f64 * 0.05)).collect::<Vec<_>>(),
+            "seeded"
+        );
+        assert_ne!(
+            values,
+            (0..200).map(|k| c.at(k as f64 * 0.05)).collect::<Vec<_>>()
+        );
+        assert!(values.iter().all(|v| (4.0..=6.0).contains(v)));
+        assert_eq!(a.at(0.0), 5.0);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 use fleetdiag_fdi::config::ThresholdMode;
 use fleetdiag_fdi::{Bank, BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::{reproduce, score_run};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, SineSum, ThrusterRun};
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun};
 
 /// Identification error allowed after settling, % of the amplitude.
 fn allowed_error_pct(rate_hz: f64) -> f64 {
@@ -152,11 +152,11 @@ fn second_thruster_moving_vehicle_light_noise_learned_thresholds() {
         let tau = std::f64::consts::TAU;
         let run = ThrusterRun {
             params: second_thruster(),
-            input_v: SineSum {
+            input_v: Signal::Sines {
                 offset: 6.0,
                 terms: vec![(0.8, 0.7 / tau, 0.0), (0.3, 2.3 / tau, 1.0)],
             },
-            eta_m_s: SineSum {
+            eta_m_s: Signal::Sines {
                 offset: 0.8,
                 terms: vec![(0.3, 0.2 / tau, 0.0)],
             },
@@ -166,6 +166,7 @@ fn second_thruster_moving_vehicle_light_noise_learned_thresholds() {
             noise: Noise {
                 speed_rad_s: 0.002,
                 current_a: 0.005,
+                ..Noise::default()
             },
             seed: seed as u64 + 7,
             epoch_ns: 1_700_000_000_000_000_000,

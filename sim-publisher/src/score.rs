@@ -1,0 +1,498 @@
+//! Scoring the service's fault events and estimates against the simulator's
+//! ground truth: per injected fault and overall, detected or missed,
+//! detection delay, isolated kind, false alarms, identification error after
+//! settling.
+//!
+//! An event belongs to the fault of its thruster whose window
+//! [start, end + grace) contains it (the latest such fault); an event in no
+//! window, or on a thruster with no injected fault, is a false alarm.
+
+use std::collections::BTreeMap;
+
+use fleetdiag_fdi::FaultKind;
+use fleetdiag_proto::convert::kind_from_wire;
+use fleetdiag_proto::v1::{self, DiagnosisState};
+use serde::Serialize;
+
+use crate::fleet::faults_from_truth;
+use crate::scenario::{FaultShape, FaultSpec};
+
+/// How the scorer judges.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoringRules {
+    /// Settling time after an onset or a discontinuity before errors count, s.
+    pub settling_s: f64,
+    /// Time after a fault's end during which its events (clearing) still belong to it, s.
+    pub grace_s: f64,
+}
+
+impl Default for ScoringRules {
+    fn default() -> Self {
+        Self {
+            settling_s: 0.5,
+            grace_s: 3.0,
+        }
+    }
+}
+
+/// The score of one injected fault.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FaultResult {
+    /// `vehicle/thruster`.
+    pub thruster: String,
+    /// Injected kind.
+    pub kind: FaultKind,
+    /// Onset, s from the run start.
+    pub start_s: f64,
+    /// End, s from the run start (None: until the run's end).
+    pub end_s: Option<f64>,
+    /// Amplitude in the kind's unit.
+    pub amplitude: f64,
+    /// Onset to the first detection, s (None: missed).
+    pub detection_delay_s: Option<f64>,
+    /// The first isolated kind in the window.
+    pub isolated_as: Option<FaultKind>,
+    /// Every isolation in the window was the injected kind, and there was one.
+    pub isolated_correctly: bool,
+    /// Largest |estimate − truth| after settling, % of amplitude.
+    pub max_error_pct: Option<f64>,
+    /// RMS of the same, %.
+    pub rms_error_pct: Option<f64>,
+    /// Estimates scored.
+    pub estimates_scored: usize,
+}
+
+/// An event that belongs to no injected fault.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FalseAlarm {
+    /// `vehicle/thruster`.
+    pub thruster: String,
+    /// Event time, s from the run start.
+    pub t_s: f64,
+    /// State entered.
+    pub to_state: String,
+}
+
+/// The whole score.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct ScoreReport {
+    /// Thrusters with a ground truth.
+    pub thrusters: usize,
+    /// Per injected fault.
+    pub faults: Vec<FaultResult>,
+    /// Events attributable to no fault.
+    pub false_alarms: Vec<FalseAlarm>,
+    /// Fraction of faults detected.
+    pub detection_rate: f64,
+    /// Fraction of faults isolated correctly.
+    pub isolation_rate: f64,
+    /// Largest identification error over all faults, %.
+    pub worst_error_pct: Option<f64>,
+    /// Events seen from thrusters without a ground truth (not scored).
+    pub unknown_thruster_events: usize,
+}
+
+/// Thresholds a run must meet.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Gate {
+    /// Minimum detection rate.
+    pub min_detection: Option<f64>,
+    /// Minimum correct-isolation rate.
+    pub min_isolation: Option<f64>,
+    /// Maximum false alarms.
+    pub max_false_alarms: Option<usize>,
+    /// Maximum identification error, %.
+    pub max_error_pct: Option<f64>,
+    /// Maximum detection delay, s.
+    pub max_delay_s: Option<f64>,
+}
+
+impl Gate {
+    /// The thresholds the report misses, as sentences.
+    pub fn violations(&self, r: &ScoreReport) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(min) = self.min_detection
+            && r.detection_rate < min
+        {
+            v.push(format!("detection rate {:.3} < {min}", r.detection_rate));
+        }
+        if let Some(min) = self.min_isolation
+            && r.isolation_rate < min
+        {
+            v.push(format!("isolation rate {:.3} < {min}", r.isolation_rate));
+        }
+        if let Some(max) = self.max_false_alarms
+            && r.false_alarms.len() > max
+        {
+            v.push(format!("{} false alarms > {max}", r.false_alarms.len()));
+        }
+        if let Some(max) = self.max_error_pct {
+            for f in &r.faults {
+                if f.max_error_pct.is_none_or(|e| e > max) {
+                    v.push(format!(
+                        "{} {}: identification error {} > {max}%",
+                        f.thruster,
+                        f.kind.as_str(),
+                        f.max_error_pct
+                            .map_or("unmeasured".into(), |e| format!("{e:.2}%"))
+                    ));
+                }
+            }
+        }
+        if let Some(max) = self.max_delay_s {
+            for f in &r.faults {
+                if f.detection_delay_s.is_none_or(|d| d > max) {
+                    v.push(format!(
+                        "{} {}: detection delay over {max} s",
+                        f.thruster,
+                        f.kind.as_str()
+                    ));
+                }
+            }
+        }
+        v
+    }
+}
+
+/// The time of the last discontinuity of the fault at or before t (its
+/// onset, or an intermittent switch).
+fn last_edge(f: &FaultSpec, t_s: f64) -> f64 {
+    match f.shape {
+        FaultShape::Intermittent { on_s, off_s } => {
+            let period = on_s + off_s;
+            let x = (t_s - f.start_s).max(0.0);
+            let base = f.start_s + (x / period).floor() * period;
+            if t_s >= base + on_s {
+                base + on_s
+            } else {
+                base
+            }
+        }
+        _ => f.start_s,
+    }
+}
+
+fn estimate_of(e: &v1::EstimateUpdate, kind: FaultKind) -> f64 {
+    match kind {
+        FaultKind::Torque => e.torque_nm,
+        FaultKind::Resistance => e.resistance_ohm,
+        FaultKind::SpeedSensor => e.speed_bias_rad_s,
+    }
+}
+
+fn active(state: i32) -> bool {
+    matches!(
+        DiagnosisState::try_from(state),
+        Ok(DiagnosisState::Detected | DiagnosisState::Isolated | DiagnosisState::Unisolable)
+    )
+}
+
+/// Scores events and estimates against the ground truths.
+pub fn score(
+    truths: &[v1::GroundTruth],
+    events: &[v1::FaultEvent],
+    estimates: &[v1::EstimateUpdate],
+    rules: ScoringRules,
+) -> ScoreReport {
+    // The latest truth per thruster (they are republished).
+    let mut by_thruster: BTreeMap<(String, String), &v1::GroundTruth> = BTreeMap::new();
+    for t in truths {
+        by_thruster.insert((t.vehicle_id.clone(), t.thruster_id.clone()), t);
+    }
+    let mut report = ScoreReport {
+        thrusters: by_thruster.len(),
+        ..ScoreReport::default()
+    };
+    for ((vehicle, thruster), truth) in &by_thruster {
+        let name = format!("{vehicle}/{thruster}");
+        let to_s = |ns: i64| (ns - truth.run_start_ns) as f64 * 1e-9;
+        let run_end_s = to_s(truth.run_end_ns);
+        let faults = faults_from_truth(truth);
+        let mine = |v: &str, t: &str| v == vehicle && t == thruster;
+        let mut evs: Vec<&v1::FaultEvent> = events
+            .iter()
+            .filter(|e| mine(&e.vehicle_id, &e.thruster_id))
+            .collect();
+        evs.sort_by_key(|e| (e.detection_ns, e.event_sequence));
+        let window_of = |t: f64| {
+            faults
+                .iter()
+                .enumerate()
+                .filter(|(_, f)| {
+                    t >= f.start_s && t < f.end_s.unwrap_or(f64::INFINITY) + rules.grace_s
+                })
+                .max_by(|a, b| a.1.start_s.total_cmp(&b.1.start_s))
+                .map(|(i, _)| i)
+        };
+        let mut per_fault: Vec<Vec<&v1::FaultEvent>> = vec![Vec::new(); faults.len()];
+        for e in &evs {
+            let t = to_s(e.detection_ns);
+            match window_of(t) {
+                Some(i) => per_fault[i].push(e),
+                None => report.false_alarms.push(FalseAlarm {
+                    thruster: name.clone(),
+                    t_s: t,
+                    to_state: DiagnosisState::try_from(e.to_state)
+                        .map_or("unknown", |s| s.as_str_name())
+                        .to_string(),
+                }),
+            }
+        }
+        let ests: Vec<&v1::EstimateUpdate> = estimates
+            .iter()
+            .filter(|e| mine(&e.vehicle_id, &e.thruster_id))
+            .collect();
+        for (f, evs) in faults.iter().zip(&per_fault) {
+            let detection_delay_s = evs
+                .iter()
+                .find(|e| active(e.to_state))
+                .map(|e| to_s(e.detection_ns) - f.start_s);
+            let isolated: Vec<FaultKind> = evs
+                .iter()
+                .filter(|e| e.to_state == DiagnosisState::Isolated as i32)
+                .filter_map(|e| kind_from_wire(v1::FaultKind::try_from(e.kind).ok()?))
+                .collect();
+            let end = f.end_s.unwrap_or(run_end_s);
+            let errors: Vec<f64> = ests
+                .iter()
+                .filter(|e| {
+                    let t = to_s(e.t_ns);
+                    t >= f.start_s && t < end && t - last_edge(f, t) >= rules.settling_s
+                })
+                .map(|e| {
+                    let t = to_s(e.t_ns);
+                    100.0 * (estimate_of(e, f.kind) - f.value(t)).abs()
+                        / f.amplitude().max(f64::MIN_POSITIVE)
+                })
+                .collect();
+            let max = errors.iter().copied().reduce(f64::max);
+            let rms = (!errors.is_empty())
+                .then(|| (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt());
+            report.faults.push(FaultResult {
+                thruster: name.clone(),
+                kind: f.kind,
+                start_s: f.start_s,
+                end_s: f.end_s,
+                amplitude: f.amplitude(),
+                detection_delay_s,
+                isolated_as: isolated.first().copied(),
+                isolated_correctly: !isolated.is_empty() && isolated.iter().all(|&k| k == f.kind),
+                max_error_pct: max,
+                rms_error_pct: rms,
+                estimates_scored: errors.len(),
+            });
+        }
+    }
+    report.unknown_thruster_events = events
+        .iter()
+        .filter(|e| !by_thruster.contains_key(&(e.vehicle_id.clone(), e.thruster_id.clone())))
+        .count();
+    let n = report.faults.len().max(1) as f64;
+    report.detection_rate = if report.faults.is_empty() {
+        1.0
+    } else {
+        report
+            .faults
+            .iter()
+            .filter(|f| f.detection_delay_s.is_some())
+            .count() as f64
+            / n
+    };
+    report.isolation_rate = if report.faults.is_empty() {
+        1.0
+    } else {
+        report
+            .faults
+            .iter()
+            .filter(|f| f.isolated_correctly)
+            .count() as f64
+            / n
+    };
+    report.worst_error_pct = report
+        .faults
+        .iter()
+        .filter_map(|f| f.max_error_pct)
+        .reduce(f64::max);
+    report
+}
+
+/// The report as a table.
+pub fn table(r: &ScoreReport) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<16} {:<13} {:>8} {:>8} {:>10}  {:<13} {:>11} {:>11}",
+        "thruster", "fault", "start s", "end s", "delay s", "isolated as", "max err %", "RMS err %"
+    );
+    for f in &r.faults {
+        let opt = |x: Option<f64>, p: usize| x.map_or("-".to_string(), |v| format!("{v:.p$}"));
+        let _ = writeln!(
+            s,
+            "{:<16} {:<13} {:>8.2} {:>8} {:>10}  {:<13} {:>11} {:>11}{}",
+            f.thruster,
+            f.kind.as_str(),
+            f.start_s,
+            opt(f.end_s, 2),
+            f.detection_delay_s
+                .map_or("MISSED".to_string(), |d| format!("{d:.3}")),
+            f.isolated_as.map_or("-", |k| k.as_str()),
+            opt(f.max_error_pct, 2),
+            opt(f.rms_error_pct, 2),
+            if f.isolated_correctly { "" } else { "  ✗" }
+        );
+    }
+    let _ = writeln!(
+        s,
+        "{} thrusters, {} faults: detected {:.0}%, isolated correctly {:.0}%, {} false alarms, worst identification error {}",
+        r.thrusters,
+        r.faults.len(),
+        100.0 * r.detection_rate,
+        100.0 * r.isolation_rate,
+        r.false_alarms.len(),
+        r.worst_error_pct.map_or("-".into(), |e| format!("{e:.2}%"))
+    );
+    for fa in &r.false_alarms {
+        let _ = writeln!(
+            s,
+            "  false alarm: {} at {:.3} s → {}",
+            fa.thruster, fa.t_s, fa.to_state
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fleet::{Scenario, ground_truth};
+
+    fn event(
+        v: &str,
+        t: &str,
+        at_ns: i64,
+        to: DiagnosisState,
+        kind: v1::FaultKind,
+    ) -> v1::FaultEvent {
+        v1::FaultEvent {
+            vehicle_id: v.into(),
+            thruster_id: t.into(),
+            detection_ns: at_ns,
+            to_state: to as i32,
+            kind: kind as i32,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn attribution_false_alarms_and_gate() {
+        let s = Scenario::paper(2, 3);
+        let fleet = s.thrusters().expect("ids");
+        let truths: Vec<v1::GroundTruth> = fleet.iter().map(ground_truth).collect();
+        let e0 = s.epoch_ns;
+        let ns = |t: f64| e0 + (t * 1e9) as i64;
+        // auv-1/t1 torque 3–7 s: detected 3.1, isolated 3.15, cleared 7.5.
+        let mut events = vec![
+            event(
+                "auv-1",
+                "t1",
+                ns(3.1),
+                DiagnosisState::Detected,
+                v1::FaultKind::None,
+            ),
+            event(
+                "auv-1",
+                "t1",
+                ns(3.15),
+                DiagnosisState::Isolated,
+                v1::FaultKind::Torque,
+            ),
+            event(
+                "auv-1",
+                "t1",
+                ns(7.5),
+                DiagnosisState::Cleared,
+                v1::FaultKind::None,
+            ),
+            // auv-2/t2 resistance from 5 s, isolated wrongly.
+            event(
+                "auv-2",
+                "t2",
+                ns(5.2),
+                DiagnosisState::Isolated,
+                v1::FaultKind::SpeedSensor,
+            ),
+            // A healthy thruster's event and one before an onset.
+            event(
+                "auv-1",
+                "t0",
+                ns(1.0),
+                DiagnosisState::Detected,
+                v1::FaultKind::None,
+            ),
+            event(
+                "auv-1",
+                "t1",
+                ns(2.0),
+                DiagnosisState::Detected,
+                v1::FaultKind::None,
+            ),
+        ];
+        let estimates: Vec<v1::EstimateUpdate> = (0..40)
+            .map(|k| {
+                let t = 3.0 + k as f64 * 0.1;
+                v1::EstimateUpdate {
+                    vehicle_id: "auv-1".into(),
+                    thruster_id: "t1".into(),
+                    t_ns: ns(t),
+                    torque_nm: crate::scenario::paper_fault(FaultKind::Torque).value(t) * 1.01,
+                    ..Default::default()
+                }
+            })
+            .collect();
+        let r = score(&truths, &events, &estimates, ScoringRules::default());
+        assert_eq!(r.thrusters, 6);
+        assert_eq!(r.faults.len(), 2);
+        let torque = &r.faults[0];
+        assert_eq!(torque.kind, FaultKind::Torque);
+        assert!((torque.detection_delay_s.expect("detected") - 0.1).abs() < 1e-6);
+        assert!(torque.isolated_correctly);
+        let err = torque.max_error_pct.expect("scored");
+        assert!((err - 1.0).abs() < 0.01, "{err}");
+        assert!(!r.faults[1].isolated_correctly);
+        assert_eq!(r.false_alarms.len(), 2);
+        assert_eq!(r.isolation_rate, 0.5);
+        let gate = Gate {
+            min_isolation: Some(1.0),
+            max_false_alarms: Some(0),
+            ..Gate::default()
+        };
+        assert_eq!(gate.violations(&r).len(), 2);
+        events.retain(|e| e.thruster_id == "t1" && e.detection_ns >= ns(3.0));
+        let r = score(&truths, &events, &estimates, ScoringRules::default());
+        assert_eq!(r.false_alarms.len(), 0);
+        assert!(
+            !r.faults[1].isolated_correctly,
+            "the resistance fault is now missed"
+        );
+        assert!(r.faults[1].detection_delay_s.is_none());
+    }
+
+    #[test]
+    fn intermittent_edges_restart_the_settling() {
+        let f = FaultSpec {
+            kind: FaultKind::SpeedSensor,
+            shape: FaultShape::Intermittent {
+                on_s: 1.0,
+                off_s: 2.0,
+            },
+            magnitude: 0.3,
+            start_s: 10.0,
+            end_s: None,
+        };
+        assert_eq!(last_edge(&f, 10.5), 10.0);
+        assert_eq!(last_edge(&f, 11.5), 11.0);
+        assert_eq!(last_edge(&f, 13.2), 13.0);
+        assert_eq!(last_edge(&f, 14.1), 14.0);
+    }
+}
