@@ -7,19 +7,16 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::codec;
-use fleetdiag_proto::keys::{self, ThrusterId};
+use fleetdiag_proto::keys;
 use fleetdiag_proto::v1;
-use fleetdiag_sim::publish::{SimThruster, publish_fleet};
-use fleetdiag_sim::scenario::{FaultSpec, ThrusterRun, paper_fault};
+use fleetdiag_sim::fleet::Scenario;
+use fleetdiag_sim::publish::publish_fleet;
+use fleetdiag_sim::score::{ScoreReport, ScoringRules};
 use tokio::sync::oneshot;
 
 use crate::config::{LoadedConfig, ServiceConfig};
 use crate::watch;
-
-/// Settling time before identification errors are scored, s.
-const SETTLING_S: f64 = 0.5;
 
 /// Options of the demo.
 #[derive(Debug, Clone)]
@@ -51,40 +48,11 @@ impl Default for DemoOptions {
     }
 }
 
-/// The scored outcome for one thruster.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DemoRow {
-    /// Thruster.
-    pub id: ThrusterId,
-    /// The injected fault, if any.
-    pub injected: Option<FaultSpec>,
-    /// Kinds isolated, in order.
-    pub isolated_as: Vec<FaultKind>,
-    /// Events on this thruster.
-    pub events: usize,
-    /// Onset to first isolation, s.
-    pub delay_s: Option<f64>,
-    /// Largest identification error after settling, % of amplitude.
-    pub max_error_pct: Option<f64>,
-}
-
-impl DemoRow {
-    /// Whether the row is what the injection should give.
-    pub fn correct(&self) -> bool {
-        match &self.injected {
-            None => self.events == 0,
-            Some(f) => {
-                !self.isolated_as.is_empty() && self.isolated_as.iter().all(|&k| k == f.kind)
-            }
-        }
-    }
-}
-
 /// The demo's result.
 #[derive(Debug, Clone)]
 pub struct DemoReport {
-    /// Per-thruster rows.
-    pub rows: Vec<DemoRow>,
+    /// The scorer's report.
+    pub score: ScoreReport,
     /// Samples published.
     pub samples_sent: u64,
     /// Samples the service accepted.
@@ -122,27 +90,14 @@ pub async fn wait_for_instance(session: &zenoh::Session, instance: &str) -> anyh
     anyhow::bail!("service instance {instance} never became visible")
 }
 
-fn fleet(opts: &DemoOptions) -> anyhow::Result<Vec<SimThruster>> {
-    let epoch_ns = SystemTime::now().duration_since(UNIX_EPOCH)?.as_nanos() as i64;
-    let mut out = Vec::new();
-    for v in 0..opts.vehicles {
-        for t in 0..opts.thrusters {
-            let id = ThrusterId::new(&format!("auv-{}", v + 1), &format!("t{t}"))?;
-            // One fault kind per vehicle, on the thruster with the vehicle's
-            // number; the others stay healthy.
-            let faults = if t == v + 1 {
-                vec![paper_fault(FaultKind::ALL[v % 3])]
-            } else {
-                Vec::new()
-            };
-            let mut run = ThrusterRun::paper(faults, opts.rate_hz);
-            run.duration_s = opts.duration_s;
-            run.epoch_ns = epoch_ns;
-            run.seed = (v * 100 + t) as u64;
-            out.push(SimThruster { id, run });
-        }
-    }
-    Ok(out)
+fn scenario(opts: &DemoOptions) -> anyhow::Result<Scenario> {
+    let mut s = Scenario::paper(opts.vehicles, opts.thrusters);
+    s.rate_hz = opts.rate_hz;
+    s.batch = opts.batch;
+    s.duration_s = opts.duration_s;
+    s.epoch_ns = SystemTime::now().duration_since(UNIX_EPOCH)?.as_nanos() as i64;
+    s.validate().map_err(anyhow::Error::msg)?;
+    Ok(s)
 }
 
 /// Runs the demo, printing events as they arrive to stdout.
@@ -170,6 +125,17 @@ pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let events: Arc<Mutex<Vec<v1::FaultEvent>>> = Arc::default();
     let estimates: Arc<Mutex<Vec<v1::EstimateUpdate>>> = Arc::default();
+    let truths: Arc<Mutex<Vec<v1::GroundTruth>>> = Arc::default();
+    let tr = truths.clone();
+    let _truth_sub = consumer
+        .declare_subscriber(keys::ALL_TRUTH)
+        .callback(move |s| {
+            if let Ok(t) = codec::decode_truth(&s.payload().to_bytes()) {
+                tr.lock().unwrap_or_else(|p| p.into_inner()).push(t);
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let ev = events.clone();
     let _event_sub = consumer
         .declare_subscriber(keys::ALL_EVENTS)
@@ -197,7 +163,7 @@ pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     wait_for_instance(&sim, &instance).await?;
     wait_for_instance(&consumer, &instance).await?;
-    let thrusters = fleet(&opts)?;
+    let thrusters = scenario(&opts)?.thrusters()?;
     println!(
         "fleetdiag demo: {} vehicles × {} thrusters at {} Hz over Zenoh on {endpoint}; {} s of simulated time at {}× real time\n",
         opts.vehicles, opts.thrusters, opts.rate_hz, opts.duration_s, opts.speedup
@@ -223,106 +189,21 @@ pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
 
     let events = events.lock().unwrap_or_else(|p| p.into_inner()).clone();
     let estimates = estimates.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let rows = thrusters
-        .iter()
-        .map(|t| score(t, &events, &estimates))
-        .collect();
+    let truths = truths.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let score = fleetdiag_sim::score::score(&truths, &events, &estimates, ScoringRules::default());
     Ok(DemoReport {
-        rows,
+        score,
         samples_sent: report.samples,
         samples_accepted: accepted,
     })
 }
 
-fn score(t: &SimThruster, events: &[v1::FaultEvent], estimates: &[v1::EstimateUpdate]) -> DemoRow {
-    let mine = |v: &str, th: &str| v == t.id.vehicle && th == t.id.thruster;
-    let evs: Vec<&v1::FaultEvent> = events
-        .iter()
-        .filter(|e| mine(&e.vehicle_id, &e.thruster_id))
-        .collect();
-    let injected = t.run.faults.first().copied();
-    let to_s = |ns: i64| (ns - t.run.epoch_ns) as f64 * 1e-9;
-    let isolated: Vec<(f64, FaultKind)> = evs
-        .iter()
-        .filter(|e| e.to_state == v1::DiagnosisState::Isolated as i32)
-        .filter_map(|e| {
-            let kind = crate::wire::kind_from_wire(v1::FaultKind::try_from(e.kind).ok()?)?;
-            Some((to_s(e.detection_ns), kind))
-        })
-        .collect();
-    let delay_s = injected.and_then(|f| isolated.first().map(|(t, _)| t - f.start_s));
-    let max_error_pct = injected.map(|f| {
-        let end = f.end_s.unwrap_or(f64::INFINITY);
-        estimates
-            .iter()
-            .filter(|e| mine(&e.vehicle_id, &e.thruster_id))
-            .filter(|e| {
-                let t = to_s(e.t_ns);
-                t >= f.start_s + SETTLING_S && t < end
-            })
-            .map(|e| {
-                let est = match f.kind {
-                    FaultKind::Torque => e.torque_nm,
-                    FaultKind::Resistance => e.resistance_ohm,
-                    FaultKind::SpeedSensor => e.speed_bias_rad_s,
-                };
-                100.0 * (est - f.value(to_s(e.t_ns))).abs() / f.amplitude()
-            })
-            .fold(0.0, f64::max)
-    });
-    DemoRow {
-        id: t.id.clone(),
-        injected,
-        isolated_as: isolated.iter().map(|(_, k)| *k).collect(),
-        events: evs.len(),
-        delay_s,
-        max_error_pct,
-    }
-}
-
 /// The summary table.
 pub fn summary(report: &DemoReport) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "\nsummary: {} samples sent, {} accepted",
-        report.samples_sent, report.samples_accepted
-    );
-    let _ = writeln!(
-        s,
-        "thruster        injected        isolated as     delay, s   max id. error, %   events   verdict"
-    );
-    for r in &report.rows {
-        let injected = r
-            .injected
-            .map_or("-".to_string(), |f| f.kind.as_str().to_string());
-        let isolated = if r.isolated_as.is_empty() {
-            "-".to_string()
-        } else {
-            r.isolated_as
-                .iter()
-                .map(|k| k.as_str())
-                .collect::<Vec<_>>()
-                .join(",")
-        };
-        let _ = writeln!(
-            s,
-            "{:<15} {:<15} {:<15} {:<10} {:<18} {:<8} {}",
-            r.id.to_string(),
-            injected,
-            isolated,
-            r.delay_s.map_or("-".into(), |d| format!("{d:.3}")),
-            r.max_error_pct.map_or("-".into(), |e| format!("{e:.2}")),
-            r.events,
-            if r.correct() { "ok" } else { "WRONG" }
-        );
-    }
-    let ok = report.rows.iter().filter(|r| r.correct()).count();
-    let _ = writeln!(
-        s,
-        "{ok}/{} thrusters diagnosed as injected",
-        report.rows.len()
-    );
-    s
+    format!(
+        "\nsummary: {} samples sent, {} accepted\n{}",
+        report.samples_sent,
+        report.samples_accepted,
+        fleetdiag_sim::score::table(&report.score)
+    )
 }

@@ -148,7 +148,7 @@ impl FaultRule {
         if !(self.magnitude.is_finite() && self.start_s.is_finite()) {
             return Err("magnitude and start_s must be finite".into());
         }
-        if self.end_s.is_some_and(|e| !(e > self.start_s)) {
+        if self.end_s.is_some_and(|e| e.is_nan() || e <= self.start_s) {
             return Err(format!("end_s must be after start_s = {}", self.start_s));
         }
         Ok(FaultSpec {

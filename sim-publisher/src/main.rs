@@ -1,21 +1,29 @@
-//! `fleetdiag-sim`: the simulated thruster. All logic lives in the library.
+//! `fleetdiag-sim`: the simulated thruster fleet. All logic lives in the library.
 
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use fleetdiag_fdi::FaultKind;
+use fleetdiag_proto::codec;
+use fleetdiag_proto::keys;
+use fleetdiag_proto::v1;
 use fleetdiag_sim::figures::{table, write_figures};
+use fleetdiag_sim::fleet::Scenario;
 use fleetdiag_sim::paper::reproduce;
+use fleetdiag_sim::publish::{Generator, Pacing, publish_fleet_with};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
+use fleetdiag_sim::score::{self, Gate, ScoringRules};
 
 #[derive(Debug, Parser)]
 #[command(
     name = "fleetdiag-sim",
     version,
-    about = "Simulated thrusters with injected faults"
+    about = "Simulated thruster fleet with injected faults, and its scorer"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -41,8 +49,126 @@ impl Fault {
     }
 }
 
+/// How to reach Zenoh.
+#[derive(Debug, clap::Args)]
+struct Link {
+    /// Zenoh endpoint to connect to (repeatable).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    connect: Vec<String>,
+    /// Zenoh mode: client (of a router) or peer.
+    #[arg(long, default_value = "client")]
+    mode: String,
+    /// A full zenoh JSON5 config file; --connect and --mode apply on top.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+}
+
+impl Link {
+    async fn open(&self) -> anyhow::Result<zenoh::Session> {
+        let e = |e: zenoh::Error| anyhow::anyhow!("{e}");
+        let mut c = match &self.zenoh_config {
+            Some(p) => zenoh::Config::from_file(p).map_err(e)?,
+            None => zenoh::Config::default(),
+        };
+        c.insert_json5("mode", &format!("{:?}", self.mode))
+            .map_err(e)?;
+        let list: Vec<String> = self.connect.iter().map(|s| format!("{s:?}")).collect();
+        c.insert_json5("connect/endpoints", &format!("[{}]", list.join(",")))
+            .map_err(e)?;
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .map_err(e)?;
+        zenoh::open(c)
+            .await
+            .map_err(|err| anyhow::anyhow!("opening zenoh: {err}"))
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Publishes a simulated fleet (soak tests, demos).
+    Run {
+        /// `paper` (the paper's faults on three thrusters) or a scenario TOML file.
+        #[arg(long, default_value = "paper")]
+        scenario: String,
+        /// Vehicles (overrides the scenario).
+        #[arg(long)]
+        vehicles: Option<usize>,
+        /// Thrusters per vehicle (overrides the scenario).
+        #[arg(long)]
+        thrusters: Option<usize>,
+        /// Sample rate, Hz (overrides the scenario).
+        #[arg(long)]
+        rate_hz: Option<f64>,
+        /// Samples per batch (overrides the scenario).
+        #[arg(long)]
+        batch: Option<usize>,
+        /// Simulated duration, e.g. 90s, 10m, 1h (overrides the scenario).
+        #[arg(long)]
+        duration: Option<String>,
+        /// Seed (overrides the scenario).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Time of the first sample: `now`, or ns since the epoch (default: the scenario's).
+        #[arg(long)]
+        epoch: Option<String>,
+        /// Publish as fast as the transport takes it instead of in real time.
+        #[arg(long)]
+        max_rate: bool,
+        /// Simulated seconds per wall second (default 1: real time).
+        #[arg(long, default_value_t = 1.0)]
+        speedup: f64,
+        #[command(flatten)]
+        link: Link,
+    },
+    /// Scores the service's events and estimates against the ground truth,
+    /// live or from a recording; exits non-zero when a gate is missed.
+    Score {
+        /// Listen this long (live), e.g. 30s, 10m.
+        #[arg(long, default_value = "30s")]
+        duration: String,
+        /// Score a recording saved with --save instead of listening.
+        #[arg(long)]
+        input: Option<PathBuf>,
+        /// Save what was observed (protobuf `Recording`).
+        #[arg(long)]
+        save: Option<PathBuf>,
+        /// Write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Gate: minimum fraction of faults detected.
+        #[arg(long)]
+        min_detection: Option<f64>,
+        /// Gate: minimum fraction of faults isolated as their kind.
+        #[arg(long)]
+        min_isolation: Option<f64>,
+        /// Gate: maximum number of false alarms.
+        #[arg(long)]
+        max_false_alarms: Option<usize>,
+        /// Gate: maximum identification error after settling, % of amplitude.
+        #[arg(long)]
+        max_error_pct: Option<f64>,
+        /// Gate: maximum detection delay, s.
+        #[arg(long)]
+        max_delay_s: Option<f64>,
+        #[command(flatten)]
+        link: Link,
+    },
+    /// Measures how many samples per second the simulation generates
+    /// (plant, noise and encoding; no transport).
+    GenBench {
+        /// Thrusters.
+        #[arg(long, default_value_t = 1000)]
+        thrusters: usize,
+        /// Simulated seconds.
+        #[arg(long, default_value_t = 2.0)]
+        duration_s: f64,
+        /// Sample rate, Hz.
+        #[arg(long, default_value_t = 1000.0)]
+        rate_hz: f64,
+        /// Threads (0: one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+    },
     /// Reproduces Section 5 of the paper: each fault at 100 Hz, 1 kHz and
     /// 10 kHz; prints the table of errors and delays and writes Figures 2–7.
     Paper {
@@ -67,8 +193,309 @@ enum Command {
     },
 }
 
+/// Parses `90`, `90s`, `10m`, `1h`, `1.5h` into seconds.
+fn parse_duration(s: &str) -> anyhow::Result<f64> {
+    let s = s.trim();
+    let (num, unit) = match s.find(|c: char| c.is_ascii_alphabetic()) {
+        Some(i) => (&s[..i], &s[i..]),
+        None => (s, "s"),
+    };
+    let value: f64 = num
+        .trim()
+        .parse()
+        .with_context(|| format!("duration {s:?}"))?;
+    let scale = match unit {
+        "ms" => 1e-3,
+        "s" => 1.0,
+        "m" | "min" => 60.0,
+        "h" => 3600.0,
+        other => anyhow::bail!("duration {s:?}: unknown unit {other:?} (ms, s, m, h)"),
+    };
+    anyhow::ensure!(
+        value > 0.0 && value.is_finite(),
+        "duration {s:?} must be > 0"
+    );
+    Ok(value * scale)
+}
+
+fn load_scenario(name: &str) -> anyhow::Result<Scenario> {
+    if name == "paper" {
+        return Ok(Scenario::paper(4, 6));
+    }
+    let text = std::fs::read_to_string(name).with_context(|| format!("reading scenario {name}"))?;
+    Scenario::parse(&text).map_err(|e| anyhow::anyhow!("scenario {name}: {e}"))
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?)
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_command(
+    scenario: String,
+    vehicles: Option<usize>,
+    thrusters: Option<usize>,
+    rate_hz: Option<f64>,
+    batch: Option<usize>,
+    duration: Option<String>,
+    seed: Option<u64>,
+    epoch: Option<String>,
+    max_rate: bool,
+    speedup: f64,
+    link: Link,
+) -> anyhow::Result<()> {
+    init_logging();
+    let mut s = load_scenario(&scenario)?;
+    if let Some(v) = vehicles {
+        s.fleet.vehicles = v;
+    }
+    if let Some(t) = thrusters {
+        s.fleet.thrusters = t;
+    }
+    if let Some(r) = rate_hz {
+        s.rate_hz = r;
+    }
+    if let Some(b) = batch {
+        s.batch = b;
+    }
+    if let Some(d) = duration {
+        s.duration_s = parse_duration(&d)?;
+    }
+    if let Some(seed) = seed {
+        s.seed = seed;
+    }
+    match epoch.as_deref() {
+        None => {}
+        Some("now") => {
+            s.epoch_ns = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)?
+                .as_nanos() as i64
+        }
+        Some(ns) => s.epoch_ns = ns.parse().with_context(|| format!("epoch {ns:?}"))?,
+    }
+    s.validate().map_err(anyhow::Error::msg)?;
+    let fleet = s.thrusters()?;
+    let pacing = if max_rate {
+        Pacing::MaxRate
+    } else {
+        Pacing::Speedup(speedup)
+    };
+    let total_samples = fleet.len() as f64 * (s.duration_s * s.rate_hz + 1.0);
+    runtime()?.block_on(async {
+        let session = link.open().await?;
+        tracing::info!(
+            thrusters = fleet.len(),
+            rate_hz = s.rate_hz,
+            duration_s = s.duration_s,
+            "publishing {} faults",
+            fleet.iter().map(|t| t.run.faults.len()).sum::<usize>()
+        );
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new(total_samples as u64);
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{bar:40} {percent:>3}% {pos}/{len} samples  {per_sec}  eta {eta}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b
+        });
+        let mut last_log = Instant::now();
+        let report = publish_fleet_with(&session, &fleet, s.batch, pacing, s.fleet.announce_models, |r| {
+            if let Some(b) = &bar {
+                b.set_position(r.samples);
+            } else if last_log.elapsed() >= Duration::from_secs(10) {
+                tracing::info!(samples = r.samples, simulated_s = r.simulated_s, rate = r.rate(), unmatched = r.unmatched, "progress");
+                last_log = Instant::now();
+            }
+        })
+        .await;
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        println!(
+            "sent {} samples in {} batches over {:.1} s: {:.0} samples/s; {} batches failed, {} put with no subscriber",
+            report.samples,
+            report.batches,
+            report.elapsed_s,
+            report.rate(),
+            report.failed,
+            report.unmatched
+        );
+        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(())
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn score_command(
+    duration: String,
+    input: Option<PathBuf>,
+    save: Option<PathBuf>,
+    json: Option<PathBuf>,
+    gate: Gate,
+    link: Link,
+) -> anyhow::Result<()> {
+    let recording = match input {
+        Some(path) => codec::decode_recording(
+            &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
+        )
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+        None => {
+            init_logging();
+            let listen = Duration::from_secs_f64(parse_duration(&duration)?);
+            runtime()?.block_on(async {
+                let session = link.open().await?;
+                let rec = Arc::new(Mutex::new(v1::Recording::default()));
+                let e = |e: zenoh::Error| anyhow::anyhow!("{e}");
+                let r = rec.clone();
+                let _truth = session
+                    .declare_subscriber(keys::ALL_TRUTH)
+                    .callback(move |s| {
+                        if let Ok(t) = codec::decode_truth(&s.payload().to_bytes()) {
+                            r.lock().unwrap_or_else(|p| p.into_inner()).truths.push(t);
+                        }
+                    })
+                    .await
+                    .map_err(e)?;
+                let r = rec.clone();
+                let _events = session
+                    .declare_subscriber(keys::ALL_EVENTS)
+                    .callback(move |s| {
+                        if let Ok(ev) = codec::decode_event(&s.payload().to_bytes()) {
+                            r.lock().unwrap_or_else(|p| p.into_inner()).events.push(ev);
+                        }
+                    })
+                    .await
+                    .map_err(e)?;
+                let r = rec.clone();
+                let _estimates = session
+                    .declare_subscriber(keys::ALL_ESTIMATES)
+                    .callback(move |s| {
+                        if let Ok(es) = codec::decode_estimate(&s.payload().to_bytes()) {
+                            r.lock()
+                                .unwrap_or_else(|p| p.into_inner())
+                                .estimates
+                                .push(es);
+                        }
+                    })
+                    .await
+                    .map_err(e)?;
+                tokio::time::sleep(listen).await;
+                let out = rec.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                session.close().await.map_err(e)?;
+                anyhow::Ok(out)
+            })?
+        }
+    };
+    if let Some(path) = save {
+        std::fs::write(&path, codec::encode(&recording))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    let report = score::score(
+        &recording.truths,
+        &recording.events,
+        &recording.estimates,
+        ScoringRules::default(),
+    );
+    print!("{}", score::table(&report));
+    if let Some(path) = json {
+        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    let violations = gate.violations(&report);
+    for v in &violations {
+        eprintln!("gate missed: {v}");
+    }
+    anyhow::ensure!(violations.is_empty(), "{} gate(s) missed", violations.len());
+    Ok(())
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Run {
+            scenario,
+            vehicles,
+            thrusters,
+            rate_hz,
+            batch,
+            duration,
+            seed,
+            epoch,
+            max_rate,
+            speedup,
+            link,
+        } => run_command(
+            scenario, vehicles, thrusters, rate_hz, batch, duration, seed, epoch, max_rate,
+            speedup, link,
+        ),
+        Command::Score {
+            duration,
+            input,
+            save,
+            json,
+            min_detection,
+            min_isolation,
+            max_false_alarms,
+            max_error_pct,
+            max_delay_s,
+            link,
+        } => score_command(
+            duration,
+            input,
+            save,
+            json,
+            Gate {
+                min_detection,
+                min_isolation,
+                max_false_alarms,
+                max_error_pct,
+                max_delay_s,
+            },
+            link,
+        ),
+        Command::GenBench {
+            thrusters,
+            duration_s,
+            rate_hz,
+            threads,
+        } => {
+            let mut s = Scenario::paper(1, thrusters.max(1));
+            s.fleet.thrusters = thrusters.max(1);
+            s.duration_s = duration_s;
+            s.rate_hz = rate_hz;
+            s.noise.current_a = 0.01;
+            let fleet = s.thrusters()?;
+            let mut generator = Generator::new(&fleet, s.batch, threads);
+            let start = Instant::now();
+            let mut samples = 0u64;
+            let mut bytes = 0u64;
+            loop {
+                let block = generator.next_block();
+                if block.is_empty() {
+                    break;
+                }
+                samples += block.iter().map(|e| e.samples as u64).sum::<u64>();
+                bytes += block.iter().map(|e| e.payload.len() as u64).sum::<u64>();
+            }
+            let secs = start.elapsed().as_secs_f64();
+            println!(
+                "generated {samples} samples ({thrusters} thrusters × {duration_s} s at {rate_hz} Hz, RK4 ≤ 20 µs, encoded) in {secs:.2} s: {:.0} samples/s, {:.1} MB/s of payload, {:?}",
+                samples as f64 / secs,
+                bytes as f64 / secs / 1e6,
+                generator
+            );
+            Ok(())
+        }
         Command::Paper {
             out,
             figure_rate_hz,
