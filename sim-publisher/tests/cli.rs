@@ -183,3 +183,90 @@ fn score_gates_on_a_recording_and_writes_json() {
             .success()
     );
 }
+
+async fn router(
+    endpoint: &str,
+    batches: Arc<Mutex<u64>>,
+) -> (zenoh::Session, zenoh::pubsub::Subscriber<()>) {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"router\"").expect("mode");
+    c.insert_json5("listen/endpoints", &format!("[\"{endpoint}\"]"))
+        .expect("listen");
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .expect("scouting");
+    let session = zenoh::open(c).await.expect("router opens");
+    let sub = session
+        .declare_subscriber(keys::ALL_MEASUREMENTS)
+        .callback(move |s| {
+            if codec::decode_batch(&s.payload().to_bytes()).is_ok() {
+                *batches.lock().unwrap_or_else(|p| p.into_inner()) += 1;
+            }
+        })
+        .await
+        .expect("sub");
+    (session, sub)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn run_survives_a_router_restart_and_counts_what_it_could_not_deliver() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let before: Arc<Mutex<u64>> = Arc::default();
+    let after: Arc<Mutex<u64>> = Arc::default();
+    let (r1, s1) = router(&endpoint, before.clone()).await;
+    let ep = endpoint.clone();
+    let sim = tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_fleetdiag-sim"))
+            .args([
+                "run",
+                "--scenario",
+                "paper",
+                "--vehicles",
+                "1",
+                "--thrusters",
+                "2",
+                "--duration",
+                "7s",
+                "--rate-hz",
+                "200",
+                "--batch",
+                "20",
+                "--mode",
+                "client",
+                "--connect",
+                &ep,
+            ])
+            .output()
+            .expect("runs")
+    });
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    drop(s1);
+    r1.close().await.expect("router stops");
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let (r2, _s2) = router(&endpoint, after.clone()).await;
+    let out = sim.await.expect("joined");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (b, a) = (*before.lock().expect("lock"), *after.lock().expect("lock"));
+    // 2 thrusters × 10 batches/s: some before the outage, some after the restart.
+    assert!(b > 10, "before the restart: {b}");
+    assert!(a > 10, "after the restart: {a} ({stdout})");
+    let unmatched: u64 = stdout
+        .split(", ")
+        .find_map(|part| {
+            part.trim()
+                .strip_suffix(" put with no subscriber")
+                .and_then(|n| n.trim().parse().ok())
+        })
+        .expect("summary line");
+    println!("router restart: {b} batches before, {a} after, {unmatched} put unmatched; {stdout}");
+    assert!(unmatched > 0, "the outage was not counted: {stdout}");
+    assert!(
+        b + a + unmatched >= 2 * 71 - 4,
+        "delivered {b} + {a}, unmatched {unmatched}: {stdout}"
+    );
+    r2.close().await.expect("close");
+}
