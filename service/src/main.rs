@@ -70,6 +70,10 @@ enum Command {
         /// Zenoh mode of the consumer.
         #[arg(long, default_value = "client")]
         mode: String,
+        /// A full zenoh JSON5 config (credentials, TLS), e.g.
+        /// deploy/zenoh/consumer-client.json5; --connect and --mode apply on top.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
     },
     /// The whole product in one process on loopback: simulated fleet with the
     /// paper's faults, the service, and a scored summary.
@@ -194,11 +198,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{}", toml::to_string(&ModelFile::default())?);
             Ok(())
         }
-        Command::Watch { key, connect, mode } => {
+        Command::Watch {
+            key,
+            connect,
+            mode,
+            zenoh_config,
+        } => {
             init_logging();
             runtime()?.block_on(async {
-                let mut c = zenoh::Config::default();
                 let e = |e: zenoh::Error| anyhow::anyhow!("{e}");
+                let mut c = match &zenoh_config {
+                    Some(p) => zenoh::Config::from_file(p).map_err(e)?,
+                    None => zenoh::Config::default(),
+                };
                 c.insert_json5("mode", &format!("{mode:?}")).map_err(e)?;
                 let list: Vec<String> = connect.iter().map(|s| format!("{s:?}")).collect();
                 c.insert_json5("connect/endpoints", &format!("[{}]", list.join(",")))

@@ -206,3 +206,46 @@ fn print_config_is_a_valid_config() {
     let text = String::from_utf8(out.stdout).expect("utf-8");
     fleetdiag::config::ServiceConfig::parse(&text, "print-config").expect("parses");
 }
+
+#[test]
+fn systemd_units_verify() {
+    if Command::new("systemd-analyze")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        eprintln!("systemd-analyze not available: skipped");
+        return;
+    }
+    let dir = tempfile::tempdir().expect("dir");
+    let service_bin = env!("CARGO_BIN_EXE_fleetdiag");
+    let sim_bin = std::path::Path::new(service_bin).with_file_name("fleetdiag-sim");
+    let sim_bin = if sim_bin.exists() {
+        sim_bin.display().to_string()
+    } else {
+        "/usr/bin/true".to_string()
+    };
+    let units = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/systemd");
+    let mut paths = Vec::new();
+    for unit in ["fleetdiag.service", "fleetdiag-sim.service"] {
+        // The shipped units, with the binaries where this build put them.
+        let text = std::fs::read_to_string(units.join(unit)).expect("unit");
+        let text = text
+            .replace("/usr/local/bin/fleetdiag-sim ", &format!("{sim_bin} "))
+            .replace("/usr/local/bin/fleetdiag ", &format!("{service_bin} "));
+        let path = dir.path().join(unit);
+        std::fs::write(&path, text).expect("write");
+        paths.push(path);
+    }
+    let out = Command::new("systemd-analyze")
+        .arg("verify")
+        .args(&paths)
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

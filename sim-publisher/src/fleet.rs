@@ -448,6 +448,18 @@ mod tests {
     }
 
     #[test]
+    fn the_deploy_soak_scenario_speaks_only_for_auv_1() {
+        let s = Scenario::parse(include_str!("../../deploy/sim/soak.toml")).expect("soak parses");
+        s.validate().expect("valid");
+        let fleet = s.thrusters().expect("ids");
+        assert!(
+            fleet.iter().all(|t| t.id.vehicle == "auv-1"),
+            "the ACL lets auv-1 write only its own keys"
+        );
+        assert_eq!(fleet.iter().filter(|t| !t.run.faults.is_empty()).count(), 3);
+    }
+
+    #[test]
     fn truth_round_trips_every_shape() {
         let shapes = [
             FaultShape::Step,

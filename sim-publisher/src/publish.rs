@@ -216,6 +216,15 @@ pub async fn publish_fleet_with(
             }
         }
     };
+    // A fresh publisher may not know its subscribers yet: give the routing
+    // up to two seconds to match before the first batch (puts made without
+    // a match are counted as unmatched either way).
+    let deadline = Instant::now() + Duration::from_secs(2);
+    for p in publishers.iter().flatten() {
+        while Instant::now() < deadline && !p.matching_status().await.is_ok_and(|m| m.matching()) {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
     announce(session).await;
     let mut generator = Generator::new(fleet, batch_size, 0);
     let start = Instant::now();

@@ -1,0 +1,322 @@
+//! The deployment's own config files, with ports and paths parameterised:
+//! a real Zenoh router (a session in router mode loading
+//! `deploy/zenoh/router.json5`, access control with default deny,
+//! user/password authentication, mutual TLS), the real service loading
+//! `deploy/service/fleetdiag.toml`, and clients loading the shipped client
+//! configs, certificates from `deploy/pki/gen-test-pki.sh`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use fleetdiag::config::ServiceConfig;
+use fleetdiag_fdi::FaultKind;
+use fleetdiag_proto::codec;
+use fleetdiag_proto::keys::{self, ThrusterId};
+use fleetdiag_proto::v1;
+use fleetdiag_sim::publish::{SimThruster, publish_fleet};
+use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
+use fleetdiag_tests::{TIMEOUT, collect, free_port, snapshot};
+use tokio::sync::oneshot;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The deploy tree instantiated in a temporary directory.
+struct Deploy {
+    dir: tempfile::TempDir,
+    endpoint: String,
+}
+
+impl Deploy {
+    fn new(tls: bool) -> Deploy {
+        let dir = tempfile::tempdir().expect("dir");
+        let port = free_port();
+        let proto = if tls { "tls" } else { "tcp" };
+        let endpoint = format!("{proto}/127.0.0.1:{port}");
+        let root = dir.path();
+        for sub in ["zenoh", "service", "pki"] {
+            std::fs::create_dir_all(root.join(sub)).expect("mkdir");
+        }
+        let gen_pki = |out: &Path| {
+            let status = Command::new("bash")
+                .arg(repo().join("deploy/pki/gen-test-pki.sh"))
+                .arg(out)
+                .stdout(std::process::Stdio::null())
+                .status()
+                .expect("openssl script runs");
+            assert!(status.success(), "PKI generation failed");
+        };
+        gen_pki(&root.join("pki"));
+        gen_pki(&root.join("other-ca"));
+        let etc = format!("{}/", root.display());
+        let substitute = |text: &str| {
+            text.replace("/etc/fleetdiag/", &etc)
+                .replace("tls/router.example:7447", &endpoint)
+                .replace("tls/0.0.0.0:7447", &endpoint)
+        };
+        for entry in std::fs::read_dir(repo().join("deploy/zenoh")).expect("deploy/zenoh") {
+            let path = entry.expect("entry").path();
+            let text = std::fs::read_to_string(&path).expect("read");
+            let name = path
+                .file_name()
+                .expect("name")
+                .to_string_lossy()
+                .replace(".example", "");
+            std::fs::write(root.join("zenoh").join(name), substitute(&text)).expect("write");
+        }
+        let service = std::fs::read_to_string(repo().join("deploy/service/fleetdiag.toml"))
+            .expect("service config");
+        std::fs::write(root.join("service/fleetdiag.toml"), substitute(&service)).expect("write");
+        Deploy { dir, endpoint }
+    }
+
+    fn path(&self, rel: &str) -> PathBuf {
+        self.dir.path().join(rel)
+    }
+
+    fn client_config(&self, file: &str) -> zenoh::Config {
+        let mut c = zenoh::Config::from_file(self.path(&format!("zenoh/{file}")))
+            .expect("client config loads");
+        c.insert_json5("connect/endpoints", &format!("[\"{}\"]", self.endpoint))
+            .expect("endpoint");
+        c
+    }
+
+    async fn client(&self, file: &str) -> zenoh::Session {
+        let mut c = self.client_config(file);
+        // Fail fast in tests instead of retrying forever.
+        c.insert_json5("connect/exit_on_failure", "true")
+            .expect("exit");
+        tokio::time::timeout(TIMEOUT, zenoh::open(c))
+            .await
+            .expect("in time")
+            .expect("client connects")
+    }
+
+    async fn refused(&self, config: zenoh::Config) -> bool {
+        let mut c = config;
+        c.insert_json5("connect/exit_on_failure", "true")
+            .expect("exit");
+        c.insert_json5("connect/timeout_ms", "2000")
+            .expect("timeout");
+        match tokio::time::timeout(TIMEOUT, zenoh::open(c))
+            .await
+            .expect("in time")
+        {
+            Err(_) => true,
+            Ok(s) => {
+                let _ = s.close().await;
+                false
+            }
+        }
+    }
+
+    async fn router(&self) -> zenoh::Session {
+        let c =
+            zenoh::Config::from_file(self.path("zenoh/router.json5")).expect("router.json5 loads");
+        tokio::time::timeout(TIMEOUT, zenoh::open(c))
+            .await
+            .expect("in time")
+            .expect("router opens")
+    }
+
+    async fn service(
+        &self,
+    ) -> (
+        oneshot::Sender<()>,
+        tokio::task::JoinHandle<anyhow::Result<fleetdiag::service::RunReport>>,
+    ) {
+        let loaded = ServiceConfig::load(&self.path("service/fleetdiag.toml"))
+            .expect("shipped service config parses")
+            .resolve(&self.path("service"))
+            .expect("resolves");
+        let (stop, stop_rx) = oneshot::channel::<()>();
+        let (ready, ready_rx) = oneshot::channel();
+        let join = tokio::spawn(fleetdiag::service::run(
+            loaded,
+            async {
+                let _ = stop_rx.await;
+            },
+            Some(ready),
+        ));
+        let instance = tokio::time::timeout(TIMEOUT, ready_rx)
+            .await
+            .expect("ready")
+            .expect("ready");
+        assert_eq!(instance, "shore-1");
+        (stop, join)
+    }
+}
+
+fn vehicle_run(vehicle: &str, thruster: &str, kind: Option<FaultKind>) -> SimThruster {
+    let mut run = ThrusterRun::paper(kind.map(paper_fault).into_iter().collect(), 1000.0);
+    run.duration_s = 6.0;
+    run.epoch_ns = 1_800_000_000_000_000_000;
+    SimThruster {
+        id: ThrusterId::new(vehicle, thruster).expect("id"),
+        run,
+    }
+}
+
+/// Waits until a status query from `consumer` sees `thruster` with `n` samples.
+async fn wait_status(
+    consumer: &zenoh::Session,
+    id: &ThrusterId,
+    n: u64,
+) -> Vec<v1::ThrusterStatus> {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    loop {
+        let st = fleetdiag::watch::query_status(consumer, &id.status_key())
+            .await
+            .expect("query");
+        if st.iter().any(|s| s.samples_accepted >= n) || tokio::time::Instant::now() > deadline {
+            return st;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+async fn wait_subscribed(session: &zenoh::Session, key: &str) {
+    let publisher = session
+        .declare_publisher(key.to_string())
+        .await
+        .expect("publisher");
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    while !publisher
+        .matching_status()
+        .await
+        .is_ok_and(|m| m.matching())
+    {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "no subscriber ever matched {key}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+async fn access_control_holds(tls: bool) {
+    let d = Deploy::new(tls);
+    let router = d.router().await;
+    let (stop, join) = d.service().await;
+    let consumer = d.client("consumer-client.json5").await;
+    // Events are collected on a session of their own: a session delivers its
+    // own puts to its own subscribers without the router, so forgeries must
+    // come from other sessions to test the router's rules.
+    let watcher = d.client("consumer-client.json5").await;
+    let (_ev, events) = collect(&watcher, keys::ALL_EVENTS, codec::decode_event).await;
+
+    // 1. A vehicle's own measurements reach the service and are diagnosed.
+    let auv1 = d.client("vehicle-auv-1-client.json5").await;
+    let own = vehicle_run("auv-1", "t0", Some(FaultKind::Torque));
+    wait_subscribed(&auv1, &own.id.measurements_key()).await;
+    // Paced like a vehicle (30× real time): this test is about who may
+    // publish what. (A max-rate burst over TLS lost its last batches in some
+    // runs; see the issue notes.)
+    let sent = publish_fleet(&auv1, std::slice::from_ref(&own), 100, Some(30.0)).await;
+    let st = wait_status(&consumer, &own.id, sent.samples).await;
+    assert_eq!(st.len(), 1, "status of auv-1/t0 through the router");
+    assert_eq!(st[0].samples_accepted, sent.samples, "{sent:?} {st:?}");
+
+    // 2. auv-2's credentials cannot speak for auv-1; its own stream passes.
+    let auv2 = d.client("vehicle-auv-2-client.json5").await;
+    let forged_data = vehicle_run("auv-1", "t9", Some(FaultKind::Resistance));
+    let control = vehicle_run("auv-2", "t0", None);
+    publish_fleet(&auv2, std::slice::from_ref(&forged_data), 100, Some(30.0)).await;
+    let control_sent = publish_fleet(&auv2, std::slice::from_ref(&control), 100, Some(30.0)).await;
+    let st = wait_status(&consumer, &control.id, control_sent.samples).await;
+    assert_eq!(
+        st.first().map(|s| s.samples_accepted),
+        Some(control_sent.samples),
+        "auv-2's own data"
+    );
+    let forged_status = fleetdiag::watch::query_status(&consumer, &forged_data.id.status_key())
+        .await
+        .expect("query");
+    assert!(
+        forged_status.is_empty(),
+        "the service saw auv-1/t9 samples sent with auv-2's credentials"
+    );
+
+    // 3. Nobody but the service writes diag/**.
+    let forged_event = v1::FaultEvent {
+        vehicle_id: "auv-1".into(),
+        thruster_id: "t0".into(),
+        to_state: v1::DiagnosisState::Isolated as i32,
+        kind: v1::FaultKind::SpeedSensor as i32,
+        instance_id: "forged".into(),
+        ..Default::default()
+    };
+    let key = ThrusterId::new("auv-1", "t0").expect("id").events_key();
+    for session in [&consumer, &auv1] {
+        session
+            .put(key.clone(), codec::encode(&forged_event))
+            .await
+            .expect("put is accepted locally");
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let seen = snapshot(&events);
+    assert!(
+        !seen.iter().any(|e| e.instance_id == "forged"),
+        "a forged event got through"
+    );
+    let isolated: Vec<&v1::FaultEvent> = seen
+        .iter()
+        .filter(|e| {
+            e.to_state == v1::DiagnosisState::Isolated as i32
+                && e.thruster_id == "t0"
+                && e.vehicle_id == "auv-1"
+        })
+        .collect();
+    assert_eq!(isolated.len(), 1, "{seen:?}");
+    assert_eq!(isolated[0].kind, v1::FaultKind::Torque as i32);
+    assert_eq!(isolated[0].instance_id, "shore-1");
+
+    // 4. A wrong password is refused at connect.
+    let mut wrong = d.client_config("vehicle-auv-1-client.json5");
+    wrong
+        .insert_json5("transport/auth/usrpwd/password", "\"not-the-password\"")
+        .expect("password");
+    assert!(d.refused(wrong).await, "wrong password accepted");
+
+    if tls {
+        // 5. A certificate from another CA is refused.
+        let mut other = d.client_config("vehicle-auv-1-client.json5");
+        let p = |f: &str| format!("\"{}\"", d.path(&format!("other-ca/{f}")).display());
+        other
+            .insert_json5("transport/link/tls/connect_certificate", &p("auv-1.pem"))
+            .expect("cert");
+        other
+            .insert_json5(
+                "transport/link/tls/connect_private_key",
+                &p("auv-1-key.pem"),
+            )
+            .expect("key");
+        assert!(
+            d.refused(other).await,
+            "a certificate from another CA was accepted"
+        );
+    }
+
+    let _ = stop.send(());
+    tokio::time::timeout(TIMEOUT, join)
+        .await
+        .expect("stops")
+        .expect("joined")
+        .expect("ran");
+    for s in [consumer, watcher, auv1, auv2, router] {
+        let _ = s.close().await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn access_control_and_passwords_over_tcp() {
+    access_control_holds(false).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn access_control_passwords_and_mutual_tls() {
+    access_control_holds(true).await;
+}
