@@ -187,7 +187,9 @@ fn demo_runs_the_whole_product_and_exits_zero() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        stdout.contains("12/12 thrusters diagnosed as injected"),
+        stdout.contains(
+            "12 thrusters, 3 faults: detected 100%, isolated correctly 100%, 0 false alarms"
+        ),
         "{stdout}"
     );
     assert!(
