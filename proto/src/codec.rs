@@ -59,7 +59,17 @@ pub fn encode<M: Message>(message: &M) -> Vec<u8> {
 
 /// Decodes and validates a measurement batch.
 pub fn decode_batch(bytes: &[u8]) -> Result<MeasurementBatch, DecodeError> {
-    let b: MeasurementBatch = decode(bytes)?;
+    let mut b = MeasurementBatch::default();
+    decode_batch_into(bytes, &mut b)?;
+    Ok(b)
+}
+
+/// Decodes and validates a measurement batch into `b`, reusing its buffers:
+/// no allocation once they have grown to the batch size.
+pub fn decode_batch_into(bytes: &[u8], b: &mut MeasurementBatch) -> Result<(), DecodeError> {
+    b.clear();
+    b.merge(bytes)
+        .map_err(|e| DecodeError::Protobuf(e.to_string()))?;
     let n = b.t_ns.len();
     if [
         b.input_v.len(),
@@ -75,7 +85,7 @@ pub fn decode_batch(bytes: &[u8]) -> Result<MeasurementBatch, DecodeError> {
     if n == 0 || n > MAX_BATCH_SAMPLES {
         return Err(DecodeError::BatchSize(n));
     }
-    Ok(b)
+    Ok(())
 }
 
 /// Decodes a thruster model announcement.

@@ -157,15 +157,62 @@ fn parse(key: &str, root: &str) -> Result<(ThrusterId, String), KeyError> {
 
 /// Parses a `fleet/…` key.
 pub fn parse_fleet_key(key: &str) -> Result<(ThrusterId, FleetChannel), KeyError> {
-    let (id, leaf) = parse(key, "fleet")?;
-    match leaf.as_str() {
-        "measurements" => Ok((id, FleetChannel::Measurements)),
-        "model" => Ok((id, FleetChannel::Model)),
-        "truth" => Ok((id, FleetChannel::Truth)),
-        other => Err(KeyError(format!(
-            "unknown fleet channel {other:?} in {key:?}"
-        ))),
+    let parts = split_fleet_key(key)?;
+    Ok((
+        ThrusterId {
+            vehicle: parts.vehicle.to_string(),
+            thruster: parts.thruster.to_string(),
+        },
+        parts.channel,
+    ))
+}
+
+/// A `fleet/…` key split in place, without allocating: the hot path's view.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FleetKey<'a> {
+    /// Vehicle id.
+    pub vehicle: &'a str,
+    /// Thruster id.
+    pub thruster: &'a str,
+    /// `{vehicle}/thruster/{thruster}`: unique per thruster, for maps and hashing.
+    pub stream: &'a str,
+    /// What the key carries.
+    pub channel: FleetChannel,
+}
+
+/// Splits and checks a `fleet/{vehicle}/thruster/{thruster}/{channel}` key.
+pub fn split_fleet_key(key: &str) -> Result<FleetKey<'_>, KeyError> {
+    let bad = || {
+        KeyError(format!(
+            "{key:?} is not fleet/{{vehicle}}/thruster/{{thruster}}/…"
+        ))
+    };
+    let rest = key.strip_prefix("fleet/").ok_or_else(bad)?;
+    let (stream, leaf) = rest.rsplit_once('/').ok_or_else(bad)?;
+    let (vehicle, thruster) = stream.split_once("/thruster/").ok_or_else(bad)?;
+    for id in [vehicle, thruster] {
+        if !valid_id(id) {
+            return Err(KeyError(format!(
+                "id {id:?} in {key:?} is not 1–64 of [A-Za-z0-9_.-]"
+            )));
+        }
     }
+    let channel = match leaf {
+        "measurements" => FleetChannel::Measurements,
+        "model" => FleetChannel::Model,
+        "truth" => FleetChannel::Truth,
+        other => {
+            return Err(KeyError(format!(
+                "unknown fleet channel {other:?} in {key:?}"
+            )));
+        }
+    };
+    Ok(FleetKey {
+        vehicle,
+        thruster,
+        stream,
+        channel,
+    })
 }
 
 /// Parses a `diag/…/thruster/…` key.
@@ -233,6 +280,16 @@ mod tests {
             assert!(parse_fleet_key(k).is_err(), "{k}");
         }
         assert!(instance_key("a/b").is_err());
+        let k = split_fleet_key("fleet/auv-7/thruster/t3/measurements").expect("splits");
+        assert_eq!(
+            (k.vehicle, k.thruster, k.stream),
+            ("auv-7", "t3", "auv-7/thruster/t3")
+        );
+        let k = split_fleet_key("fleet/auv-7/thruster/t3/measurements").expect("splits");
+        assert_eq!(
+            (k.vehicle, k.thruster, k.stream),
+            ("auv-7", "t3", "auv-7/thruster/t3")
+        );
         assert_eq!(instance_key("svc-1").as_deref(), Ok("diag/instances/svc-1"));
     }
 }

@@ -16,32 +16,28 @@ use std::time::{Duration, Instant};
 
 use fleetdiag_fdi::{Bank, Output};
 use fleetdiag_proto::codec;
-use fleetdiag_proto::keys::{self, FleetChannel, ThrusterId};
+use fleetdiag_proto::keys::{self, FleetChannel, FleetKey, ThrusterId};
 use fleetdiag_proto::v1;
 use tokio::sync::{mpsc, oneshot};
-use zenoh::key_expr::{OwnedKeyExpr, keyexpr};
-use zenoh::qos::CongestionControl;
+use zenoh::bytes::ZBytes;
+use zenoh::key_expr::{KeyExpr, OwnedKeyExpr, keyexpr};
+use zenoh::qos::{CongestionControl, Priority};
 
 use crate::config::LoadedConfig;
 use crate::model_file::ModelFile;
 use crate::observe::{self, Reason};
 use crate::wire;
 
-/// Work for a worker, in arrival order.
+/// Work for a worker, in arrival order. The payload travels undecoded (a
+/// reference-counted buffer, no copy) and is decoded once, by its worker,
+/// into a reused batch: the receive path does no allocation and no parsing
+/// beyond the key.
 #[derive(Debug)]
 enum Work {
-    Batch {
-        id: ThrusterId,
-        batch: v1::MeasurementBatch,
+    Payload {
+        key: KeyExpr<'static>,
+        payload: ZBytes,
         received: Instant,
-    },
-    Model {
-        id: ThrusterId,
-        model: v1::ThrusterModel,
-    },
-    Rejected {
-        id: ThrusterId,
-        reason: Reason,
     },
     Shutdown {
         done: oneshot::Sender<()>,
@@ -60,35 +56,31 @@ enum Control {
 /// One thruster on a worker.
 #[derive(Debug)]
 struct Entry {
+    id: ThrusterId,
     bank: Bank,
     last_sequence: Option<u64>,
     accepted: u64,
     rejected: [u64; Reason::PER_THRUSTER.len()],
     events: u64,
+    event_sequence: u64,
     last_seen: Instant,
     next_estimate_ns: i64,
 }
 
 impl Entry {
-    fn reject(
-        &mut self,
-        id: &ThrusterId,
-        reason: Reason,
-        count: u64,
-        detail: &dyn std::fmt::Display,
-    ) {
+    fn reject(&mut self, reason: Reason, count: u64, detail: &dyn std::fmt::Display) {
         if let Some(slot) = reason.slot() {
             self.rejected[slot] += count;
         }
-        observe::dropped(reason, count, Some(id), detail);
+        observe::dropped(reason, count, Some(&self.id), detail);
     }
 
-    fn status(&self, id: &ThrusterId, stale: bool, instance: &str) -> v1::ThrusterStatus {
+    fn status(&self, stale: bool, instance: &str) -> v1::ThrusterStatus {
         let state = self.bank.state();
         let est = self.bank.estimates();
         v1::ThrusterStatus {
-            vehicle_id: id.vehicle.clone(),
-            thruster_id: id.thruster.clone(),
+            vehicle_id: self.id.vehicle.clone(),
+            thruster_id: self.id.thruster.clone(),
             state: wire::state_to_wire(state) as i32,
             kind: wire::kind_to_wire(state.fault()) as i32,
             torque_nm: est.torque_nm,
@@ -112,17 +104,31 @@ impl Entry {
     }
 }
 
+/// Metric handles, registered once per worker.
+struct WorkerMetrics {
+    accepted: metrics::Counter,
+    batches: metrics::Counter,
+    latency: metrics::Histogram,
+    queue_depth: metrics::Gauge,
+    active_banks: metrics::Gauge,
+}
+
 struct Worker {
     index: usize,
     session: zenoh::Session,
     config: Arc<LoadedConfig>,
     instance: String,
-    banks: HashMap<ThrusterId, Entry>,
-    announced: HashMap<ThrusterId, ModelFile>,
-    /// Event sequence numbers survive a bank's retirement.
-    event_sequence: HashMap<ThrusterId, u64>,
+    /// Banks by stream (`{vehicle}/thruster/{thruster}`), looked up from the
+    /// key without allocating.
+    banks: HashMap<Box<str>, Entry>,
+    announced: HashMap<Box<str>, ModelFile>,
+    /// Event sequence numbers of retired banks: they continue if it returns.
+    retired_sequences: HashMap<Box<str>, u64>,
+    /// Reused decode buffer.
+    scratch: v1::MeasurementBatch,
     estimate_interval_ns: i64,
     idle_timeout: Duration,
+    metrics: WorkerMetrics,
 }
 
 impl Worker {
@@ -139,13 +145,19 @@ impl Worker {
                         let _ = done.send(());
                         return;
                     }
-                    Some(w) => self.handle(w).await,
+                    Some(Work::Payload { key, payload, received }) => {
+                        self.payload(key.as_str(), &payload).await;
+                        self.metrics.latency.record(received.elapsed().as_secs_f64());
+                    }
                     None => return,
                 },
-                _ = tick.tick() => self.retire_idle().await,
+                _ = tick.tick() => {
+                    self.retire_idle().await;
+                    self.metrics
+                        .queue_depth
+                        .set((work.max_capacity() - work.capacity()) as f64);
+                }
             }
-            metrics::gauge!("fleetdiag_queue_depth", "worker" => self.index.to_string())
-                .set((work.max_capacity() - work.capacity()) as f64);
         }
     }
 
@@ -154,111 +166,134 @@ impl Worker {
             Control::Status { selector, reply } => {
                 let statuses = self
                     .banks
-                    .iter()
-                    .filter(|(id, _)| {
-                        keyexpr::new(id.status_key().as_str()).is_ok_and(|k| selector.intersects(k))
+                    .values()
+                    .filter(|e| {
+                        keyexpr::new(e.id.status_key().as_str())
+                            .is_ok_and(|k| selector.intersects(k))
                     })
-                    .map(|(id, e)| e.status(id, false, &self.instance))
+                    .map(|e| e.status(false, &self.instance))
                     .collect();
                 let _ = reply.send(statuses);
             }
         }
     }
 
-    fn model_for(&self, id: &ThrusterId) -> ModelFile {
+    fn model_for(&self, stream: &str, id: &ThrusterId) -> ModelFile {
         self.announced
-            .get(id)
+            .get(stream)
             .copied()
             .unwrap_or_else(|| *self.config.model_for(&id.vehicle, &id.thruster))
     }
 
-    fn new_entry(&self, id: &ThrusterId) -> Option<Entry> {
-        let model = self.model_for(id);
-        let bank = match Bank::new(model.thruster, model.bank_config()) {
-            Ok(b) => b,
-            Err(e) => {
-                // The configured model was validated at start; only an
-                // announcement can fail here: fall back to the config.
-                observe::dropped(Reason::BadModel, 1, Some(id), &e);
-                let fallback = *self.config.model_for(&id.vehicle, &id.thruster);
-                Bank::new(fallback.thruster, fallback.bank_config()).ok()?
-            }
-        };
-        metrics::gauge!("fleetdiag_active_banks").increment(1.0);
-        tracing::info!(thruster = %id, worker = self.index, "bank created");
-        Some(Entry {
-            bank,
-            last_sequence: None,
-            accepted: 0,
-            rejected: [0; Reason::PER_THRUSTER.len()],
-            events: 0,
-            last_seen: Instant::now(),
-            next_estimate_ns: i64::MIN,
-        })
-    }
-
-    async fn handle(&mut self, w: Work) {
-        match w {
-            Work::Batch {
-                id,
-                batch,
-                received,
-            } => {
-                self.batch(&id, &batch).await;
-                metrics::histogram!("fleetdiag_batch_latency_seconds")
-                    .record(received.elapsed().as_secs_f64());
-            }
-            Work::Model { id, model } => match wire::model_from_wire(&model) {
-                Ok((params, envelope)) => {
-                    let mut file = *self.config.model_for(&id.vehicle, &id.thruster);
-                    file.thruster = params;
-                    if let Some(env) = envelope {
-                        file.envelope = env;
-                    }
-                    if let Err(e) = Bank::new(file.thruster, file.bank_config()) {
-                        observe::dropped(Reason::BadModel, 1, Some(&id), &e);
-                        return;
-                    }
-                    tracing::info!(thruster = %id, "model announced");
-                    self.announced.insert(id.clone(), file);
-                    // The next batch builds the bank on the announced model.
-                    if self.banks.remove(&id).is_some() {
-                        metrics::gauge!("fleetdiag_active_banks").decrement(1.0);
-                    }
+    /// The entry of a stream, created on first sight.
+    fn entry(&mut self, key: &FleetKey<'_>) -> Option<&mut Entry> {
+        if !self.banks.contains_key(key.stream) {
+            let id = ThrusterId::new(key.vehicle, key.thruster).ok()?;
+            let model = self.model_for(key.stream, &id);
+            let bank = match Bank::new(model.thruster, model.bank_config()) {
+                Ok(b) => b,
+                Err(e) => {
+                    // The configured model was validated at start; only an
+                    // announcement can fail here: fall back to the config.
+                    observe::dropped(Reason::BadModel, 1, Some(&id), &e);
+                    let fallback = *self.config.model_for(&id.vehicle, &id.thruster);
+                    Bank::new(fallback.thruster, fallback.bank_config()).ok()?
                 }
-                Err(e) => observe::dropped(Reason::BadModel, 1, Some(&id), &e),
-            },
-            Work::Rejected { id, reason } => {
-                if !self.banks.contains_key(&id)
-                    && let Some(entry) = self.new_entry(&id)
-                {
-                    self.banks.insert(id.clone(), entry);
-                }
-                if let Some(e) = self.banks.get_mut(&id) {
-                    e.reject(&id, reason, 1, &"payload refused");
-                }
-            }
-            Work::Shutdown { .. } => {}
-        }
-    }
-
-    async fn batch(&mut self, id: &ThrusterId, batch: &v1::MeasurementBatch) {
-        if !self.banks.contains_key(id) {
-            let Some(entry) = self.new_entry(id) else {
-                return;
             };
-            self.banks.insert(id.clone(), entry);
+            self.metrics.active_banks.increment(1.0);
+            tracing::info!(thruster = %id, worker = self.index, "bank created");
+            let event_sequence = self.retired_sequences.remove(key.stream).unwrap_or(0);
+            self.banks.insert(
+                key.stream.into(),
+                Entry {
+                    id,
+                    bank,
+                    last_sequence: None,
+                    accepted: 0,
+                    rejected: [0; Reason::PER_THRUSTER.len()],
+                    events: 0,
+                    event_sequence,
+                    last_seen: Instant::now(),
+                    next_estimate_ns: i64::MIN,
+                },
+            );
         }
-        let Some(entry) = self.banks.get_mut(id) else {
+        self.banks.get_mut(key.stream)
+    }
+
+    async fn payload(&mut self, key: &str, payload: &ZBytes) {
+        let Ok(fleet_key) = keys::split_fleet_key(key) else {
+            return; // checked by the router already
+        };
+        let bytes = payload.to_bytes();
+        match fleet_key.channel {
+            FleetChannel::Measurements => {
+                let mut batch = std::mem::take(&mut self.scratch);
+                match codec::decode_batch_into(&bytes, &mut batch) {
+                    Ok(()) => self.batch(&fleet_key, &batch).await,
+                    Err(e) => {
+                        if let Some(entry) = self.entry(&fleet_key) {
+                            entry.reject(Reason::from_decode(&e), 1, &e);
+                        }
+                    }
+                }
+                self.scratch = batch;
+            }
+            FleetChannel::Model => self.model(&fleet_key, &bytes),
+            FleetChannel::Truth => {}
+        }
+    }
+
+    fn model(&mut self, key: &FleetKey<'_>, bytes: &[u8]) {
+        let Ok(id) = ThrusterId::new(key.vehicle, key.thruster) else {
+            return;
+        };
+        let parsed = codec::decode_model(bytes)
+            .map_err(|e| e.to_string())
+            .and_then(|m| wire::model_from_wire(&m).map_err(|e| e.to_string()));
+        match parsed {
+            Ok((params, envelope)) => {
+                let mut file = *self.config.model_for(&id.vehicle, &id.thruster);
+                file.thruster = params;
+                if let Some(env) = envelope {
+                    file.envelope = env;
+                }
+                if let Err(e) = Bank::new(file.thruster, file.bank_config()) {
+                    observe::dropped(Reason::BadModel, 1, Some(&id), &e);
+                    return;
+                }
+                tracing::info!(thruster = %id, "model announced");
+                self.announced.insert(key.stream.into(), file);
+                // The next batch builds the bank on the announced model.
+                if let Some(old) = self.banks.remove(key.stream) {
+                    self.metrics.active_banks.decrement(1.0);
+                    self.retired_sequences
+                        .insert(key.stream.into(), old.event_sequence);
+                }
+            }
+            Err(e) => {
+                if let Some(entry) = self.entry(key) {
+                    entry.reject(Reason::BadModel, 1, &e);
+                }
+            }
+        }
+    }
+
+    async fn batch(&mut self, key: &FleetKey<'_>, batch: &v1::MeasurementBatch) {
+        let interval = self.estimate_interval_ns;
+        if self.entry(key).is_none() {
+            return;
+        }
+        // Borrow only the map, so that the instance id and metrics stay usable.
+        let Some(entry) = self.banks.get_mut(key.stream) else {
             return;
         };
         entry.last_seen = Instant::now();
         // The key is authoritative (the router's ACL is on keys).
-        if (!batch.vehicle_id.is_empty() && batch.vehicle_id != id.vehicle)
-            || (!batch.thruster_id.is_empty() && batch.thruster_id != id.thruster)
+        if (!batch.vehicle_id.is_empty() && batch.vehicle_id != entry.id.vehicle)
+            || (!batch.thruster_id.is_empty() && batch.thruster_id != entry.id.thruster)
         {
             entry.reject(
-                id,
                 Reason::IdMismatch,
                 1,
                 &format_args!("payload says {}/{}", batch.vehicle_id, batch.thruster_id),
@@ -268,7 +303,6 @@ impl Worker {
         match entry.last_sequence {
             Some(last) if batch.sequence <= last => {
                 entry.reject(
-                    id,
                     Reason::SequenceRepeat,
                     1,
                     &format_args!("sequence {} after {last}", batch.sequence),
@@ -278,7 +312,6 @@ impl Worker {
             Some(last) if batch.sequence > last + 1 => {
                 let missing = batch.sequence - last - 1;
                 entry.reject(
-                    id,
                     Reason::SequenceGap,
                     missing,
                     &format_args!("{missing} batches missing before {}", batch.sequence),
@@ -291,27 +324,35 @@ impl Worker {
         let mut accepted = 0u64;
         let mut events: Vec<v1::FaultEvent> = Vec::new();
         let mut estimates: Vec<v1::EstimateUpdate> = Vec::new();
-        let mut seq = self.event_sequence.get(id).copied().unwrap_or(0);
         for i in 0..batch.t_ns.len() {
             match entry.bank.step(&wire::sample_at(batch, i)) {
                 Ok(out) => {
                     accepted += 1;
                     if let Some(tr) = out.transition {
-                        seq += 1;
-                        events.push(wire::fault_event(id, seq, &tr, &out, &self.instance));
+                        entry.event_sequence += 1;
+                        events.push(wire::fault_event(
+                            &entry.id,
+                            entry.event_sequence,
+                            &tr,
+                            &out,
+                            &self.instance,
+                        ));
                     }
-                    if estimate_due(entry, &out, self.estimate_interval_ns) {
-                        estimates.push(wire::estimate_update(id, &out, &self.instance));
+                    if estimate_due(entry, &out, interval) {
+                        estimates.push(wire::estimate_update(&entry.id, &out, &self.instance));
                     }
                 }
-                Err(e) => entry.reject(id, Reason::from_sample(e.reason()), 1, &e),
+                Err(e) => entry.reject(Reason::from_sample(e.reason()), 1, &e),
             }
         }
         entry.accepted += accepted;
         entry.events += events.len() as u64;
-        self.event_sequence.insert(id.clone(), seq);
-        metrics::counter!("fleetdiag_samples_accepted_total").increment(accepted);
-        metrics::counter!("fleetdiag_batches_total").increment(1);
+        self.metrics.accepted.increment(accepted);
+        self.metrics.batches.increment(1);
+        if events.is_empty() && estimates.is_empty() {
+            return;
+        }
+        let id = entry.id.clone();
         for ev in &events {
             let to =
                 v1::DiagnosisState::try_from(ev.to_state).map_or("unknown", |s| s.as_str_name());
@@ -319,7 +360,18 @@ impl Worker {
             metrics::counter!("fleetdiag_events_total", "to_state" => to, "kind" => kind)
                 .increment(1);
             tracing::info!(thruster = %id, sequence = ev.event_sequence, to, kind, magnitude = ev.magnitude, "fault event");
-            self.put_reliable(&id.events_key(), codec::encode(ev)).await;
+            // Events are rare and urgent: their own priority queue, not
+            // batched behind estimates and statuses.
+            if let Err(e) = self
+                .session
+                .put(id.events_key(), codec::encode(ev))
+                .congestion_control(CongestionControl::Block)
+                .priority(Priority::InteractiveHigh)
+                .express(true)
+                .await
+            {
+                tracing::error!(thruster = %id, error = %e, "event put failed");
+            }
         }
         for est in &estimates {
             if let Err(e) = self
@@ -343,32 +395,33 @@ impl Worker {
         }
     }
 
-    async fn retire(&mut self, id: ThrusterId) {
-        if let Some(entry) = self.banks.remove(&id) {
-            metrics::gauge!("fleetdiag_active_banks").decrement(1.0);
-            let status = entry.status(&id, true, &self.instance);
-            tracing::info!(thruster = %id, accepted = entry.accepted, "bank retired");
-            self.put_reliable(&id.status_key(), codec::encode(&status))
+    async fn retire(&mut self, stream: Box<str>) {
+        if let Some(entry) = self.banks.remove(&stream) {
+            self.metrics.active_banks.decrement(1.0);
+            let status = entry.status(true, &self.instance);
+            tracing::info!(thruster = %entry.id, accepted = entry.accepted, "bank retired");
+            self.retired_sequences.insert(stream, entry.event_sequence);
+            self.put_reliable(&entry.id.status_key(), codec::encode(&status))
                 .await;
         }
     }
 
     async fn retire_idle(&mut self) {
-        let idle: Vec<ThrusterId> = self
+        let idle: Vec<Box<str>> = self
             .banks
             .iter()
             .filter(|(_, e)| e.last_seen.elapsed() >= self.idle_timeout)
-            .map(|(id, _)| id.clone())
+            .map(|(k, _)| k.clone())
             .collect();
-        for id in idle {
-            self.retire(id).await;
+        for k in idle {
+            self.retire(k).await;
         }
     }
 
     async fn retire_all(&mut self) {
-        let all: Vec<ThrusterId> = self.banks.keys().cloned().collect();
-        for id in all {
-            self.retire(id).await;
+        let all: Vec<Box<str>> = self.banks.keys().cloned().collect();
+        for k in all {
+            self.retire(k).await;
         }
     }
 }
@@ -394,60 +447,35 @@ struct Router {
 }
 
 impl Router {
-    fn worker_of(&self, id: &ThrusterId) -> usize {
-        (self.hasher.hash_one(id) % self.work.len() as u64) as usize
-    }
-
-    /// Never blocks: a full queue drops the item, counted.
-    fn offer(&self, id: &ThrusterId, item: Work) {
-        match self.work[self.worker_of(id)].try_send(item) {
-            Ok(()) => {}
-            Err(mpsc::error::TrySendError::Full(_)) => {
-                observe::dropped(
-                    Reason::QueueFull,
-                    1,
-                    Some(id),
-                    &"worker queue full, batch dropped",
-                );
-            }
-            Err(mpsc::error::TrySendError::Closed(_)) => {}
-        }
-    }
-
-    fn ingest(&self, key: &str, payload: &[u8], received: Instant) {
-        let (id, channel) = match keys::parse_fleet_key(key) {
-            Ok(x) => x,
+    /// Checks the key, hashes its stream to a worker and hands the payload
+    /// over. Never blocks: a full queue drops the item, counted.
+    fn ingest(&self, key: &KeyExpr<'static>, payload: &ZBytes, received: Instant) {
+        let stream = match keys::split_fleet_key(key.as_str()) {
+            Ok(k) if k.channel == FleetChannel::Truth => return,
+            Ok(k) => k.stream,
             Err(e) => {
                 observe::dropped(Reason::BadKey, 1, None, &e);
                 return;
             }
         };
-        let item = match channel {
-            FleetChannel::Measurements => match codec::decode_batch(payload) {
-                Ok(batch) => Work::Batch {
-                    id: id.clone(),
-                    batch,
-                    received,
-                },
-                Err(e) => Work::Rejected {
-                    id: id.clone(),
-                    reason: Reason::from_decode(&e),
-                },
-            },
-            FleetChannel::Model => match codec::decode_model(payload) {
-                Ok(model) => Work::Model {
-                    id: id.clone(),
-                    model,
-                },
-                Err(_) => Work::Rejected {
-                    id: id.clone(),
-                    reason: Reason::BadModel,
-                },
-            },
-            // Not subscribed: simulator ground truth is for scorers only.
-            FleetChannel::Truth => return,
+        let worker = (self.hasher.hash_one(stream) % self.work.len() as u64) as usize;
+        let item = Work::Payload {
+            key: key.clone(),
+            payload: payload.clone(),
+            received,
         };
-        self.offer(&id, item);
+        match self.work[worker].try_send(item) {
+            Ok(()) => {}
+            Err(mpsc::error::TrySendError::Full(_)) => {
+                observe::dropped(
+                    Reason::QueueFull,
+                    1,
+                    None,
+                    &format_args!("worker queue full, batch of {stream} dropped"),
+                );
+            }
+            Err(mpsc::error::TrySendError::Closed(_)) => {}
+        }
     }
 }
 
@@ -490,7 +518,15 @@ pub async fn run(
             instance: instance.clone(),
             banks: HashMap::new(),
             announced: HashMap::new(),
-            event_sequence: HashMap::new(),
+            retired_sequences: HashMap::new(),
+            scratch: v1::MeasurementBatch::default(),
+            metrics: WorkerMetrics {
+                accepted: metrics::counter!("fleetdiag_samples_accepted_total"),
+                batches: metrics::counter!("fleetdiag_batches_total"),
+                latency: metrics::histogram!("fleetdiag_batch_latency_seconds"),
+                queue_depth: metrics::gauge!("fleetdiag_queue_depth", "worker" => index.to_string()),
+                active_banks: metrics::gauge!("fleetdiag_active_banks"),
+            },
             estimate_interval_ns: (1e9 / settings.estimate_rate_hz).round() as i64,
             idle_timeout: Duration::from_secs_f64(settings.idle_timeout_s),
         };
@@ -506,19 +542,13 @@ pub async fn run(
     let r = router.clone();
     let measurements = session
         .declare_subscriber(keys::ALL_MEASUREMENTS)
-        .callback(move |sample| {
-            let payload = sample.payload().to_bytes();
-            r.ingest(sample.key_expr().as_str(), &payload, Instant::now());
-        })
+        .callback(move |sample| r.ingest(sample.key_expr(), sample.payload(), Instant::now()))
         .await
         .map_err(|e| zerr("subscribing to measurements", e))?;
     let r = router.clone();
     let models = session
         .declare_subscriber(keys::ALL_MODELS)
-        .callback(move |sample| {
-            let payload = sample.payload().to_bytes();
-            r.ingest(sample.key_expr().as_str(), &payload, Instant::now());
-        })
+        .callback(move |sample| r.ingest(sample.key_expr(), sample.payload(), Instant::now()))
         .await
         .map_err(|e| zerr("subscribing to models", e))?;
     let runtime = tokio::runtime::Handle::current();

@@ -278,6 +278,9 @@ pub async fn publish_fleet_with(
             last_truth = Instant::now();
         }
     }
+    // Once more at the end, for scorers whose subscription was not yet known
+    // at the start (a run can be shorter than the republishing period).
+    announce(session).await;
     report.elapsed_s = start.elapsed().as_secs_f64();
     report
 }

@@ -1,0 +1,740 @@
+//! `fleetdiag-bench`: the whole pipeline against raw Zenoh, on loopback,
+//! publisher and receiver in separate processes (this binary re-executes
+//! itself as the receiver: `sink` for the raw baseline, `service` for the
+//! real service).
+//!
+//! `cargo run --release -p fleetdiag-tests --bin fleetdiag-bench -- [--quick] [--json bench.json]`
+//!
+//! 1. raw Zenoh: pre-encoded `MeasurementBatch`es as fast as the transport
+//!    takes them (blocking congestion control), to a subscriber that only
+//!    counts, and to one that also decodes;
+//! 2. the service: the same payloads, paced, searching the highest rate with
+//!    zero loss (accepted == sent) for batch sizes 1, 10, 100 and 100, 1,000,
+//!    10,000 thrusters;
+//! 3. latency from the put of the batch that completes a fault's isolation to
+//!    the arrival of its `FaultEvent`, at light load and at 80% of capacity;
+//! 4. RSS of the service with 1,000 and 10,000 banks;
+//! 5. `Bank::step` in this process.
+
+use std::io::{BufRead, Write};
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use fleetdiag::config::ServiceConfig;
+use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Sample, ThrusterParams};
+use fleetdiag_proto::codec;
+use fleetdiag_proto::keys::{self, ThrusterId};
+use fleetdiag_proto::v1::{self, MeasurementBatch};
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
+use zenoh::qos::CongestionControl;
+
+const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
+const PERIOD_NS: i64 = 1_000_000;
+
+fn free_port() -> u16 {
+    fleetdiag_tests::free_port()
+}
+
+fn zconfig(listen: Option<&str>, connect: Option<&str>) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"peer\"").expect("mode");
+    if let Some(l) = listen {
+        c.insert_json5("listen/endpoints", &format!("[\"{l}\"]"))
+            .expect("listen");
+    }
+    if let Some(e) = connect {
+        c.insert_json5("connect/endpoints", &format!("[\"{e}\"]"))
+            .expect("connect");
+    }
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .expect("scouting");
+    c
+}
+
+fn rss_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
+}
+
+// ---------------------------------------------------------------- children
+
+/// `sink ENDPOINT count|decode`: counts messages (and decoded samples) until
+/// told `report` on stdin.
+async fn sink(endpoint: &str, decode: bool) {
+    let session = zenoh::open(zconfig(Some(endpoint), None))
+        .await
+        .expect("open");
+    let msgs = Arc::new(AtomicU64::new(0));
+    let samples = Arc::new(AtomicU64::new(0));
+    let first = Arc::new(Mutex::new(None::<Instant>));
+    let last = Arc::new(Mutex::new(None::<Instant>));
+    let (m, s, f, l) = (msgs.clone(), samples.clone(), first.clone(), last.clone());
+    let _sub = session
+        .declare_subscriber(keys::ALL_MEASUREMENTS)
+        .callback(move |sample| {
+            let now = Instant::now();
+            if decode {
+                if let Ok(b) = codec::decode_batch(&sample.payload().to_bytes()) {
+                    s.fetch_add(b.t_ns.len() as u64, Ordering::Relaxed);
+                }
+            }
+            m.fetch_add(1, Ordering::Relaxed);
+            f.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .get_or_insert(now);
+            *l.lock().unwrap_or_else(|p| p.into_inner()) = Some(now);
+        })
+        .await
+        .expect("sub");
+    println!("ready");
+    let _ = std::io::stdout().flush();
+    let mut line = String::new();
+    while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+        if line.trim() == "report" {
+            let f = *first.lock().unwrap_or_else(|p| p.into_inner());
+            let l = *last.lock().unwrap_or_else(|p| p.into_inner());
+            let span = match (f, l) {
+                (Some(a), Some(b)) => b.duration_since(a).as_secs_f64(),
+                _ => 0.0,
+            };
+            println!(
+                "{} {} {span}",
+                msgs.load(Ordering::Relaxed),
+                samples.load(Ordering::Relaxed)
+            );
+            let _ = std::io::stdout().flush();
+            msgs.store(0, Ordering::Relaxed);
+            samples.store(0, Ordering::Relaxed);
+            *first.lock().unwrap_or_else(|p| p.into_inner()) = None;
+        }
+        line.clear();
+    }
+}
+
+/// `service ENDPOINT`: the real service; `rss` on stdin prints its RSS.
+async fn service(endpoint: &str) {
+    let text = format!(
+        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\n"
+    );
+    let config = ServiceConfig::parse(&text, "bench")
+        .expect("config")
+        .resolve(std::path::Path::new("."))
+        .expect("resolve");
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
+    let run = tokio::spawn(fleetdiag::service::run(
+        config,
+        async {
+            let _ = stop_rx.await;
+        },
+        Some(ready_tx),
+    ));
+    let _ = ready_rx.await;
+    println!("ready");
+    let _ = std::io::stdout().flush();
+    let lines = tokio::task::spawn_blocking(|| {
+        let mut out = Vec::new();
+        let mut line = String::new();
+        while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+            if line.trim() == "rss" {
+                println!("{}", rss_bytes());
+                let _ = std::io::stdout().flush();
+            }
+            out.push(line.clone());
+            line.clear();
+        }
+        out
+    });
+    let _ = lines.await;
+    let _ = stop_tx.send(());
+    let _ = run.await;
+}
+
+// ------------------------------------------------------------------ parent
+
+struct ChildProc {
+    child: Child,
+    stdin: ChildStdin,
+    stdout: std::io::BufReader<ChildStdout>,
+}
+
+impl ChildProc {
+    fn spawn(args: &[&str]) -> ChildProc {
+        let mut child = Command::new(std::env::current_exe().expect("exe"))
+            .args(args)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn child");
+        let stdin = child.stdin.take().expect("stdin");
+        let mut stdout = std::io::BufReader::new(child.stdout.take().expect("stdout"));
+        let mut line = String::new();
+        stdout.read_line(&mut line).expect("ready line");
+        assert_eq!(line.trim(), "ready", "child said {line:?}");
+        ChildProc {
+            child,
+            stdin,
+            stdout,
+        }
+    }
+
+    fn ask(&mut self, what: &str) -> String {
+        writeln!(self.stdin, "{what}").expect("ask");
+        self.stdin.flush().expect("flush");
+        let mut line = String::new();
+        self.stdout.read_line(&mut line).expect("answer");
+        line.trim().to_string()
+    }
+
+    fn finish(mut self) {
+        drop(self.stdin);
+        let deadline = Instant::now() + Duration::from_secs(15);
+        while Instant::now() < deadline {
+            if self.child.try_wait().ok().flatten().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+    }
+}
+
+/// Pre-encoded healthy batches: thruster k, batch j carries samples
+/// j·B … j·B+B−1 of a thruster resting at its equilibrium.
+struct Payloads {
+    keys: Vec<String>,
+    ids: Vec<ThrusterId>,
+    batch: usize,
+    point: (f64, f64),
+}
+
+impl Payloads {
+    fn new(thrusters: usize, batch: usize, prefix: &str) -> Payloads {
+        let ids: Vec<ThrusterId> = (0..thrusters)
+            .map(|k| {
+                ThrusterId::new(&format!("{prefix}{}", k / 100), &format!("t{}", k % 100))
+                    .expect("id")
+            })
+            .collect();
+        Payloads {
+            keys: ids.iter().map(|i| i.measurements_key()).collect(),
+            ids,
+            batch,
+            point: ThrusterParams::PAPER.steady_state(5.0, 0.0),
+        }
+    }
+
+    fn encode(&self, k: usize, j: u64) -> Vec<u8> {
+        let n = self.batch;
+        let t0 = EPOCH_NS + j as i64 * n as i64 * PERIOD_NS;
+        let b = MeasurementBatch {
+            vehicle_id: self.ids[k].vehicle.clone(),
+            thruster_id: self.ids[k].thruster.clone(),
+            sequence: j,
+            t_ns: (0..n as i64).map(|i| t0 + i * PERIOD_NS).collect(),
+            input_v: vec![5.0; n],
+            omega_rad_s: vec![self.point.0; n],
+            current_a: vec![self.point.1; n],
+            eta_m_s: vec![0.0; n],
+        };
+        codec::encode(&b)
+    }
+
+    /// Messages for `rounds` rounds starting at batch index `from`, round-robin over thrusters.
+    fn rounds(&self, from: u64, rounds: u64) -> Vec<(usize, Vec<u8>)> {
+        let mut out = Vec::with_capacity(self.ids.len() * rounds as usize);
+        for j in from..from + rounds {
+            for k in 0..self.ids.len() {
+                out.push((k, self.encode(k, j)));
+            }
+        }
+        out
+    }
+}
+
+/// Puts the messages paced at `rate_msgs` messages/s (None: as fast as possible).
+async fn blast(
+    session: &zenoh::Session,
+    keys: &[String],
+    msgs: Vec<(usize, Vec<u8>)>,
+    rate_msgs: Option<f64>,
+) -> f64 {
+    let start = Instant::now();
+    for (i, (k, payload)) in msgs.into_iter().enumerate() {
+        if let Some(rate) = rate_msgs
+            && i % 64 == 0
+        {
+            let due = Duration::from_secs_f64(i as f64 / rate);
+            let now = start.elapsed();
+            if due > now + Duration::from_millis(1) {
+                tokio::time::sleep(due - now).await;
+            }
+        }
+        session
+            .put(keys[k].as_str(), payload)
+            .congestion_control(CongestionControl::Block)
+            .await
+            .expect("put");
+    }
+    start.elapsed().as_secs_f64()
+}
+
+async fn accepted_total(session: &zenoh::Session) -> u64 {
+    fleetdiag::watch::query_status(session, keys::ALL_STATUS)
+        .await
+        .map_or(0, |st| st.iter().map(|s| s.samples_accepted).sum())
+}
+
+async fn wait_accepted(session: &zenoh::Session, expected: u64, patience: Duration) -> u64 {
+    let deadline = Instant::now() + patience;
+    loop {
+        let n = accepted_total(session).await;
+        if n >= expected || Instant::now() > deadline {
+            return n;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct RawResult {
+    msgs_per_s: f64,
+    samples_per_s: f64,
+}
+
+async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> RawResult {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut child = ChildProc::spawn(&["sink", &endpoint, if decode { "decode" } else { "count" }]);
+    let session = zenoh::open(zconfig(None, Some(&endpoint)))
+        .await
+        .expect("open");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let payloads = Payloads::new(1000, batch, "raw-");
+    // Size the run so it lasts about `seconds` at ~150k messages/s.
+    let rounds = ((150_000.0 * seconds) / 1000.0).ceil() as u64;
+    let msgs = payloads.rounds(0, rounds.max(1));
+    let sent = msgs.len() as u64;
+    blast(&session, &payloads.keys, msgs, None).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let answer = child.ask("report");
+    let mut it = answer.split_whitespace();
+    let got: u64 = it.next().and_then(|x| x.parse().ok()).unwrap_or(0);
+    let _decoded: u64 = it.next().and_then(|x| x.parse().ok()).unwrap_or(0);
+    let span: f64 = it.next().and_then(|x| x.parse().ok()).unwrap_or(0.0);
+    let _ = session.close().await;
+    child.finish();
+    if got < sent {
+        eprintln!("raw baseline: {got} of {sent} messages arrived");
+    }
+    let msgs_per_s = got as f64 / span.max(1e-9);
+    RawResult {
+        msgs_per_s,
+        samples_per_s: msgs_per_s * batch as f64,
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct ServiceResult {
+    samples_per_s: f64,
+    trials: usize,
+}
+
+/// Highest paced rate the service takes with zero loss.
+async fn service_capacity(
+    batch: usize,
+    thrusters: usize,
+    trial_s: f64,
+    start_rate: f64,
+) -> ServiceResult {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let child = ChildProc::spawn(&["service", &endpoint]);
+    let session = zenoh::open(zconfig(None, Some(&endpoint)))
+        .await
+        .expect("open");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let payloads = Payloads::new(thrusters, batch, "bench-");
+    let mut next_batch = 0u64;
+    let mut accepted_before = 0u64;
+    let mut best = 0.0f64;
+    let mut worst_fail = f64::INFINITY;
+    let mut rate;
+    let mut trials = 0;
+    // First as fast as the transport takes it, like the raw baseline: if
+    // nothing is lost, the service is transport-bound and that is the figure.
+    {
+        trials += 1;
+        let rounds = ((4_000_000.0 * trial_s) / (batch * thrusters) as f64)
+            .ceil()
+            .max(1.0) as u64;
+        let msgs = payloads.rounds(next_batch, rounds);
+        next_batch += rounds;
+        let sent = (msgs.len() * batch) as u64;
+        let wall = blast(&session, &payloads.keys, msgs, None).await;
+        let total = wait_accepted(&session, accepted_before + sent, Duration::from_secs(5)).await;
+        let ok = total >= accepted_before + sent;
+        let achieved = sent as f64 / wall;
+        accepted_before = total;
+        eprintln!(
+            "  service B={batch:>3} K={thrusters:>5}: unpaced, achieved {achieved:>10.0}/s {}",
+            if ok { "zero loss" } else { "LOSS" }
+        );
+        if ok {
+            let _ = session.close().await;
+            child.finish();
+            return ServiceResult {
+                samples_per_s: achieved,
+                trials,
+            };
+        }
+        rate = start_rate.min(achieved);
+    }
+    for _ in 0..9 {
+        trials += 1;
+        let rounds = ((rate * trial_s) / (batch * thrusters) as f64)
+            .ceil()
+            .max(1.0) as u64;
+        let msgs = payloads.rounds(next_batch, rounds);
+        next_batch += rounds;
+        let sent = (msgs.len() * batch) as u64;
+        let rate_msgs = rate / batch as f64;
+        let wall = blast(&session, &payloads.keys, msgs, Some(rate_msgs)).await;
+        let achieved = sent as f64 / wall;
+        let total = wait_accepted(&session, accepted_before + sent, Duration::from_secs(3)).await;
+        let ok = total >= accepted_before + sent;
+        accepted_before = total;
+        eprintln!(
+            "  service B={batch:>3} K={thrusters:>5}: target {rate:>10.0}/s achieved {achieved:>10.0}/s {}",
+            if ok { "zero loss" } else { "LOSS" }
+        );
+        if ok && achieved >= 0.9 * rate {
+            best = best.max(achieved);
+            rate = if worst_fail.is_finite() {
+                (rate + worst_fail) / 2.0
+            } else {
+                rate * 2.0
+            };
+        } else if ok {
+            // The publisher could not go faster: the transport is the limit.
+            best = best.max(achieved);
+            break;
+        } else {
+            worst_fail = worst_fail.min(rate);
+            rate = (best.max(rate / 4.0) + rate) / 2.0;
+        }
+        if worst_fail.is_finite() && (worst_fail - best) / worst_fail < 0.1 {
+            break;
+        }
+    }
+    let _ = session.close().await;
+    child.finish();
+    ServiceResult {
+        samples_per_s: best,
+        trials,
+    }
+}
+
+/// Latency of isolation events: `faulty` thrusters with a torque step at
+/// staggered onsets, plus `background_rate` healthy samples/s.
+async fn latency(faulty: usize, background_rate: f64) -> (f64, f64, f64, usize) {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let child = ChildProc::spawn(&["service", &endpoint]);
+    let session = zenoh::open(zconfig(None, Some(&endpoint)))
+        .await
+        .expect("open");
+    let arrivals: Arc<Mutex<Vec<(String, Instant)>>> = Arc::default();
+    let a = arrivals.clone();
+    let _sub = session
+        .declare_subscriber(keys::ALL_EVENTS)
+        .callback(move |s| {
+            let now = Instant::now();
+            if let Ok(e) = codec::decode_event(&s.payload().to_bytes())
+                && e.to_state == v1::DiagnosisState::Isolated as i32
+            {
+                a.lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .push((e.thruster_id.clone(), now));
+            }
+        })
+        .await
+        .expect("sub");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let batch = 100usize;
+    let seconds = 3.0;
+    // Faulty thrusters: simulated with the plant, and replayed offline
+    // through the same core to find the batch that completes isolation.
+    let mut streams: Vec<(String, Vec<Vec<u8>>, usize)> = Vec::new();
+    for k in 0..faulty {
+        let onset = 1.0 + (k as f64 * 0.017) % 1.5;
+        let mut run = ThrusterRun::paper(
+            vec![FaultSpec {
+                kind: FaultKind::Torque,
+                shape: FaultShape::Step,
+                magnitude: 0.1,
+                start_s: onset,
+                end_s: None,
+            }],
+            1000.0,
+        );
+        run.input_v = Signal::constant(5.0);
+        run.duration_s = seconds;
+        run.epoch_ns = EPOCH_NS;
+        let id = ThrusterId::new("lat", &format!("f{k}")).expect("id");
+        let records: Vec<_> = run.sampler().collect();
+        let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+        let mut isolating = usize::MAX;
+        for (i, r) in records.iter().enumerate() {
+            let out = bank.step(&r.sample).expect("sample");
+            if out
+                .transition
+                .is_some_and(|t| matches!(t.to, DiagnosisState::Isolated(_)))
+            {
+                isolating = i / batch;
+                break;
+            }
+        }
+        let batches: Vec<Vec<u8>> = records
+            .chunks(batch)
+            .enumerate()
+            .map(|(j, c)| codec::encode(&fleetdiag_sim::publish::batch(&id, j as u64, c)))
+            .collect();
+        streams.push((id.measurements_key(), batches, isolating));
+    }
+    // Background: healthy thrusters at the requested rate, same pacing.
+    let bg_thrusters = if background_rate > 0.0 { 1000 } else { 0 };
+    let bg = Payloads::new(bg_thrusters.max(1), batch, "bg-");
+    let rounds = (seconds * 10.0) as usize; // 10 batches of 100 per second at 1 kHz
+    let bg_per_round = if bg_thrusters > 0 {
+        ((background_rate / 10.0) / batch as f64).round() as usize
+    } else {
+        0
+    };
+    let mut sent_at: Vec<Option<Instant>> = vec![None; faulty];
+    let start = Instant::now();
+    let mut bg_j = vec![0u64; bg.ids.len()];
+    let mut bg_k = 0usize;
+    for round in 0..rounds {
+        let due = Duration::from_secs_f64(round as f64 / 10.0);
+        if due > start.elapsed() {
+            tokio::time::sleep(due - start.elapsed()).await;
+        }
+        for (f, (key, batches, isolating)) in streams.iter().enumerate() {
+            if let Some(b) = batches.get(round) {
+                if round == *isolating {
+                    sent_at[f] = Some(Instant::now());
+                }
+                session
+                    .put(key.as_str(), b.clone())
+                    .congestion_control(CongestionControl::Block)
+                    .await
+                    .expect("put");
+            }
+        }
+        for _ in 0..bg_per_round {
+            let k = bg_k % bg.ids.len();
+            bg_k += 1;
+            let payload = bg.encode(k, bg_j[k]);
+            bg_j[k] += 1;
+            session
+                .put(bg.keys[k].as_str(), payload)
+                .congestion_control(CongestionControl::Block)
+                .await
+                .expect("put");
+        }
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let arrivals = arrivals.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let mut lat: Vec<f64> = Vec::new();
+    for (f, t0) in sent_at.iter().enumerate() {
+        let name = format!("f{f}");
+        if let (Some(t0), Some((_, t1))) = (t0, arrivals.iter().find(|(n, _)| *n == name)) {
+            lat.push(t1.duration_since(*t0).as_secs_f64() * 1e3);
+        }
+    }
+    lat.sort_by(f64::total_cmp);
+    let pct = |p: f64| {
+        lat.get(((lat.len() as f64 - 1.0) * p).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    let result = (
+        pct(0.5),
+        pct(0.99),
+        lat.last().copied().unwrap_or(f64::NAN),
+        lat.len(),
+    );
+    let _ = session.close().await;
+    child.finish();
+    result
+}
+
+async fn memory() -> (u64, u64, u64) {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut child = ChildProc::spawn(&["service", &endpoint]);
+    let session = zenoh::open(zconfig(None, Some(&endpoint)))
+        .await
+        .expect("open");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let base: u64 = child.ask("rss").parse().unwrap_or(0);
+    let mut at = Vec::new();
+    let mut seen = 0usize;
+    for n in [1000usize, 10_000] {
+        // One batch of 10 samples for each thruster not seen yet: a bank each.
+        let p = Payloads::new(n, 10, "mem-");
+        let msgs: Vec<(usize, Vec<u8>)> = (seen..n).map(|k| (k, p.encode(k, 0))).collect();
+        seen = n;
+        blast(&session, &p.keys, msgs, None).await;
+        wait_accepted(&session, (n * 10) as u64, Duration::from_secs(20)).await;
+        at.push(child.ask("rss").parse::<u64>().unwrap_or(0));
+    }
+    let _ = session.close().await;
+    child.finish();
+    (base, at[0], at[1])
+}
+
+fn core_step_ns() -> f64 {
+    let run = ThrusterRun::paper(
+        vec![fleetdiag_sim::scenario::paper_fault(FaultKind::Torque)],
+        1000.0,
+    );
+    let samples: Vec<Sample> = run.sampler().map(|r| r.sample).collect();
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+        let start = Instant::now();
+        for s in &samples {
+            let _ = std::hint::black_box(bank.step(std::hint::black_box(s)));
+        }
+        best = best.min(start.elapsed().as_secs_f64() * 1e9 / samples.len() as f64);
+    }
+    best
+}
+
+async fn orchestrate(quick: bool, json: Option<String>) {
+    let trial_s = if quick { 1.0 } else { 2.0 };
+    println!(
+        "fleetdiag-bench on {} cores; publisher and receivers in separate processes, loopback TCP",
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    let core = core_step_ns();
+    println!(
+        "core: Bank::step {core:.1} ns per thruster-sample (in process, paper scenario, 1 kHz)"
+    );
+    let batches: &[usize] = if quick { &[100] } else { &[1, 10, 100] };
+    let thruster_counts: &[usize] = if quick { &[1000] } else { &[100, 1000, 10_000] };
+    let mut raw = Vec::new();
+    for &b in batches {
+        let count = raw_baseline(b, false, trial_s).await;
+        let decode = raw_baseline(b, true, trial_s).await;
+        println!(
+            "raw zenoh B={b:>3}: count-only {:>9.0} msg/s = {:>10.0} samples/s; decoding {:>9.0} msg/s = {:>10.0} samples/s",
+            count.msgs_per_s, count.samples_per_s, decode.msgs_per_s, decode.samples_per_s
+        );
+        raw.push((b, count, decode));
+    }
+    let mut svc = Vec::new();
+    for &b in batches {
+        for &k in thruster_counts {
+            let start = match b {
+                1 => 50_000.0,
+                10 => 200_000.0,
+                _ => 500_000.0,
+            };
+            let r = service_capacity(b, k, trial_s, start).await;
+            let base = raw
+                .iter()
+                .find(|x| x.0 == b)
+                .map_or(f64::NAN, |x| x.1.samples_per_s);
+            println!(
+                "service  B={b:>3} K={k:>5}: {:>10.0} thruster-samples/s with zero loss = {:>5.1}% of raw ({} trials)",
+                r.samples_per_s,
+                100.0 * r.samples_per_s / base,
+                r.trials
+            );
+            svc.push((b, k, r, base));
+        }
+    }
+    let capacity_100 = svc
+        .iter()
+        .filter(|x| x.0 == 100)
+        .map(|x| x.2.samples_per_s)
+        .fold(0.0, f64::max);
+    let light = latency(100, 0.0).await;
+    let loaded = latency(100, (0.8 * capacity_100 - 100_000.0).max(0.0)).await;
+    println!(
+        "latency light load (100 thrusters, 100k samples/s): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events)",
+        light.0, light.1, light.2, light.3
+    );
+    println!(
+        "latency at 80% of capacity ({:.0} samples/s): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events)",
+        0.8 * capacity_100,
+        loaded.0,
+        loaded.1,
+        loaded.2,
+        loaded.3
+    );
+    let (base, m1k, m10k) = memory().await;
+    println!(
+        "memory: service RSS {:.1} MB idle, {:.1} MB with 1,000 banks, {:.1} MB with 10,000 banks: {:.0} bytes per bank",
+        base as f64 / 1e6,
+        m1k as f64 / 1e6,
+        m10k as f64 / 1e6,
+        (m10k.saturating_sub(base)) as f64 / 10_000.0
+    );
+    if let Some(path) = json {
+        let v = serde_json::json!({
+            "core_ns_per_step": core,
+            "raw": raw.iter().map(|(b, c, d)| serde_json::json!({"batch": b, "count_samples_per_s": c.samples_per_s, "decode_samples_per_s": d.samples_per_s})).collect::<Vec<_>>(),
+            "service": svc.iter().map(|(b, k, r, base)| serde_json::json!({"batch": b, "thrusters": k, "samples_per_s": r.samples_per_s, "ratio_to_raw": r.samples_per_s / base})).collect::<Vec<_>>(),
+            "latency_light_ms": {"p50": light.0, "p99": light.1, "max": light.2, "events": light.3},
+            "latency_80pct_ms": {"p50": loaded.0, "p99": loaded.1, "max": loaded.2, "events": loaded.3},
+            "rss_bytes": {"idle": base, "banks_1000": m1k, "banks_10000": m10k},
+        });
+        std::fs::write(&path, serde_json::to_string_pretty(&v).expect("json")).expect("write json");
+        println!("wrote {path}");
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    match args.first().map(String::as_str) {
+        Some("sink") => rt.block_on(sink(&args[1], args.get(2).is_some_and(|m| m == "decode"))),
+        Some("service") => rt.block_on(service(&args[1])),
+        // `blast ENDPOINT BATCH THRUSTERS ROUNDS`: a bare publisher, for profiling.
+        Some("blast") => rt.block_on(async {
+            let batch: usize = args[2].parse().expect("batch");
+            let thrusters: usize = args[3].parse().expect("thrusters");
+            let rounds: u64 = args[4].parse().expect("rounds");
+            let session = zenoh::open(zconfig(None, Some(&args[1])))
+                .await
+                .expect("open");
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            let p = Payloads::new(thrusters, batch, "blast-");
+            let msgs = p.rounds(0, rounds);
+            let n = msgs.len() * batch;
+            let wall = blast(&session, &p.keys, msgs, None).await;
+            println!("{n} samples in {wall:.2} s: {:.0}/s", n as f64 / wall);
+            let _ = session.close().await;
+        }),
+        _ => {
+            let quick = args.iter().any(|a| a == "--quick");
+            let json = args
+                .iter()
+                .position(|a| a == "--json")
+                .and_then(|i| args.get(i + 1).cloned());
+            rt.block_on(orchestrate(quick, json));
+        }
+    }
+}
