@@ -4,9 +4,7 @@
 
 use crate::config::{BankConfig, FixedGain, SlidingGain, ThresholdMode};
 use crate::design::{FaultRef, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
-use crate::discrete::{
-    channel_weights, equivalent_injection, first_order_hold, implicit_injection_step, phi1, phi2,
-};
+use crate::discrete::{channel_weights, first_order_hold, implicit_injection_step, phi1, phi2};
 use crate::isolation::{
     DiagnosisState, FaultKind, IsolationTiming, Isolator, RESIDUALS, Transition,
 };
@@ -300,7 +298,17 @@ struct SlidingObserver {
 
 impl SlidingObserver {
     #[inline]
-    fn step(&mut self, q: f64, h: f64, k: f64, current_a: f64, min_current_a: f64) -> f64 {
+    /// One interval; returns v_eq − K e at the new error, which by the
+    /// implicit equation equals q + (e₁ − e₀)/h exactly (no second division).
+    fn step(
+        &mut self,
+        q: f64,
+        h: f64,
+        inv_h: f64,
+        k: f64,
+        current_a: f64,
+        min_current_a: f64,
+    ) -> f64 {
         let (gain, delta) = match self.law {
             GainLaw::Adaptive {
                 scale,
@@ -316,8 +324,9 @@ impl SlidingObserver {
             }
             GainLaw::Fixed { gain, delta } => (gain, delta),
         };
-        self.error = implicit_injection_step(self.error, q, h, gain, delta, k);
-        equivalent_injection(self.error, gain, delta, k)
+        let e0 = self.error;
+        self.error = implicit_injection_step(e0, q, h, gain, delta, k);
+        q + (self.error - e0) * inv_h
     }
 }
 
@@ -364,6 +373,7 @@ pub struct Bank {
     cache_h_ns: i64,
     cache: [IntervalCoefficients; 3],
     cache_diag: (f64, f64),
+    cache_inv_h: f64,
     warm_until_ns: i64,
     estimates: Estimates,
     max_gap_ns: i64,
@@ -561,6 +571,7 @@ impl Bank {
             cache_h_ns: 0,
             cache: [IntervalCoefficients::default(); 3],
             cache_diag: (0.0, 0.0),
+            cache_inv_h: 0.0,
             warm_until_ns: i64::MIN,
             estimates: Estimates::default(),
             max_gap_ns: seconds_to_ns(det.max_gap_s),
@@ -660,6 +671,7 @@ impl Bank {
                 };
             }
             self.cache_diag = first_order_hold(self.config.observers.diagnostic_gain_per_s, h);
+            self.cache_inv_h = 1.0 / h;
             self.cache_h_ns = h_ns;
         }
         h
@@ -726,6 +738,7 @@ impl Bank {
     #[inline]
     fn advance(&mut self, prev: &Point, next: &Point, h_ns: i64) {
         let h = self.coefficients(h_ns);
+        let inv_h = self.cache_inv_h;
         // Each channel's known forcing drift: slower channels' changes
         // through F, and its own SO's identified trend (module docs of
         // `discrete`).
@@ -760,7 +773,7 @@ impl Bank {
         let current = next.y[1];
         let mut injected = [0.0; 3];
         for (out, so) in injected.iter_mut().zip(&mut self.sliding) {
-            *out = so.step(q[so.model], h, k, current, min_i);
+            *out = so.step(q[so.model], h, inv_h, k, current, min_i);
         }
         for ((last, change), &value) in self
             .innovation
