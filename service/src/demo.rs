@@ -4,12 +4,9 @@
 //! the paper's faults are injected on some thrusters; fault events are
 //! printed as they arrive and a summary is scored against the injected truth.
 
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use fleetdiag_proto::codec;
 use fleetdiag_proto::keys;
-use fleetdiag_proto::v1;
 use fleetdiag_sim::fleet::Scenario;
 use fleetdiag_sim::publish::publish_fleet;
 use fleetdiag_sim::score::{ScoreReport, ScoringRules};
@@ -123,40 +120,10 @@ pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
     let consumer = zenoh::open(peer_config(&endpoint)?)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let events: Arc<Mutex<Vec<v1::FaultEvent>>> = Arc::default();
-    let estimates: Arc<Mutex<Vec<v1::EstimateUpdate>>> = Arc::default();
-    let truths: Arc<Mutex<Vec<v1::GroundTruth>>> = Arc::default();
-    let tr = truths.clone();
-    let _truth_sub = consumer
-        .declare_subscriber(keys::ALL_TRUTH)
-        .callback(move |s| {
-            if let Ok(t) = codec::decode_truth(&s.payload().to_bytes()) {
-                tr.lock().unwrap_or_else(|p| p.into_inner()).push(t);
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let ev = events.clone();
-    let _event_sub = consumer
-        .declare_subscriber(keys::ALL_EVENTS)
-        .callback(move |s| {
-            if let Ok(e) = codec::decode_event(&s.payload().to_bytes()) {
-                println!("{}", watch::event_row(&e));
-                ev.lock().unwrap_or_else(|p| p.into_inner()).push(e);
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let es = estimates.clone();
-    let _estimate_sub = consumer
-        .declare_subscriber(keys::ALL_ESTIMATES)
-        .callback(move |s| {
-            if let Ok(e) = codec::decode_estimate(&s.payload().to_bytes()) {
-                es.lock().unwrap_or_else(|p| p.into_inner()).push(e);
-            }
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let recorder =
+        fleetdiag_sim::score::Recorder::start(&consumer, |e| println!("{}", watch::event_row(e)))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
 
     let sim = zenoh::open(peer_config(&endpoint)?)
         .await
@@ -187,10 +154,13 @@ pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
     sim.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
     consumer.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
 
-    let events = events.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let estimates = estimates.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let truths = truths.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let score = fleetdiag_sim::score::score(&truths, &events, &estimates, ScoringRules::default());
+    let rec = recorder.snapshot();
+    let score = fleetdiag_sim::score::score(
+        &rec.truths,
+        &rec.events,
+        &rec.estimates,
+        ScoringRules::default(),
+    );
     Ok(DemoReport {
         score,
         samples_sent: report.samples,

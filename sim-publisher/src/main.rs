@@ -3,15 +3,12 @@
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::codec;
-use fleetdiag_proto::keys;
-use fleetdiag_proto::v1;
 use fleetdiag_sim::figures::{table, write_figures};
 use fleetdiag_sim::fleet::Scenario;
 use fleetdiag_sim::paper::reproduce;
@@ -355,44 +352,12 @@ fn score_command(
             let listen = Duration::from_secs_f64(parse_duration(&duration)?);
             runtime()?.block_on(async {
                 let session = link.open().await?;
-                let rec = Arc::new(Mutex::new(v1::Recording::default()));
-                let e = |e: zenoh::Error| anyhow::anyhow!("{e}");
-                let r = rec.clone();
-                let _truth = session
-                    .declare_subscriber(keys::ALL_TRUTH)
-                    .callback(move |s| {
-                        if let Ok(t) = codec::decode_truth(&s.payload().to_bytes()) {
-                            r.lock().unwrap_or_else(|p| p.into_inner()).truths.push(t);
-                        }
-                    })
+                let recorder = score::Recorder::start(&session, |_| {})
                     .await
-                    .map_err(e)?;
-                let r = rec.clone();
-                let _events = session
-                    .declare_subscriber(keys::ALL_EVENTS)
-                    .callback(move |s| {
-                        if let Ok(ev) = codec::decode_event(&s.payload().to_bytes()) {
-                            r.lock().unwrap_or_else(|p| p.into_inner()).events.push(ev);
-                        }
-                    })
-                    .await
-                    .map_err(e)?;
-                let r = rec.clone();
-                let _estimates = session
-                    .declare_subscriber(keys::ALL_ESTIMATES)
-                    .callback(move |s| {
-                        if let Ok(es) = codec::decode_estimate(&s.payload().to_bytes()) {
-                            r.lock()
-                                .unwrap_or_else(|p| p.into_inner())
-                                .estimates
-                                .push(es);
-                        }
-                    })
-                    .await
-                    .map_err(e)?;
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
                 tokio::time::sleep(listen).await;
-                let out = rec.lock().unwrap_or_else(|p| p.into_inner()).clone();
-                session.close().await.map_err(e)?;
+                let out = recorder.snapshot();
+                session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
                 anyhow::Ok(out)
             })?
         }
