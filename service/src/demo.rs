@@ -8,6 +8,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use fleetdiag_proto::keys;
 use fleetdiag_sim::fleet::Scenario;
+use fleetdiag_sim::loopback;
 use fleetdiag_sim::publish::publish_fleet;
 use fleetdiag_sim::score::{ScoreReport, ScoringRules};
 use tokio::sync::oneshot;
@@ -56,20 +57,8 @@ pub struct DemoReport {
     pub samples_accepted: u64,
 }
 
-fn free_port() -> anyhow::Result<u16> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
-    Ok(l.local_addr()?.port())
-}
-
 fn peer_config(connect: &str) -> anyhow::Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    let e = |e: zenoh::Error| anyhow::anyhow!("{e}");
-    c.insert_json5("mode", "\"peer\"").map_err(e)?;
-    c.insert_json5("connect/endpoints", &format!("[\"{connect}\"]"))
-        .map_err(e)?;
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .map_err(e)?;
-    Ok(c)
+    loopback::config("peer", None, Some(connect)).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// Waits until the service's liveliness token is visible from `session`.
@@ -99,8 +88,7 @@ fn scenario(opts: &DemoOptions) -> anyhow::Result<Scenario> {
 
 /// Runs the demo, printing events as they arrive to stdout.
 pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
-    let port = free_port()?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = loopback::endpoint()?;
     let mut config = ServiceConfig::default();
     config.zenoh.listen = vec![endpoint.clone()];
     config.service.instance_id = "demo".into();

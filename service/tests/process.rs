@@ -8,15 +8,12 @@ use std::time::{Duration, Instant};
 use fleetdiag::proto::codec;
 use fleetdiag::proto::keys::{self, ThrusterId};
 use fleetdiag_fdi::FaultKind;
+use fleetdiag_sim::loopback;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
+    loopback::free_port().expect("free port")
 }
 
 fn http_get(addr: &str, path: &str) -> String {
@@ -41,12 +38,7 @@ fn metric(text: &str, name: &str) -> f64 {
 }
 
 async fn peer(endpoint: &str) -> zenoh::Session {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"peer\"").expect("mode");
-    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
-        .expect("connect");
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .expect("scouting");
+    let c = loopback::config("peer", None, Some(endpoint)).expect("config");
     zenoh::open(c).await.expect("open")
 }
 

@@ -3,6 +3,7 @@
 
 pub mod figures;
 pub mod fleet;
+pub mod loopback;
 pub mod paper;
 pub mod plant;
 pub mod publish;

@@ -311,6 +311,23 @@ pub struct Record {
     pub truth: FaultValues,
 }
 
+/// A smaller thruster than the paper's, every parameter different, so that
+/// tests are not tuned to the paper's numbers.
+pub fn small_thruster() -> ThrusterParams {
+    ThrusterParams {
+        kv: 3e-4,
+        j: 0.012,
+        rm: 1.1,
+        lm: 0.0006,
+        kw: 0.09,
+        ku: 24.0,
+        km: 0.09,
+        diameter: 0.12,
+        k: [0.02, 0.015, 0.0, -0.015],
+        rho: 1025.0,
+    }
+}
+
 /// The paper's single-fault scenario of Section 5 for one fault kind.
 pub fn paper_fault(kind: FaultKind) -> FaultSpec {
     match kind {

@@ -9,24 +9,16 @@ use fleetdiag_proto::codec;
 use fleetdiag_proto::keys;
 use fleetdiag_proto::v1;
 use fleetdiag_sim::fleet::{Scenario, ground_truth};
+use fleetdiag_sim::loopback;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
+fn endpoint() -> String {
+    loopback::endpoint().expect("free port")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn run_publishes_every_batch_and_the_ground_truth() {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"peer\"").expect("mode");
-    c.insert_json5("listen/endpoints", &format!("[\"{endpoint}\"]"))
-        .expect("listen");
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .expect("scouting");
+    let endpoint = endpoint();
+    let c = loopback::config("peer", Some(&endpoint), None).expect("config");
     let session = zenoh::open(c).await.expect("open");
     let batches: Arc<Mutex<Vec<v1::MeasurementBatch>>> = Arc::default();
     let truths: Arc<Mutex<Vec<v1::GroundTruth>>> = Arc::default();
@@ -188,12 +180,7 @@ async fn router(
     endpoint: &str,
     batches: Arc<Mutex<u64>>,
 ) -> (zenoh::Session, zenoh::pubsub::Subscriber<()>) {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"router\"").expect("mode");
-    c.insert_json5("listen/endpoints", &format!("[\"{endpoint}\"]"))
-        .expect("listen");
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .expect("scouting");
+    let c = loopback::config("router", Some(endpoint), None).expect("config");
     let session = zenoh::open(c).await.expect("router opens");
     let sub = session
         .declare_subscriber(keys::ALL_MEASUREMENTS)
@@ -209,7 +196,7 @@ async fn router(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn run_survives_a_router_restart_and_counts_what_it_could_not_deliver() {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = endpoint();
     let before: Arc<Mutex<u64>> = Arc::default();
     let after: Arc<Mutex<u64>> = Arc::default();
     let (r1, s1) = router(&endpoint, before.clone()).await;

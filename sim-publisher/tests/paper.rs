@@ -5,7 +5,7 @@
 use fleetdiag_fdi::config::ThresholdMode;
 use fleetdiag_fdi::{Bank, BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::{reproduce, score_run};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun};
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, small_thruster};
 
 /// Identification error allowed after settling, % of the amplitude.
 fn allowed_error_pct(rate_hz: f64) -> f64 {
@@ -113,22 +113,6 @@ fn sample_rate_changing_between_samples_keeps_identification() {
     );
 }
 
-/// A smaller thruster, not the paper's: every number differs.
-fn second_thruster() -> ThrusterParams {
-    ThrusterParams {
-        kv: 3e-4,
-        j: 0.012,
-        rm: 1.1,
-        lm: 0.0006,
-        kw: 0.09,
-        ku: 24.0,
-        km: 0.09,
-        diameter: 0.12,
-        k: [0.02, 0.015, 0.0, -0.015],
-        rho: 1025.0,
-    }
-}
-
 #[test]
 fn second_thruster_moving_vehicle_light_noise_learned_thresholds() {
     let mut config = BankConfig::default();
@@ -151,7 +135,7 @@ fn second_thruster_moving_vehicle_light_noise_learned_thresholds() {
         };
         let tau = std::f64::consts::TAU;
         let run = ThrusterRun {
-            params: second_thruster(),
+            params: small_thruster(),
             input_v: Signal::Sines {
                 offset: 6.0,
                 terms: vec![(0.8, 0.7 / tau, 0.0), (0.3, 2.3 / tau, 1.0)],

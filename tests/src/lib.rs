@@ -18,8 +18,7 @@ pub const TIMEOUT: Duration = Duration::from_secs(30);
 
 /// A free TCP port on loopback.
 pub fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
-    l.local_addr().expect("addr").port()
+    fleetdiag_sim::loopback::free_port().expect("free port")
 }
 
 /// A running service instance.
@@ -71,12 +70,8 @@ impl Service {
 
     /// A peer session connected to the service, once the service is visible.
     pub async fn peer(&self) -> zenoh::Session {
-        let mut c = zenoh::Config::default();
-        c.insert_json5("mode", "\"peer\"").expect("mode");
-        c.insert_json5("connect/endpoints", &format!("[\"{}\"]", self.endpoint))
-            .expect("connect");
-        c.insert_json5("scouting/multicast/enabled", "false")
-            .expect("scouting");
+        let c =
+            fleetdiag_sim::loopback::config("peer", None, Some(&self.endpoint)).expect("config");
         let s = tokio::time::timeout(TIMEOUT, zenoh::open(c))
             .await
             .expect("open in time")

@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use fleetdiag_fdi::{FaultKind, ThrusterParams};
+use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
@@ -364,18 +364,7 @@ async fn an_announced_model_is_used_for_its_thruster() {
     let (_ev, events) = collect(&session, keys::ALL_EVENTS, codec::decode_event).await;
     // A thruster far from the paper's: without its model the bank would
     // see a huge mismatch from the first sample.
-    let params = ThrusterParams {
-        kv: 3e-4,
-        j: 0.012,
-        rm: 1.1,
-        lm: 0.0006,
-        kw: 0.09,
-        ku: 24.0,
-        km: 0.09,
-        diameter: 0.12,
-        k: [0.02, 0.015, 0.0, -0.015],
-        rho: 1025.0,
-    };
+    let params = fleetdiag_sim::scenario::small_thruster();
     let mut th = thruster(
         "rov-1",
         "port",

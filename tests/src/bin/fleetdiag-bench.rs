@@ -38,19 +38,7 @@ fn free_port() -> u16 {
 }
 
 fn zconfig(listen: Option<&str>, connect: Option<&str>) -> zenoh::Config {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"peer\"").expect("mode");
-    if let Some(l) = listen {
-        c.insert_json5("listen/endpoints", &format!("[\"{l}\"]"))
-            .expect("listen");
-    }
-    if let Some(e) = connect {
-        c.insert_json5("connect/endpoints", &format!("[\"{e}\"]"))
-            .expect("connect");
-    }
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .expect("scouting");
-    c
+    fleetdiag_sim::loopback::config("peer", listen, connect).expect("config")
 }
 
 fn rss_bytes() -> u64 {
