@@ -7,6 +7,7 @@
 //! diag/{vehicle}/thruster/{thruster}/events          FaultEvent         (service → consumers)
 //! diag/{vehicle}/thruster/{thruster}/estimates       EstimateUpdate     (service → consumers)
 //! diag/{vehicle}/thruster/{thruster}/status          ThrusterStatus     (queryable; final stale status is also put)
+//! diag/{vehicle}/thruster/{thruster}/history         FaultEvent         (queryable: the stored event log, oldest first)
 //! diag/instances/{instance}                          liveliness token of a service instance
 //! ```
 //!
@@ -25,6 +26,8 @@ pub const ALL_EVENTS: &str = "diag/*/thruster/*/events";
 pub const ALL_ESTIMATES: &str = "diag/*/thruster/*/estimates";
 /// Every status key (the service's queryable).
 pub const ALL_STATUS: &str = "diag/*/thruster/*/status";
+/// Every history key (the service's queryable of the stored event log).
+pub const ALL_HISTORY: &str = "diag/*/thruster/*/history";
 /// Every instance liveliness token.
 pub const ALL_INSTANCES: &str = "diag/instances/*";
 
@@ -57,6 +60,8 @@ pub enum DiagChannel {
     Estimates,
     /// `…/status`.
     Status,
+    /// `…/history`.
+    History,
 }
 
 /// Why a key was refused.
@@ -126,6 +131,17 @@ impl ThrusterId {
     /// `diag/{vehicle}/thruster/{thruster}/status`.
     pub fn status_key(&self) -> String {
         self.key("diag", "status")
+    }
+
+    /// `diag/{vehicle}/thruster/{thruster}/history`.
+    pub fn history_key(&self) -> String {
+        self.key("diag", "history")
+    }
+
+    /// `{vehicle}/thruster/{thruster}`: the stream part shared by all its keys
+    /// (what [`split_fleet_key`] returns as `stream`).
+    pub fn stream(&self) -> String {
+        format!("{}/thruster/{}", self.vehicle, self.thruster)
     }
 }
 
@@ -222,6 +238,7 @@ pub fn parse_diag_key(key: &str) -> Result<(ThrusterId, DiagChannel), KeyError> 
         "events" => Ok((id, DiagChannel::Events)),
         "estimates" => Ok((id, DiagChannel::Estimates)),
         "status" => Ok((id, DiagChannel::Status)),
+        "history" => Ok((id, DiagChannel::History)),
         other => Err(KeyError(format!(
             "unknown diag channel {other:?} in {key:?}"
         ))),
@@ -260,6 +277,14 @@ mod tests {
         assert_eq!(
             parse_diag_key(&id.status_key()),
             Ok((id.clone(), DiagChannel::Status))
+        );
+        assert_eq!(
+            parse_diag_key(&id.history_key()),
+            Ok((id.clone(), DiagChannel::History))
+        );
+        assert_eq!(
+            split_fleet_key(&id.measurements_key()).map(|k| k.stream.to_string()),
+            Ok(id.stream())
         );
         assert_eq!(
             parse_diag_key(&id.events_key()),

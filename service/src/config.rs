@@ -70,6 +70,32 @@ impl Default for ServiceSettings {
     }
 }
 
+/// The event store (see `fleetdiag::store`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StoreSettings {
+    /// redb file of the event log and the active faults, relative to the
+    /// config file's directory; empty: in memory (history for this run only,
+    /// nothing survives a restart).
+    pub path: String,
+    /// Events kept per thruster; older ones are dropped from the log.
+    pub retain_events_per_thruster: u64,
+    /// A fault restored from the store is cleared (an event to CLEARED) once
+    /// the new bank has been healthy for this long of sample time after its
+    /// first sample, s.
+    pub restore_confirm_s: f64,
+}
+
+impl Default for StoreSettings {
+    fn default() -> Self {
+        Self {
+            path: String::new(),
+            retain_events_per_thruster: 10_000,
+            restore_confirm_s: 1.0,
+        }
+    }
+}
+
 /// A model for the thrusters matching a pattern (`*` matches any run of characters).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -90,6 +116,8 @@ pub struct ServiceConfig {
     pub zenoh: ZenohSettings,
     /// Service behaviour.
     pub service: ServiceSettings,
+    /// Event store.
+    pub store: StoreSettings,
     /// Per-pattern models, first match wins; then the default model.
     pub thrusters: Vec<ThrusterPattern>,
     /// Model file for thrusters no pattern matches; absent: the paper's thruster.
@@ -114,6 +142,12 @@ idle_timeout_s = 60.0         # a silent bank is retired and a final stale statu
 estimate_rate_hz = 10.0       # EstimateUpdate rate per thruster while a fault is active
 metrics_addr = ""             # e.g. "127.0.0.1:9464" for Prometheus; "" = off
 shutdown_timeout_s = 5.0      # bound on draining at SIGINT/SIGTERM
+
+[store]
+path = ""                     # redb file of the event log and active faults, e.g. "/var/lib/fleetdiag/events.redb";
+                              # "" = in memory: history queries for this run only, nothing survives a restart
+retain_events_per_thruster = 10000
+restore_confirm_s = 1.0       # a restored fault is cleared after this much healthy sample time of the new bank
 
 # Thruster models: an announcement on fleet/{v}/thruster/{t}/model wins, then
 # the first matching pattern, then default_model, then the paper's thruster.
@@ -176,6 +210,8 @@ pub struct LoadedConfig {
     pub patterns: Vec<(String, String, ModelFile)>,
     /// The default model.
     pub default_model: ModelFile,
+    /// The event store's file, resolved; `None`: in memory.
+    pub store_path: Option<PathBuf>,
 }
 
 impl ServiceConfig {
@@ -204,6 +240,15 @@ impl ServiceConfig {
                 "idle_timeout_s, estimate_rate_hz and shutdown_timeout_s must be > 0".into(),
             ));
         }
+        let st = &self.store;
+        if !(st.restore_confirm_s >= 0.0 && st.restore_confirm_s.is_finite())
+            || st.retain_events_per_thruster == 0
+        {
+            return Err(ConfigError::Value(
+                "store.restore_confirm_s must be ≥ 0 and store.retain_events_per_thruster > 0"
+                    .into(),
+            ));
+        }
         if s.queue_capacity == 0 {
             return Err(ConfigError::Value("queue_capacity must be > 0".into()));
         }
@@ -223,10 +268,12 @@ impl ServiceConfig {
             .iter()
             .map(|t| Ok((t.vehicle.clone(), t.thruster.clone(), load(&t.model)?)))
             .collect::<Result<_, ConfigError>>()?;
+        let store_path = (!self.store.path.is_empty()).then(|| base_dir.join(&self.store.path));
         Ok(LoadedConfig {
             config: self,
             patterns,
             default_model,
+            store_path,
         })
     }
 }

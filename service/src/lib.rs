@@ -8,9 +8,11 @@ pub use fleetdiag_proto as proto;
 
 pub mod config;
 pub mod demo;
+pub mod journal;
 pub mod model_file;
 pub mod observe;
 pub mod replay;
 pub mod service;
+pub mod store;
 pub mod watch;
 pub mod wire;

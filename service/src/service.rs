@@ -6,6 +6,8 @@
 //! zenoh subscriber callback ── parse key, decode once ── try_send ──▶ worker i (bounded queue)
 //!   (never blocks: a full queue drops the newest batch, counted)        owns its banks, no shared lock
 //! status queryable ── control channel of every worker ──▶ replies
+//! worker ── events ──▶ journal: commit to the store, then publish
+//! history queryable ── reads the store
 //! ```
 
 use std::collections::HashMap;
@@ -21,11 +23,13 @@ use fleetdiag_proto::v1;
 use tokio::sync::{mpsc, oneshot};
 use zenoh::bytes::ZBytes;
 use zenoh::key_expr::{KeyExpr, OwnedKeyExpr, keyexpr};
-use zenoh::qos::{CongestionControl, Priority};
+use zenoh::qos::CongestionControl;
 
 use crate::config::LoadedConfig;
+use crate::journal::{self, JournalSender};
 use crate::model_file::ModelFile;
 use crate::observe::{self, Reason};
+use crate::store::{EventStore, HistoryRange};
 use crate::wire;
 
 /// Work for a worker, in arrival order. The payload travels undecoded (a
@@ -75,10 +79,15 @@ impl Entry {
         observe::dropped(reason, count, Some(&self.id), detail);
     }
 
-    fn status(&self, stale: bool, instance: &str) -> v1::ThrusterStatus {
+    fn status(
+        &self,
+        stale: bool,
+        instance: &str,
+        restored: Option<&Restored>,
+    ) -> v1::ThrusterStatus {
         let state = self.bank.state();
         let est = self.bank.estimates();
-        v1::ThrusterStatus {
+        let status = v1::ThrusterStatus {
             vehicle_id: self.id.vehicle.clone(),
             thruster_id: self.id.thruster.clone(),
             state: wire::state_to_wire(state) as i32,
@@ -100,7 +109,55 @@ impl Entry {
             stale,
             instance_id: instance.to_string(),
             events_published: self.events,
+            restored: false,
+            last_event_sequence: self.event_sequence,
+        };
+        match restored {
+            Some(r) => r.overlay(status),
+            None => status,
         }
+    }
+}
+
+/// An active fault carried over from the store of a previous run, not yet
+/// confirmed or cleared by this run's samples.
+#[derive(Debug)]
+struct Restored {
+    /// The last stored event (its state is active).
+    event: v1::FaultEvent,
+    /// Sample time of this run's first sample of the thruster, ns.
+    first_sample_ns: Option<i64>,
+}
+
+impl Restored {
+    /// A status showing the restored fault instead of the (healthy) new bank.
+    fn overlay(&self, mut s: v1::ThrusterStatus) -> v1::ThrusterStatus {
+        let e = &self.event;
+        s.state = e.to_state;
+        s.kind = e.kind;
+        s.torque_nm = 0.0;
+        s.resistance_ohm = 0.0;
+        s.speed_bias_rad_s = 0.0;
+        match v1::FaultKind::try_from(e.kind) {
+            Ok(v1::FaultKind::Torque) => s.torque_nm = e.magnitude,
+            Ok(v1::FaultKind::Resistance) => s.resistance_ohm = e.magnitude,
+            Ok(v1::FaultKind::SpeedSensor) => s.speed_bias_rad_s = e.magnitude,
+            _ => {}
+        }
+        s.restored = true;
+        s.last_event_sequence = s.last_event_sequence.max(e.event_sequence);
+        s
+    }
+
+    /// The status of a restored thruster no sample has reached yet.
+    fn status(&self, instance: &str) -> v1::ThrusterStatus {
+        self.overlay(v1::ThrusterStatus {
+            vehicle_id: self.event.vehicle_id.clone(),
+            thruster_id: self.event.thruster_id.clone(),
+            last_sample_ns: self.event.detection_ns,
+            instance_id: instance.to_string(),
+            ..Default::default()
+        })
     }
 }
 
@@ -124,6 +181,11 @@ struct Worker {
     announced: HashMap<Box<str>, ModelFile>,
     /// Event sequence numbers of retired banks: they continue if it returns.
     retired_sequences: HashMap<Box<str>, u64>,
+    /// Active faults restored from the store, by stream.
+    restored: HashMap<Box<str>, Restored>,
+    restore_confirm_ns: i64,
+    store: Arc<EventStore>,
+    journal: JournalSender,
     /// Reused decode buffer.
     scratch: v1::MeasurementBatch,
     estimate_interval_ns: i64,
@@ -133,6 +195,18 @@ struct Worker {
 
 impl Worker {
     async fn run(mut self, mut work: mpsc::Receiver<Work>, mut control: mpsc::Receiver<Control>) {
+        // A restarted instance says at once what was active when it stopped.
+        let restored: Vec<v1::ThrusterStatus> = self
+            .restored
+            .values()
+            .map(|r| r.status(&self.instance))
+            .collect();
+        for status in restored {
+            if let Ok(id) = ThrusterId::new(&status.vehicle_id, &status.thruster_id) {
+                self.put_reliable(&id.status_key(), codec::encode(&status))
+                    .await;
+            }
+        }
         let mut tick = tokio::time::interval(Duration::from_millis(250));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
@@ -164,15 +238,25 @@ impl Worker {
     fn control(&self, c: Control) {
         match c {
             Control::Status { selector, reply } => {
-                let statuses = self
+                let wanted = |id: &ThrusterId| {
+                    keyexpr::new(id.status_key().as_str()).is_ok_and(|k| selector.intersects(k))
+                };
+                let mut statuses: Vec<v1::ThrusterStatus> = self
                     .banks
-                    .values()
-                    .filter(|e| {
-                        keyexpr::new(e.id.status_key().as_str())
-                            .is_ok_and(|k| selector.intersects(k))
-                    })
-                    .map(|e| e.status(false, &self.instance))
+                    .iter()
+                    .filter(|(_, e)| wanted(&e.id))
+                    .map(|(stream, e)| e.status(false, &self.instance, self.restored.get(stream)))
                     .collect();
+                for (stream, r) in &self.restored {
+                    if self.banks.contains_key(stream) {
+                        continue;
+                    }
+                    if let Ok(id) = ThrusterId::new(&r.event.vehicle_id, &r.event.thruster_id)
+                        && wanted(&id)
+                    {
+                        statuses.push(r.status(&self.instance));
+                    }
+                }
                 let _ = reply.send(statuses);
             }
         }
@@ -202,7 +286,16 @@ impl Worker {
             };
             self.metrics.active_banks.increment(1.0);
             tracing::info!(thruster = %id, worker = self.index, "bank created");
-            let event_sequence = self.retired_sequences.remove(key.stream).unwrap_or(0);
+            // Numbers continue across retirement and, with a store, restarts.
+            let stored = self.store.last_sequence(key.stream).unwrap_or_else(|e| {
+                tracing::error!(thruster = %id, error = %e, "reading the last event sequence");
+                0
+            });
+            let event_sequence = self
+                .retired_sequences
+                .remove(key.stream)
+                .unwrap_or(0)
+                .max(stored);
             self.banks.insert(
                 key.stream.into(),
                 Entry {
@@ -324,10 +417,12 @@ impl Worker {
         let mut accepted = 0u64;
         let mut events: Vec<v1::FaultEvent> = Vec::new();
         let mut estimates: Vec<v1::EstimateUpdate> = Vec::new();
+        let mut last_output: Option<Output> = None;
         for i in 0..batch.t_ns.len() {
             match entry.bank.step(&wire::sample_at(batch, i)) {
                 Ok(out) => {
                     accepted += 1;
+                    last_output = Some(out);
                     if let Some(tr) = out.transition {
                         entry.event_sequence += 1;
                         events.push(wire::fault_event(
@@ -345,6 +440,19 @@ impl Worker {
                 Err(e) => entry.reject(Reason::from_sample(e.reason()), 1, &e),
             }
         }
+        if !self.restored.is_empty()
+            && let Some(out) = &last_output
+        {
+            settle_restored(
+                &mut self.restored,
+                key.stream,
+                entry,
+                out,
+                &mut events,
+                self.restore_confirm_ns,
+                &self.instance,
+            );
+        }
         entry.accepted += accepted;
         entry.events += events.len() as u64;
         self.metrics.accepted.increment(accepted);
@@ -353,25 +461,8 @@ impl Worker {
             return;
         }
         let id = entry.id.clone();
-        for ev in &events {
-            let to =
-                v1::DiagnosisState::try_from(ev.to_state).map_or("unknown", |s| s.as_str_name());
-            let kind = v1::FaultKind::try_from(ev.kind).map_or("unknown", |k| k.as_str_name());
-            metrics::counter!("fleetdiag_events_total", "to_state" => to, "kind" => kind)
-                .increment(1);
-            tracing::info!(thruster = %id, sequence = ev.event_sequence, to, kind, magnitude = ev.magnitude, "fault event");
-            // Events are rare and urgent: their own priority queue, not
-            // batched behind estimates and statuses.
-            if let Err(e) = self
-                .session
-                .put(id.events_key(), codec::encode(ev))
-                .congestion_control(CongestionControl::Block)
-                .priority(Priority::InteractiveHigh)
-                .express(true)
-                .await
-            {
-                tracing::error!(thruster = %id, error = %e, "event put failed");
-            }
+        if !events.is_empty() && self.journal.send(events).await.is_err() {
+            tracing::error!(thruster = %id, "journal closed; events not published");
         }
         for est in &estimates {
             if let Err(e) = self
@@ -398,7 +489,7 @@ impl Worker {
     async fn retire(&mut self, stream: Box<str>) {
         if let Some(entry) = self.banks.remove(&stream) {
             self.metrics.active_banks.decrement(1.0);
-            let status = entry.status(true, &self.instance);
+            let status = entry.status(true, &self.instance, self.restored.get(&stream));
             tracing::info!(thruster = %entry.id, accepted = entry.accepted, "bank retired");
             self.retired_sequences.insert(stream, entry.event_sequence);
             self.put_reliable(&entry.id.status_key(), codec::encode(&status))
@@ -426,6 +517,42 @@ impl Worker {
     }
 }
 
+/// Resolves a restored fault against the new bank: the bank's own events
+/// supersede it; a bank healthy for `confirm_ns` of sample time since its
+/// first sample clears it with an event (restored state → CLEARED).
+fn settle_restored(
+    restored: &mut HashMap<Box<str>, Restored>,
+    stream: &str,
+    entry: &mut Entry,
+    out: &Output,
+    events: &mut Vec<v1::FaultEvent>,
+    confirm_ns: i64,
+    instance: &str,
+) {
+    let Some(r) = restored.get_mut(stream) else {
+        return;
+    };
+    if !events.is_empty() {
+        restored.remove(stream);
+        return;
+    }
+    let first = *r.first_sample_ns.get_or_insert(out.t_ns);
+    if out.state == fleetdiag_fdi::DiagnosisState::Healthy
+        && out.t_ns.saturating_sub(first) >= confirm_ns
+    {
+        entry.event_sequence += 1;
+        events.push(wire::restored_cleared_event(
+            &entry.id,
+            entry.event_sequence,
+            &r.event,
+            out,
+            instance,
+        ));
+        tracing::info!(thruster = %entry.id, "restored fault cleared by the new bank");
+        restored.remove(stream);
+    }
+}
+
 /// Decimation of estimate updates by sample time, while a fault is active.
 fn estimate_due(entry: &mut Entry, out: &Output, interval_ns: i64) -> bool {
     if !out.state.is_active() {
@@ -437,6 +564,68 @@ fn estimate_due(entry: &mut Entry, out: &Output, interval_ns: i64) -> bool {
         return true;
     }
     false
+}
+
+/// The queryable of `diag/*/thruster/*/history`: stored events of every
+/// matching thruster, oldest first, one reply each on its history key.
+/// Parameters (all optional): `from_ns`, `to_ns` (detection time, inclusive),
+/// `after_seq` (events after this sequence number), `limit` (per thruster).
+async fn declare_history(
+    session: &zenoh::Session,
+    store: Arc<EventStore>,
+) -> zenoh::Result<zenoh::query::Queryable<()>> {
+    let runtime = tokio::runtime::Handle::current();
+    session
+        .declare_queryable(keys::ALL_HISTORY)
+        .callback(move |query| {
+            let store = store.clone();
+            // redb reads are blocking I/O: tokio's blocking pool, off the
+            // Zenoh threads and the workers.
+            runtime.spawn_blocking(move || answer_history(&store, &query));
+        })
+        .await
+}
+
+fn answer_history(store: &EventStore, query: &zenoh::query::Query) {
+    use zenoh::Wait;
+    let params = query.parameters();
+    let range = match HistoryRange::from_parameters(|k| params.get(k).map(str::to_string)) {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = query.reply_err(e).wait();
+            return;
+        }
+    };
+    let selector: &zenoh::key_expr::keyexpr = query.key_expr();
+    let streams = match keys::parse_diag_key(selector.as_str()) {
+        Ok((id, keys::DiagChannel::History)) => Ok(vec![id.stream()]),
+        _ => store.streams(),
+    };
+    let result = streams.and_then(|streams| {
+        for stream in streams {
+            let Some((vehicle, thruster)) = stream.split_once("/thruster/") else {
+                continue;
+            };
+            let Ok(id) = ThrusterId::new(vehicle, thruster) else {
+                continue;
+            };
+            let key = id.history_key();
+            if !keyexpr::new(key.as_str()).is_ok_and(|k| selector.intersects(k)) {
+                continue;
+            }
+            for event in store.history(&stream, &range)? {
+                if let Err(e) = query.reply(key.as_str(), codec::encode(&event)).wait() {
+                    tracing::warn!(error = %e, "history reply failed");
+                    return Ok(());
+                }
+            }
+        }
+        Ok(())
+    });
+    if let Err(e) = result {
+        tracing::error!(error = %e, "history query failed");
+        let _ = query.reply_err(e.to_string()).wait();
+    }
 }
 
 /// Senders into the workers, shared by the subscriber callbacks.
@@ -502,13 +691,45 @@ pub async fn run(
     let session = zenoh::open(zenoh_config)
         .await
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
+    let store = Arc::new(
+        EventStore::open(
+            config.store_path.as_deref(),
+            config.config.store.retain_events_per_thruster,
+        )
+        .map_err(|e| anyhow::anyhow!("{e}"))?,
+    );
     let config = Arc::new(config);
     let settings = config.config.service.clone();
     let workers = config.workers();
+    let hasher = std::collections::hash_map::RandomState::new();
+    let mut restored: Vec<HashMap<Box<str>, Restored>> =
+        (0..workers).map(|_| HashMap::new()).collect();
+    let active = store.active().map_err(|e| anyhow::anyhow!("{e}"))?;
+    if !active.is_empty() {
+        tracing::info!(
+            faults = active.len(),
+            "active faults restored from the store"
+        );
+    }
+    for event in active {
+        let Ok(id) = ThrusterId::new(&event.vehicle_id, &event.thruster_id) else {
+            continue;
+        };
+        let stream = id.stream();
+        let worker = (hasher.hash_one(stream.as_str()) % workers as u64) as usize;
+        restored[worker].insert(
+            stream.into(),
+            Restored {
+                event,
+                first_sample_ns: None,
+            },
+        );
+    }
+    let (journal_tx, journal) = journal::start(store.clone(), session.clone(), 1024);
     let mut work_tx = Vec::with_capacity(workers);
     let mut control_tx = Vec::with_capacity(workers);
     let mut handles = Vec::with_capacity(workers);
-    for index in 0..workers {
+    for (index, restored) in restored.into_iter().enumerate() {
         let (wtx, wrx) = mpsc::channel(settings.queue_capacity);
         let (ctx, crx) = mpsc::channel(64);
         let worker = Worker {
@@ -519,6 +740,10 @@ pub async fn run(
             banks: HashMap::new(),
             announced: HashMap::new(),
             retired_sequences: HashMap::new(),
+            restored,
+            restore_confirm_ns: (config.config.store.restore_confirm_s * 1e9).round() as i64,
+            store: store.clone(),
+            journal: journal_tx.clone(),
             scratch: v1::MeasurementBatch::default(),
             metrics: WorkerMetrics {
                 accepted: metrics::counter!("fleetdiag_samples_accepted_total"),
@@ -534,9 +759,10 @@ pub async fn run(
         work_tx.push(wtx);
         control_tx.push(ctx);
     }
+    drop(journal_tx);
     let router = Router {
         work: Arc::new(work_tx),
-        hasher: Default::default(),
+        hasher,
     };
     let zerr = |what: &str, e: zenoh::Error| anyhow::anyhow!("{what}: {e}");
     let r = router.clone();
@@ -587,6 +813,9 @@ pub async fn run(
         })
         .await
         .map_err(|e| zerr("declaring the status queryable", e))?;
+    let history = declare_history(&session, store.clone())
+        .await
+        .map_err(|e| zerr("declaring the history queryable", e))?;
     let token = session
         .liveliness()
         .declare_token(keys::instance_key(&instance)?)
@@ -614,14 +843,20 @@ pub async fn run(
             let _ = rx.await;
         }
     };
-    let drained = tokio::time::timeout(deadline, drain).await.is_ok();
-    if !drained {
-        tracing::warn!("shutdown bound reached before every queue drained");
-    }
+    let started = Instant::now();
+    let mut drained = tokio::time::timeout(deadline, drain).await.is_ok();
     for h in handles {
         h.abort();
     }
+    // The workers are gone, and with them the journal's senders: it ends
+    // once every queued event is committed and published.
+    let left = deadline.saturating_sub(started.elapsed());
+    drained &= tokio::time::timeout(left, journal).await.is_ok();
+    if !drained {
+        tracing::warn!("shutdown bound reached before every queue drained");
+    }
     let _ = queryable.undeclare().await;
+    let _ = history.undeclare().await;
     let _ = token.undeclare().await;
     session
         .close()

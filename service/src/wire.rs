@@ -70,3 +70,32 @@ pub fn estimate_update(id: &ThrusterId, out: &Output, instance: &str) -> v1::Est
         instance_id: instance.to_string(),
     }
 }
+
+/// The event that clears a fault restored from the store once the new bank
+/// has confirmed the thruster healthy (restored state → CLEARED).
+pub fn restored_cleared_event(
+    id: &ThrusterId,
+    sequence: u64,
+    restored: &v1::FaultEvent,
+    out: &Output,
+    instance: &str,
+) -> v1::FaultEvent {
+    v1::FaultEvent {
+        vehicle_id: id.vehicle.clone(),
+        thruster_id: id.thruster.clone(),
+        event_sequence: sequence,
+        from_state: restored.to_state,
+        to_state: v1::DiagnosisState::Cleared as i32,
+        kind: v1::FaultKind::None as i32,
+        onset_ns: restored.onset_ns,
+        detection_ns: out.t_ns,
+        r1_a: finite(out.residuals[0]),
+        r2_rad_s: finite(out.residuals[1]),
+        r1_threshold_a: finite(out.thresholds[0]),
+        r2_threshold_rad_s: finite(out.thresholds[1]),
+        syndrome: vec![0; out.residuals.len()],
+        magnitude: 0.0,
+        magnitude_unit: String::new(),
+        instance_id: instance.to_string(),
+    }
+}

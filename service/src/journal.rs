@@ -1,0 +1,92 @@
+//! The journal: the one path of every fault event from a worker to the wire.
+//!
+//! ```text
+//! worker ── events of a batch ──▶ bounded queue ──▶ journal thread
+//!                                                    1. append all pending events in one transaction (durable)
+//!                                                    2. put each on diag/{v}/thruster/{t}/events
+//! ```
+//!
+//! Committing before publishing is what makes a published event survive a
+//! SIGKILL; grouping what is pending into one transaction (group commit)
+//! keeps a burst of events from many thrusters to one fsync instead of one
+//! per batch. A full queue makes the worker wait (events are never dropped);
+//! the worker's own queue then fills and measurements are dropped and counted
+//! there instead.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use fleetdiag_proto::codec;
+use fleetdiag_proto::keys::ThrusterId;
+use fleetdiag_proto::v1;
+use tokio::sync::mpsc;
+use zenoh::Wait;
+use zenoh::qos::{CongestionControl, Priority};
+
+use crate::store::EventStore;
+
+/// Most events committed in one transaction.
+const MAX_GROUP: usize = 4096;
+
+/// The sending side, one clone per worker.
+pub type JournalSender = mpsc::Sender<Vec<v1::FaultEvent>>;
+
+/// Starts the journal on tokio's blocking pool. It ends when every sender
+/// is dropped and what was queued is committed and published.
+pub fn start(
+    store: Arc<EventStore>,
+    session: zenoh::Session,
+    capacity: usize,
+) -> (JournalSender, tokio::task::JoinHandle<()>) {
+    let (tx, rx) = mpsc::channel(capacity);
+    let handle = tokio::task::spawn_blocking(move || run(&store, &session, rx));
+    (tx, handle)
+}
+
+fn run(store: &EventStore, session: &zenoh::Session, mut rx: mpsc::Receiver<Vec<v1::FaultEvent>>) {
+    let commits = metrics::histogram!("fleetdiag_store_commit_seconds");
+    let store_errors = metrics::counter!("fleetdiag_store_errors_total");
+    let mut group: Vec<v1::FaultEvent> = Vec::new();
+    while let Some(mut first) = rx.blocking_recv() {
+        group.clear();
+        group.append(&mut first);
+        while group.len() < MAX_GROUP {
+            match rx.try_recv() {
+                Ok(mut more) => group.append(&mut more),
+                Err(_) => break,
+            }
+        }
+        let started = Instant::now();
+        if let Err(e) = store.append(&group) {
+            // Safety data goes out even when it cannot be kept: publishing
+            // unstored beats withholding. Counted and logged.
+            store_errors.increment(1);
+            tracing::error!(error = %e, events = group.len(), "events not stored; publishing anyway");
+        }
+        commits.record(started.elapsed().as_secs_f64());
+        for ev in &group {
+            publish(session, ev);
+        }
+    }
+}
+
+fn publish(session: &zenoh::Session, ev: &v1::FaultEvent) {
+    let Ok(id) = ThrusterId::new(&ev.vehicle_id, &ev.thruster_id) else {
+        return;
+    };
+    let to = v1::DiagnosisState::try_from(ev.to_state).map_or("unknown", |s| s.as_str_name());
+    let kind = v1::FaultKind::try_from(ev.kind).map_or("unknown", |k| k.as_str_name());
+    metrics::counter!("fleetdiag_events_total", "to_state" => to, "kind" => kind).increment(1);
+    tracing::info!(thruster = %id, sequence = ev.event_sequence, to, kind, magnitude = ev.magnitude, "fault event");
+    // Events are rare and urgent: their own priority, not batched behind
+    // estimates and statuses.
+    if let Err(e) = session
+        .put(id.events_key(), codec::encode(ev))
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::InteractiveHigh)
+        .express(true)
+        .wait()
+    {
+        tracing::error!(thruster = %id, error = %e, "event put failed");
+    }
+}

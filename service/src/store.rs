@@ -1,0 +1,347 @@
+//! The event store: every fault event and the active fault of every thruster,
+//! in redb (an embedded, crash-safe B-tree database with ACID transactions).
+//!
+//! Events are committed before they are published (see [`crate::journal`]),
+//! so a published event is on disk even if the process is killed right after.
+//! Without a path the same store lives in memory: history queries work for
+//! the run, nothing survives it.
+//!
+//! ```text
+//! events     ({vehicle}/thruster/{thruster}, event_sequence) → FaultEvent bytes
+//! active     {vehicle}/thruster/{thruster} → the last event, while it is DETECTED, ISOLATED or UNISOLABLE
+//! sequences  {vehicle}/thruster/{thruster} → the last event_sequence stored
+//! ```
+
+use std::path::Path;
+
+use fleetdiag_proto::codec;
+use fleetdiag_proto::v1::{self, DiagnosisState};
+use redb::{Database, ReadableTable, TableDefinition};
+
+const EVENTS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("events");
+const ACTIVE: TableDefinition<&str, &[u8]> = TableDefinition::new("active");
+const SEQUENCES: TableDefinition<&str, u64> = TableDefinition::new("sequences");
+
+/// A store operation failed.
+#[derive(Debug, thiserror::Error)]
+#[error("event store: {0}")]
+pub struct StoreError(String);
+
+fn err(e: impl std::fmt::Display) -> StoreError {
+    StoreError(e.to_string())
+}
+
+/// Whether a wire state is an active fault.
+pub fn is_active(state: i32) -> bool {
+    matches!(
+        DiagnosisState::try_from(state),
+        Ok(DiagnosisState::Detected | DiagnosisState::Isolated | DiagnosisState::Unisolable)
+    )
+}
+
+/// Which stored events a history query wants. All bounds inclusive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HistoryRange {
+    /// Events with `detection_ns` ≥ this, ns since the epoch.
+    pub from_ns: i64,
+    /// Events with `detection_ns` ≤ this, ns since the epoch.
+    pub to_ns: i64,
+    /// Events with `event_sequence` > this (a consumer's cursor).
+    pub after_sequence: u64,
+    /// At most this many events per thruster (the oldest that match).
+    pub limit: usize,
+}
+
+impl Default for HistoryRange {
+    fn default() -> Self {
+        Self {
+            from_ns: i64::MIN,
+            to_ns: i64::MAX,
+            after_sequence: 0,
+            limit: usize::MAX,
+        }
+    }
+}
+
+impl HistoryRange {
+    /// From a Zenoh selector's parameters: `from_ns`, `to_ns`, `after_seq`,
+    /// `limit` (all optional integers).
+    pub fn from_parameters(get: impl Fn(&str) -> Option<String>) -> Result<Self, String> {
+        fn int<T: std::str::FromStr>(
+            get: &impl Fn(&str) -> Option<String>,
+            name: &str,
+            default: T,
+        ) -> Result<T, String> {
+            match get(name) {
+                None => Ok(default),
+                Some(v) => v
+                    .parse()
+                    .map_err(|_| format!("parameter {name}={v:?} is not an integer in range")),
+            }
+        }
+        let d = Self::default();
+        Ok(Self {
+            from_ns: int(&get, "from_ns", d.from_ns)?,
+            to_ns: int(&get, "to_ns", d.to_ns)?,
+            after_sequence: int(&get, "after_seq", d.after_sequence)?,
+            limit: int(&get, "limit", d.limit)?,
+        })
+    }
+}
+
+/// The event store of one service instance.
+#[derive(Debug)]
+pub struct EventStore {
+    db: Database,
+    retain_per_thruster: u64,
+    durable: bool,
+}
+
+impl EventStore {
+    /// Opens (or creates) the store at `path`, or an in-memory one. Keeps
+    /// the newest `retain_per_thruster` events of each thruster.
+    pub fn open(path: Option<&Path>, retain_per_thruster: u64) -> Result<Self, StoreError> {
+        let db = match path {
+            Some(p) => {
+                if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir)
+                        .map_err(|e| err(format!("creating {}: {e}", dir.display())))?;
+                }
+                Database::create(p).map_err(|e| err(format!("opening {}: {e}", p.display())))?
+            }
+            None => Database::builder()
+                .create_with_backend(redb::backends::InMemoryBackend::new())
+                .map_err(err)?,
+        };
+        // Create the tables, so that readers never meet a missing one.
+        let tx = db.begin_write().map_err(err)?;
+        tx.open_table(EVENTS).map_err(err)?;
+        tx.open_table(ACTIVE).map_err(err)?;
+        tx.open_table(SEQUENCES).map_err(err)?;
+        tx.commit().map_err(err)?;
+        Ok(Self {
+            db,
+            retain_per_thruster: retain_per_thruster.max(1),
+            durable: path.is_some(),
+        })
+    }
+
+    /// Whether the store survives the process (a file, not memory).
+    pub fn is_durable(&self) -> bool {
+        self.durable
+    }
+
+    /// Appends events (any thrusters, each thruster's in sequence order) in
+    /// one transaction, durable when this returns. Updates each thruster's
+    /// active fault and drops its events beyond the retention.
+    pub fn append(&self, events: &[v1::FaultEvent]) -> Result<(), StoreError> {
+        if events.is_empty() {
+            return Ok(());
+        }
+        let tx = self.db.begin_write().map_err(err)?;
+        {
+            let mut log = tx.open_table(EVENTS).map_err(err)?;
+            let mut active = tx.open_table(ACTIVE).map_err(err)?;
+            let mut sequences = tx.open_table(SEQUENCES).map_err(err)?;
+            let mut stream = String::new();
+            for e in events {
+                stream.clear();
+                stream.push_str(&e.vehicle_id);
+                stream.push_str("/thruster/");
+                stream.push_str(&e.thruster_id);
+                let bytes = codec::encode(e);
+                log.insert((stream.as_str(), e.event_sequence), bytes.as_slice())
+                    .map_err(err)?;
+                if is_active(e.to_state) {
+                    active
+                        .insert(stream.as_str(), bytes.as_slice())
+                        .map_err(err)?;
+                } else {
+                    active.remove(stream.as_str()).map_err(err)?;
+                }
+                let last = sequences
+                    .get(stream.as_str())
+                    .map_err(err)?
+                    .map_or(0, |g| g.value());
+                sequences
+                    .insert(stream.as_str(), last.max(e.event_sequence))
+                    .map_err(err)?;
+                if e.event_sequence > self.retain_per_thruster {
+                    let oldest_kept = e.event_sequence - self.retain_per_thruster + 1;
+                    log.retain_in(
+                        (stream.as_str(), 0u64)..(stream.as_str(), oldest_kept),
+                        |_, _| false,
+                    )
+                    .map_err(err)?;
+                }
+            }
+        }
+        tx.commit().map_err(err)
+    }
+
+    /// The last event sequence number stored for a stream
+    /// (`{vehicle}/thruster/{thruster}`); 0 if none.
+    pub fn last_sequence(&self, stream: &str) -> Result<u64, StoreError> {
+        let tx = self.db.begin_read().map_err(err)?;
+        let t = tx.open_table(SEQUENCES).map_err(err)?;
+        Ok(t.get(stream).map_err(err)?.map_or(0, |g| g.value()))
+    }
+
+    /// The last event of every thruster whose fault is active.
+    pub fn active(&self) -> Result<Vec<v1::FaultEvent>, StoreError> {
+        let tx = self.db.begin_read().map_err(err)?;
+        let t = tx.open_table(ACTIVE).map_err(err)?;
+        let mut out = Vec::new();
+        for row in t.iter().map_err(err)? {
+            let (_, v) = row.map_err(err)?;
+            out.push(codec::decode_event(v.value()).map_err(err)?);
+        }
+        Ok(out)
+    }
+
+    /// Every stream with stored events.
+    pub fn streams(&self) -> Result<Vec<String>, StoreError> {
+        let tx = self.db.begin_read().map_err(err)?;
+        let t = tx.open_table(SEQUENCES).map_err(err)?;
+        let mut out = Vec::new();
+        for row in t.iter().map_err(err)? {
+            out.push(row.map_err(err)?.0.value().to_string());
+        }
+        Ok(out)
+    }
+
+    /// A stream's stored events in `range`, oldest first.
+    pub fn history(
+        &self,
+        stream: &str,
+        range: &HistoryRange,
+    ) -> Result<Vec<v1::FaultEvent>, StoreError> {
+        let tx = self.db.begin_read().map_err(err)?;
+        let t = tx.open_table(EVENTS).map_err(err)?;
+        let mut out = Vec::new();
+        if range.after_sequence == u64::MAX {
+            return Ok(out);
+        }
+        for row in t
+            .range((stream, range.after_sequence + 1)..=(stream, u64::MAX))
+            .map_err(err)?
+        {
+            if out.len() >= range.limit {
+                break;
+            }
+            let (_, v) = row.map_err(err)?;
+            let e = codec::decode_event(v.value()).map_err(err)?;
+            if e.detection_ns > range.to_ns {
+                break; // detection times do not decrease along a stream
+            }
+            if e.detection_ns >= range.from_ns {
+                out.push(e);
+            }
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn event(thruster: &str, seq: u64, to: DiagnosisState, t_ns: i64) -> v1::FaultEvent {
+        v1::FaultEvent {
+            vehicle_id: "auv-1".into(),
+            thruster_id: thruster.into(),
+            event_sequence: seq,
+            to_state: to as i32,
+            detection_ns: t_ns,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn events_survive_reopening_and_active_faults_follow_the_last_event() {
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("sub/events.redb");
+        {
+            let store = EventStore::open(Some(&path), 100).expect("open");
+            assert!(store.is_durable());
+            store
+                .append(&[
+                    event("t0", 1, DiagnosisState::Detected, 10),
+                    event("t1", 1, DiagnosisState::Detected, 11),
+                    event("t0", 2, DiagnosisState::Isolated, 20),
+                ])
+                .expect("append");
+            store
+                .append(&[event("t1", 2, DiagnosisState::Cleared, 30)])
+                .expect("append");
+        }
+        let store = EventStore::open(Some(&path), 100).expect("reopen");
+        assert_eq!(store.last_sequence("auv-1/thruster/t0").expect("seq"), 2);
+        assert_eq!(store.last_sequence("auv-1/thruster/t1").expect("seq"), 2);
+        assert_eq!(store.last_sequence("auv-1/thruster/t9").expect("seq"), 0);
+        let active = store.active().expect("active");
+        assert_eq!(active.len(), 1);
+        assert_eq!(
+            (active[0].thruster_id.as_str(), active[0].event_sequence),
+            ("t0", 2)
+        );
+        assert_eq!(store.streams().expect("streams").len(), 2);
+    }
+
+    #[test]
+    fn history_selects_by_time_cursor_and_limit_and_retention_drops_the_oldest() {
+        let store = EventStore::open(None, 5).expect("open");
+        assert!(!store.is_durable());
+        let all: Vec<_> = (1..=8)
+            .map(|s| event("t0", s, DiagnosisState::Detected, s as i64 * 100))
+            .collect();
+        store.append(&all[..4]).expect("append");
+        store.append(&all[4..]).expect("append");
+        let seqs = |r: HistoryRange| -> Vec<u64> {
+            store
+                .history("auv-1/thruster/t0", &r)
+                .expect("history")
+                .iter()
+                .map(|e| e.event_sequence)
+                .collect()
+        };
+        assert_eq!(seqs(HistoryRange::default()), vec![4, 5, 6, 7, 8]);
+        let r = HistoryRange {
+            from_ns: 500,
+            to_ns: 700,
+            ..Default::default()
+        };
+        assert_eq!(seqs(r), vec![5, 6, 7]);
+        let r = HistoryRange {
+            after_sequence: 6,
+            ..Default::default()
+        };
+        assert_eq!(seqs(r), vec![7, 8]);
+        let r = HistoryRange {
+            limit: 2,
+            ..Default::default()
+        };
+        assert_eq!(seqs(r), vec![4, 5]);
+        let r = HistoryRange {
+            after_sequence: u64::MAX,
+            ..Default::default()
+        };
+        assert!(seqs(r).is_empty());
+    }
+
+    #[test]
+    fn history_parameters_parse_and_bad_ones_are_refused() {
+        let p = |s: &'static str| {
+            move |k: &str| {
+                s.split(';')
+                    .filter_map(|kv| kv.split_once('='))
+                    .find(|(n, _)| *n == k)
+                    .map(|(_, v)| v.to_string())
+            }
+        };
+        let r = HistoryRange::from_parameters(p("from_ns=5;after_seq=3")).expect("parses");
+        assert_eq!((r.from_ns, r.to_ns, r.after_sequence), (5, i64::MAX, 3));
+        assert!(HistoryRange::from_parameters(p("limit=-1")).is_err());
+        assert!(HistoryRange::from_parameters(p("to_ns=soon")).is_err());
+    }
+}
