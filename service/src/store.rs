@@ -231,10 +231,8 @@ impl EventStore {
             }
             let (_, v) = row.map_err(err)?;
             let e = codec::decode_event(v.value()).map_err(err)?;
-            if e.detection_ns > range.to_ns {
-                break; // detection times do not decrease along a stream
-            }
-            if e.detection_ns >= range.from_ns {
+            // No early exit on time: a vehicle clock may be reset between runs.
+            if (range.from_ns..=range.to_ns).contains(&e.detection_ns) {
                 out.push(e);
             }
         }

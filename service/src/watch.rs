@@ -101,6 +101,48 @@ pub async fn query_status(
     Ok(out)
 }
 
+/// Queries the stored events of every thruster matching `selector`
+/// (`diag/{v}/thruster/{t}/history`, wildcards allowed, with optional
+/// `?from_ns=…;to_ns=…;after_seq=…;limit=…`), sorted by thruster and
+/// sequence number.
+///
+/// Every event of a thruster is a reply on the same key, so the query turns
+/// Zenoh's reply consolidation off (the default would keep one per key).
+pub async fn query_history(
+    session: &zenoh::Session,
+    selector: &str,
+) -> anyhow::Result<Vec<v1::FaultEvent>> {
+    let replies = session
+        .get(selector)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(std::time::Duration::from_secs(10))
+        .await
+        .map_err(|e| anyhow::anyhow!("history query {selector}: {e}"))?;
+    let mut out = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => out.push(
+                codec::decode_event(&sample.payload().to_bytes())
+                    .map_err(|e| anyhow::anyhow!("history reply: {e}"))?,
+            ),
+            Err(e) => {
+                return Err(anyhow::anyhow!(
+                    "history query {selector} refused: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                ));
+            }
+        }
+    }
+    out.sort_by(|a, b| {
+        (&a.vehicle_id, &a.thruster_id, a.event_sequence).cmp(&(
+            &b.vehicle_id,
+            &b.thruster_id,
+            b.event_sequence,
+        ))
+    });
+    Ok(out)
+}
+
 /// Prints active faults, then every event on `key` until `stop` resolves.
 pub async fn watch(
     session: &zenoh::Session,
