@@ -1,9 +1,11 @@
 //! `fleetdiag watch`: a consumer that prints fault events as a table, after
 //! listing the thrusters that are faulty right now (a status query).
 
+use std::collections::HashMap;
 use std::io::Write;
 
 use fleetdiag_proto::codec;
+use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1::{self, DiagnosisState, FaultKind};
 
 /// Header of the event table.
@@ -143,52 +145,231 @@ pub async fn query_history(
     Ok(out)
 }
 
-/// Prints active faults, then every event on `key` until `stop` resolves.
+/// How an event reached the consumer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// As it was published.
+    Live,
+    /// Fetched from the history after a sequence gap or a reconnection.
+    Recovered,
+}
+
+/// The consumer's side of event delivery: tracks the last event sequence
+/// number of every (instance, thruster), drops repeats, and fetches what a
+/// gap says was missed from the service's history. Events of one thruster
+/// come out gapless and in order.
+///
+/// A gap is seen in two ways: a live event numbered beyond the next one, or
+/// a status (queried at start and whenever an instance's liveliness token
+/// reappears, i.e. after a reconnection) whose `last_event_sequence` is
+/// ahead of the cursor — the latter also finds a lost *last* event.
+#[derive(Debug, Default)]
+pub struct EventFollower {
+    cursors: HashMap<(String, String, String), u64>,
+    /// Events fetched from history.
+    pub recovered: u64,
+    /// Live events dropped as repeats.
+    pub repeats: u64,
+}
+
+fn cursor_key(instance: &str, vehicle: &str, thruster: &str) -> (String, String, String) {
+    (
+        instance.to_string(),
+        vehicle.to_string(),
+        thruster.to_string(),
+    )
+}
+
+impl EventFollower {
+    /// The last sequence number delivered for a thruster of an instance.
+    pub fn cursor(&self, instance: &str, vehicle: &str, thruster: &str) -> Option<u64> {
+        self.cursors
+            .get(&cursor_key(instance, vehicle, thruster))
+            .copied()
+    }
+
+    /// Events of `id` from `instance` after `after`, before `before`, from history.
+    async fn fetch(
+        &mut self,
+        session: &zenoh::Session,
+        instance: &str,
+        id: &ThrusterId,
+        after: u64,
+        before: u64,
+    ) -> anyhow::Result<Vec<v1::FaultEvent>> {
+        let selector = format!("{}?after_seq={after}", id.history_key());
+        let mut events = query_history(session, &selector).await?;
+        events.retain(|e| e.instance_id == instance && e.event_sequence < before);
+        self.recovered += events.len() as u64;
+        Ok(events)
+    }
+
+    /// One live event: the events to deliver, in order (what a gap before it
+    /// lost, fetched from history, then the event itself); empty for a repeat.
+    /// A thruster seen for the first time starts its cursor here.
+    pub async fn on_event(
+        &mut self,
+        session: &zenoh::Session,
+        event: v1::FaultEvent,
+    ) -> anyhow::Result<Vec<(v1::FaultEvent, Delivery)>> {
+        let key = cursor_key(&event.instance_id, &event.vehicle_id, &event.thruster_id);
+        let seq = event.event_sequence;
+        let mut out = Vec::new();
+        match self.cursors.get(&key).copied() {
+            Some(last) if seq <= last => {
+                self.repeats += 1;
+                return Ok(out);
+            }
+            Some(last) if seq > last + 1 => {
+                let id = ThrusterId::new(&event.vehicle_id, &event.thruster_id)?;
+                for e in self
+                    .fetch(session, &event.instance_id, &id, last, seq)
+                    .await?
+                {
+                    out.push((e, Delivery::Recovered));
+                }
+            }
+            _ => {}
+        }
+        self.cursors.insert(key, seq);
+        out.push((event, Delivery::Live));
+        Ok(out)
+    }
+
+    /// Compares statuses with the cursors: known thrusters that are behind
+    /// get their missed events from history (returned in order); thrusters
+    /// not known yet start their cursor at the status (their past is the
+    /// status itself, not a replay).
+    pub async fn resync(
+        &mut self,
+        session: &zenoh::Session,
+        statuses: &[v1::ThrusterStatus],
+    ) -> anyhow::Result<Vec<v1::FaultEvent>> {
+        let mut out = Vec::new();
+        for s in statuses {
+            let key = cursor_key(&s.instance_id, &s.vehicle_id, &s.thruster_id);
+            match self.cursors.get(&key).copied() {
+                Some(last) if s.last_event_sequence > last => {
+                    let id = ThrusterId::new(&s.vehicle_id, &s.thruster_id)?;
+                    let events = self
+                        .fetch(session, &s.instance_id, &id, last, u64::MAX)
+                        .await?;
+                    if let Some(e) = events.last() {
+                        self.cursors.insert(key, e.event_sequence);
+                    }
+                    out.extend(events);
+                }
+                Some(_) => {}
+                None => {
+                    self.cursors.insert(key, s.last_event_sequence);
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Follows every event on `key` until `stop` resolves: subscribes, takes
+/// the current statuses (`on_status` sees them; cursors start there), then
+/// hands every event to `on_event` exactly once and in order per thruster,
+/// recovering gaps from history. Whenever an instance's liveliness token
+/// appears (a service started, or this consumer reconnected), statuses are
+/// queried again and what was missed is recovered.
+pub async fn follow(
+    session: &zenoh::Session,
+    key: &str,
+    stop: impl std::future::Future<Output = ()>,
+    mut on_status: impl FnMut(&[v1::ThrusterStatus]) -> anyhow::Result<()>,
+    mut on_event: impl FnMut(&v1::FaultEvent, Delivery) -> anyhow::Result<()>,
+) -> anyhow::Result<EventFollower> {
+    let subscriber = session
+        .declare_subscriber(key)
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+    let instances = session
+        .liveliness()
+        .declare_subscriber(keys::ALL_INSTANCES)
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("watching instances: {e}"))?;
+    let mut follower = EventFollower::default();
+    let statuses = query_status(session, keys::ALL_STATUS).await?;
+    follower.resync(session, &statuses).await?;
+    on_status(&statuses)?;
+    tokio::pin!(stop);
+    loop {
+        tokio::select! {
+            _ = &mut stop => break,
+            token = instances.recv_async() => {
+                let Ok(token) = token else { break };
+                if token.kind() == zenoh::sample::SampleKind::Put {
+                    let statuses = query_status(session, keys::ALL_STATUS).await?;
+                    for e in follower.resync(session, &statuses).await? {
+                        on_event(&e, Delivery::Recovered)?;
+                    }
+                }
+            }
+            sample = subscriber.recv_async() => {
+                let Ok(sample) = sample else { break };
+                match codec::decode_event(&sample.payload().to_bytes()) {
+                    Ok(e) => {
+                        for (e, how) in follower.on_event(session, e).await? {
+                            on_event(&e, how)?;
+                        }
+                    }
+                    Err(e) => tracing::warn!(key = %sample.key_expr(), error = %e, "undecodable event"),
+                }
+            }
+        }
+    }
+    Ok(follower)
+}
+
+/// Prints active faults, then every event on `key` until `stop` resolves,
+/// with events recovered after a gap or a reconnection marked as such.
 pub async fn watch(
     session: &zenoh::Session,
     key: &str,
     stop: impl std::future::Future<Output = ()>,
     out: &mut (dyn Write + Send),
 ) -> anyhow::Result<()> {
-    let subscriber = session
-        .declare_subscriber(key)
-        .await
-        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
-    let statuses = query_status(session, fleetdiag_proto::keys::ALL_STATUS).await?;
-    let active: Vec<_> = statuses
-        .iter()
-        .filter(|s| {
-            matches!(
-                DiagnosisState::try_from(s.state),
-                Ok(DiagnosisState::Detected
-                    | DiagnosisState::Isolated
-                    | DiagnosisState::Unisolable)
-            )
-        })
-        .collect();
-    writeln!(
-        out,
-        "{} thrusters known, {} with an active fault",
-        statuses.len(),
-        active.len()
-    )?;
-    for s in active {
-        writeln!(out, "  {}", status_row(s))?;
-    }
-    writeln!(out, "{HEADER}")?;
-    tokio::pin!(stop);
-    loop {
-        tokio::select! {
-            _ = &mut stop => break,
-            sample = subscriber.recv_async() => {
-                let Ok(sample) = sample else { break };
-                match codec::decode_event(&sample.payload().to_bytes()) {
-                    Ok(e) => writeln!(out, "{}", event_row(&e))?,
-                    Err(e) => writeln!(out, "undecodable event on {}: {e}", sample.key_expr())?,
-                }
-                out.flush()?;
+    let out = std::sync::Mutex::new(out);
+    let print = |line: &str| -> anyhow::Result<()> {
+        let mut o = out.lock().unwrap_or_else(|p| p.into_inner());
+        writeln!(o, "{line}")?;
+        o.flush()?;
+        Ok(())
+    };
+    let follower = follow(
+        session,
+        key,
+        stop,
+        |statuses| {
+            let active: Vec<_> = statuses
+                .iter()
+                .filter(|s| crate::store::is_active(s.state))
+                .collect();
+            print(&format!(
+                "{} thrusters known, {} with an active fault",
+                statuses.len(),
+                active.len()
+            ))?;
+            for s in active {
+                print(&format!("  {}", status_row(s)))?;
             }
-        }
+            print(HEADER)
+        },
+        |e, how| match how {
+            Delivery::Live => print(&event_row(e)),
+            Delivery::Recovered => print(&format!("{}  (recovered)", event_row(e))),
+        },
+    )
+    .await?;
+    if follower.recovered > 0 || follower.repeats > 0 {
+        print(&format!(
+            "{} events recovered from history, {} repeats dropped",
+            follower.recovered, follower.repeats
+        ))?;
     }
     Ok(())
 }

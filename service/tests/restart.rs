@@ -20,8 +20,6 @@ use fleetdiag_sim::scenario::{FaultShape, FaultSpec, ThrusterRun};
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const THRUSTERS: usize = 40;
 
-type Events = Arc<Mutex<Vec<v1::FaultEvent>>>;
-
 /// A `fleetdiag run` process, killed when dropped (a failing test leaves none behind).
 struct ServiceProcess(Child);
 

@@ -38,9 +38,21 @@ impl Service {
     /// starts the service listening on a fresh port.
     pub async fn start(dir: &Path, extra: &str) -> Service {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let text = format!(
-            "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\nmulticast_scouting = false\n\n{extra}\n"
-        );
+        let zenoh = format!("mode = \"peer\"\nlisten = [\"{endpoint}\"]");
+        Self::start_with(dir, &zenoh, &endpoint, extra).await
+    }
+
+    /// As [`Service::start`], but a client of the router at `router`.
+    pub async fn start_client(dir: &Path, router: &str, extra: &str) -> Service {
+        let zenoh = format!("mode = \"client\"\nconnect = [\"{router}\"]");
+        Self::start_with(dir, &zenoh, router, extra).await
+    }
+
+    /// Starts with `zenoh` as the body of the [zenoh] section; `endpoint` is
+    /// where [`Service::peer`] connects.
+    async fn start_with(dir: &Path, zenoh: &str, endpoint: &str, extra: &str) -> Service {
+        let endpoint = endpoint.to_string();
+        let text = format!("[zenoh]\n{zenoh}\nmulticast_scouting = false\n\n{extra}\n");
         let path = dir.join("fleetdiag.toml");
         std::fs::write(&path, text).expect("write config");
         let loaded = ServiceConfig::load(&path)
@@ -68,10 +80,16 @@ impl Service {
         }
     }
 
-    /// A peer session connected to the service, once the service is visible.
+    /// A peer session connected to the service (or its router), once the
+    /// service is visible.
     pub async fn peer(&self) -> zenoh::Session {
-        let c =
-            fleetdiag_sim::loopback::config("peer", None, Some(&self.endpoint)).expect("config");
+        self.session("peer").await
+    }
+
+    /// A session in `mode` connected to the service's endpoint, once the
+    /// service is visible.
+    pub async fn session(&self, mode: &str) -> zenoh::Session {
+        let c = fleetdiag_sim::loopback::config(mode, None, Some(&self.endpoint)).expect("config");
         let s = tokio::time::timeout(TIMEOUT, zenoh::open(c))
             .await
             .expect("open in time")
@@ -98,6 +116,16 @@ impl Service {
             .expect("joined")
             .expect("ran")
     }
+}
+
+/// A Zenoh router (a session in router mode) on `endpoint`, optionally
+/// connected to `connect`.
+pub async fn router(endpoint: &str, connect: Option<&str>) -> zenoh::Session {
+    let c = fleetdiag_sim::loopback::config("router", Some(endpoint), connect).expect("config");
+    tokio::time::timeout(TIMEOUT, zenoh::open(c))
+        .await
+        .expect("router opens in time")
+        .expect("router opens")
 }
 
 /// Collected messages of one kind.
