@@ -1,0 +1,376 @@
+//! Issue 6, item 5: a `fleetdiag run` process offered many times what it can
+//! process. Memory stays bounded, the overflow is dropped and counted exactly
+//! as documented (`queue_full`, and a sequence gap on the thruster), status
+//! queries are answered throughout, and once the load is normal again nothing
+//! is lost and a fault is diagnosed as usual.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use fleetdiag::proto::codec;
+use fleetdiag::proto::keys::{self, ThrusterId};
+use fleetdiag::proto::v1;
+use fleetdiag_fdi::{FaultKind, ThrusterParams};
+use fleetdiag_sim::loopback;
+use fleetdiag_sim::publish::batch;
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
+use zenoh::qos::CongestionControl;
+
+const THRUSTERS: usize = 100;
+/// Samples per batch in the overload (the largest batch the schema allows).
+const BATCH: usize = 1000;
+const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
+const INPUT_V: f64 = 5.0;
+
+struct ServiceProcess(Child);
+
+impl Drop for ServiceProcess {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn rss_bytes(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        .map_or(0, |kb| kb * 1024)
+}
+
+fn metric(addr: &str, name: &str) -> f64 {
+    use std::io::{Read, Write};
+    let Ok(mut s) = std::net::TcpStream::connect(addr) else {
+        return f64::NAN;
+    };
+    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
+    let _ = write!(
+        s,
+        "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    );
+    let mut body = String::new();
+    let _ = s.read_to_string(&mut body);
+    body.lines()
+        .filter(|l| l.starts_with(name) && !l.starts_with('#'))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+/// One thruster's stream of steady-state samples with jittered sample times
+/// (0.9 ms / 1.1 ms alternating, as a gateway's clock would give them): the
+/// costliest valid input for the bank, which recomputes its interval
+/// constants at every sample.
+struct Stream {
+    id: ThrusterId,
+    template: v1::MeasurementBatch,
+    sequence: u64,
+    t_ns: i64,
+    sent: u64,
+}
+
+impl Stream {
+    fn new(i: usize) -> Self {
+        let id = ThrusterId::new("auv-1", &format!("t{i:03}")).expect("id");
+        let (omega, current) = ThrusterParams::PAPER.steady_state(INPUT_V, 0.0);
+        let template = v1::MeasurementBatch {
+            vehicle_id: id.vehicle.clone(),
+            thruster_id: id.thruster.clone(),
+            sequence: 0,
+            t_ns: vec![0; BATCH],
+            input_v: vec![INPUT_V; BATCH],
+            omega_rad_s: vec![omega; BATCH],
+            current_a: vec![current; BATCH],
+            eta_m_s: vec![0.0; BATCH],
+        };
+        Self {
+            id,
+            template,
+            sequence: 0,
+            t_ns: EPOCH_NS,
+            sent: 0,
+        }
+    }
+
+    fn next_payload(&mut self) -> Vec<u8> {
+        for (k, t) in self.template.t_ns.iter_mut().enumerate() {
+            self.t_ns += if k % 2 == 0 { 900_000 } else { 1_100_000 };
+            *t = self.t_ns;
+        }
+        self.template.sequence = self.sequence;
+        self.sequence += 1;
+        self.sent += 1;
+        codec::encode(&self.template)
+    }
+}
+
+async fn statuses(session: &zenoh::Session) -> Vec<v1::ThrusterStatus> {
+    fleetdiag::watch::query_status(session, keys::ALL_STATUS)
+        .await
+        .expect("status query")
+}
+
+fn gaps(s: &v1::ThrusterStatus) -> u64 {
+    s.rejected
+        .iter()
+        .filter(|r| r.reason == "sequence_gap")
+        .map(|r| r.count)
+        .sum()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
+    let dir = tempfile::tempdir().expect("dir");
+    let endpoint = loopback::endpoint().expect("endpoint");
+    let metrics_addr = format!("127.0.0.1:{}", loopback::free_port().expect("port"));
+    let config = dir.path().join("fleetdiag.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n\n\
+             [service]\ninstance_id = \"overload-1\"\nworkers = 1\nqueue_capacity = 256\n\
+             metrics_addr = \"{metrics_addr}\"\n"
+        ),
+    )
+    .expect("write config");
+    let child = Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
+        .args(["run", "--config", config.to_str().expect("utf-8")])
+        .env("RUST_LOG", "error")
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn");
+    let service = ServiceProcess(child);
+    let pid = service.0.id();
+    let open = |c| async move { zenoh::open(c).await.expect("open") };
+    let publisher = open(loopback::config("peer", None, Some(&endpoint)).expect("config")).await;
+    let consumer = open(loopback::config("peer", None, Some(&endpoint)).expect("config")).await;
+    for session in [&publisher, &consumer] {
+        tokio::time::timeout(
+            Duration::from_secs(20),
+            fleetdiag::demo::wait_for_instance(session, "overload-1"),
+        )
+        .await
+        .expect("in time")
+        .expect("visible");
+    }
+    let mut streams: Vec<Stream> = (0..THRUSTERS).map(Stream::new).collect();
+    let mut publishers = Vec::new();
+    for s in &streams {
+        publishers.push(
+            publisher
+                .declare_publisher(s.id.measurements_key())
+                .congestion_control(CongestionControl::Block)
+                .await
+                .expect("publisher"),
+        );
+    }
+
+    // Warm: one batch each, every bank built (paced: building a bank is a
+    // model synthesis, slow beside a step, and this is not the overload yet).
+    for (s, p) in streams.iter_mut().zip(&publishers) {
+        p.put(s.next_payload()).await.expect("put");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while statuses(&consumer).await.len() < THRUSTERS {
+        assert!(
+            Instant::now() < deadline,
+            "banks not built: {} statuses, {} batches, {} rejected",
+            statuses(&consumer).await.len(),
+            metric(&metrics_addr, "fleetdiag_batches_total"),
+            metric(&metrics_addr, "fleetdiag_input_rejected_total")
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let rss_base = rss_bytes(pid);
+
+    // Overload: as fast as the publisher can put, for 4 s, while a consumer
+    // queries every status every 100 ms and the service's RSS is sampled.
+    let probe = consumer.clone();
+    let probing = tokio::spawn(async move {
+        let mut latencies = Vec::new();
+        let mut rss = Vec::new();
+        let end = Instant::now() + Duration::from_secs(4);
+        while Instant::now() < end {
+            let t = Instant::now();
+            let n = statuses(&probe).await.len();
+            latencies.push((t.elapsed(), n));
+            rss.push(rss_bytes(pid));
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        (latencies, rss)
+    });
+    let started = Instant::now();
+    let accepted_before = metric(&metrics_addr, "fleetdiag_samples_accepted_total");
+    while started.elapsed() < Duration::from_secs(4) {
+        for (s, p) in streams.iter_mut().zip(&publishers) {
+            p.put(s.next_payload()).await.expect("put");
+        }
+    }
+    let offered_s = started.elapsed().as_secs_f64();
+    let accepted_during =
+        metric(&metrics_addr, "fleetdiag_samples_accepted_total") - accepted_before;
+    let (latencies, rss) = probing.await.expect("probe");
+    let overload_sent: u64 = streams.iter().map(|s| s.sent - 1).sum();
+    let offered = overload_sent as f64 * BATCH as f64 / offered_s;
+    let processed = accepted_during / offered_s;
+
+    // Let the queue drain.
+    let mut last = -1.0;
+    loop {
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let now = metric(&metrics_addr, "fleetdiag_samples_accepted_total");
+        if now == last {
+            break;
+        }
+        last = now;
+    }
+    let dropped = metric(
+        &metrics_addr,
+        "fleetdiag_input_rejected_total{reason=\"queue_full\"}",
+    );
+    let batches = metric(&metrics_addr, "fleetdiag_batches_total");
+    let rss_max = rss.iter().copied().max().unwrap_or(0);
+    let rss_mid = rss.get(rss.len() / 4).copied().unwrap_or(0);
+    let rss_end = rss.last().copied().unwrap_or(0);
+    let worst = latencies.iter().map(|(d, _)| *d).max().unwrap_or_default();
+    println!(
+        "overload: offered {:.2} M samples/s, processed {:.2} M/s ({:.1}× overload); {} of {} batches dropped (queue_full); \
+         status queries: {} answered, worst {:.1} ms; RSS base {:.1} MB, max {:.1} MB, at 1 s {:.1} MB, at 4 s {:.1} MB",
+        offered / 1e6,
+        processed / 1e6,
+        offered / processed,
+        dropped,
+        overload_sent,
+        latencies.len(),
+        worst.as_secs_f64() * 1e3,
+        rss_base as f64 / 1e6,
+        rss_max as f64 / 1e6,
+        rss_mid as f64 / 1e6,
+        rss_end as f64 / 1e6,
+    );
+    assert!(
+        offered / processed > 3.0,
+        "not an overload: offered {offered:.0}/s, processed {processed:.0}/s"
+    );
+    // Every batch sent was processed or dropped and counted: nothing vanished.
+    let sent_total: u64 = streams.iter().map(|s| s.sent).sum();
+    assert_eq!(batches + dropped, sent_total as f64);
+    assert!(dropped > 0.0);
+    // Responsive: every query answered with every thruster, promptly.
+    assert!(latencies.iter().all(|(_, n)| *n == THRUSTERS));
+    assert!(
+        worst < Duration::from_secs(2),
+        "status query took {worst:?}"
+    );
+    // Bounded: the queue holds 256 batches (10 MB of 1000-sample payloads); no growth with the flood's length.
+    assert!(
+        rss_max < rss_base + 64_000_000,
+        "RSS {rss_base} → {rss_max}"
+    );
+    assert!(
+        rss_end < rss_mid + 8_000_000,
+        "RSS grew {rss_mid} → {rss_end}"
+    );
+
+    // Recovery: normal load (1 kHz per thruster, paced), a torque fault on
+    // t000 from 0.5 s; sample times continue after a 1 s pause, sequence
+    // numbers continue.
+    let mut runs = Vec::new();
+    for (i, s) in streams.iter().enumerate() {
+        let faults = if i == 0 {
+            vec![FaultSpec {
+                kind: FaultKind::Torque,
+                shape: FaultShape::Step,
+                magnitude: 0.05,
+                start_s: 0.5,
+                end_s: None,
+            }]
+        } else {
+            vec![]
+        };
+        let mut run = ThrusterRun::paper(faults, 1000.0);
+        run.input_v = Signal::constant(INPUT_V);
+        run.duration_s = 2.0;
+        run.epoch_ns = s.t_ns + 1_000_000_000;
+        let mut records = Vec::new();
+        run.simulate(|r| records.push(r.clone()));
+        runs.push(records);
+    }
+    let (_ev, events) = {
+        let out = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let o = out.clone();
+        let sub = consumer
+            .declare_subscriber(keys::ALL_EVENTS)
+            .callback(move |s| {
+                if let Ok(e) = codec::decode_event(&s.payload().to_bytes()) {
+                    o.lock().unwrap_or_else(|p| p.into_inner()).push(e);
+                }
+            })
+            .await
+            .expect("subscribe");
+        (sub, out)
+    };
+    let recovery_started = Instant::now();
+    let mut recovery_samples = 0u64;
+    for (k, round) in (0..runs[0].len()).step_by(100).enumerate() {
+        for ((s, p), records) in streams.iter_mut().zip(&publishers).zip(&runs) {
+            let chunk = &records[round..(round + 100).min(records.len())];
+            let b = batch(&s.id, s.sequence, chunk);
+            s.sequence += 1;
+            s.sent += 1;
+            recovery_samples += chunk.len() as u64;
+            p.put(codec::encode(&b)).await.expect("put");
+        }
+        let due = recovery_started + Duration::from_millis(100 * (k as u64 + 1));
+        tokio::time::sleep_until(due.into()).await;
+    }
+    let expected_total = last + recovery_samples as f64;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while metric(&metrics_addr, "fleetdiag_samples_accepted_total") < expected_total {
+        assert!(
+            Instant::now() < deadline,
+            "recovery samples not all accepted"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(
+        metric(
+            &metrics_addr,
+            "fleetdiag_input_rejected_total{reason=\"queue_full\"}"
+        ),
+        dropped,
+        "nothing dropped at normal load"
+    );
+    // Per thruster: accepted + batches counted lost = all that was sent.
+    let all = statuses(&consumer).await;
+    for s in &all {
+        let st = streams
+            .iter()
+            .find(|x| x.id.thruster == s.thruster_id)
+            .expect("known");
+        let recovery = runs[0].len() as u64;
+        let overload_batches = st.sent - recovery.div_ceil(100);
+        assert_eq!(
+            s.samples_accepted,
+            (overload_batches - gaps(s)) * BATCH as u64 + recovery,
+            "{s:?}"
+        );
+    }
+    // Diagnosis as usual: the fault found and sized, nobody else flagged.
+    let t0 = all.iter().find(|s| s.thruster_id == "t000").expect("t000");
+    assert_eq!(t0.state, v1::DiagnosisState::Isolated as i32, "{t0:?}");
+    assert!((t0.torque_nm - 0.05).abs() < 0.05 * 0.05, "{t0:?}");
+    let events = events.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    assert!(
+        events.iter().all(|e| e.thruster_id == "t000"),
+        "false faults after the overload: {events:?}"
+    );
+    assert!(
+        all.iter()
+            .all(|s| s.thruster_id == "t000" || s.events_published == 0)
+    );
+}
