@@ -296,7 +296,7 @@ async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
         run.duration_s = 2.0;
         run.epoch_ns = s.t_ns + 1_000_000_000;
         let mut records = Vec::new();
-        run.simulate(|r| records.push(r.clone()));
+        run.simulate(|r| records.push(*r));
         runs.push(records);
     }
     let (_ev, events) = {
