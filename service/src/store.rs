@@ -107,7 +107,12 @@ impl EventStore {
                     std::fs::create_dir_all(dir)
                         .map_err(|e| err(format!("creating {}: {e}", dir.display())))?;
                 }
-                Database::create(p).map_err(|e| err(format!("opening {}: {e}", p.display())))?
+                // redb's page cache defaults to 1 GiB; the log is small and
+                // read rarely, so keep the service's memory bound tight.
+                Database::builder()
+                    .set_cache_size(16 << 20)
+                    .create(p)
+                    .map_err(|e| err(format!("opening {}: {e}", p.display())))?
             }
             None => Database::builder()
                 .create_with_backend(redb::backends::InMemoryBackend::new())
