@@ -99,7 +99,7 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
         ),
     )
     .expect("write config");
-    let mut service = Process(
+    let service = Process(
         Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
             .args(["run", "--config", config.to_str().expect("utf-8")])
             .env("RUST_LOG", "warn")
