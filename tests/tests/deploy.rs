@@ -51,8 +51,10 @@ impl Deploy {
         gen_pki(&root.join("pki"));
         gen_pki(&root.join("other-ca"));
         let etc = format!("{}/", root.display());
+        let state = format!("{}/state/", root.display());
         let substitute = |text: &str| {
             text.replace("/etc/fleetdiag/", &etc)
+                .replace("/var/lib/fleetdiag/", &state)
                 .replace("tls/router.example:7447", &endpoint)
                 .replace("tls/0.0.0.0:7447", &endpoint)
         };
@@ -273,6 +275,13 @@ async fn access_control_holds(tls: bool) {
     assert_eq!(isolated.len(), 1, "{seen:?}");
     assert_eq!(isolated[0].kind, v1::FaultKind::Torque as i32);
     assert_eq!(isolated[0].instance_id, "shore-1");
+    // The consumer role may read the event log (history) through the ACL,
+    // and the durable store at the shipped path (under the state directory) has it.
+    let log = fleetdiag::watch::query_history(&consumer, &own.id.history_key())
+        .await
+        .expect("history through the router");
+    assert!(log.contains(isolated[0]), "{log:?}");
+    assert!(d.path("state/events.redb").exists());
 
     // 4. A wrong password is refused at connect.
     let mut wrong = d.client_config("vehicle-auv-1-client.json5");
