@@ -63,6 +63,11 @@ struct Entry {
     id: ThrusterId,
     bank: Bank,
     last_sequence: Option<u64>,
+    /// Consecutive batches rejected whole because their time went backwards.
+    backwards_batches: u32,
+    /// Times the stream restarted (sequence or clock reset) and the bank
+    /// re-synchronised onto the new numbering or timeline.
+    stream_resets: u64,
     accepted: u64,
     rejected: [u64; Reason::PER_THRUSTER.len()],
     events: u64,
@@ -71,7 +76,24 @@ struct Entry {
     next_estimate_ns: i64,
 }
 
+/// Whole batches behind the bank's last sample time after which the
+/// stream's clock is taken to have been reset (they are rejected until then).
+const CLOCK_RESET_AFTER_BATCHES: u32 = 3;
+
+/// Largest forward jump of a batch sequence counted as lost batches; a larger
+/// one is a new numbering (a stream reset).
+const MAX_PLAUSIBLE_GAP: u64 = 1 << 32;
+
 impl Entry {
+    /// The stream restarted: the bank re-synchronises (its next sample
+    /// re-initialises the observers), counted and logged.
+    fn stream_reset(&mut self, why: &dyn std::fmt::Display) {
+        self.stream_resets += 1;
+        self.bank.resynchronise();
+        metrics::counter!("fleetdiag_stream_resets_total").increment(1);
+        tracing::warn!(thruster = %self.id, "stream reset: {why}");
+    }
+
     fn reject(&mut self, reason: Reason, count: u64, detail: &dyn std::fmt::Display) {
         if let Some(slot) = reason.slot() {
             self.rejected[slot] += count;
@@ -111,6 +133,7 @@ impl Entry {
             events_published: self.events,
             restored: false,
             last_event_sequence: self.event_sequence,
+            stream_resets: self.stream_resets,
         };
         match restored {
             Some(r) => r.overlay(status),
@@ -302,6 +325,8 @@ impl Worker {
                     id,
                     bank,
                     last_sequence: None,
+                    backwards_batches: 0,
+                    stream_resets: 0,
                     accepted: 0,
                     rejected: [0; Reason::PER_THRUSTER.len()],
                     events: 0,
@@ -393,7 +418,17 @@ impl Worker {
             );
             return;
         }
+        let newer = batch.t_ns.first().copied().unwrap_or(i64::MIN)
+            > entry.bank.last_sample_ns().unwrap_or(i64::MAX);
         match entry.last_sequence {
+            // A publisher that restarted numbers from scratch but sends newer
+            // samples: a new stream epoch, not a repeat.
+            Some(last) if batch.sequence <= last && newer => {
+                entry.stream_reset(&format_args!(
+                    "sequence {} after {last} with newer samples: publisher restarted",
+                    batch.sequence
+                ));
+            }
             Some(last) if batch.sequence <= last => {
                 entry.reject(
                     Reason::SequenceRepeat,
@@ -401,6 +436,14 @@ impl Worker {
                     &format_args!("sequence {} after {last}", batch.sequence),
                 );
                 return;
+            }
+            // A jump no outage explains (2³² batches is 50 days at 1 kHz,
+            // batch 1): a new numbering, not billions of lost batches.
+            Some(last) if batch.sequence - last > MAX_PLAUSIBLE_GAP => {
+                entry.stream_reset(&format_args!(
+                    "sequence jumped from {last} to {}",
+                    batch.sequence
+                ));
             }
             Some(last) if batch.sequence > last + 1 => {
                 let missing = batch.sequence - last - 1;
@@ -418,6 +461,19 @@ impl Worker {
         let mut events: Vec<v1::FaultEvent> = Vec::new();
         let mut estimates: Vec<v1::EstimateUpdate> = Vec::new();
         let mut last_output: Option<Output> = None;
+        // A clock that jumped back for good (e.g. a gateway's time reset):
+        // after a few whole batches behind, follow the new timeline.
+        let behind = batch.t_ns.last().copied().unwrap_or(i64::MAX)
+            < entry.bank.last_sample_ns().unwrap_or(i64::MIN);
+        entry.backwards_batches = if behind {
+            entry.backwards_batches + 1
+        } else {
+            0
+        };
+        if entry.backwards_batches > CLOCK_RESET_AFTER_BATCHES {
+            entry.stream_reset(&"sample clock went back for good");
+            entry.backwards_batches = 0;
+        }
         for i in 0..batch.t_ns.len() {
             match entry.bank.step(&wire::sample_at(batch, i)) {
                 Ok(out) => {
