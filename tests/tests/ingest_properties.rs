@@ -136,9 +136,9 @@ async fn arbitrary_payloads_through_the_ingest_path() {
     let ids: Vec<ThrusterId> = (0..THRUSTERS)
         .map(|i| ThrusterId::new("auv-1", &format!("t{i}")).expect("id"))
         .collect();
-    let mut undecodable = vec![0u64; THRUSTERS];
-    let mut next_sequence = vec![0u64; THRUSTERS];
-    let mut clock = vec![EPOCH_NS; THRUSTERS];
+    let mut undecodable = [0u64; THRUSTERS];
+    let mut next_sequence = [0u64; THRUSTERS];
+    let mut clock = [EPOCH_NS; THRUSTERS];
     for (i, p) in &cases {
         let bytes = match p {
             Payload::Bytes(b) => b.clone(),
