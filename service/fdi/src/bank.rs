@@ -707,10 +707,21 @@ impl Bank {
             psi: self.params.load_torque(sample.omega_rad_s, sample.eta_m_s),
         };
         let reinitialised = match self.prev {
-            Some(prev) if sample.t_ns - prev.t_ns <= self.max_gap_ns => {
+            // Saturating: sample times an i64 apart (garbage clocks) are a
+            // gap like any other, never an overflow.
+            Some(prev) if sample.t_ns.saturating_sub(prev.t_ns) <= self.max_gap_ns => {
                 self.advance(&prev, &point, sample.t_ns - prev.t_ns);
                 self.prev = Some(point);
-                false
+                if self.state_is_finite() {
+                    false
+                } else {
+                    // Last line of defence: an interval that produced a
+                    // non-finite number (no input known to do so remains)
+                    // restarts the observers here instead of poisoning them.
+                    self.reinitialise(point);
+                    self.estimates = Estimates::default();
+                    true
+                }
             }
             _ => {
                 self.reinitialise(point);
@@ -732,6 +743,15 @@ impl Bank {
             reinitialised,
             learning,
         })
+    }
+
+    /// Whether every observer state and output is a finite number.
+    #[inline]
+    fn state_is_finite(&self) -> bool {
+        let e = &self.estimates;
+        self.residuals.iter().all(|r| r.is_finite())
+            && self.sliding.iter().all(|so| so.error.is_finite())
+            && (e.torque_nm + e.resistance_ohm + e.speed_bias_rad_s).is_finite()
     }
 
     /// One interval of every observer.

@@ -230,10 +230,10 @@ impl Isolator {
         if frozen {
             return None;
         }
-        let stable = t_ns - self.pattern_since_ns >= self.timing.debounce_ns;
+        let stable = t_ns.saturating_sub(self.pattern_since_ns) >= self.timing.debounce_ns;
         let quiet = self
             .quiet_since_ns
-            .is_some_and(|since| t_ns - since >= self.timing.clear_after_ns);
+            .is_some_and(|since| t_ns.saturating_sub(since) >= self.timing.clear_after_ns);
         let next = match self.state {
             DiagnosisState::Healthy | DiagnosisState::Cleared if any => {
                 self.onset_ns = t_ns;

@@ -125,10 +125,13 @@ impl ThrusterParams {
     #[inline]
     pub fn load_torque(&self, omega_rad_s: f64, eta_m_s: f64) -> f64 {
         let d = self.diameter;
-        let lambda = if omega_rad_s == 0.0 {
+        // ω·D can underflow to 0 for a denormal ω (found by the fuzzer):
+        // 0/0 is taken as λ = 0, x/0 clamps like any large advance ratio.
+        let ratio = eta_m_s / (omega_rad_s * d);
+        let lambda = if ratio.is_nan() {
             0.0
         } else {
-            (eta_m_s / (omega_rad_s * d)).clamp(-MAX_ADVANCE_RATIO, MAX_ADVANCE_RATIO)
+            ratio.clamp(-MAX_ADVANCE_RATIO, MAX_ADVANCE_RATIO)
         };
         let [k1, k2, k3, k4] = self.k;
         let poly = k1 + lambda * (k2 + lambda * (k3 + lambda * k4));

@@ -25,6 +25,19 @@ fn step_ns() -> impl Strategy<Value = i64> {
         1 => -5_000_000i64..0,
         1 => 100_000_000i64..2_000_000_000,
         1 => Just(i64::MAX / 4),
+        1 => Just(i64::MIN / 2),
+        1 => Just(i64::MAX),
+    ]
+}
+
+/// Where the clock starts: ordinary, or at either end of i64 (found by the
+/// fuzzer: sample times an i64 apart overflowed the interval).
+fn start_ns() -> impl Strategy<Value = i64> {
+    prop_oneof![
+        4 => Just(1_000_000_000_000i64),
+        1 => Just(i64::MIN + 1),
+        1 => Just(i64::MAX - 1_000_000_000),
+        1 => any::<i64>(),
     ]
 }
 
@@ -36,12 +49,20 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
 
     #[test]
-    fn arbitrary_sequences_never_panic_or_emit_non_finite(seq in prop::collection::vec(sample(), 1..400)) {
+    fn arbitrary_sequences_never_panic_or_emit_non_finite(
+        start in start_ns(),
+        seq in prop::collection::vec(sample(), 1..400),
+    ) {
         let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
         let (w, i) = ThrusterParams::PAPER.steady_state(5.0, 0.0);
-        let mut t = 1_000_000_000_000i64;
+        let mut t = start;
         for (k, (dt, u, omega, current, eta)) in seq.into_iter().enumerate() {
             t = t.saturating_add(dt);
+            // Now and then the service re-synchronises (a sequence gap or a
+            // stream reset): the next sample may then be anywhere in time.
+            if k % 37 == 36 {
+                bank.resynchronise();
+            }
             // Half the samples near the operating point so that the observers run.
             let s = if k % 2 == 0 {
                 let input_v = if u.is_finite() { 5.0 + u * 1e-3 } else { u };
@@ -68,5 +89,52 @@ proptest! {
                 }
             }
         }
+    }
+}
+
+/// Found by the fuzz target `bank_step`: a thruster at rest with a denormal
+/// speed reading (ω·D underflows to 0, and η = 0) made the load torque 0/0.
+#[test]
+fn a_thruster_at_rest_with_a_denormal_speed_reading_stays_finite() {
+    let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+    let t0 = 1_800_000_000_004_009_775i64;
+    let samples = [
+        (t0, 5e-324, 0.0),
+        (t0 + 6_291_456, 0.0, 5.597264188597628e-14),
+    ];
+    for (t_ns, omega_rad_s, eta_m_s) in samples {
+        let out = bank
+            .step(&Sample {
+                t_ns,
+                input_v: 0.0,
+                omega_rad_s,
+                current_a: 0.0,
+                eta_m_s,
+            })
+            .expect("accepted");
+        assert!(out.residuals.iter().all(|r| r.is_finite()), "{out:?}");
+        assert!(out.estimates.torque_nm.is_finite() && out.estimates.speed_bias_rad_s.is_finite());
+    }
+}
+
+/// Found by the fuzz target `bank_step`: sample times an i64 apart
+/// overflowed the interval (a panic with overflow checks, a negative step
+/// without).
+#[test]
+fn sample_times_at_both_ends_of_i64_are_a_gap_not_an_overflow() {
+    let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+    let (w, i) = ThrusterParams::PAPER.steady_state(5.0, 0.0);
+    for t_ns in [i64::MIN + 1, i64::MAX - 1] {
+        let out = bank
+            .step(&Sample {
+                t_ns,
+                input_v: 5.0,
+                omega_rad_s: w,
+                current_a: i,
+                eta_m_s: 0.0,
+            })
+            .expect("accepted");
+        assert!(out.reinitialised, "a gap of ~2^64 ns re-initialises");
+        assert!(out.residuals.iter().all(|r| r.is_finite()));
     }
 }
