@@ -748,10 +748,17 @@ impl Bank {
     /// Whether every observer state and output is a finite number.
     #[inline]
     fn state_is_finite(&self) -> bool {
+        // One test: a NaN or an infinity anywhere makes the sum non-finite.
         let e = &self.estimates;
-        self.residuals.iter().all(|r| r.is_finite())
-            && self.sliding.iter().all(|so| so.error.is_finite())
-            && (e.torque_nm + e.resistance_ohm + e.speed_bias_rad_s).is_finite()
+        let sum = self.residuals[0]
+            + self.residuals[1]
+            + self.sliding[0].error
+            + self.sliding[1].error
+            + self.sliding[2].error
+            + e.torque_nm
+            + e.resistance_ohm
+            + e.speed_bias_rad_s;
+        sum.is_finite()
     }
 
     /// One interval of every observer.
