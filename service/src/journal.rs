@@ -6,12 +6,17 @@
 //!                                                    2. put each on diag/{v}/thruster/{t}/events
 //! ```
 //!
-//! Committing before publishing is what makes a published event survive a
-//! SIGKILL; grouping what is pending into one transaction (group commit)
+//! With a store file, committing before publishing is what makes a
+//! published event survive a SIGKILL, at the price of one fsync in each
+//! event's latency; grouping what is pending into one transaction (group commit)
 //! keeps a burst of events from many thrusters to one fsync instead of one
 //! per batch. A full queue makes the worker wait (events are never dropped);
 //! the worker's own queue then fills and measurements are dropped and counted
 //! there instead.
+//!
+//! With the store in memory there is no durability to wait for: the worker
+//! publishes each event itself, at once, and the journal only keeps it for
+//! history queries.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -64,29 +69,39 @@ fn run(store: &EventStore, session: &zenoh::Session, mut rx: mpsc::Receiver<Vec<
             tracing::error!(error = %e, events = group.len(), "events not stored; publishing anyway");
         }
         commits.record(started.elapsed().as_secs_f64());
-        for ev in &group {
-            publish(session, ev);
+        if store.is_durable() {
+            for ev in &group {
+                publish(session, ev);
+            }
         }
     }
 }
 
 fn publish(session: &zenoh::Session, ev: &v1::FaultEvent) {
-    let Ok(id) = ThrusterId::new(&ev.vehicle_id, &ev.thruster_id) else {
-        return;
-    };
+    if let Some(put) = event_put(session, ev)
+        && let Err(e) = put.wait()
+    {
+        tracing::error!(thruster = %format_args!("{}/{}", ev.vehicle_id, ev.thruster_id), error = %e, "event put failed");
+    }
+}
+
+/// Counts and logs an event, and builds its put: events are rare and
+/// urgent, so they have their own priority, go out at once (express) and
+/// are never dropped for congestion.
+pub fn event_put<'a>(
+    session: &'a zenoh::Session,
+    ev: &v1::FaultEvent,
+) -> Option<zenoh::session::SessionPutBuilder<'a, 'static>> {
+    let id = ThrusterId::new(&ev.vehicle_id, &ev.thruster_id).ok()?;
     let to = v1::DiagnosisState::try_from(ev.to_state).map_or("unknown", |s| s.as_str_name());
     let kind = v1::FaultKind::try_from(ev.kind).map_or("unknown", |k| k.as_str_name());
     metrics::counter!("fleetdiag_events_total", "to_state" => to, "kind" => kind).increment(1);
     tracing::info!(thruster = %id, sequence = ev.event_sequence, to, kind, magnitude = ev.magnitude, "fault event");
-    // Events are rare and urgent: their own priority, not batched behind
-    // estimates and statuses.
-    if let Err(e) = session
-        .put(id.events_key(), codec::encode(ev))
-        .congestion_control(CongestionControl::Block)
-        .priority(Priority::InteractiveHigh)
-        .express(true)
-        .wait()
-    {
-        tracing::error!(thruster = %id, error = %e, "event put failed");
-    }
+    Some(
+        session
+            .put(id.events_key(), codec::encode(ev))
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::InteractiveHigh)
+            .express(true),
+    )
 }

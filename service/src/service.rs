@@ -517,8 +517,21 @@ impl Worker {
             return;
         }
         let id = entry.id.clone();
-        if !events.is_empty() && self.journal.send(events).await.is_err() {
-            tracing::error!(thruster = %id, "journal closed; events not published");
+        if !events.is_empty() {
+            // In-memory store: publish now, keep for history after. Durable
+            // store: the journal commits, then publishes.
+            if !self.store.is_durable() {
+                for ev in &events {
+                    if let Some(put) = journal::event_put(&self.session, ev)
+                        && let Err(e) = put.await
+                    {
+                        tracing::error!(thruster = %id, error = %e, "event put failed");
+                    }
+                }
+            }
+            if self.journal.send(events).await.is_err() {
+                tracing::error!(thruster = %id, "journal closed; events not stored");
+            }
         }
         for est in &estimates {
             if let Err(e) = self
