@@ -198,8 +198,26 @@ impl EventFollower {
         before: u64,
     ) -> anyhow::Result<Vec<v1::FaultEvent>> {
         let selector = format!("{}?after_seq={after}", id.history_key());
-        let mut events = query_history(session, &selector).await?;
-        events.retain(|e| e.instance_id == instance && e.event_sequence < before);
+        let mut events = Vec::new();
+        // An event published a moment ago may not be stored yet (with an
+        // in-memory store the service publishes first): when a gap before a
+        // live event is not filled, ask again shortly.
+        for attempt in 0..5 {
+            if attempt > 0 {
+                tokio::time::sleep(std::time::Duration::from_millis(20 << attempt)).await;
+            }
+            events = query_history(session, &selector).await?;
+            events.retain(|e| e.instance_id == instance && e.event_sequence < before);
+            let filled = before == u64::MAX
+                || events.len() as u64 == before - after - 1
+                    && events
+                        .iter()
+                        .zip(after + 1..)
+                        .all(|(e, s)| e.event_sequence == s);
+            if filled {
+                break;
+            }
+        }
         self.recovered += events.len() as u64;
         Ok(events)
     }
