@@ -4,7 +4,6 @@
 //! queries are answered throughout, and once the load is normal again nothing
 //! is lost and a fault is diagnosed as usual.
 
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use fleetdiag::proto::codec;
@@ -16,47 +15,14 @@ use fleetdiag_sim::publish::batch;
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
 use zenoh::qos::CongestionControl;
 
+mod common;
+use common::{Process, metric, rss_bytes};
+
 const THRUSTERS: usize = 100;
 /// Samples per batch in the overload (the largest batch the schema allows).
 const BATCH: usize = 1000;
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const INPUT_V: f64 = 5.0;
-
-struct ServiceProcess(Child);
-
-impl Drop for ServiceProcess {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn rss_bytes(pid: u32) -> u64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-        .map_or(0, |kb| kb * 1024)
-}
-
-fn metric(addr: &str, name: &str) -> f64 {
-    use std::io::{Read, Write};
-    let Ok(mut s) = std::net::TcpStream::connect(addr) else {
-        return f64::NAN;
-    };
-    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
-    let _ = write!(
-        s,
-        "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    );
-    let mut body = String::new();
-    let _ = s.read_to_string(&mut body);
-    body.lines()
-        .filter(|l| l.starts_with(name) && !l.starts_with('#'))
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
-}
 
 /// One thruster's stream of steady-state samples with jittered sample times
 /// (0.9 ms / 1.1 ms alternating, as a gateway's clock would give them): the
@@ -134,15 +100,8 @@ async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
         ),
     )
     .expect("write config");
-    let child = Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
-        .args(["run", "--config", config.to_str().expect("utf-8")])
-        .env("RUST_LOG", "error")
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn");
-    let service = ServiceProcess(child);
-    let pid = service.0.id();
+    let service = Process::service(&config);
+    let pid = service.pid();
     let open = |c| async move { zenoh::open(c).await.expect("open") };
     let publisher = open(loopback::config("peer", None, Some(&endpoint)).expect("config")).await;
     let consumer = open(loopback::config("peer", None, Some(&endpoint)).expect("config")).await;

@@ -1,7 +1,7 @@
 //! The `fleetdiag` binary as a real process: `run` with a config file,
 //! Prometheus metrics, SIGTERM shutdown; `watch`; `demo`.
 
-use std::io::{Read, Write};
+use std::io::Read;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -12,29 +12,11 @@ use fleetdiag_sim::loopback;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
 
+mod common;
+use common::{http_get, metric_in};
+
 fn free_port() -> u16 {
     loopback::free_port().expect("free port")
-}
-
-fn http_get(addr: &str, path: &str) -> String {
-    let mut s = std::net::TcpStream::connect(addr).expect("connect metrics");
-    s.set_read_timeout(Some(Duration::from_secs(5)))
-        .expect("timeout");
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .expect("request");
-    let mut body = String::new();
-    let _ = s.read_to_string(&mut body);
-    body
-}
-
-fn metric(text: &str, name: &str) -> f64 {
-    text.lines()
-        .filter(|l| l.starts_with(name) && !l.starts_with('#'))
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
 }
 
 async fn peer(endpoint: &str) -> zenoh::Session {
@@ -127,11 +109,11 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
 
     let text = http_get(&metrics_addr, "/metrics");
     assert_eq!(
-        metric(&text, "fleetdiag_samples_accepted_total"),
+        metric_in(&text, "fleetdiag_samples_accepted_total"),
         report.samples as f64,
         "{text}"
     );
-    assert!(metric(&text, "fleetdiag_events_total") >= 2.0, "{text}");
+    assert!(metric_in(&text, "fleetdiag_events_total") >= 2.0, "{text}");
     assert!(text.contains("fleetdiag_batch_latency_seconds"), "{text}");
 
     let status = Command::new("kill")

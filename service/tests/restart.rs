@@ -4,7 +4,6 @@
 //! sequence numbers and serves the log through history queries.
 
 use std::collections::{BTreeMap, HashMap};
-use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -17,37 +16,11 @@ use fleetdiag_sim::loopback;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, ThrusterRun};
 
+mod common;
+use common::Process;
+
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const THRUSTERS: usize = 40;
-
-/// A `fleetdiag run` process, killed when dropped (a failing test leaves none behind).
-struct ServiceProcess(Child);
-
-impl ServiceProcess {
-    fn spawn(config: &std::path::Path) -> Self {
-        let child = Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
-            .args(["run", "--config", config.to_str().expect("utf-8")])
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn fleetdiag run");
-        Self(child)
-    }
-
-    /// SIGKILL, then reap.
-    fn kill(&mut self) {
-        self.0.kill().expect("SIGKILL");
-        self.0.wait().expect("reaped");
-    }
-}
-
-impl Drop for ServiceProcess {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 async fn open(mode: &str, listen: Option<&str>, connect: Option<&str>) -> zenoh::Session {
     let c = loopback::config(mode, listen, connect).expect("config");
@@ -156,7 +129,7 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
     let consumer = open("peer", Some(&consumer_ep), None).await;
     let (_ev, received) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
     let (_st, statuses) = collect(&consumer, keys::ALL_STATUS, codec::decode_status).await;
-    let mut child = ServiceProcess::spawn(&config);
+    let mut child = Process::service(&config);
     visible(&consumer, "restart-1").await;
 
     // A burst: 40 thrusters × 30 s at 1 kHz, unpaced.
@@ -186,7 +159,7 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
 
     // Restart on the same store.
     let status_puts_before = len(&statuses);
-    let mut child = ServiceProcess::spawn(&config);
+    let mut child = Process::service(&config);
     visible(&consumer, "restart-1").await;
     let stored = history(&consumer, keys::ALL_HISTORY).await;
 

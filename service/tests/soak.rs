@@ -13,23 +13,17 @@
 //! `cargo test --release --workspace` does).
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use fleetdiag_sim::loopback;
 
+mod common;
+use common::{Process, metric, rss_bytes};
+
 /// Bound on the service's RSS growth over the run after its first quarter.
 const RSS_GROWTH_BOUND: u64 = 8 * 1024 * 1024;
 const THRUSTERS: u64 = 48;
-
-struct Process(Child, &'static str);
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 fn sim_binary() -> PathBuf {
     let p = Path::new(env!("CARGO_BIN_EXE_fleetdiag")).with_file_name("fleetdiag-sim");
@@ -42,50 +36,17 @@ fn sim_binary() -> PathBuf {
     p
 }
 
-fn rss_bytes(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .unwrap_or_default()
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-        .map_or(0, |kb| kb * 1024)
-}
-
-fn metric(addr: &str, name: &str) -> f64 {
-    use std::io::{Read, Write};
-    let Ok(mut s) = std::net::TcpStream::connect(addr) else {
-        return f64::NAN;
-    };
-    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
-    let _ = write!(
-        s,
-        "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    );
-    let mut body = String::new();
-    let _ = s.read_to_string(&mut body);
-    body.lines()
-        .filter(|l| l.starts_with(name) && !l.starts_with('#'))
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
-}
-
-fn wait(p: &mut Process, bound: Duration) -> std::process::ExitStatus {
-    let end = Instant::now() + bound;
-    loop {
-        if let Some(status) = p.0.try_wait().expect("wait") {
-            return status;
-        }
-        assert!(Instant::now() < end, "{} did not finish in {bound:?}", p.1);
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
 #[test]
 fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
     let soak_s: u64 = std::env::var("FLEETDIAG_SOAK_S")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(60);
+    // Every fault of soak.toml has had an episode by 20 s (the last starts at 10 s).
+    assert!(
+        soak_s >= 30,
+        "FLEETDIAG_SOAK_S={soak_s}: a soak needs at least 30 s"
+    );
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = loopback::endpoint().expect("endpoint");
     let metrics_addr = format!("127.0.0.1:{}", loopback::free_port().expect("port"));
@@ -99,21 +60,12 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
         ),
     )
     .expect("write config");
-    let service = Process(
-        Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
-            .args(["run", "--config", config.to_str().expect("utf-8")])
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn service"),
-        "fleetdiag run",
-    );
-    let pid = service.0.id();
+    let service = Process::service(&config);
+    let pid = service.pid();
     let link = ["--mode", "peer", "--connect", endpoint.as_str()];
     let report = dir.path().join("score.json");
     let listen = format!("{}s", soak_s + 10);
-    let mut scorer = Process(
+    let mut scorer = Process::spawn(
         Command::new(sim_binary())
             .args(["score", "--duration", &listen])
             .args(["--min-detection", "1", "--min-isolation", "1"])
@@ -121,9 +73,7 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
             .args(["--json", report.to_str().expect("utf-8")])
             .args(link)
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn scorer"),
+            .stderr(Stdio::inherit()),
         "fleetdiag-sim score",
     );
     // The service must be up (its metrics answer) and the scorer subscribed.
@@ -136,21 +86,19 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
     let scenario =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-publisher/scenarios/soak.toml");
     let duration = format!("{soak_s}s");
-    let mut sim = Process(
+    let mut sim = Process::spawn(
         Command::new(sim_binary())
             .args(["run", "--scenario", scenario.to_str().expect("utf-8")])
             .args(["--duration", &duration])
             .args(link)
             .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn simulator"),
+            .stderr(Stdio::inherit()),
         "fleetdiag-sim run",
     );
     let started = Instant::now();
     let mut rss = Vec::new();
     let sim_status = loop {
-        if let Some(s) = sim.0.try_wait().expect("wait") {
+        if let Some(s) = sim.child.try_wait().expect("wait") {
             break s;
         }
         rss.push((started.elapsed().as_secs_f64(), rss_bytes(pid)));
@@ -161,9 +109,9 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
         std::thread::sleep(Duration::from_secs(1));
     };
     assert!(sim_status.success(), "simulator failed: {sim_status}");
-    let scored = wait(&mut scorer, Duration::from_secs(60));
+    let scored = scorer.wait(Duration::from_secs(60));
     let mut table = String::new();
-    if let Some(mut out) = scorer.0.stdout.take() {
+    if let Some(mut out) = scorer.child.stdout.take() {
         use std::io::Read;
         let _ = out.read_to_string(&mut table);
     }

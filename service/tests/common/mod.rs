@@ -1,0 +1,120 @@
+//! Shared by the process tests: a child process killed when dropped (a
+//! failing test leaves none behind), the service binary started on a config
+//! file, its RSS, and its Prometheus metrics over HTTP.
+
+#![allow(dead_code)] // each test binary uses its own subset
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+/// A child process, SIGKILLed and reaped when dropped.
+#[derive(Debug)]
+pub struct Process {
+    /// The child.
+    pub child: Child,
+    /// What it is, for messages.
+    pub what: &'static str,
+}
+
+impl Process {
+    /// `fleetdiag run --config <config>`, logging warnings to the test's stderr.
+    pub fn service(config: &Path) -> Self {
+        Self::spawn(
+            Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
+                .args(["run", "--config", config.to_str().expect("utf-8")])
+                .env("RUST_LOG", "warn")
+                .stdout(Stdio::null())
+                .stderr(Stdio::inherit()),
+            "fleetdiag run",
+        )
+    }
+
+    /// Spawns `command`.
+    pub fn spawn(command: &mut Command, what: &'static str) -> Self {
+        let child = command
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {what}: {e}"));
+        Self { child, what }
+    }
+
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// SIGKILL, then reap.
+    pub fn kill(&mut self) {
+        self.child.kill().expect("SIGKILL");
+        self.child.wait().expect("reaped");
+    }
+
+    /// Waits for it to exit within `bound`.
+    pub fn wait(&mut self, bound: Duration) -> std::process::ExitStatus {
+        let end = std::time::Instant::now() + bound;
+        loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                return status;
+            }
+            assert!(
+                std::time::Instant::now() < end,
+                "{} did not finish in {bound:?}",
+                self.what
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Resident set size of a process, bytes (0 if it is gone).
+pub fn rss_bytes(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        .map_or(0, |kb| kb * 1024)
+}
+
+/// An HTTP GET of `path` on `addr`; the whole response, or "" when nothing answers.
+pub fn http_get(addr: &str, path: &str) -> String {
+    use std::io::{Read, Write};
+    let Ok(mut s) = std::net::TcpStream::connect(addr) else {
+        return String::new();
+    };
+    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
+    let _ = write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    );
+    let mut body = String::new();
+    let _ = s.read_to_string(&mut body);
+    body
+}
+
+/// The sum of every sample of a metric (`name` may include labels) in
+/// Prometheus text.
+pub fn metric_in(text: &str, name: &str) -> f64 {
+    text.lines()
+        .filter(|l| l.starts_with(name) && !l.starts_with('#'))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+/// A metric scraped from the service's `/metrics` on `addr`; NaN when the
+/// endpoint does not answer.
+pub fn metric(addr: &str, name: &str) -> f64 {
+    let text = http_get(addr, "/metrics");
+    if text.is_empty() {
+        f64::NAN
+    } else {
+        metric_in(&text, name)
+    }
+}
