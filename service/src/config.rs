@@ -2,6 +2,9 @@
 //! flags override the file. `fleetdiag print-config` prints [`DOCUMENTED_DEFAULT`].
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use fleetdiag_fdi::BankDesign;
 
 use serde::{Deserialize, Serialize};
 
@@ -210,6 +213,11 @@ pub struct LoadedConfig {
     pub patterns: Vec<(String, String, ModelFile)>,
     /// The default model.
     pub default_model: ModelFile,
+    /// The bank design of each pattern's model (same order), synthesised
+    /// once and shared by every bank of that model.
+    pub pattern_designs: Vec<Arc<BankDesign>>,
+    /// The bank design of the default model.
+    pub default_design: Arc<BankDesign>,
     /// The event store's file, resolved; `None`: in memory.
     pub store_path: Option<PathBuf>,
 }
@@ -263,16 +271,27 @@ impl ServiceConfig {
             Some(p) => load(p)?,
             None => ModelFile::default(),
         };
-        let patterns = self
+        let patterns: Vec<(String, String, ModelFile)> = self
             .thrusters
             .iter()
             .map(|t| Ok((t.vehicle.clone(), t.thruster.clone(), load(&t.model)?)))
             .collect::<Result<_, ConfigError>>()?;
         let store_path = (!self.store.path.is_empty()).then(|| base_dir.join(&self.store.path));
+        let design = |m: &ModelFile, which: &str| {
+            BankDesign::new(m.thruster, m.bank_config())
+                .map_err(|e| ConfigError::Value(format!("model of {which}: {e}")))
+        };
+        let default_design = design(&default_model, "default_model")?;
+        let pattern_designs = patterns
+            .iter()
+            .map(|(v, t, m)| design(m, &format!("{v}/{t}")))
+            .collect::<Result<_, _>>()?;
         Ok(LoadedConfig {
             config: self,
             patterns,
             default_model,
+            pattern_designs,
+            default_design,
             store_path,
         })
     }
@@ -285,6 +304,14 @@ impl LoadedConfig {
             .iter()
             .find(|(v, t, _)| glob_match(v, vehicle) && glob_match(t, thruster))
             .map_or(&self.default_model, |(_, _, m)| m)
+    }
+
+    /// The shared bank design configured for a thruster (announcements aside).
+    pub fn design_for(&self, vehicle: &str, thruster: &str) -> &Arc<BankDesign> {
+        self.patterns
+            .iter()
+            .position(|(v, t, _)| glob_match(v, vehicle) && glob_match(t, thruster))
+            .map_or(&self.default_design, |i| &self.pattern_designs[i])
     }
 
     /// The instance id in force.

@@ -16,7 +16,7 @@ use std::hash::BuildHasher;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use fleetdiag_fdi::{Bank, Output};
+use fleetdiag_fdi::{Bank, BankDesign, Output};
 use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{self, FleetChannel, FleetKey, ThrusterId};
 use fleetdiag_proto::v1;
@@ -27,7 +27,6 @@ use zenoh::qos::CongestionControl;
 
 use crate::config::LoadedConfig;
 use crate::journal::{self, JournalSender};
-use crate::model_file::ModelFile;
 use crate::observe::{self, Reason};
 use crate::store::{EventStore, HistoryRange};
 use crate::wire;
@@ -201,7 +200,8 @@ struct Worker {
     /// Banks by stream (`{vehicle}/thruster/{thruster}`), looked up from the
     /// key without allocating.
     banks: HashMap<Box<str>, Entry>,
-    announced: HashMap<Box<str>, ModelFile>,
+    /// Designs of announced models, by stream.
+    announced: HashMap<Box<str>, Arc<BankDesign>>,
     /// Event sequence numbers of retired banks: they continue if it returns.
     retired_sequences: HashMap<Box<str>, u64>,
     /// Active faults restored from the store, by stream.
@@ -285,28 +285,21 @@ impl Worker {
         }
     }
 
-    fn model_for(&self, stream: &str, id: &ThrusterId) -> ModelFile {
-        self.announced
-            .get(stream)
-            .copied()
-            .unwrap_or_else(|| *self.config.model_for(&id.vehicle, &id.thruster))
+    /// The design for a stream: its announcement's, else the configured one.
+    fn design_for(&self, stream: &str, id: &ThrusterId) -> Arc<BankDesign> {
+        match self.announced.get(stream) {
+            Some(design) => design.clone(),
+            None => self.config.design_for(&id.vehicle, &id.thruster).clone(),
+        }
     }
 
     /// The entry of a stream, created on first sight.
     fn entry(&mut self, key: &FleetKey<'_>) -> Option<&mut Entry> {
         if !self.banks.contains_key(key.stream) {
             let id = ThrusterId::new(key.vehicle, key.thruster).ok()?;
-            let model = self.model_for(key.stream, &id);
-            let bank = match Bank::new(model.thruster, model.bank_config()) {
-                Ok(b) => b,
-                Err(e) => {
-                    // The configured model was validated at start; only an
-                    // announcement can fail here: fall back to the config.
-                    observe::dropped(Reason::BadModel, 1, Some(&id), &e);
-                    let fallback = *self.config.model_for(&id.vehicle, &id.thruster);
-                    Bank::new(fallback.thruster, fallback.bank_config()).ok()?
-                }
-            };
+            // Designs were synthesised at start (configured models) or at
+            // the announcement: a new bank is only fresh state.
+            let bank = Bank::from_design(self.design_for(key.stream, &id));
             self.metrics.active_banks.increment(1.0);
             tracing::info!(thruster = %id, worker = self.index, "bank created");
             // Numbers continue across retirement and, with a store, restarts.
@@ -376,12 +369,15 @@ impl Worker {
                 if let Some(env) = envelope {
                     file.envelope = env;
                 }
-                if let Err(e) = Bank::new(file.thruster, file.bank_config()) {
-                    observe::dropped(Reason::BadModel, 1, Some(&id), &e);
-                    return;
-                }
+                let design = match BankDesign::new(file.thruster, file.bank_config()) {
+                    Ok(d) => d,
+                    Err(e) => {
+                        observe::dropped(Reason::BadModel, 1, Some(&id), &e);
+                        return;
+                    }
+                };
                 tracing::info!(thruster = %id, "model announced");
-                self.announced.insert(key.stream.into(), file);
+                self.announced.insert(key.stream.into(), design);
                 // The next batch builds the bank on the announced model.
                 if let Some(old) = self.banks.remove(key.stream) {
                     self.metrics.active_banks.decrement(1.0);

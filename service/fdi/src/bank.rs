@@ -10,6 +10,7 @@ use crate::isolation::{
 };
 use crate::model::ThrusterParams;
 use crate::threshold::{RunningStats, gaussian_two_sided_quantile};
+use std::sync::Arc;
 
 /// One measurement of one thruster.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -289,25 +290,27 @@ enum GainLaw {
     Fixed { gain: f64, delta: f64 },
 }
 
+/// A sliding mode observer's design: which model's innovation it takes and
+/// its gain law. Its sliding variable (the error) is per bank.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct SlidingObserver {
     model: usize,
     law: GainLaw,
-    error: f64,
 }
 
 impl SlidingObserver {
     #[inline]
     /// One interval; returns v_eq − K e at the new error, which by the
     /// implicit equation equals q + (e₁ − e₀)/h exactly (no second division).
+    /// `gain_current_a` is max(|I|, I_min), A, for the per-ampere law.
     fn step(
-        &mut self,
+        &self,
+        error: &mut f64,
         q: f64,
         h: f64,
         inv_h: f64,
         k: f64,
-        current_a: f64,
-        min_current_a: f64,
+        gain_current_a: f64,
     ) -> f64 {
         let (gain, delta) = match self.law {
             GainLaw::Adaptive {
@@ -316,7 +319,7 @@ impl SlidingObserver {
                 time_constant_s,
             } => {
                 let g = if per_ampere {
-                    scale * current_a.abs().max(min_current_a)
+                    scale * gain_current_a
                 } else {
                     scale
                 };
@@ -324,9 +327,9 @@ impl SlidingObserver {
             }
             GainLaw::Fixed { gain, delta } => (gain, delta),
         };
-        let e0 = self.error;
-        self.error = implicit_injection_step(e0, q, h, gain, delta, k);
-        q + (self.error - e0) * inv_h
+        let e0 = *error;
+        *error = implicit_injection_step(e0, q, h, gain, delta, k);
+        q + (*error - e0) * inv_h
     }
 }
 
@@ -343,9 +346,14 @@ enum Thresholds {
     },
 }
 
-/// The observer bank of one thruster.
-#[derive(Debug, Clone)]
-pub struct Bank {
+/// Everything about a bank that follows from the thruster's model and the
+/// configuration alone: the synthesised reduced models (17), (18) and SO3's,
+/// the gain laws checked against Theorems 1–2, the syndrome and the initial
+/// thresholds. Built once per model and shared (an [`Arc`]) by every bank of
+/// that model, so that a new thruster costs no synthesis and each bank keeps
+/// only its own state.
+#[derive(Debug)]
+pub struct BankDesign {
     params: ThrusterParams,
     config: BankConfig,
     models: [ScalarModel; 3],
@@ -356,19 +364,32 @@ pub struct Bank {
     /// The model whose output is channel j, if any: the trend of its
     /// innovation is the trend of the channel's unexplained forcing.
     channel_model: [Option<usize>; 2],
-    /// Innovation q of every model on the last interval.
-    innovation: [f64; 3],
-    /// Its change over the last two intervals, for the minmod trend.
-    innovation_change: [[f64; 2]; 3],
     /// SO2 (torque), SO1 (resistance), SO3 (speed bias).
     sliding: [SlidingObserver; 3],
     /// From v_eq − Ke to the physical estimate: −J/D*₁ (torque),
     /// −Lm/D*₂ (resistance, before dividing by I), −1/(J*D_s) (speed bias).
     estimate_scale: [f64; 3],
+    syndrome: SyndromeMatrix,
+    thresholds: Thresholds,
+    timing: IsolationTiming,
+    max_gap_ns: i64,
+    warmup_ns: i64,
+}
+
+/// The observer bank of one thruster: a shared [`BankDesign`] and this
+/// thruster's observer states.
+#[derive(Debug, Clone)]
+pub struct Bank {
+    design: Arc<BankDesign>,
+    /// Innovation q of every model on the last interval.
+    innovation: [f64; 3],
+    /// Its change over the last two intervals, for the minmod trend.
+    innovation_change: [[f64; 2]; 3],
+    /// Sliding variables (errors) of SO2, SO1, SO3.
+    sliding_error: [f64; 3],
     residuals: [f64; RESIDUALS],
     thresholds: Thresholds,
     isolator: Isolator,
-    syndrome: SyndromeMatrix,
     prev: Option<Point>,
     cache_h_ns: i64,
     cache: [IntervalCoefficients; 3],
@@ -376,8 +397,6 @@ pub struct Bank {
     cache_inv_h: f64,
     warm_until_ns: i64,
     estimates: Estimates,
-    max_gap_ns: i64,
-    warmup_ns: i64,
 }
 
 /// The smaller of two slopes when they agree in sign, else 0: a trend is
@@ -397,11 +416,11 @@ fn seconds_to_ns(s: f64) -> i64 {
     (s * 1e9).round() as i64
 }
 
-impl Bank {
-    /// Builds the bank: synthesises the reduced models (17), (18) and SO3's
-    /// model from the thruster's matrices, checks the gains against the
-    /// envelope and derives the thresholds.
-    pub fn new(params: ThrusterParams, config: BankConfig) -> Result<Self, BankError> {
+impl BankDesign {
+    /// Synthesises the reduced models (17), (18) and SO3's model from the
+    /// thruster's matrices, checks the gains against the envelope and
+    /// derives the thresholds.
+    pub fn new(params: ThrusterParams, config: BankConfig) -> Result<Arc<Self>, BankError> {
         params.validate().map_err(BankError::Params)?;
         validate_config(&config)?;
         let system = params.linear_system();
@@ -490,7 +509,6 @@ impl Bank {
                     ),
                     None,
                 )?,
-                error: 0.0,
             },
             SlidingObserver {
                 model: MODEL_R1,
@@ -505,7 +523,6 @@ impl Bank {
                     ),
                     Some(env.max_resistance_ohm / params.lm),
                 )?,
-                error: 0.0,
             },
             SlidingObserver {
                 model: sensor_model,
@@ -517,7 +534,6 @@ impl Bank {
                     format!("ω~ = {} rad/s", env.max_speed_bias_rad_s),
                     None,
                 )?,
-                error: 0.0,
             },
         ];
 
@@ -537,14 +553,11 @@ impl Bank {
                 stats: [RunningStats::default(); RESIDUALS],
             },
         };
-        let isolator = Isolator::new(
-            &syndrome,
-            IsolationTiming {
-                debounce_ns: seconds_to_ns(det.debounce_s),
-                clear_after_ns: seconds_to_ns(det.clear_after_s),
-                hysteresis: det.hysteresis,
-            },
-        );
+        let timing = IsolationTiming {
+            debounce_ns: seconds_to_ns(det.debounce_s),
+            clear_after_ns: seconds_to_ns(det.clear_after_s),
+            hysteresis: det.hysteresis,
+        };
         let f = &system.f;
         let channel_model = [0, 1].map(|j| {
             models
@@ -552,31 +565,21 @@ impl Bank {
                 .position(|m| m.r_star[j] == 1.0 && m.r_star[1 - j] == 0.0)
         });
         let c = &system.nonlinear[0].c;
-        Ok(Self {
+        Ok(Arc::new(Self {
             params,
             config,
             models,
             f: [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]],
             c_psi: [c[0], c[1]],
             channel_model,
-            innovation: [0.0; 3],
-            innovation_change: [[0.0; 2]; 3],
             sliding,
             estimate_scale: [-params.j / d_torque, -params.lm / d_resistance, -1.0 / jd_s],
-            residuals: [0.0; RESIDUALS],
-            thresholds,
-            isolator,
             syndrome,
-            prev: None,
-            cache_h_ns: 0,
-            cache: [IntervalCoefficients::default(); 3],
-            cache_diag: (0.0, 0.0),
-            cache_inv_h: 0.0,
-            warm_until_ns: i64::MIN,
-            estimates: Estimates::default(),
+            thresholds,
+            timing,
             max_gap_ns: seconds_to_ns(det.max_gap_s),
             warmup_ns: seconds_to_ns(det.warmup_s),
-        })
+        }))
     }
 
     /// The thruster parameters.
@@ -588,10 +591,52 @@ impl Bank {
     pub fn config(&self) -> &BankConfig {
         &self.config
     }
+}
+
+impl Bank {
+    /// Builds the bank with a design of its own ([`BankDesign::new`]).
+    pub fn new(params: ThrusterParams, config: BankConfig) -> Result<Self, BankError> {
+        Ok(Self::from_design(BankDesign::new(params, config)?))
+    }
+
+    /// A fresh bank on a shared design: no synthesis, no allocation.
+    pub fn from_design(design: Arc<BankDesign>) -> Self {
+        Self {
+            innovation: [0.0; 3],
+            innovation_change: [[0.0; 2]; 3],
+            sliding_error: [0.0; 3],
+            residuals: [0.0; RESIDUALS],
+            thresholds: design.thresholds,
+            isolator: Isolator::new(&design.syndrome, design.timing),
+            prev: None,
+            cache_h_ns: 0,
+            cache: [IntervalCoefficients::default(); 3],
+            cache_diag: (0.0, 0.0),
+            cache_inv_h: 0.0,
+            warm_until_ns: i64::MIN,
+            estimates: Estimates::default(),
+            design,
+        }
+    }
+
+    /// The shared design.
+    pub fn design(&self) -> &Arc<BankDesign> {
+        &self.design
+    }
+
+    /// The thruster parameters.
+    pub fn params(&self) -> &ThrusterParams {
+        &self.design.params
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &BankConfig {
+        &self.design.config
+    }
 
     /// The syndrome matrix of the residual bank.
     pub fn syndrome(&self) -> &SyndromeMatrix {
-        &self.syndrome
+        &self.design.syndrome
     }
 
     /// Current diagnosis state.
@@ -625,7 +670,7 @@ impl Bank {
     }
 
     fn validate(&self, s: &Sample) -> Result<(), SampleError> {
-        let lim = &self.config.limits;
+        let lim = &self.design.config.limits;
         let fields = [
             ("input_v", s.input_v, lim.max_input_v),
             ("omega_rad_s", s.omega_rad_s, lim.max_speed_rad_s),
@@ -657,10 +702,11 @@ impl Bank {
     fn coefficients(&mut self, h_ns: i64) -> f64 {
         let h = h_ns as f64 * 1e-9;
         if h_ns != self.cache_h_ns {
-            for (c, m) in self.cache.iter_mut().zip(&self.models) {
+            let d = &*self.design;
+            for (c, m) in self.cache.iter_mut().zip(&d.models) {
                 let x = m.alpha * h;
-                let w0 = channel_weights(m.alpha, self.f[0][0], h);
-                let w1 = channel_weights(m.alpha, self.f[1][1], h);
+                let w0 = channel_weights(m.alpha, d.f[0][0], h);
+                let w1 = channel_weights(m.alpha, d.f[1][1], h);
                 *c = IntervalCoefficients {
                     decay: x.exp(),
                     gamma: h * phi1(x),
@@ -670,7 +716,7 @@ impl Bank {
                     w_drift: [w0.1, w1.1],
                 };
             }
-            self.cache_diag = first_order_hold(self.config.observers.diagnostic_gain_per_s, h);
+            self.cache_diag = first_order_hold(d.config.observers.diagnostic_gain_per_s, h);
             self.cache_inv_h = 1.0 / h;
             self.cache_h_ns = h_ns;
         }
@@ -680,12 +726,10 @@ impl Bank {
     fn reinitialise(&mut self, point: Point) {
         self.prev = Some(point);
         self.residuals = [0.0; RESIDUALS];
-        for so in &mut self.sliding {
-            so.error = 0.0;
-        }
+        self.sliding_error = [0.0; 3];
         self.innovation = [0.0; 3];
         self.innovation_change = [[0.0; 2]; 3];
-        self.warm_until_ns = point.t_ns.saturating_add(self.warmup_ns);
+        self.warm_until_ns = point.t_ns.saturating_add(self.design.warmup_ns);
         if let Thresholds::Learning {
             until_ns,
             window_ns,
@@ -704,12 +748,15 @@ impl Bank {
             t_ns: sample.t_ns,
             y: [sample.omega_rad_s, sample.current_a],
             u: sample.input_v,
-            psi: self.params.load_torque(sample.omega_rad_s, sample.eta_m_s),
+            psi: self
+                .design
+                .params
+                .load_torque(sample.omega_rad_s, sample.eta_m_s),
         };
         let reinitialised = match self.prev {
             // Saturating: sample times an i64 apart (garbage clocks) are a
             // gap like any other, never an overflow.
-            Some(prev) if sample.t_ns.saturating_sub(prev.t_ns) <= self.max_gap_ns => {
+            Some(prev) if sample.t_ns.saturating_sub(prev.t_ns) <= self.design.max_gap_ns => {
                 self.advance(&prev, &point, sample.t_ns - prev.t_ns);
                 self.prev = Some(point);
                 if self.state_is_finite() {
@@ -752,9 +799,9 @@ impl Bank {
         let e = &self.estimates;
         let sum = self.residuals[0]
             + self.residuals[1]
-            + self.sliding[0].error
-            + self.sliding[1].error
-            + self.sliding[2].error
+            + self.sliding_error[0]
+            + self.sliding_error[1]
+            + self.sliding_error[2]
             + e.torque_nm
             + e.resistance_ohm
             + e.speed_bias_rad_s;
@@ -766,26 +813,27 @@ impl Bank {
     fn advance(&mut self, prev: &Point, next: &Point, h_ns: i64) {
         let h = self.coefficients(h_ns);
         let inv_h = self.cache_inv_h;
+        let d = &*self.design;
         // Each channel's known forcing drift: slower channels' changes
         // through F, and its own SO's identified trend (module docs of
         // `discrete`).
         let mut drift = [0.0; 2];
         for (j, dj) in drift.iter_mut().enumerate() {
             let i = 1 - j;
-            if self.f[i][i].abs() < self.f[j][j].abs() {
-                *dj = self.f[j][i] * (next.y[i] - prev.y[i]);
+            if d.f[i][i].abs() < d.f[j][j].abs() {
+                *dj = d.f[j][i] * (next.y[i] - prev.y[i]);
             }
-            *dj += self.c_psi[j] * (next.psi - prev.psi);
-            if let Some(m) = self.channel_model[j] {
+            *dj += d.c_psi[j] * (next.psi - prev.psi);
+            if let Some(m) = d.channel_model[j] {
                 let [last, before] = self.innovation_change[m];
                 *dj += minmod(last, before);
             }
         }
         let q = [
-            self.models[0].innovation(&self.cache[0], prev, next, &drift),
-            self.models[1].innovation(&self.cache[1], prev, next, &drift),
-            if self.sliding[2].model == 2 {
-                self.models[2].innovation(&self.cache[2], prev, next, &drift)
+            d.models[0].innovation(&self.cache[0], prev, next, &drift),
+            d.models[1].innovation(&self.cache[1], prev, next, &drift),
+            if d.sliding[2].model == 2 {
+                d.models[2].innovation(&self.cache[2], prev, next, &drift)
             } else {
                 0.0
             },
@@ -795,12 +843,18 @@ impl Bank {
         for (r, &qi) in self.residuals.iter_mut().zip(&q) {
             *r = decay * *r + gain * qi;
         }
-        let k = self.config.observers.feedback_gain_per_s;
-        let min_i = self.config.observers.min_current_a;
+        let k = d.config.observers.feedback_gain_per_s;
+        let min_i = d.config.observers.min_current_a;
         let current = next.y[1];
+        // SO1's gain follows |I|, floored (module docs of the gain law).
+        let gain_current = current.abs().max(min_i);
         let mut injected = [0.0; 3];
-        for (out, so) in injected.iter_mut().zip(&mut self.sliding) {
-            *out = so.step(q[so.model], h, inv_h, k, current, min_i);
+        for ((out, so), error) in injected
+            .iter_mut()
+            .zip(&d.sliding)
+            .zip(&mut self.sliding_error)
+        {
+            *out = so.step(error, q[so.model], h, inv_h, k, gain_current);
         }
         for ((last, change), &value) in self
             .innovation
@@ -813,7 +867,7 @@ impl Bank {
         }
         // v_eq − Ke = D* d at the sliding equilibrium:
         // M̃ = −J d₁ (23), R̃ = −Lm d₂/I (21), ω̃ = −q/(J*D_s) (24).
-        let [torque, resistance, speed] = self.estimate_scale;
+        let [torque, resistance, speed] = d.estimate_scale;
         self.estimates.torque_nm = torque * injected[0];
         if current.abs() >= min_i {
             self.estimates.resistance_ohm = resistance * injected[1] / current;

@@ -22,7 +22,7 @@ pub mod isolation;
 pub mod model;
 pub mod threshold;
 
-pub use bank::{Bank, BankError, Estimates, Output, RejectReason, Sample, SampleError};
+pub use bank::{Bank, BankDesign, BankError, Estimates, Output, RejectReason, Sample, SampleError};
 pub use config::BankConfig;
 pub use isolation::{DiagnosisState, FaultKind, Transition};
 pub use model::ThrusterParams;

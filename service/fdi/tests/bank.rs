@@ -8,7 +8,9 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use fleetdiag_fdi::{Bank, BankConfig, RejectReason, Sample, SampleError, ThrusterParams};
+use fleetdiag_fdi::{
+    Bank, BankConfig, BankDesign, RejectReason, Sample, SampleError, ThrusterParams,
+};
 
 struct Counting;
 
@@ -131,7 +133,41 @@ fn steady_state_step_does_not_allocate() {
 
 #[test]
 fn a_bank_is_small() {
+    // The model-derived part (BankDesign) is shared; a bank is its state.
     let size = std::mem::size_of::<Bank>();
     println!("Bank: {size} bytes");
-    assert!(size <= 4096, "Bank is {size} bytes");
+    assert!(size <= 1024, "Bank is {size} bytes");
+}
+
+#[test]
+fn banks_on_a_shared_design_behave_as_banks_of_their_own() {
+    let design = BankDesign::new(ThrusterParams::PAPER, BankConfig::default()).expect("design");
+    let mut shared = [
+        Bank::from_design(design.clone()),
+        Bank::from_design(design.clone()),
+    ];
+    assert_eq!(std::sync::Arc::strong_count(&design), 3);
+    let before = allocations();
+    let mut fresh = Bank::from_design(design.clone());
+    assert_eq!(
+        allocations() - before,
+        0,
+        "a bank on a design allocates nothing"
+    );
+    let mut own = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+    // Different data into the first shared bank must not leak into the others.
+    for s in steady_samples(200, 1_000_000) {
+        let disturbed = Sample {
+            current_a: s.current_a + 3.0,
+            ..s
+        };
+        shared[0].step(&disturbed).expect("accepted");
+    }
+    for s in steady_samples(500, 1_000_000) {
+        let a = shared[1].step(&s).expect("accepted");
+        let b = own.step(&s).expect("accepted");
+        let c = fresh.step(&s).expect("accepted");
+        assert_eq!(a, b);
+        assert_eq!(a, c);
+    }
 }
