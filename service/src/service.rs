@@ -64,6 +64,8 @@ struct Entry {
     last_sequence: Option<u64>,
     /// Consecutive batches rejected whole because their time went backwards.
     backwards_batches: u32,
+    /// Consecutive batches rejected as sequence repeats.
+    repeat_batches: u32,
     /// Times the stream restarted (sequence or clock reset) and the bank
     /// re-synchronised onto the new numbering or timeline.
     stream_resets: u64,
@@ -75,9 +77,10 @@ struct Entry {
     next_estimate_ns: i64,
 }
 
-/// Whole batches behind the bank's last sample time after which the
-/// stream's clock is taken to have been reset (they are rejected until then).
-const CLOCK_RESET_AFTER_BATCHES: u32 = 3;
+/// Consecutive whole batches behind the bank's last sample time, or
+/// numbered at or below the last batch with older samples, after which the
+/// stream is taken to have restarted (they are rejected until then).
+const RESET_AFTER_BATCHES: u32 = 3;
 
 /// Largest forward jump of a batch sequence counted as lost batches; a larger
 /// one is a new numbering (a stream reset).
@@ -319,6 +322,7 @@ impl Worker {
                     bank,
                     last_sequence: None,
                     backwards_batches: 0,
+                    repeat_batches: 0,
                     stream_resets: 0,
                     accepted: 0,
                     rejected: [0; Reason::PER_THRUSTER.len()],
@@ -425,7 +429,16 @@ impl Worker {
                     batch.sequence
                 ));
             }
+            // A run of repeats with older samples is a publisher that
+            // restarted with its clock set back: followed after a few.
+            Some(last) if batch.sequence <= last && entry.repeat_batches >= RESET_AFTER_BATCHES => {
+                entry.stream_reset(&format_args!(
+                    "{} batches in a row numbered at or below {last}: publisher restarted",
+                    entry.repeat_batches + 1
+                ));
+            }
             Some(last) if batch.sequence <= last => {
+                entry.repeat_batches += 1;
                 entry.reject(
                     Reason::SequenceRepeat,
                     1,
@@ -453,6 +466,7 @@ impl Worker {
             _ => {}
         }
         entry.last_sequence = Some(batch.sequence);
+        entry.repeat_batches = 0;
         let mut accepted = 0u64;
         let mut events: Vec<v1::FaultEvent> = Vec::new();
         let mut estimates: Vec<v1::EstimateUpdate> = Vec::new();
@@ -466,7 +480,7 @@ impl Worker {
         } else {
             0
         };
-        if entry.backwards_batches > CLOCK_RESET_AFTER_BATCHES {
+        if entry.backwards_batches > RESET_AFTER_BATCHES {
             entry.stream_reset(&"sample clock went back for good");
             entry.backwards_batches = 0;
         }

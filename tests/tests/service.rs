@@ -400,3 +400,61 @@ async fn an_announced_model_is_used_for_its_thruster() {
     );
     service.stop().await;
 }
+
+/// A gateway that restarts numbers its batches from 0 again, and a vehicle
+/// whose clock is set back sends older sample times: both streams are
+/// followed (a stream reset), not locked out as repeats or as time going
+/// backwards.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_gateway_and_a_clock_set_back_are_followed_not_locked_out() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(dir.path(), "[service]\ninstance_id = \"e2e-resets\"\n").await;
+    let session = service.peer().await;
+    let run = |epoch_ns: i64| {
+        let mut t = thruster("auv-5", "t0", vec![]);
+        t.run.epoch_ns = epoch_ns;
+        t.run.duration_s = 1.0;
+        t
+    };
+    let status = |expected: u64| {
+        let session = &session;
+        async move {
+            wait_accepted(session, "diag/auv-5/thruster/t0/status", expected)
+                .await
+                .into_iter()
+                .next()
+                .expect("status")
+        }
+    };
+    let rejected = |s: &v1::ThrusterStatus, reason: &str| -> u64 {
+        s.rejected
+            .iter()
+            .filter(|r| r.reason == reason)
+            .map(|r| r.count)
+            .sum()
+    };
+    // First life of the gateway.
+    let first = publish_fleet(&session, &[run(EPOCH_NS)], 100, None).await;
+    let s = status(first.samples).await;
+    assert_eq!((s.samples_accepted, s.stream_resets), (first.samples, 0));
+    // Restarted: batch numbers from 0 again, samples newer. All accepted.
+    let second = publish_fleet(&session, &[run(EPOCH_NS + 10_000_000_000)], 100, None).await;
+    let s = status(first.samples + second.samples).await;
+    assert_eq!(s.samples_accepted, first.samples + second.samples, "{s:?}");
+    assert_eq!(s.stream_resets, 1);
+    assert_eq!(rejected(&s, "sequence_repeat"), 0);
+    // Restarted again with its clock set back by an hour: numbered from 0
+    // and older, the first 3 batches are rejected as repeats, then the
+    // stream is followed.
+    let third = publish_fleet(&session, &[run(EPOCH_NS - 3_600_000_000_000)], 100, None).await;
+    let expected = first.samples + second.samples + third.samples - 300;
+    let s = status(expected).await;
+    assert_eq!(s.samples_accepted, expected, "{s:?}");
+    assert_eq!(s.stream_resets, 2, "{s:?}");
+    assert_eq!(rejected(&s, "sequence_repeat"), 3);
+    let events = fleetdiag::watch::query_history(&session, "diag/auv-5/thruster/t0/history")
+        .await
+        .expect("history");
+    assert!(events.is_empty(), "no false fault from a reset: {events:?}");
+    service.stop().await;
+}
