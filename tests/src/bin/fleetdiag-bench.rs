@@ -12,7 +12,8 @@
 //!    zero loss (accepted == sent) for batch sizes 1, 10, 100 and 100, 1,000,
 //!    10,000 thrusters;
 //! 3. latency from the put of the batch that completes a fault's isolation to
-//!    the arrival of its `FaultEvent`, at light load and at 80% of capacity;
+//!    the arrival of its `FaultEvent`, at light load and at 80% of capacity
+//!    (event store in memory), and at light load with the store in a file;
 //! 4. RSS of the service with 1,000 and 10,000 banks;
 //! 5. `Bank::step` in this process.
 
@@ -107,10 +108,12 @@ async fn sink(endpoint: &str, decode: bool) {
     }
 }
 
-/// `service ENDPOINT`: the real service; `rss` on stdin prints its RSS.
-async fn service(endpoint: &str) {
+/// `service ENDPOINT [STORE_FILE]`: the real service, with its event store
+/// in memory or in a file; `rss` on stdin prints its RSS.
+async fn service(endpoint: &str, store: Option<&str>) {
+    let store = store.map_or(String::new(), |p| format!("[store]\npath = {p:?}\n"));
     let text = format!(
-        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\n"
+        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\n{store}"
     );
     let config = ServiceConfig::parse(&text, "bench")
         .expect("config")
@@ -431,10 +434,21 @@ async fn service_capacity(
 }
 
 /// Latency of isolation events: `faulty` thrusters with a torque step at
-/// staggered onsets, plus `background_rate` healthy samples/s.
-async fn latency(faulty: usize, background_rate: f64) -> (f64, f64, f64, usize) {
+/// staggered onsets, plus `background_rate` healthy samples/s; the service's
+/// event store in memory, or in a file under `store_dir` (every event then
+/// waits for its commit).
+async fn latency(
+    faulty: usize,
+    background_rate: f64,
+    store_dir: Option<&std::path::Path>,
+) -> (f64, f64, f64, usize) {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let child = ChildProc::spawn(&["service", &endpoint]);
+    let store = store_dir.map(|d| d.join("events.redb").display().to_string());
+    let mut args = vec!["service", endpoint.as_str()];
+    if let Some(s) = &store {
+        args.push(s);
+    }
+    let child = ChildProc::spawn(&args);
     let session = zenoh::open(zconfig(None, Some(&endpoint)))
         .await
         .expect("open");
@@ -655,8 +669,10 @@ async fn orchestrate(quick: bool, json: Option<String>) {
         .filter(|x| x.0 == 100)
         .map(|x| x.2.samples_per_s)
         .fold(0.0, f64::max);
-    let light = latency(100, 0.0).await;
-    let loaded = latency(100, (0.8 * capacity_100 - 100_000.0).max(0.0)).await;
+    let light = latency(100, 0.0, None).await;
+    let loaded = latency(100, (0.8 * capacity_100 - 100_000.0).max(0.0), None).await;
+    let store_dir = tempfile::tempdir().expect("temp dir");
+    let durable = latency(100, 0.0, Some(store_dir.path())).await;
     println!(
         "latency light load (100 thrusters, 100k samples/s): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events)",
         light.0, light.1, light.2, light.3
@@ -668,6 +684,10 @@ async fn orchestrate(quick: bool, json: Option<String>) {
         loaded.1,
         loaded.2,
         loaded.3
+    );
+    println!(
+        "latency light load, event store in a file (commit before publish): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events)",
+        durable.0, durable.1, durable.2, durable.3
     );
     let (base, m1k, m10k) = memory().await;
     println!(
@@ -684,6 +704,7 @@ async fn orchestrate(quick: bool, json: Option<String>) {
             "service": svc.iter().map(|(b, k, r, base)| serde_json::json!({"batch": b, "thrusters": k, "samples_per_s": r.samples_per_s, "ratio_to_raw": r.samples_per_s / base})).collect::<Vec<_>>(),
             "latency_light_ms": {"p50": light.0, "p99": light.1, "max": light.2, "events": light.3},
             "latency_80pct_ms": {"p50": loaded.0, "p99": loaded.1, "max": loaded.2, "events": loaded.3},
+            "latency_light_durable_store_ms": {"p50": durable.0, "p99": durable.1, "max": durable.2, "events": durable.3},
             "rss_bytes": {"idle": base, "banks_1000": m1k, "banks_10000": m10k},
         });
         std::fs::write(&path, serde_json::to_string_pretty(&v).expect("json")).expect("write json");
@@ -699,7 +720,7 @@ fn main() {
         .expect("runtime");
     match args.first().map(String::as_str) {
         Some("sink") => rt.block_on(sink(&args[1], args.get(2).is_some_and(|m| m == "decode"))),
-        Some("service") => rt.block_on(service(&args[1])),
+        Some("service") => rt.block_on(service(&args[1], args.get(2).map(String::as_str))),
         // `blast ENDPOINT BATCH THRUSTERS ROUNDS`: a bare publisher, for profiling.
         Some("blast") => rt.block_on(async {
             let batch: usize = args[2].parse().expect("batch");
