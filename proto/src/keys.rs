@@ -141,8 +141,24 @@ impl ThrusterId {
     /// `{vehicle}/thruster/{thruster}`: the stream part shared by all its keys
     /// (what [`split_fleet_key`] returns as `stream`).
     pub fn stream(&self) -> String {
-        format!("{}/thruster/{}", self.vehicle, self.thruster)
+        stream_of(&self.vehicle, &self.thruster)
     }
+
+    /// The id of a stream `{vehicle}/thruster/{thruster}`.
+    pub fn from_stream(stream: &str) -> Result<Self, KeyError> {
+        let (vehicle, thruster) = stream.split_once("/thruster/").ok_or_else(|| {
+            KeyError(format!(
+                "{stream:?} is not {{vehicle}}/thruster/{{thruster}}"
+            ))
+        })?;
+        Self::new(vehicle, thruster)
+    }
+}
+
+/// `{vehicle}/thruster/{thruster}` of unchecked ids (e.g. from a decoded
+/// message); [`ThrusterId::stream`] of checked ones.
+pub fn stream_of(vehicle: &str, thruster: &str) -> String {
+    format!("{vehicle}/thruster/{thruster}")
 }
 
 impl std::fmt::Display for ThrusterId {
@@ -286,6 +302,8 @@ mod tests {
             split_fleet_key(&id.measurements_key()).map(|k| k.stream.to_string()),
             Ok(id.stream())
         );
+        assert_eq!(ThrusterId::from_stream(&id.stream()), Ok(id.clone()));
+        assert!(ThrusterId::from_stream("auv-7/t3").is_err());
         assert_eq!(
             parse_diag_key(&id.events_key()),
             Ok((id, DiagChannel::Events))

@@ -682,10 +682,7 @@ fn answer_history(store: &EventStore, query: &zenoh::query::Query) {
     };
     let result = streams.and_then(|streams| {
         for stream in streams {
-            let Some((vehicle, thruster)) = stream.split_once("/thruster/") else {
-                continue;
-            };
-            let Ok(id) = ThrusterId::new(vehicle, thruster) else {
+            let Ok(id) = ThrusterId::from_stream(&stream) else {
                 continue;
             };
             let key = id.history_key();

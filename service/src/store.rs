@@ -14,8 +14,8 @@
 
 use std::path::Path;
 
-use fleetdiag_proto::codec;
 use fleetdiag_proto::v1::{self, DiagnosisState};
+use fleetdiag_proto::{codec, keys};
 use redb::{Database, ReadableTable, TableDefinition};
 
 const EVENTS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("events");
@@ -148,12 +148,8 @@ impl EventStore {
             let mut log = tx.open_table(EVENTS).map_err(err)?;
             let mut active = tx.open_table(ACTIVE).map_err(err)?;
             let mut sequences = tx.open_table(SEQUENCES).map_err(err)?;
-            let mut stream = String::new();
             for e in events {
-                stream.clear();
-                stream.push_str(&e.vehicle_id);
-                stream.push_str("/thruster/");
-                stream.push_str(&e.thruster_id);
+                let stream = keys::stream_of(&e.vehicle_id, &e.thruster_id);
                 let bytes = codec::encode(e);
                 log.insert((stream.as_str(), e.event_sequence), bytes.as_slice())
                     .map_err(err)?;
