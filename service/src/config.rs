@@ -298,19 +298,22 @@ impl ServiceConfig {
 }
 
 impl LoadedConfig {
-    /// The model configured for a thruster (announcements aside).
-    pub fn model_for(&self, vehicle: &str, thruster: &str) -> &ModelFile {
-        self.patterns
-            .iter()
-            .find(|(v, t, _)| glob_match(v, vehicle) && glob_match(t, thruster))
-            .map_or(&self.default_model, |(_, _, m)| m)
-    }
-
-    /// The shared bank design configured for a thruster (announcements aside).
-    pub fn design_for(&self, vehicle: &str, thruster: &str) -> &Arc<BankDesign> {
+    /// The first `[[thrusters]]` pattern matching a thruster, if any.
+    fn pattern_for(&self, vehicle: &str, thruster: &str) -> Option<usize> {
         self.patterns
             .iter()
             .position(|(v, t, _)| glob_match(v, vehicle) && glob_match(t, thruster))
+    }
+
+    /// The model configured for a thruster (announcements aside).
+    pub fn model_for(&self, vehicle: &str, thruster: &str) -> &ModelFile {
+        self.pattern_for(vehicle, thruster)
+            .map_or(&self.default_model, |i| &self.patterns[i].2)
+    }
+
+    /// The shared bank design of [`LoadedConfig::model_for`]'s model.
+    pub fn design_for(&self, vehicle: &str, thruster: &str) -> &Arc<BankDesign> {
+        self.pattern_for(vehicle, thruster)
             .map_or(&self.default_design, |i| &self.pattern_designs[i])
     }
 
