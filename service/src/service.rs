@@ -205,12 +205,15 @@ struct Worker {
     banks: HashMap<Box<str>, Entry>,
     /// Designs of announced models, by stream.
     announced: HashMap<Box<str>, Arc<BankDesign>>,
-    /// Event sequence numbers of retired banks: they continue if it returns.
-    retired_sequences: HashMap<Box<str>, u64>,
+    /// The last event sequence number of every stream without a bank
+    /// (retired, or known from the store at start): it continues from there.
+    known_sequences: HashMap<Box<str>, u64>,
     /// Active faults restored from the store, by stream.
     restored: HashMap<Box<str>, Restored>,
     restore_confirm_ns: i64,
-    store: Arc<EventStore>,
+    /// Publish events here, at once (store in memory); otherwise the journal
+    /// publishes them once they are committed.
+    publish_events: bool,
     journal: JournalSender,
     /// Reused decode buffer.
     scratch: v1::MeasurementBatch,
@@ -306,15 +309,7 @@ impl Worker {
             self.metrics.active_banks.increment(1.0);
             tracing::info!(thruster = %id, worker = self.index, "bank created");
             // Numbers continue across retirement and, with a store, restarts.
-            let stored = self.store.last_sequence(key.stream).unwrap_or_else(|e| {
-                tracing::error!(thruster = %id, error = %e, "reading the last event sequence");
-                0
-            });
-            let event_sequence = self
-                .retired_sequences
-                .remove(key.stream)
-                .unwrap_or(0)
-                .max(stored);
+            let event_sequence = self.known_sequences.remove(key.stream).unwrap_or(0);
             self.banks.insert(
                 key.stream.into(),
                 Entry {
@@ -385,7 +380,7 @@ impl Worker {
                 // The next batch builds the bank on the announced model.
                 if let Some(old) = self.banks.remove(key.stream) {
                     self.metrics.active_banks.decrement(1.0);
-                    self.retired_sequences
+                    self.known_sequences
                         .insert(key.stream.into(), old.event_sequence);
                 }
             }
@@ -530,7 +525,7 @@ impl Worker {
         if !events.is_empty() {
             // In-memory store: publish now, keep for history after. Durable
             // store: the journal commits, then publishes.
-            if !self.store.is_durable() {
+            if self.publish_events {
                 for ev in &events {
                     if let Some(put) = journal::event_put(&self.session, ev)
                         && let Err(e) = put.await
@@ -570,7 +565,7 @@ impl Worker {
             self.metrics.active_banks.decrement(1.0);
             let status = entry.status(true, &self.instance, self.restored.get(&stream));
             tracing::info!(thruster = %entry.id, accepted = entry.accepted, "bank retired");
-            self.retired_sequences.insert(stream, entry.event_sequence);
+            self.known_sequences.insert(stream, entry.event_sequence);
             self.put_reliable(&entry.id.status_key(), codec::encode(&status))
                 .await;
         }
@@ -678,7 +673,9 @@ fn answer_history(store: &EventStore, query: &zenoh::query::Query) {
     let selector: &zenoh::key_expr::keyexpr = query.key_expr();
     let streams = match keys::parse_diag_key(selector.as_str()) {
         Ok((id, keys::DiagChannel::History)) => Ok(vec![id.stream()]),
-        _ => store.streams(),
+        _ => store
+            .last_sequences()
+            .map(|s| s.into_iter().map(|(stream, _)| stream).collect()),
     };
     let result = streams.and_then(|streams| {
         for stream in streams {
@@ -778,6 +775,13 @@ pub async fn run(
     let settings = config.config.service.clone();
     let workers = config.workers();
     let hasher = std::collections::hash_map::RandomState::new();
+    let worker_of = |stream: &str| (hasher.hash_one(stream) % workers as u64) as usize;
+    // Read once at start, so that a new bank never waits for the store.
+    let mut known_sequences: Vec<HashMap<Box<str>, u64>> =
+        (0..workers).map(|_| HashMap::new()).collect();
+    for (stream, last) in store.last_sequences().map_err(|e| anyhow::anyhow!("{e}"))? {
+        known_sequences[worker_of(&stream)].insert(stream.into(), last);
+    }
     let mut restored: Vec<HashMap<Box<str>, Restored>> =
         (0..workers).map(|_| HashMap::new()).collect();
     let active = store.active().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -792,8 +796,7 @@ pub async fn run(
             continue;
         };
         let stream = id.stream();
-        let worker = (hasher.hash_one(stream.as_str()) % workers as u64) as usize;
-        restored[worker].insert(
+        restored[worker_of(&stream)].insert(
             stream.into(),
             Restored {
                 event,
@@ -805,7 +808,9 @@ pub async fn run(
     let mut work_tx = Vec::with_capacity(workers);
     let mut control_tx = Vec::with_capacity(workers);
     let mut handles = Vec::with_capacity(workers);
-    for (index, restored) in restored.into_iter().enumerate() {
+    for (index, (restored, known_sequences)) in
+        restored.into_iter().zip(known_sequences).enumerate()
+    {
         let (wtx, wrx) = mpsc::channel(settings.queue_capacity);
         let (ctx, crx) = mpsc::channel(64);
         let worker = Worker {
@@ -815,10 +820,10 @@ pub async fn run(
             instance: instance.clone(),
             banks: HashMap::new(),
             announced: HashMap::new(),
-            retired_sequences: HashMap::new(),
+            known_sequences,
             restored,
             restore_confirm_ns: (config.config.store.restore_confirm_s * 1e9).round() as i64,
-            store: store.clone(),
+            publish_events: !store.is_durable(),
             journal: journal_tx.clone(),
             scratch: v1::MeasurementBatch::default(),
             metrics: WorkerMetrics {

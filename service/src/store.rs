@@ -180,14 +180,6 @@ impl EventStore {
         tx.commit().map_err(err)
     }
 
-    /// The last event sequence number stored for a stream
-    /// (`{vehicle}/thruster/{thruster}`); 0 if none.
-    pub fn last_sequence(&self, stream: &str) -> Result<u64, StoreError> {
-        let tx = self.db.begin_read().map_err(err)?;
-        let t = tx.open_table(SEQUENCES).map_err(err)?;
-        Ok(t.get(stream).map_err(err)?.map_or(0, |g| g.value()))
-    }
-
     /// The last event of every thruster whose fault is active.
     pub fn active(&self) -> Result<Vec<v1::FaultEvent>, StoreError> {
         let tx = self.db.begin_read().map_err(err)?;
@@ -200,13 +192,15 @@ impl EventStore {
         Ok(out)
     }
 
-    /// Every stream with stored events.
-    pub fn streams(&self) -> Result<Vec<String>, StoreError> {
+    /// Every stream (`{vehicle}/thruster/{thruster}`) with stored events,
+    /// with its last event sequence number, in stream order.
+    pub fn last_sequences(&self) -> Result<Vec<(String, u64)>, StoreError> {
         let tx = self.db.begin_read().map_err(err)?;
         let t = tx.open_table(SEQUENCES).map_err(err)?;
         let mut out = Vec::new();
         for row in t.iter().map_err(err)? {
-            out.push(row.map_err(err)?.0.value().to_string());
+            let (k, v) = row.map_err(err)?;
+            out.push((k.value().to_string(), v.value()));
         }
         Ok(out)
     }
@@ -275,16 +269,19 @@ mod tests {
                 .expect("append");
         }
         let store = EventStore::open(Some(&path), 100).expect("reopen");
-        assert_eq!(store.last_sequence("auv-1/thruster/t0").expect("seq"), 2);
-        assert_eq!(store.last_sequence("auv-1/thruster/t1").expect("seq"), 2);
-        assert_eq!(store.last_sequence("auv-1/thruster/t9").expect("seq"), 0);
+        assert_eq!(
+            store.last_sequences().expect("sequences"),
+            vec![
+                ("auv-1/thruster/t0".to_string(), 2),
+                ("auv-1/thruster/t1".to_string(), 2)
+            ]
+        );
         let active = store.active().expect("active");
         assert_eq!(active.len(), 1);
         assert_eq!(
             (active[0].thruster_id.as_str(), active[0].event_sequence),
             ("t0", 2)
         );
-        assert_eq!(store.streams().expect("streams").len(), 2);
     }
 
     #[test]
