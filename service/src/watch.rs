@@ -81,6 +81,17 @@ pub fn status_row(s: &v1::ThrusterStatus) -> String {
     )
 }
 
+/// How many samples (or batches, by the reason's unit) a status counts as
+/// rejected for `reason` (e.g. `sequence_gap`); 0 if none.
+pub fn rejected(status: &v1::ThrusterStatus, reason: &str) -> u64 {
+    status
+        .rejected
+        .iter()
+        .filter(|r| r.reason == reason)
+        .map(|r| r.count)
+        .sum()
+}
+
 /// Queries the current status of every thruster matching `selector`.
 pub async fn query_status(
     session: &zenoh::Session,

@@ -77,14 +77,6 @@ async fn statuses(session: &zenoh::Session) -> Vec<v1::ThrusterStatus> {
         .expect("status query")
 }
 
-fn gaps(s: &v1::ThrusterStatus) -> u64 {
-    s.rejected
-        .iter()
-        .filter(|r| r.reason == "sequence_gap")
-        .map(|r| r.count)
-        .sum()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
     let dir = tempfile::tempdir().expect("dir");
@@ -315,7 +307,8 @@ async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
         let overload_batches = st.sent - recovery.div_ceil(100);
         assert_eq!(
             s.samples_accepted,
-            (overload_batches - gaps(s)) * BATCH as u64 + recovery,
+            (overload_batches - fleetdiag::watch::rejected(s, "sequence_gap")) * BATCH as u64
+                + recovery,
             "{s:?}"
         );
     }

@@ -182,13 +182,11 @@ async fn arbitrary_payloads_through_the_ingest_path() {
             .iter()
             .find(|s| s.thruster_id == id.thruster)
             .expect("status");
-        let counted: u64 = s
-            .rejected
-            .iter()
-            .filter(|r| r.reason == "undecodable")
-            .map(|r| r.count)
-            .sum();
-        assert_eq!(counted, undecodable[i], "{s:?}");
+        assert_eq!(
+            fleetdiag::watch::rejected(s, "undecodable"),
+            undecodable[i],
+            "{s:?}"
+        );
         for r in &s.rejected {
             assert!(
                 [

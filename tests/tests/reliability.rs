@@ -6,7 +6,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use fleetdiag::watch::Delivery;
+use fleetdiag::watch::{Delivery, rejected};
 use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
@@ -41,14 +41,6 @@ async fn status_of(session: &zenoh::Session, id: &ThrusterId) -> Option<v1::Thru
         .ok()?
         .into_iter()
         .next()
-}
-
-fn rejected(s: &v1::ThrusterStatus, reason: &str) -> u64 {
-    s.rejected
-        .iter()
-        .filter(|r| r.reason == reason)
-        .map(|r| r.count)
-        .sum()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

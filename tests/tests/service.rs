@@ -261,13 +261,7 @@ async fn bad_input_is_counted_by_reason_and_does_not_disturb_other_thrusters() {
         .await
         .expect("query");
     assert_eq!(st.len(), 1);
-    let count = |reason: &str| {
-        st[0]
-            .rejected
-            .iter()
-            .find(|r| r.reason == reason)
-            .map_or(0, |r| r.count)
-    };
+    let count = |reason: &str| fleetdiag::watch::rejected(&st[0], reason);
     assert_eq!(count("undecodable"), 1);
     assert_eq!(count("ragged_columns"), 1);
     assert_eq!(count("batch_size"), 1);
@@ -426,13 +420,7 @@ async fn a_restarted_gateway_and_a_clock_set_back_are_followed_not_locked_out() 
                 .expect("status")
         }
     };
-    let rejected = |s: &v1::ThrusterStatus, reason: &str| -> u64 {
-        s.rejected
-            .iter()
-            .filter(|r| r.reason == reason)
-            .map(|r| r.count)
-            .sum()
-    };
+    let rejected = fleetdiag::watch::rejected;
     // First life of the gateway.
     let first = publish_fleet(&session, &[run(EPOCH_NS)], 100, None).await;
     let s = status(first.samples).await;
