@@ -4,6 +4,8 @@
 
 use prost::Message;
 
+use crate::batch_wire;
+
 use crate::v1::{
     EstimateUpdate, FaultEvent, GroundTruth, MeasurementBatch, Recording, ThrusterModel,
     ThrusterStatus,
@@ -65,11 +67,18 @@ pub fn decode_batch(bytes: &[u8]) -> Result<MeasurementBatch, DecodeError> {
 }
 
 /// Decodes and validates a measurement batch into `b`, reusing its buffers:
-/// no allocation once they have grown to the batch size.
+/// no allocation once they have grown to the batch size. The canonical
+/// encoding takes a direct path (`batch_wire`); everything else is decoded
+/// by prost, with the same result.
 pub fn decode_batch_into(bytes: &[u8], b: &mut MeasurementBatch) -> Result<(), DecodeError> {
     b.clear();
-    b.merge(bytes)
-        .map_err(|e| DecodeError::Protobuf(e.to_string()))?;
+    if batch_wire::decode_canonical(bytes, b) == batch_wire::Outcome::NotCanonical {
+        // Valid protobuf need not be canonical, and invalid protobuf gets
+        // prost's own error: anything unusual is prost's to decode.
+        b.clear();
+        b.merge(bytes)
+            .map_err(|e| DecodeError::Protobuf(e.to_string()))?;
+    }
     let n = b.t_ns.len();
     if [
         b.input_v.len(),

@@ -7,6 +7,7 @@ pub mod v1 {
     include!(concat!(env!("OUT_DIR"), "/fleetdiag.v1.rs"));
 }
 
+mod batch_wire;
 pub mod codec;
 pub mod convert;
 pub mod keys;

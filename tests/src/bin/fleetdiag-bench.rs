@@ -620,6 +620,35 @@ fn core_step_ns() -> f64 {
     best
 }
 
+/// Decoding cost of a 100-sample batch per sample, in process: the codec's
+/// (direct path) and prost's generic decoder, on the bench's payload.
+fn decode_ns_per_sample() -> (f64, f64) {
+    let payloads = Payloads::new(1, 100, "decode-");
+    let bytes = payloads.encode(0, 1);
+    let rounds = 20_000;
+    let time = |decode: &mut dyn FnMut(&[u8])| {
+        let mut best = f64::INFINITY;
+        for _ in 0..5 {
+            let start = Instant::now();
+            for _ in 0..rounds {
+                decode(std::hint::black_box(&bytes));
+            }
+            best = best.min(start.elapsed().as_secs_f64() * 1e9 / (rounds * 100) as f64);
+        }
+        best
+    };
+    let mut reused = MeasurementBatch::default();
+    let codec_ns = time(&mut |b| {
+        codec::decode_batch_into(b, &mut reused).expect("decodes");
+    });
+    let mut reused = MeasurementBatch::default();
+    let prost_ns = time(&mut |b| {
+        prost::Message::clear(&mut reused);
+        prost::Message::merge(&mut reused, b).expect("decodes");
+    });
+    (codec_ns, prost_ns)
+}
+
 async fn orchestrate(quick: bool, json: Option<String>) {
     let trial_s = if quick { 1.0 } else { 2.0 };
     println!(
@@ -629,6 +658,10 @@ async fn orchestrate(quick: bool, json: Option<String>) {
     let core = core_step_ns();
     println!(
         "core: Bank::step {core:.1} ns per thruster-sample (in process, paper scenario, 1 kHz)"
+    );
+    let (decode_ns, prost_ns) = decode_ns_per_sample();
+    println!(
+        "decode: {decode_ns:.1} ns per sample of a 100-sample batch (prost's generic decoder: {prost_ns:.1} ns)"
     );
     let batches: &[usize] = if quick { &[100] } else { &[1, 10, 100] };
     let thruster_counts: &[usize] = if quick { &[1000] } else { &[100, 1000, 10_000] };
@@ -700,6 +733,8 @@ async fn orchestrate(quick: bool, json: Option<String>) {
     if let Some(path) = json {
         let v = serde_json::json!({
             "core_ns_per_step": core,
+            "decode_ns_per_sample": decode_ns,
+            "prost_decode_ns_per_sample": prost_ns,
             "raw": raw.iter().map(|(b, c, d)| serde_json::json!({"batch": b, "count_samples_per_s": c.samples_per_s, "decode_samples_per_s": d.samples_per_s})).collect::<Vec<_>>(),
             "service": svc.iter().map(|(b, k, r, base)| serde_json::json!({"batch": b, "thrusters": k, "samples_per_s": r.samples_per_s, "ratio_to_raw": r.samples_per_s / base})).collect::<Vec<_>>(),
             "latency_light_ms": {"p50": light.0, "p99": light.1, "max": light.2, "events": light.3},
@@ -721,6 +756,14 @@ fn main() {
     match args.first().map(String::as_str) {
         Some("sink") => rt.block_on(sink(&args[1], args.get(2).is_some_and(|m| m == "decode"))),
         Some("service") => rt.block_on(service(&args[1], args.get(2).map(String::as_str))),
+        // `core`: the in-process figures alone (diagnosis and decoding).
+        Some("core") => {
+            let (decode_ns, prost_ns) = decode_ns_per_sample();
+            println!(
+                "core: Bank::step {:.1} ns; decode {decode_ns:.1} ns per sample (prost {prost_ns:.1} ns)",
+                core_step_ns()
+            );
+        }
         // `blast ENDPOINT BATCH THRUSTERS ROUNDS`: a bare publisher, for profiling.
         Some("blast") => rt.block_on(async {
             let batch: usize = args[2].parse().expect("batch");
