@@ -249,6 +249,11 @@ impl Worker {
                         return;
                     }
                     Some(Work::Payload { key, payload, received }) => {
+                        // Sampled here: the tick below only runs when the
+                        // queue is empty, so it would always read 0.
+                        self.metrics
+                            .queue_depth
+                            .set((work.max_capacity() - work.capacity()) as f64);
                         self.payload(key.as_str(), &payload).await;
                         self.metrics.latency.record(received.elapsed().as_secs_f64());
                     }

@@ -140,18 +140,21 @@ async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
     // Overload: as fast as the publisher can put, for 4 s, while a consumer
     // queries every status every 100 ms and the service's RSS is sampled.
     let probe = consumer.clone();
+    let probe_metrics = metrics_addr.clone();
     let probing = tokio::spawn(async move {
         let mut latencies = Vec::new();
         let mut rss = Vec::new();
+        let mut depths = Vec::new();
         let end = Instant::now() + Duration::from_secs(4);
         while Instant::now() < end {
             let t = Instant::now();
             let n = statuses(&probe).await.len();
             latencies.push((t.elapsed(), n));
             rss.push(rss_bytes(pid));
+            depths.push(metric(&probe_metrics, "fleetdiag_queue_depth"));
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        (latencies, rss)
+        (latencies, rss, depths)
     });
     let started = Instant::now();
     let accepted_before = metric(&metrics_addr, "fleetdiag_samples_accepted_total");
@@ -163,7 +166,13 @@ async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
     let offered_s = started.elapsed().as_secs_f64();
     let accepted_during =
         metric(&metrics_addr, "fleetdiag_samples_accepted_total") - accepted_before;
-    let (latencies, rss) = probing.await.expect("probe");
+    let (latencies, rss, depths) = probing.await.expect("probe");
+    // The queue-depth gauge shows the backlog (it once read 0 throughout).
+    let deepest = depths.iter().copied().fold(0.0, f64::max);
+    assert!(
+        deepest >= 128.0,
+        "queue depth during the flood peaked at {deepest} of 256: {depths:?}"
+    );
     let overload_sent: u64 = streams.iter().map(|s| s.sent - 1).sum();
     let offered = overload_sent as f64 * BATCH as f64 / offered_s;
     let processed = accepted_during / offered_s;

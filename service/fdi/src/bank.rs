@@ -671,6 +671,16 @@ impl Bank {
 
     fn validate(&self, s: &Sample) -> Result<(), SampleError> {
         let lim = &self.design.config.limits;
+        // The common case in one branch: every field finite and in range
+        // (NaN fails `<=`, and an infinite limit still needs `is_finite`).
+        let within = |x: f64, limit: f64| (x.abs() <= limit) & x.is_finite();
+        let fine = within(s.input_v, lim.max_input_v)
+            & within(s.omega_rad_s, lim.max_speed_rad_s)
+            & within(s.current_a, lim.max_current_a)
+            & within(s.eta_m_s, lim.max_vehicle_speed_m_s);
+        if fine {
+            return self.validate_time(s);
+        }
         let fields = [
             ("input_v", s.input_v, lim.max_input_v),
             ("omega_rad_s", s.omega_rad_s, lim.max_speed_rad_s),
@@ -685,6 +695,11 @@ impl Bank {
                 return Err(SampleError::OutOfRange { field, value });
             }
         }
+        self.validate_time(s)
+    }
+
+    #[inline]
+    fn validate_time(&self, s: &Sample) -> Result<(), SampleError> {
         if let Some(prev) = self.prev {
             if s.t_ns == prev.t_ns {
                 return Err(SampleError::DuplicateTime { t_ns: s.t_ns });

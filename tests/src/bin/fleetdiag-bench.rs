@@ -112,8 +112,20 @@ async fn sink(endpoint: &str, decode: bool) {
 /// in memory or in a file; `rss` on stdin prints its RSS.
 async fn service(endpoint: &str, store: Option<&str>) {
     let store = store.map_or(String::new(), |p| format!("[store]\npath = {p:?}\n"));
+    // FLEETDIAG_BENCH_METRICS=ADDR: the service's Prometheus endpoint, to
+    // watch its queues during a run (costs a little: off by default).
+    if let Ok(addr) = std::env::var("FLEETDIAG_BENCH_METRICS") {
+        metrics_exporter_prometheus::PrometheusBuilder::new()
+            .with_http_listener(
+                addr.parse::<std::net::SocketAddr>()
+                    .expect("metrics address"),
+            )
+            .install()
+            .expect("metrics listener");
+    }
     let text = format!(
-        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\n{store}"
+        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\nworkers = {}\n{store}",
+        std::env::var("FLEETDIAG_BENCH_WORKERS").unwrap_or_else(|_| "0".into())
     );
     let config = ServiceConfig::parse(&text, "bench")
         .expect("config")
@@ -437,6 +449,10 @@ async fn service_capacity(
 /// staggered onsets, plus `background_rate` healthy samples/s; the service's
 /// event store in memory, or in a file under `store_dir` (every event then
 /// waits for its commit).
+/// One put of the latency run: key, payload, and the faulty thruster whose
+/// isolating batch it is, if any.
+type Scheduled<'a> = (&'a str, Vec<u8>, Option<usize>);
+
 async fn latency(
     faulty: usize,
     background_rate: f64,
@@ -510,7 +526,12 @@ async fn latency(
             .collect();
         streams.push((id.measurements_key(), batches, isolating));
     }
-    // Background: healthy thrusters at the requested rate, same pacing.
+    // Background: healthy thrusters at the requested rate. Every thruster
+    // sends a batch of 100 samples each 100 ms; their phases are spread, so
+    // the batches of a round arrive evenly over it (not all at once), with
+    // the faulty thrusters' batches among them. All payloads are encoded
+    // before the clock starts, so that the publisher's CPU is the same as in
+    // the capacity trials.
     let bg_thrusters = if background_rate > 0.0 { 1000 } else { 0 };
     let bg = Payloads::new(bg_thrusters.max(1), batch, "bg-");
     let rounds = (seconds * 10.0) as usize; // 10 batches of 100 per second at 1 kHz
@@ -519,34 +540,51 @@ async fn latency(
     } else {
         0
     };
-    let mut sent_at: Vec<Option<Instant>> = vec![None; faulty];
-    let start = Instant::now();
+    let mut schedule: Vec<Vec<Scheduled>> = Vec::with_capacity(rounds);
     let mut bg_j = vec![0u64; bg.ids.len()];
     let mut bg_k = 0usize;
     for round in 0..rounds {
-        let due = Duration::from_secs_f64(round as f64 / 10.0);
-        if due > start.elapsed() {
-            tokio::time::sleep(due - start.elapsed()).await;
+        let mut msgs: Vec<Scheduled> = (0..bg_per_round)
+            .map(|_| {
+                let k = bg_k % bg.ids.len();
+                bg_k += 1;
+                bg_j[k] += 1;
+                (bg.keys[k].as_str(), bg.encode(k, bg_j[k] - 1), None)
+            })
+            .collect();
+        let faulty_now: Vec<_> = streams
+            .iter()
+            .enumerate()
+            .filter_map(|(f, (key, batches, isolating))| {
+                batches
+                    .get(round)
+                    .map(|b| (key.as_str(), b.clone(), (round == *isolating).then_some(f)))
+            })
+            .collect();
+        let n = faulty_now.len();
+        for (i, m) in faulty_now.into_iter().enumerate().rev() {
+            let at = i * (msgs.len() + n) / n.max(1);
+            msgs.insert(at.min(msgs.len()), m);
         }
-        for (f, (key, batches, isolating)) in streams.iter().enumerate() {
-            if let Some(b) = batches.get(round) {
-                if round == *isolating {
-                    sent_at[f] = Some(Instant::now());
+        schedule.push(msgs);
+    }
+    let mut sent_at: Vec<Option<Instant>> = vec![None; faulty];
+    let start = Instant::now();
+    for (round, msgs) in schedule.into_iter().enumerate() {
+        let per_msg = 0.1 / msgs.len().max(1) as f64;
+        for (i, (key, payload, isolating)) in msgs.into_iter().enumerate() {
+            if i % 16 == 0 {
+                let due = Duration::from_secs_f64(round as f64 / 10.0 + i as f64 * per_msg);
+                let now = start.elapsed();
+                if due > now + Duration::from_micros(200) {
+                    tokio::time::sleep(due - now).await;
                 }
-                session
-                    .put(key.as_str(), b.clone())
-                    .congestion_control(CongestionControl::Block)
-                    .await
-                    .expect("put");
             }
-        }
-        for _ in 0..bg_per_round {
-            let k = bg_k % bg.ids.len();
-            bg_k += 1;
-            let payload = bg.encode(k, bg_j[k]);
-            bg_j[k] += 1;
+            if let Some(f) = isolating {
+                sent_at[f] = Some(Instant::now());
+            }
             session
-                .put(bg.keys[k].as_str(), payload)
+                .put(key, payload)
                 .congestion_control(CongestionControl::Block)
                 .await
                 .expect("put");
@@ -756,6 +794,15 @@ fn main() {
     match args.first().map(String::as_str) {
         Some("sink") => rt.block_on(sink(&args[1], args.get(2).is_some_and(|m| m == "decode"))),
         Some("service") => rt.block_on(service(&args[1], args.get(2).map(String::as_str))),
+        // `latency RATE`: the isolation-event latency alone, with RATE
+        // background samples/s (0: light load only).
+        Some("latency") => rt.block_on(async {
+            let rate: f64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(0.0);
+            let (p50, p99, max, n) = latency(100, rate, None).await;
+            println!(
+                "latency with {rate:.0} background samples/s: p50 {p50:.2} ms, p99 {p99:.2} ms, max {max:.2} ms ({n} events)"
+            );
+        }),
         // `core`: the in-process figures alone (diagnosis and decoding).
         Some("core") => {
             let (decode_ns, prost_ns) = decode_ns_per_sample();
