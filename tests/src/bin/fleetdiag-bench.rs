@@ -3,7 +3,7 @@
 //! itself as the receiver: `sink` for the raw baseline, `service` for the
 //! real service).
 //!
-//! `cargo run --release -p fleetdiag-tests --bin fleetdiag-bench -- [--quick] [--json bench.json]`
+//! `cargo run --release -p fleetdiag-tests --bin fleetdiag-bench -- [--quick] [--repeat N] [--json bench.json]`
 //!
 //! 1. raw Zenoh: pre-encoded `MeasurementBatch`es as fast as the transport
 //!    takes them (blocking congestion control), to a subscriber that only
@@ -12,10 +12,17 @@
 //!    zero loss (accepted == sent) for batch sizes 1, 10, 100 and 100, 1,000,
 //!    10,000 thrusters;
 //! 3. latency from the put of the batch that completes a fault's isolation to
-//!    the arrival of its `FaultEvent`, at light load and at 80% of capacity
-//!    (event store in memory), and at light load with the store in a file;
+//!    the arrival of its `FaultEvent`, at light load and at 30–80% of
+//!    capacity (event store in memory), and at light load with the store in
+//!    a file;
 //! 4. RSS of the service with 1,000 and 10,000 banks;
-//! 5. `Bank::step` in this process.
+//! 5. `Bank::step` and batch decoding in this process.
+//!
+//! With `--repeat N` every figure but memory is measured N times and shown
+//! as median [min–max]: this machine's figures move by tens of percent from
+//! run to run. Single figures: `core` (in-process step and decode),
+//! `latency RATE` (RATE background samples/s), `blast`/`sink`/`service`
+//! (the parts, for profiling).
 
 use std::io::{BufRead, Write};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
@@ -308,13 +315,8 @@ async fn wait_accepted(session: &zenoh::Session, expected: u64, patience: Durati
     }
 }
 
-#[derive(Debug, Clone, Copy, Default)]
-struct RawResult {
-    msgs_per_s: f64,
-    samples_per_s: f64,
-}
-
-async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> RawResult {
+/// Samples/s that reach a bare subscriber (counting, or decoding too).
+async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> f64 {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut child = ChildProc::spawn(&["sink", &endpoint, if decode { "decode" } else { "count" }]);
     let session = zenoh::open(zconfig(None, Some(&endpoint)))
@@ -338,26 +340,11 @@ async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> RawResult {
     if got < sent {
         eprintln!("raw baseline: {got} of {sent} messages arrived");
     }
-    let msgs_per_s = got as f64 / span.max(1e-9);
-    RawResult {
-        msgs_per_s,
-        samples_per_s: msgs_per_s * batch as f64,
-    }
-}
-
-#[derive(Debug, Clone, Copy, Default)]
-struct ServiceResult {
-    samples_per_s: f64,
-    trials: usize,
+    got as f64 / span.max(1e-9) * batch as f64
 }
 
 /// Highest paced rate the service takes with zero loss.
-async fn service_capacity(
-    batch: usize,
-    thrusters: usize,
-    trial_s: f64,
-    start_rate: f64,
-) -> ServiceResult {
+async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_rate: f64) -> f64 {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let child = ChildProc::spawn(&["service", &endpoint]);
     let session = zenoh::open(zconfig(None, Some(&endpoint)))
@@ -370,11 +357,9 @@ async fn service_capacity(
     let mut best = 0.0f64;
     let mut worst_fail = f64::INFINITY;
     let mut rate;
-    let mut trials = 0;
     // First as fast as the transport takes it, like the raw baseline: if
     // nothing is lost, the service is transport-bound and that is the figure.
     {
-        trials += 1;
         let rounds = ((4_000_000.0 * trial_s) / (batch * thrusters) as f64)
             .ceil()
             .max(1.0) as u64;
@@ -393,15 +378,11 @@ async fn service_capacity(
         if ok {
             let _ = session.close().await;
             child.finish();
-            return ServiceResult {
-                samples_per_s: achieved,
-                trials,
-            };
+            return achieved;
         }
         rate = start_rate.min(achieved);
     }
     for _ in 0..9 {
-        trials += 1;
         let rounds = ((rate * trial_s) / (batch * thrusters) as f64)
             .ceil()
             .max(1.0) as u64;
@@ -439,10 +420,7 @@ async fn service_capacity(
     }
     let _ = session.close().await;
     child.finish();
-    ServiceResult {
-        samples_per_s: best,
-        trials,
-    }
+    best
 }
 
 /// Latency of isolation events: `faulty` thrusters with a torque step at
@@ -687,33 +665,89 @@ fn decode_ns_per_sample() -> (f64, f64) {
     (codec_ns, prost_ns)
 }
 
-async fn orchestrate(quick: bool, json: Option<String>) {
+/// Median, minimum and maximum of repeated measurements.
+fn spread(values: &[f64]) -> (f64, f64, f64) {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let median = if v.is_empty() {
+        f64::NAN
+    } else if v.len() % 2 == 1 {
+        v[v.len() / 2]
+    } else {
+        0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+    };
+    (
+        median,
+        v.first().copied().unwrap_or(f64::NAN),
+        v.last().copied().unwrap_or(f64::NAN),
+    )
+}
+
+/// "median [min–max]" of repeated measurements, or the value alone.
+fn shown(values: &[f64], scale: f64, decimals: usize) -> String {
+    let (m, lo, hi) = spread(values);
+    if values.len() > 1 {
+        format!(
+            "{:.*} [{:.*}–{:.*}]",
+            decimals,
+            m * scale,
+            decimals,
+            lo * scale,
+            decimals,
+            hi * scale
+        )
+    } else {
+        format!("{:.*}", decimals, m * scale)
+    }
+}
+
+/// Load points of the latency curve, as fractions of the measured capacity.
+const LOAD_FRACTIONS: [f64; 4] = [0.3, 0.5, 0.65, 0.8];
+
+async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
     let trial_s = if quick { 1.0 } else { 2.0 };
     println!(
-        "fleetdiag-bench on {} cores; publisher and receivers in separate processes, loopback TCP",
-        std::thread::available_parallelism().map_or(1, |n| n.get())
+        "fleetdiag-bench on {} cores; publisher and receivers in separate processes, loopback TCP; {repeat} run(s) of each figure{}",
+        std::thread::available_parallelism().map_or(1, |n| n.get()),
+        if repeat > 1 {
+            ", shown as median [min–max]"
+        } else {
+            ""
+        }
     );
-    let core = core_step_ns();
+    let core: Vec<f64> = (0..repeat).map(|_| core_step_ns()).collect();
     println!(
-        "core: Bank::step {core:.1} ns per thruster-sample (in process, paper scenario, 1 kHz)"
+        "core: Bank::step {} ns per thruster-sample (in process, paper scenario, 1 kHz)",
+        shown(&core, 1.0, 1)
     );
-    let (decode_ns, prost_ns) = decode_ns_per_sample();
+    let decoding: Vec<(f64, f64)> = (0..repeat).map(|_| decode_ns_per_sample()).collect();
+    let decode_ns: Vec<f64> = decoding.iter().map(|d| d.0).collect();
+    let prost_ns: Vec<f64> = decoding.iter().map(|d| d.1).collect();
     println!(
-        "decode: {decode_ns:.1} ns per sample of a 100-sample batch (prost's generic decoder: {prost_ns:.1} ns)"
+        "decode: {} ns per sample of a 100-sample batch (prost's generic decoder: {} ns)",
+        shown(&decode_ns, 1.0, 1),
+        shown(&prost_ns, 1.0, 1)
     );
     let batches: &[usize] = if quick { &[100] } else { &[1, 10, 100] };
     let thruster_counts: &[usize] = if quick { &[1000] } else { &[100, 1000, 10_000] };
-    let mut raw = Vec::new();
+    // (batch, count-only samples/s per run, decoding samples/s per run)
+    let mut raw: Vec<(usize, Vec<f64>, Vec<f64>)> = Vec::new();
     for &b in batches {
-        let count = raw_baseline(b, false, trial_s).await;
-        let decode = raw_baseline(b, true, trial_s).await;
+        let mut count = Vec::new();
+        let mut decode = Vec::new();
+        for _ in 0..repeat {
+            count.push(raw_baseline(b, false, trial_s).await);
+            decode.push(raw_baseline(b, true, trial_s).await);
+        }
         println!(
-            "raw zenoh B={b:>3}: count-only {:>9.0} msg/s = {:>10.0} samples/s; decoding {:>9.0} msg/s = {:>10.0} samples/s",
-            count.msgs_per_s, count.samples_per_s, decode.msgs_per_s, decode.samples_per_s
+            "raw zenoh B={b:>3}: count-only {} samples/s; decoding {} samples/s",
+            shown(&count, 1.0, 0),
+            shown(&decode, 1.0, 0)
         );
         raw.push((b, count, decode));
     }
-    let mut svc = Vec::new();
+    // (batch, thrusters, samples/s per run, median raw count-only baseline)
+    let mut svc: Vec<(usize, usize, Vec<f64>, f64)> = Vec::new();
     for &b in batches {
         for &k in thruster_counts {
             let start = match b {
@@ -721,41 +755,59 @@ async fn orchestrate(quick: bool, json: Option<String>) {
                 10 => 200_000.0,
                 _ => 500_000.0,
             };
-            let r = service_capacity(b, k, trial_s, start).await;
+            let mut rates = Vec::new();
+            for _ in 0..repeat {
+                rates.push(service_capacity(b, k, trial_s, start).await);
+            }
             let base = raw
                 .iter()
                 .find(|x| x.0 == b)
-                .map_or(f64::NAN, |x| x.1.samples_per_s);
+                .map_or(f64::NAN, |x| spread(&x.1).0);
+            let ratios: Vec<f64> = rates.iter().map(|r| r / base).collect();
             println!(
-                "service  B={b:>3} K={k:>5}: {:>10.0} thruster-samples/s with zero loss = {:>5.1}% of raw ({} trials)",
-                r.samples_per_s,
-                100.0 * r.samples_per_s / base,
-                r.trials
+                "service  B={b:>3} K={k:>5}: {} thruster-samples/s with zero loss = {}% of raw",
+                shown(&rates, 1.0, 0),
+                shown(&ratios, 100.0, 1)
             );
-            svc.push((b, k, r, base));
+            svc.push((b, k, rates, base));
         }
     }
     let capacity_100 = svc
         .iter()
         .filter(|x| x.0 == 100)
-        .map(|x| x.2.samples_per_s)
+        .map(|x| spread(&x.2).0)
         .fold(0.0, f64::max);
-    let light = latency(100, 0.0, None).await;
-    let loaded = latency(100, (0.8 * capacity_100 - 100_000.0).max(0.0), None).await;
+    // Latency: (background samples/s, p50 per run, p99 per run, max per run)
+    type Curve = Vec<(f64, Vec<f64>, Vec<f64>, Vec<f64>)>;
+    let mut curve: Curve = Vec::new();
+    for load in std::iter::once(0.0).chain(LOAD_FRACTIONS) {
+        let rate = (load * capacity_100 - 100_000.0).max(0.0);
+        let (mut p50, mut p99, mut max) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..repeat {
+            let r = latency(100, rate, None).await;
+            p50.push(r.0);
+            p99.push(r.1);
+            max.push(r.2);
+        }
+        println!(
+            "latency {}: p50 {} ms, p99 {} ms, max {} ms",
+            if load == 0.0 {
+                "light load (100 thrusters, 100k samples/s)".to_string()
+            } else {
+                format!(
+                    "at {:.0}% of capacity ({:.0} samples/s)",
+                    load * 100.0,
+                    load * capacity_100
+                )
+            },
+            shown(&p50, 1.0, 2),
+            shown(&p99, 1.0, 2),
+            shown(&max, 1.0, 2)
+        );
+        curve.push((load, p50, p99, max));
+    }
     let store_dir = tempfile::tempdir().expect("temp dir");
     let durable = latency(100, 0.0, Some(store_dir.path())).await;
-    println!(
-        "latency light load (100 thrusters, 100k samples/s): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events)",
-        light.0, light.1, light.2, light.3
-    );
-    println!(
-        "latency at 80% of capacity ({:.0} samples/s): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events)",
-        0.8 * capacity_100,
-        loaded.0,
-        loaded.1,
-        loaded.2,
-        loaded.3
-    );
     println!(
         "latency light load, event store in a file (commit before publish): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events)",
         durable.0, durable.1, durable.2, durable.3
@@ -769,14 +821,18 @@ async fn orchestrate(quick: bool, json: Option<String>) {
         (m10k.saturating_sub(base)) as f64 / 10_000.0
     );
     if let Some(path) = json {
+        let runs = |v: &[f64]| {
+            let (median, min, max) = spread(v);
+            serde_json::json!({"median": median, "min": min, "max": max, "runs": v})
+        };
         let v = serde_json::json!({
-            "core_ns_per_step": core,
-            "decode_ns_per_sample": decode_ns,
-            "prost_decode_ns_per_sample": prost_ns,
-            "raw": raw.iter().map(|(b, c, d)| serde_json::json!({"batch": b, "count_samples_per_s": c.samples_per_s, "decode_samples_per_s": d.samples_per_s})).collect::<Vec<_>>(),
-            "service": svc.iter().map(|(b, k, r, base)| serde_json::json!({"batch": b, "thrusters": k, "samples_per_s": r.samples_per_s, "ratio_to_raw": r.samples_per_s / base})).collect::<Vec<_>>(),
-            "latency_light_ms": {"p50": light.0, "p99": light.1, "max": light.2, "events": light.3},
-            "latency_80pct_ms": {"p50": loaded.0, "p99": loaded.1, "max": loaded.2, "events": loaded.3},
+            "repeat": repeat,
+            "core_ns_per_step": runs(&core),
+            "decode_ns_per_sample": runs(&decode_ns),
+            "prost_decode_ns_per_sample": runs(&prost_ns),
+            "raw": raw.iter().map(|(b, c, d)| serde_json::json!({"batch": b, "count_samples_per_s": runs(c), "decode_samples_per_s": runs(d)})).collect::<Vec<_>>(),
+            "service": svc.iter().map(|(b, k, r, base)| serde_json::json!({"batch": b, "thrusters": k, "samples_per_s": runs(r), "ratio_to_raw": spread(r).0 / base})).collect::<Vec<_>>(),
+            "latency_ms": curve.iter().map(|(load, p50, p99, max)| serde_json::json!({"load_fraction": load, "p50": runs(p50), "p99": runs(p99), "max": runs(max)})).collect::<Vec<_>>(),
             "latency_light_durable_store_ms": {"p50": durable.0, "p99": durable.1, "max": durable.2, "events": durable.3},
             "rss_bytes": {"idle": base, "banks_1000": m1k, "banks_10000": m10k},
         });
@@ -829,11 +885,17 @@ fn main() {
         }),
         _ => {
             let quick = args.iter().any(|a| a == "--quick");
+            let repeat = args
+                .iter()
+                .position(|a| a == "--repeat")
+                .and_then(|i| args.get(i + 1)?.parse().ok())
+                .unwrap_or(1usize)
+                .max(1);
             let json = args
                 .iter()
                 .position(|a| a == "--json")
                 .and_then(|i| args.get(i + 1).cloned());
-            rt.block_on(orchestrate(quick, json));
+            rt.block_on(orchestrate(quick, repeat, json));
         }
     }
 }
