@@ -33,8 +33,56 @@ const LENGTH_DELIMITED: u64 = 2;
 /// Reads a varint at `*at`, advancing it. `None` if it runs off the end or
 /// is longer than ten bytes, or its tenth byte overflows 64 bits (prost
 /// rejects those).
+///
+/// Eight bytes at a time where eight are left: the first byte without its
+/// continuation bit ends the varint, and the 7-bit groups are packed
+/// together by three shift-and-mask steps. Nanosecond times take nine bytes,
+/// so this is most of the decoding of a batch.
 #[inline]
 fn varint(buf: &[u8], at: &mut usize) -> Option<u64> {
+    let Some(&[b0, b1, b2, b3, b4, b5, b6, b7]) = buf.get(*at..at.wrapping_add(8)) else {
+        return varint_bytewise(buf, at);
+    };
+    let word = u64::from_le_bytes([b0, b1, b2, b3, b4, b5, b6, b7]);
+    let ends = !word & 0x8080_8080_8080_8080;
+    if ends != 0 {
+        let len = (ends.trailing_zeros() / 8 + 1) as usize;
+        let kept = if len == 8 {
+            word
+        } else {
+            word & ((1u64 << (8 * len)) - 1)
+        };
+        *at += len;
+        return Some(pack_groups(kept));
+    }
+    // Nine or ten bytes: the eight give the low 56 bits.
+    let low = pack_groups(word);
+    let ninth = *buf.get(*at + 8)?;
+    if ninth < 0x80 {
+        *at += 9;
+        return Some(low | u64::from(ninth) << 56);
+    }
+    let tenth = *buf.get(*at + 9)?;
+    if tenth > 1 {
+        return None;
+    }
+    *at += 10;
+    Some(low | u64::from(ninth & 0x7f) << 56 | u64::from(tenth) << 63)
+}
+
+/// The low 7 bits of each of the eight bytes of `word`, packed into 56 bits
+/// (byte 0 lowest).
+#[inline]
+fn pack_groups(word: u64) -> u64 {
+    let x = word & 0x7f7f_7f7f_7f7f_7f7f;
+    let x = (x & 0x007f_007f_007f_007f) | ((x & 0x7f00_7f00_7f00_7f00) >> 1);
+    let x = (x & 0x0000_3fff_0000_3fff) | ((x & 0x3fff_0000_3fff_0000) >> 2);
+    (x & 0x0000_0000_0fff_ffff) | ((x & 0x0fff_ffff_0000_0000) >> 4)
+}
+
+/// [`varint`] one byte at a time, for the last bytes of a buffer.
+#[inline]
+fn varint_bytewise(buf: &[u8], at: &mut usize) -> Option<u64> {
     let mut value = 0u64;
     for shift in 0..10 {
         let byte = *buf.get(*at)?;
@@ -66,11 +114,11 @@ fn packed_doubles(bytes: &[u8], out: &mut Vec<f64>) -> Option<()> {
     if bytes.len() % 8 != 0 {
         return None;
     }
-    out.extend(
-        bytes
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])),
-    );
+    let start = out.len();
+    out.resize(start + bytes.len() / 8, 0.0);
+    for (value, c) in out[start..].iter_mut().zip(bytes.chunks_exact(8)) {
+        *value = f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+    }
     Some(())
 }
 
@@ -163,8 +211,46 @@ mod tests {
             (&[0x80], None),
         ];
         for (bytes, want) in cases {
-            let mut at = 0;
-            assert_eq!(varint(bytes, &mut at), want, "{bytes:?}");
+            // Alone (the bytewise path) and followed by padding (the
+            // word-at-a-time path): the same answer and the same length. A
+            // bad varint is padded with continuation bytes, so that it stays
+            // bad.
+            for pad in [0, 12] {
+                let mut padded = bytes.to_vec();
+                padded.resize(bytes.len() + pad, if want.is_some() { 0x55 } else { 0x80 });
+                let mut at = 0;
+                assert_eq!(varint(&padded, &mut at), want, "{bytes:?} + {pad}");
+                if want.is_some() {
+                    assert_eq!(at, bytes.len(), "{bytes:?} + {pad}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn word_and_bytewise_varints_agree_on_every_length() {
+        // Every length 1..=10 with varied bits, at every offset in a buffer.
+        let mut values = vec![0u64, 1, u64::MAX, 1_700_000_000_000_000_000];
+        for bits in 1..64 {
+            values.push((1u64 << bits) - 1);
+            values.push(1u64 << bits);
+            values.push(0x5555_5555_5555_5555 >> (64 - bits));
+        }
+        for value in values {
+            let mut encoded = Vec::new();
+            prost::encoding::encode_varint(value, &mut encoded);
+            for lead in 0..3 {
+                for tail in 0..10 {
+                    let mut buf = vec![0x80; lead];
+                    let start = buf.len();
+                    buf.extend_from_slice(&encoded);
+                    buf.resize(buf.len() + tail, 0xff);
+                    let (mut fast, mut slow) = (start, start);
+                    assert_eq!(varint(&buf, &mut fast), Some(value));
+                    assert_eq!(varint_bytewise(&buf, &mut slow), Some(value));
+                    assert_eq!((fast, slow), (start + encoded.len(), start + encoded.len()));
+                }
+            }
         }
     }
 
