@@ -187,11 +187,17 @@ pub async fn publish_fleet_with(
     let mut report = PublishReport::default();
     let mut publishers = Vec::with_capacity(fleet.len());
     for t in fleet {
-        match session
-            .declare_publisher(t.id.measurements_key())
-            .congestion_control(CongestionControl::Block)
-            .await
-        {
+        // A declared key expression goes on the wire as a small id instead
+        // of the whole key: cheaper for every router and for the service,
+        // which then matches no key expression per batch.
+        let declared = match session.declare_keyexpr(t.id.measurements_key()).await {
+            Ok(k) => session.declare_publisher(k),
+            Err(e) => {
+                tracing::warn!(thruster = %t.id, error = %e, "key expression not declared");
+                session.declare_publisher(t.id.measurements_key())
+            }
+        };
+        match declared.congestion_control(CongestionControl::Block).await {
             Ok(p) => publishers.push(Some(p)),
             Err(e) => {
                 tracing::error!(thruster = %t.id, error = %e, "cannot declare publisher");

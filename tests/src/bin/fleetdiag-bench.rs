@@ -36,6 +36,7 @@ use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1::{self, MeasurementBatch};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
+use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
@@ -271,10 +272,30 @@ impl Payloads {
     }
 }
 
+/// One declared publisher per key, as a gateway (and `fleetdiag-sim`)
+/// publishes: the key is declared once, and every put carries its id rather
+/// than the whole key, so the receiver matches no key expression per message.
+async fn publishers(session: &zenoh::Session, keys: &[String]) -> Vec<Publisher<'static>> {
+    let mut out = Vec::with_capacity(keys.len());
+    for k in keys {
+        let key = session
+            .declare_keyexpr(k.clone())
+            .await
+            .expect("key expression");
+        out.push(
+            session
+                .declare_publisher(key)
+                .congestion_control(CongestionControl::Block)
+                .await
+                .expect("publisher"),
+        );
+    }
+    out
+}
+
 /// Puts the messages paced at `rate_msgs` messages/s (None: as fast as possible).
 async fn blast(
-    session: &zenoh::Session,
-    keys: &[String],
+    publishers: &[Publisher<'static>],
     msgs: Vec<(usize, Vec<u8>)>,
     rate_msgs: Option<f64>,
 ) -> f64 {
@@ -289,11 +310,7 @@ async fn blast(
                 tokio::time::sleep(due - now).await;
             }
         }
-        session
-            .put(keys[k].as_str(), payload)
-            .congestion_control(CongestionControl::Block)
-            .await
-            .expect("put");
+        publishers[k].put(payload).await.expect("put");
     }
     start.elapsed().as_secs_f64()
 }
@@ -324,11 +341,12 @@ async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> f64 {
         .expect("open");
     tokio::time::sleep(Duration::from_millis(500)).await;
     let payloads = Payloads::new(1000, batch, "raw-");
+    let pubs = publishers(&session, &payloads.keys).await;
     // Size the run so it lasts about `seconds` at ~150k messages/s.
     let rounds = ((150_000.0 * seconds) / 1000.0).ceil() as u64;
     let msgs = payloads.rounds(0, rounds.max(1));
     let sent = msgs.len() as u64;
-    blast(&session, &payloads.keys, msgs, None).await;
+    blast(&pubs, msgs, None).await;
     tokio::time::sleep(Duration::from_millis(500)).await;
     let answer = child.ask("report");
     let mut it = answer.split_whitespace();
@@ -352,6 +370,7 @@ async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_ra
         .expect("open");
     tokio::time::sleep(Duration::from_millis(500)).await;
     let payloads = Payloads::new(thrusters, batch, "bench-");
+    let pubs = publishers(&session, &payloads.keys).await;
     let mut next_batch = 0u64;
     let mut accepted_before = 0u64;
     let mut best = 0.0f64;
@@ -366,7 +385,7 @@ async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_ra
         let msgs = payloads.rounds(next_batch, rounds);
         next_batch += rounds;
         let sent = (msgs.len() * batch) as u64;
-        let wall = blast(&session, &payloads.keys, msgs, None).await;
+        let wall = blast(&pubs, msgs, None).await;
         let total = wait_accepted(&session, accepted_before + sent, Duration::from_secs(5)).await;
         let ok = total >= accepted_before + sent;
         let achieved = sent as f64 / wall;
@@ -390,7 +409,7 @@ async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_ra
         next_batch += rounds;
         let sent = (msgs.len() * batch) as u64;
         let rate_msgs = rate / batch as f64;
-        let wall = blast(&session, &payloads.keys, msgs, Some(rate_msgs)).await;
+        let wall = blast(&pubs, msgs, Some(rate_msgs)).await;
         let achieved = sent as f64 / wall;
         let total = wait_accepted(&session, accepted_before + sent, Duration::from_secs(3)).await;
         let ok = total >= accepted_before + sent;
@@ -609,7 +628,7 @@ async fn memory() -> (u64, u64, u64) {
         let p = Payloads::new(n, 10, "mem-");
         let msgs: Vec<(usize, Vec<u8>)> = (seen..n).map(|k| (k, p.encode(k, 0))).collect();
         seen = n;
-        blast(&session, &p.keys, msgs, None).await;
+        blast(&publishers(&session, &p.keys).await, msgs, None).await;
         wait_accepted(&session, (n * 10) as u64, Duration::from_secs(20)).await;
         at.push(child.ask("rss").parse::<u64>().unwrap_or(0));
     }
@@ -879,7 +898,8 @@ fn main() {
             let p = Payloads::new(thrusters, batch, "blast-");
             let msgs = p.rounds(0, rounds);
             let n = msgs.len() * batch;
-            let wall = blast(&session, &p.keys, msgs, None).await;
+            let pubs = publishers(&session, &p.keys).await;
+            let wall = blast(&pubs, msgs, None).await;
             println!("{n} samples in {wall:.2} s: {:.0}/s", n as f64 / wall);
             let _ = session.close().await;
         }),
