@@ -446,9 +446,10 @@ async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_ra
 /// staggered onsets, plus `background_rate` healthy samples/s; the service's
 /// event store in memory, or in a file under `store_dir` (every event then
 /// waits for its commit).
-/// One put of the latency run: key, payload, and the faulty thruster whose
-/// isolating batch it is, if any.
-type Scheduled<'a> = (&'a str, Vec<u8>, Option<usize>);
+/// One put of the latency run: publisher (faulty thrusters first, then the
+/// background), payload, and the faulty thruster whose isolating batch it
+/// is, if any.
+type Scheduled = (usize, Vec<u8>, Option<usize>);
 
 async fn latency(
     faulty: usize,
@@ -537,6 +538,9 @@ async fn latency(
     } else {
         0
     };
+    let mut keys: Vec<String> = streams.iter().map(|s| s.0.clone()).collect();
+    keys.extend(bg.keys.iter().cloned());
+    let pubs = publishers(&session, &keys).await;
     let mut schedule: Vec<Vec<Scheduled>> = Vec::with_capacity(rounds);
     let mut bg_j = vec![0u64; bg.ids.len()];
     let mut bg_k = 0usize;
@@ -546,16 +550,16 @@ async fn latency(
                 let k = bg_k % bg.ids.len();
                 bg_k += 1;
                 bg_j[k] += 1;
-                (bg.keys[k].as_str(), bg.encode(k, bg_j[k] - 1), None)
+                (faulty + k, bg.encode(k, bg_j[k] - 1), None)
             })
             .collect();
         let faulty_now: Vec<_> = streams
             .iter()
             .enumerate()
-            .filter_map(|(f, (key, batches, isolating))| {
+            .filter_map(|(f, (_, batches, isolating))| {
                 batches
                     .get(round)
-                    .map(|b| (key.as_str(), b.clone(), (round == *isolating).then_some(f)))
+                    .map(|b| (f, b.clone(), (round == *isolating).then_some(f)))
             })
             .collect();
         let n = faulty_now.len();
@@ -580,11 +584,7 @@ async fn latency(
             if let Some(f) = isolating {
                 sent_at[f] = Some(Instant::now());
             }
-            session
-                .put(key, payload)
-                .congestion_control(CongestionControl::Block)
-                .await
-                .expect("put");
+            pubs[key].put(payload).await.expect("put");
         }
     }
     tokio::time::sleep(Duration::from_millis(500)).await;
