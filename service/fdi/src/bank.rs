@@ -671,22 +671,20 @@ impl Bank {
 
     fn validate(&self, s: &Sample) -> Result<(), SampleError> {
         let lim = &self.design.config.limits;
-        // The common case in one branch: every field finite and in range
-        // (NaN fails `<=`, and an infinite limit still needs `is_finite`).
-        let within = |x: f64, limit: f64| (x.abs() <= limit) & x.is_finite();
-        let fine = within(s.input_v, lim.max_input_v)
-            & within(s.omega_rad_s, lim.max_speed_rad_s)
-            & within(s.current_a, lim.max_current_a)
-            & within(s.eta_m_s, lim.max_vehicle_speed_m_s);
-        if fine {
-            return self.validate_time(s);
-        }
         let fields = [
             ("input_v", s.input_v, lim.max_input_v),
             ("omega_rad_s", s.omega_rad_s, lim.max_speed_rad_s),
             ("current_a", s.current_a, lim.max_current_a),
             ("eta_m_s", s.eta_m_s, lim.max_vehicle_speed_m_s),
         ];
+        // The common case in one branch: every field finite and in range
+        // (NaN fails `<=`, and an infinite limit still needs `is_finite`).
+        let fine = fields.iter().fold(true, |fine, &(_, value, limit)| {
+            fine & (value.abs() <= limit) & value.is_finite()
+        });
+        if fine {
+            return self.validate_time(s);
+        }
         for (field, value, limit) in fields {
             if !value.is_finite() {
                 return Err(SampleError::NonFinite { field });
