@@ -105,7 +105,8 @@ pub fn metric_in(text: &str, name: &str) -> f64 {
     text.lines()
         .filter(|l| l.starts_with(name) && !l.starts_with('#'))
         .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
+        // Not `sum()`: a float sum of nothing is −0, printed as "-0".
+        .fold(0.0, |total, v| total + v)
 }
 
 /// A metric scraped from the service's `/metrics` on `addr`; NaN when the
