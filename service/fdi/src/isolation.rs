@@ -200,6 +200,7 @@ impl Isolator {
     /// Feeds the residuals of one sample. With `frozen` (warm-up after a
     /// (re-)initialisation, or threshold learning) the flags are tracked but
     /// no transition happens and the debounce restarts.
+    #[inline]
     pub fn update(
         &mut self,
         t_ns: i64,
