@@ -360,6 +360,9 @@ pub struct BankDesign {
     /// F and C of (1) for the inter-sample paths of the channels (u is held,
     /// so G adds no drift).
     f: [[f64; 2]; 2],
+    /// F[j][i] when channel j's drift carries the other channel i's change
+    /// (only when i is the slower channel, module docs of `discrete`).
+    cross_drift: [Option<f64>; 2],
     c_psi: [f64; 2],
     /// The model whose output is channel j, if any: the trend of its
     /// innovation is the trend of the channel's unexplained forcing.
@@ -564,12 +567,17 @@ impl BankDesign {
                 .iter()
                 .position(|m| m.r_star[j] == 1.0 && m.r_star[1 - j] == 0.0)
         });
+        let cross_drift = [0usize, 1].map(|j| {
+            let i = 1 - j;
+            (f[(i, i)].abs() < f[(j, j)].abs()).then_some(f[(j, i)])
+        });
         let c = &system.nonlinear[0].c;
         Ok(Arc::new(Self {
             params,
             config,
             models,
             f: [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]],
+            cross_drift,
             c_psi: [c[0], c[1]],
             channel_model,
             sliding,
@@ -832,9 +840,9 @@ impl Bank {
         // `discrete`).
         let mut drift = [0.0; 2];
         for (j, dj) in drift.iter_mut().enumerate() {
-            let i = 1 - j;
-            if d.f[i][i].abs() < d.f[j][j].abs() {
-                *dj = d.f[j][i] * (next.y[i] - prev.y[i]);
+            if let Some(f_ji) = d.cross_drift[j] {
+                let i = 1 - j;
+                *dj = f_ji * (next.y[i] - prev.y[i]);
             }
             *dj += d.c_psi[j] * (next.psi - prev.psi);
             if let Some(m) = d.channel_model[j] {
