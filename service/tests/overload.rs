@@ -16,7 +16,7 @@ use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
 use zenoh::qos::CongestionControl;
 
 mod common;
-use common::{Process, metric, rss_bytes};
+use common::{Process, metric, metrics_service_config, rss_bytes};
 
 const THRUSTERS: usize = 100;
 /// Samples per batch in the overload (the largest batch the schema allows).
@@ -81,17 +81,12 @@ async fn statuses(session: &zenoh::Session) -> Vec<v1::ThrusterStatus> {
 async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = loopback::endpoint().expect("endpoint");
-    let metrics_addr = format!("127.0.0.1:{}", loopback::free_port().expect("port"));
-    let config = dir.path().join("fleetdiag.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n\n\
-             [service]\ninstance_id = \"overload-1\"\nworkers = 1\nqueue_capacity = 256\n\
-             metrics_addr = \"{metrics_addr}\"\n"
-        ),
-    )
-    .expect("write config");
+    let (config, metrics_addr) = metrics_service_config(
+        dir.path(),
+        &endpoint,
+        "overload-1",
+        "workers = 1\nqueue_capacity = 256\n",
+    );
     let service = Process::service(&config);
     let pid = service.pid();
     let open = |c| async move { zenoh::open(c).await.expect("open") };

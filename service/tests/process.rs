@@ -13,7 +13,7 @@ use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
 
 mod common;
-use common::{http_get, metric_in};
+use common::{http_get, metric_in, metrics_service_config};
 
 fn free_port() -> u16 {
     loopback::free_port().expect("free port")
@@ -28,15 +28,7 @@ async fn peer(endpoint: &str) -> zenoh::Session {
 async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let metrics_addr = format!("127.0.0.1:{}", free_port());
-    let config = dir.path().join("fleetdiag.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n\n[service]\ninstance_id = \"proc-1\"\nmetrics_addr = \"{metrics_addr}\"\n"
-        ),
-    )
-    .expect("write config");
+    let (config, metrics_addr) = metrics_service_config(dir.path(), &endpoint, "proc-1", "");
     let mut child = Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
         .args(["run", "--config", config.to_str().expect("utf-8")])
         .stdout(Stdio::null())

@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use fleetdiag_sim::loopback;
 
 mod common;
-use common::{Process, metric, rss_bytes};
+use common::{Process, metric, metrics_service_config, rss_bytes};
 
 /// Bound on the service's RSS growth over the run after its first quarter.
 const RSS_GROWTH_BOUND: u64 = 8 * 1024 * 1024;
@@ -49,17 +49,12 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
     );
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = loopback::endpoint().expect("endpoint");
-    let metrics_addr = format!("127.0.0.1:{}", loopback::free_port().expect("port"));
-    let config = dir.path().join("fleetdiag.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n\n\
-             [service]\ninstance_id = \"soak-1\"\nmetrics_addr = \"{metrics_addr}\"\n\n\
-             [store]\npath = \"events.redb\"\n"
-        ),
-    )
-    .expect("write config");
+    let (config, metrics_addr) = metrics_service_config(
+        dir.path(),
+        &endpoint,
+        "soak-1",
+        "\n[store]\npath = \"events.redb\"\n",
+    );
     let service = Process::service(&config);
     let pid = service.pid();
     let link = ["--mode", "peer", "--connect", endpoint.as_str()];

@@ -1,12 +1,36 @@
 //! Shared by the process tests: a child process killed when dropped (a
-//! failing test leaves none behind), the service binary started on a config
-//! file, its RSS, and its Prometheus metrics over HTTP.
+//! failing test leaves none behind), the service's config file, the service
+//! binary started on it, its RSS, and its Prometheus metrics over HTTP.
 
 #![allow(dead_code)] // each test binary uses its own subset
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
+
+/// Writes `fleetdiag.toml` in `dir` for a service that listens on
+/// `endpoint` as a peer and serves metrics on a free loopback port; `extra`
+/// follows the `[service]` lines (more of its keys, then any further
+/// sections). Returns the file and the metrics address.
+pub fn metrics_service_config(
+    dir: &Path,
+    endpoint: &str,
+    instance_id: &str,
+    extra: &str,
+) -> (PathBuf, String) {
+    let port = fleetdiag_sim::loopback::free_port().expect("free port");
+    let metrics_addr = format!("127.0.0.1:{port}");
+    let config = dir.join("fleetdiag.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n\n\
+             [service]\ninstance_id = \"{instance_id}\"\nmetrics_addr = \"{metrics_addr}\"\n{extra}"
+        ),
+    )
+    .expect("write config");
+    (config, metrics_addr)
+}
 
 /// A child process, SIGKILLed and reaped when dropped.
 #[derive(Debug)]
