@@ -217,6 +217,8 @@ struct Worker {
     journal: JournalSender,
     /// Reused decode buffer.
     scratch: v1::MeasurementBatch,
+    /// The scratch batch as samples, for the step loop (`wire::samples_into`).
+    samples: Vec<fleetdiag_fdi::Sample>,
     estimate_interval_ns: i64,
     idle_timeout: Duration,
     metrics: WorkerMetrics,
@@ -484,26 +486,34 @@ impl Worker {
             entry.stream_reset(&"sample clock went back for good");
             entry.backwards_batches = 0;
         }
-        for i in 0..batch.t_ns.len() {
-            match entry.bank.step(&wire::sample_at(batch, i)) {
+        wire::samples_into(batch, &mut self.samples);
+        // Only a restored fault needs the last output (`settle_restored`);
+        // and the output is looked at where the step left it: copying it
+        // right after the step's narrower stores stalls (store forwarding).
+        let keep_last = self.restored.contains_key(key.stream);
+        for sample in &self.samples {
+            let result = entry.bank.step(sample);
+            match &result {
                 Ok(out) => {
                     accepted += 1;
-                    last_output = Some(out);
-                    if let Some(tr) = out.transition {
+                    if keep_last {
+                        last_output = Some(*out);
+                    }
+                    if let Some(tr) = &out.transition {
                         entry.event_sequence += 1;
                         events.push(wire::fault_event(
                             &entry.id,
                             entry.event_sequence,
-                            &tr,
-                            &out,
+                            tr,
+                            out,
                             &self.instance,
                         ));
                     }
-                    if estimate_due(entry, &out, interval) {
-                        estimates.push(wire::estimate_update(&entry.id, &out, &self.instance));
+                    if estimate_due(entry, out, interval) {
+                        estimates.push(wire::estimate_update(&entry.id, out, &self.instance));
                     }
                 }
-                Err(e) => entry.reject(Reason::from_sample(e.reason()), 1, &e),
+                Err(e) => entry.reject(Reason::from_sample(e.reason()), 1, e),
             }
         }
         if !self.restored.is_empty()
@@ -831,6 +841,7 @@ pub async fn run(
             publish_events: !store.is_durable(),
             journal: journal_tx.clone(),
             scratch: v1::MeasurementBatch::default(),
+            samples: Vec::new(),
             metrics: WorkerMetrics {
                 accepted: metrics::counter!("fleetdiag_samples_accepted_total"),
                 batches: metrics::counter!("fleetdiag_batches_total"),

@@ -886,7 +886,8 @@ fn main() {
                 core_step_ns()
             );
         }
-        // `blast ENDPOINT BATCH THRUSTERS ROUNDS`: a bare publisher, for profiling.
+        // `blast ENDPOINT BATCH THRUSTERS ROUNDS [SAMPLES_PER_S]`: a bare
+        // publisher, for profiling; paced when a rate is given.
         Some("blast") => rt.block_on(async {
             let batch: usize = args[2].parse().expect("batch");
             let thrusters: usize = args[3].parse().expect("thrusters");
@@ -899,7 +900,11 @@ fn main() {
             let msgs = p.rounds(0, rounds);
             let n = msgs.len() * batch;
             let pubs = publishers(&session, &p.keys).await;
-            let wall = blast(&pubs, msgs, None).await;
+            let rate_msgs = args
+                .get(5)
+                .and_then(|r| r.parse::<f64>().ok())
+                .map(|r| r / batch as f64);
+            let wall = blast(&pubs, msgs, rate_msgs).await;
             println!("{n} samples in {wall:.2} s: {:.0}/s", n as f64 / wall);
             let _ = session.close().await;
         }),
