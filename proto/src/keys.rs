@@ -221,7 +221,13 @@ pub fn split_fleet_key(key: &str) -> Result<FleetKey<'_>, KeyError> {
     };
     let rest = key.strip_prefix("fleet/").ok_or_else(bad)?;
     let (stream, leaf) = rest.rsplit_once('/').ok_or_else(bad)?;
-    let (vehicle, thruster) = stream.split_once("/thruster/").ok_or_else(bad)?;
+    // Ids hold no '/', so the vehicle ends at the first one. (A char split:
+    // a string pattern's searcher cost ~1,000 instructions per key, and
+    // every measurement batch is split twice.)
+    let (vehicle, thruster) = stream
+        .split_once('/')
+        .and_then(|(vehicle, rest)| Some((vehicle, rest.strip_prefix("thruster/")?)))
+        .ok_or_else(bad)?;
     for id in [vehicle, thruster] {
         if !valid_id(id) {
             return Err(KeyError(format!(

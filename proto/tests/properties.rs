@@ -137,6 +137,30 @@ proptest! {
         }
     }
 
+    /// A fleet key splits exactly when both ids are valid and the channel is
+    /// known, into the ids it was made of: ids drawn to include slashes,
+    /// `thruster` and empty strings.
+    #[test]
+    fn fleet_keys_split_into_their_ids(
+        vehicle in "(thruster|[a-z0-9]{0,3}|/){0,4}",
+        thruster in "(thruster|[a-z0-9]{0,3}|/){0,4}",
+        channel in "measurements|model|truth|meas|",
+    ) {
+        let key = format!("fleet/{vehicle}/thruster/{thruster}/{channel}");
+        let valid = keys::valid_id(&vehicle)
+            && keys::valid_id(&thruster)
+            && ["measurements", "model", "truth"].contains(&channel.as_str());
+        match keys::split_fleet_key(&key) {
+            Ok(k) => {
+                prop_assert!(valid, "{key} accepted");
+                prop_assert_eq!(k.vehicle, vehicle.as_str());
+                prop_assert_eq!(k.thruster, thruster.as_str());
+                prop_assert_eq!(k.stream, format!("{vehicle}/thruster/{thruster}"));
+            }
+            Err(_) => prop_assert!(!valid, "{key} refused"),
+        }
+    }
+
     #[test]
     fn arbitrary_keys_never_panic(key in "[a-z/*$#?_.0-9-]{0,60}") {
         let _ = keys::split_fleet_key(&key);

@@ -362,6 +362,11 @@ async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> f64 {
 }
 
 /// Highest paced rate the service takes with zero loss.
+/// Samples per second of trial in the unpaced first trial: above what the
+/// service takes on this machine, so that the trial lasts at least as long
+/// as a paced one (a short burst measures the ramp-up, not the rate).
+const UNPACED_SAMPLES_PER_S: f64 = 12_000_000.0;
+
 async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_rate: f64) -> f64 {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let child = ChildProc::spawn(&["service", &endpoint]);
@@ -379,7 +384,7 @@ async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_ra
     // First as fast as the transport takes it, like the raw baseline: if
     // nothing is lost, the service is transport-bound and that is the figure.
     {
-        let rounds = ((4_000_000.0 * trial_s) / (batch * thrusters) as f64)
+        let rounds = ((UNPACED_SAMPLES_PER_S * trial_s) / (batch * thrusters) as f64)
             .ceil()
             .max(1.0) as u64;
         let msgs = payloads.rounds(next_batch, rounds);
