@@ -22,6 +22,13 @@ pub struct ZenohSettings {
     pub listen: Vec<String>,
     /// Multicast scouting (off by default: fleets configure their routers).
     pub multicast_scouting: bool,
+    /// Receive buffer of each link, bytes (zenoh's
+    /// `transport.link.rx.buffer_size`): a pool of 64 KiB batch buffers.
+    /// A received batch's buffer stays in use until every measurement
+    /// batch in it has left the worker queues; zenoh's default (one
+    /// buffer) then allocates and zeroes a fresh 64 KiB for nearly every
+    /// read. 4 MiB keeps 64 in the pool; untouched ones cost no RSS.
+    pub rx_buffer_bytes: usize,
     /// A full zenoh JSON5 config; the fields above are applied on top.
     pub config_file: Option<PathBuf>,
 }
@@ -33,6 +40,7 @@ impl Default for ZenohSettings {
             connect: Vec::new(),
             listen: Vec::new(),
             multicast_scouting: false,
+            rx_buffer_bytes: 4 << 20,
             config_file: None,
         }
     }
@@ -135,6 +143,7 @@ mode = "peer"                 # peer | client | router
 connect = []                  # e.g. ["tcp/10.0.0.1:7447"] for a client of a shore router
 listen = []                   # e.g. ["tcp/0.0.0.0:7447"]
 multicast_scouting = false    # fleets configure their routers explicitly
+rx_buffer_bytes = 4194304     # per link: 64 receive buffers of 64 KiB (zenoh's default is one)
 # config_file = "zenoh.json5" # a full zenoh config; the keys above override it
 
 [service]
@@ -362,6 +371,11 @@ impl LoadedConfig {
             },
         )
         .map_err(bad)?;
+        c.insert_json5(
+            "transport/link/rx/buffer_size",
+            &z.rx_buffer_bytes.max(1).to_string(),
+        )
+        .map_err(bad)?;
         Ok(c)
     }
 }
@@ -374,6 +388,22 @@ fn serde_json_list(items: &[String]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn receive_buffer_reaches_the_zenoh_config() {
+        let rx = |text: &str| {
+            ServiceConfig::parse(text, "test")
+                .expect("parses")
+                .resolve(Path::new("."))
+                .expect("resolves")
+                .zenoh_config()
+                .expect("zenoh config")
+                .get_json("transport/link/rx/buffer_size")
+                .expect("key")
+        };
+        assert_eq!(rx(""), "4194304");
+        assert_eq!(rx("[zenoh]\nrx_buffer_bytes = 65535\n"), "65535");
+    }
 
     #[test]
     fn documented_default_is_the_default() {
