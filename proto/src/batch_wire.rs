@@ -44,7 +44,7 @@ fn varint(buf: &[u8], at: &mut usize) -> Option<u64> {
         return varint_bytewise(buf, at);
     };
     let word = u64::from_le_bytes([b0, b1, b2, b3, b4, b5, b6, b7]);
-    let ends = !word & 0x8080_8080_8080_8080;
+    let ends = !word & CONTINUATIONS;
     if ends != 0 {
         let len = (ends.trailing_zeros() / 8 + 1) as usize;
         let kept = if len == 8 {
@@ -69,6 +69,9 @@ fn varint(buf: &[u8], at: &mut usize) -> Option<u64> {
     *at += 10;
     Some(low | u64::from(ninth & 0x7f) << 56 | u64::from(tenth) << 63)
 }
+
+/// The continuation bit of each of eight bytes.
+const CONTINUATIONS: u64 = 0x8080_8080_8080_8080;
 
 /// The low 7 bits of each of the eight bytes of `word`, packed into 56 bits
 /// (byte 0 lowest).
@@ -130,6 +133,17 @@ fn packed_int64(bytes: &[u8], out: &mut Vec<i64>) -> Option<()> {
     // common case (9-byte nanosecond times) without over-allocating.
     out.reserve(bytes.len() / 9);
     let mut at = 0;
+    // Nine-byte varints (every time since 1970 in ns) in one step each: eight
+    // continuation bytes then a last one, told apart by one mask test.
+    while let Some(&[b0, b1, b2, b3, b4, b5, b6, b7, ninth]) = bytes.get(at..at + 9) {
+        let word = u64::from_le_bytes([b0, b1, b2, b3, b4, b5, b6, b7]);
+        if word & CONTINUATIONS == CONTINUATIONS && ninth < 0x80 {
+            out.push((pack_groups(word) | u64::from(ninth) << 56) as i64);
+            at += 9;
+        } else {
+            out.push(varint(bytes, &mut at)? as i64);
+        }
+    }
     while at < bytes.len() {
         out.push(varint(bytes, &mut at)? as i64);
     }
