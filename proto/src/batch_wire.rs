@@ -133,8 +133,9 @@ fn packed_int64(bytes: &[u8], out: &mut Vec<i64>) -> Option<()> {
     // common case (9-byte nanosecond times) without over-allocating.
     out.reserve(bytes.len() / 9);
     let mut at = 0;
-    // Nine-byte varints (every time since 1970 in ns) in one step each: eight
-    // continuation bytes then a last one, told apart by one mask test.
+    // Nine-byte varints (nanosecond times from 1972 to 2262) in one step
+    // each: eight continuation bytes then a last one, told apart by one mask
+    // test.
     while let Some(&[b0, b1, b2, b3, b4, b5, b6, b7, ninth]) = bytes.get(at..at + 9) {
         let word = u64::from_le_bytes([b0, b1, b2, b3, b4, b5, b6, b7]);
         if word & CONTINUATIONS == CONTINUATIONS && ninth < 0x80 {

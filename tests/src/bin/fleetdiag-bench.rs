@@ -361,12 +361,12 @@ async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> f64 {
     got as f64 / span.max(1e-9) * batch as f64
 }
 
-/// Highest paced rate the service takes with zero loss.
 /// Samples per second of trial in the unpaced first trial: above what the
 /// service takes on this machine, so that the trial lasts at least as long
 /// as a paced one (a short burst measures the ramp-up, not the rate).
 const UNPACED_SAMPLES_PER_S: f64 = 12_000_000.0;
 
+/// Highest paced rate the service takes with zero loss.
 async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_rate: f64) -> f64 {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let child = ChildProc::spawn(&["service", &endpoint]);
