@@ -171,6 +171,21 @@ impl PublishReport {
     }
 }
 
+/// A publisher of one thruster's measurement batches, made as gateways
+/// should make theirs: on a declared key expression, so that each put
+/// carries a small id instead of the whole key, and blocking under
+/// congestion rather than dropping.
+pub async fn measurement_publisher(
+    session: &zenoh::Session,
+    key: String,
+) -> zenoh::Result<zenoh::pubsub::Publisher<'static>> {
+    let key = session.declare_keyexpr(key).await?;
+    session
+        .declare_publisher(key)
+        .congestion_control(CongestionControl::Block)
+        .await
+}
+
 /// Publishes every thruster's run: its ground truth (and, if asked, its
 /// model) first and then every `truth_every_s` of wall time, and its batches
 /// interleaved in sample time. Puts block under congestion rather than drop
@@ -187,17 +202,7 @@ pub async fn publish_fleet_with(
     let mut report = PublishReport::default();
     let mut publishers = Vec::with_capacity(fleet.len());
     for t in fleet {
-        // A declared key expression goes on the wire as a small id instead
-        // of the whole key: cheaper for every router and for the service,
-        // which then matches no key expression per batch.
-        let declared = match session.declare_keyexpr(t.id.measurements_key()).await {
-            Ok(k) => session.declare_publisher(k),
-            Err(e) => {
-                tracing::warn!(thruster = %t.id, error = %e, "key expression not declared");
-                session.declare_publisher(t.id.measurements_key())
-            }
-        };
-        match declared.congestion_control(CongestionControl::Block).await {
+        match measurement_publisher(session, t.id.measurements_key()).await {
             Ok(p) => publishers.push(Some(p)),
             Err(e) => {
                 tracing::error!(thruster = %t.id, error = %e, "cannot declare publisher");

@@ -35,9 +35,9 @@ use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Sample, Thruste
 use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1::{self, MeasurementBatch};
+use fleetdiag_sim::publish::measurement_publisher;
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
 use zenoh::pubsub::Publisher;
-use zenoh::qos::CongestionControl;
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const PERIOD_NS: i64 = 1_000_000;
@@ -272,20 +272,13 @@ impl Payloads {
     }
 }
 
-/// One declared publisher per key, as a gateway (and `fleetdiag-sim`)
-/// publishes: the key is declared once, and every put carries its id rather
-/// than the whole key, so the receiver matches no key expression per message.
+/// One publisher per key, made as `fleetdiag-sim` makes its own (a declared
+/// key expression: every put carries an id rather than the whole key).
 async fn publishers(session: &zenoh::Session, keys: &[String]) -> Vec<Publisher<'static>> {
     let mut out = Vec::with_capacity(keys.len());
     for k in keys {
-        let key = session
-            .declare_keyexpr(k.clone())
-            .await
-            .expect("key expression");
         out.push(
-            session
-                .declare_publisher(key)
-                .congestion_control(CongestionControl::Block)
+            measurement_publisher(session, k.clone())
                 .await
                 .expect("publisher"),
         );
