@@ -75,6 +75,9 @@ struct Entry {
     event_sequence: u64,
     last_seen: Instant,
     next_estimate_ns: i64,
+    /// The measurement key as declared to this session (see
+    /// [`Worker::declare_route`]); dropping it undeclares it.
+    route_key: Option<KeyExpr<'static>>,
 }
 
 /// Consecutive whole batches behind the bank's last sample time, or
@@ -193,6 +196,7 @@ struct WorkerMetrics {
     latency: metrics::Histogram,
     queue_depth: metrics::Gauge,
     active_banks: metrics::Gauge,
+    declared_streams: metrics::Gauge,
 }
 
 struct Worker {
@@ -202,7 +206,10 @@ struct Worker {
     instance: String,
     /// Banks by stream (`{vehicle}/thruster/{thruster}`), looked up from the
     /// key without allocating.
-    banks: HashMap<Box<str>, Entry>,
+    /// Entries are boxed: a map grown to 2ⁿ slots keeps its spare slots
+    /// at a pointer's size instead of an entry's (~0.5 KB per bank at
+    /// 10,000 banks).
+    banks: HashMap<Box<str>, Box<Entry>>,
     /// Designs of announced models, by stream.
     announced: HashMap<Box<str>, Arc<BankDesign>>,
     /// The last event sequence number of every stream without a bank
@@ -221,6 +228,9 @@ struct Worker {
     samples: Vec<fleetdiag_fdi::Sample>,
     estimate_interval_ns: i64,
     idle_timeout: Duration,
+    /// Streams this worker may still declare (`zenoh.declared_streams`,
+    /// its share).
+    declarations_left: usize,
     metrics: WorkerMetrics,
 }
 
@@ -313,13 +323,14 @@ impl Worker {
             // Designs were synthesised at start (configured models) or at
             // the announcement: a new bank is only fresh state.
             let bank = Bank::from_design(self.design_for(key.stream, &id));
+            let route_key = self.declare_route(&id);
             self.metrics.active_banks.increment(1.0);
             tracing::info!(thruster = %id, worker = self.index, "bank created");
             // Numbers continue across retirement and, with a store, restarts.
             let event_sequence = self.known_sequences.remove(key.stream).unwrap_or(0);
             self.banks.insert(
                 key.stream.into(),
-                Entry {
+                Box::new(Entry {
                     id,
                     bank,
                     last_sequence: None,
@@ -332,10 +343,34 @@ impl Worker {
                     event_sequence,
                     last_seen: Instant::now(),
                     next_estimate_ns: i64::MIN,
-                },
+                    route_key,
+                }),
             );
         }
-        self.banks.get_mut(key.stream)
+        self.banks.get_mut(key.stream).map(|e| &mut **e)
+    }
+
+    /// Declares the stream's measurement key to the session, within this
+    /// worker's share of `zenoh.declared_streams`. zenoh then holds a
+    /// resource for the key in its routing tables, and every later batch
+    /// on it reuses the route cached there instead of matching the key
+    /// against every subscription anew. A failure only costs that saving.
+    fn declare_route(&mut self, id: &ThrusterId) -> Option<KeyExpr<'static>> {
+        use zenoh::Wait;
+        if self.declarations_left == 0 {
+            return None;
+        }
+        match self.session.declare_keyexpr(id.measurements_key()).wait() {
+            Ok(key) => {
+                self.declarations_left -= 1;
+                self.metrics.declared_streams.increment(1.0);
+                Some(key)
+            }
+            Err(e) => {
+                tracing::debug!(thruster = %id, error = %e, "measurement key not declared");
+                None
+            }
+        }
     }
 
     async fn payload(&mut self, key: &str, payload: &ZBytes) {
@@ -578,6 +613,11 @@ impl Worker {
     async fn retire(&mut self, stream: Box<str>) {
         if let Some(entry) = self.banks.remove(&stream) {
             self.metrics.active_banks.decrement(1.0);
+            if entry.route_key.is_some() {
+                // Undeclared when the entry is dropped, below.
+                self.declarations_left += 1;
+                self.metrics.declared_streams.decrement(1.0);
+            }
             let status = entry.status(true, &self.instance, self.restored.get(&stream));
             tracing::info!(thruster = %entry.id, accepted = entry.accepted, "bank retired");
             self.known_sequences.insert(stream, entry.event_sequence);
@@ -848,7 +888,9 @@ pub async fn run(
                 latency: metrics::histogram!("fleetdiag_batch_latency_seconds"),
                 queue_depth: metrics::gauge!("fleetdiag_queue_depth", "worker" => index.to_string()),
                 active_banks: metrics::gauge!("fleetdiag_active_banks"),
+                declared_streams: metrics::gauge!("fleetdiag_declared_streams"),
             },
+            declarations_left: config.config.zenoh.declared_streams.div_ceil(workers),
             estimate_interval_ns: (1e9 / settings.estimate_rate_hz).round() as i64,
             idle_timeout: Duration::from_secs_f64(settings.idle_timeout_s),
         };

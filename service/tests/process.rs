@@ -106,6 +106,12 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
         "{text}"
     );
     assert!(metric_in(&text, "fleetdiag_events_total") >= 2.0, "{text}");
+    // Its measurement key is declared, so zenoh caches its route.
+    assert_eq!(
+        metric_in(&text, "fleetdiag_declared_streams"),
+        1.0,
+        "{text}"
+    );
     assert!(text.contains("fleetdiag_batch_latency_seconds"), "{text}");
 
     let status = Command::new("kill")

@@ -42,6 +42,14 @@ impl Service {
         Self::start_with(dir, &zenoh, &endpoint, extra).await
     }
 
+    /// As [`Service::start`], with `zenoh_extra` (lines) added to the
+    /// [zenoh] section.
+    pub async fn start_with_zenoh(dir: &Path, zenoh_extra: &str, extra: &str) -> Service {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let zenoh = format!("mode = \"peer\"\nlisten = [\"{endpoint}\"]\n{zenoh_extra}");
+        Self::start_with(dir, &zenoh, &endpoint, extra).await
+    }
+
     /// As [`Service::start`], but a client of the router at `router`.
     pub async fn start_client(dir: &Path, router: &str, extra: &str) -> Service {
         let zenoh = format!("mode = \"client\"\nconnect = [\"{router}\"]");

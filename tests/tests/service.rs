@@ -316,6 +316,60 @@ async fn an_idle_bank_is_retired_with_a_final_stale_status() {
     service.stop().await;
 }
 
+/// Streams beyond the budget of declared measurement keys, and streams
+/// whose bank was retired (its key undeclared) and made anew, are served
+/// like any other.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streams_are_served_alike_with_and_without_a_declared_key() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start_with_zenoh(
+        dir.path(),
+        "declared_streams = 1",
+        "[service]\ninstance_id = \"e2e-declared\"\nworkers = 1\nidle_timeout_s = 0.5\n",
+    )
+    .await;
+    let session = service.peer().await;
+    let (_st, statuses) = collect(&session, keys::ALL_STATUS, codec::decode_status).await;
+    for round in 0..3 {
+        let fleet: Vec<SimThruster> = (0..3)
+            .map(|i| {
+                let mut t = thruster("auv-8", &format!("t{i}"), vec![]);
+                t.run.duration_s = 0.3;
+                t
+            })
+            .collect();
+        let report = publish_fleet(&session, &fleet, 50, None).await;
+        let live = wait_accepted(&session, "diag/auv-8/thruster/*/status", report.samples).await;
+        assert_eq!(live.len(), 3, "round {round}: {live:?}");
+        assert_eq!(
+            live.iter().map(|s| s.samples_accepted).sum::<u64>(),
+            report.samples,
+            "round {round}"
+        );
+        // Retired: one final status per thruster per round, each with
+        // exactly its own samples.
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+        let finals = loop {
+            let finals: Vec<_> = snapshot(&statuses)
+                .into_iter()
+                .filter(|s| s.stale)
+                .collect();
+            if finals.len() >= 3 * (round + 1) || tokio::time::Instant::now() > deadline {
+                break finals;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        assert_eq!(finals.len(), 3 * (round + 1), "round {round}");
+        assert!(
+            finals[3 * round..]
+                .iter()
+                .all(|s| s.samples_accepted == report.samples / 3),
+            "round {round}: {finals:?}"
+        );
+    }
+    service.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_drains_the_queues_and_publishes_final_statuses() {
     let dir = tempfile::tempdir().expect("dir");

@@ -63,12 +63,19 @@ fn rss_bytes() -> u64 {
 
 // ---------------------------------------------------------------- children
 
-/// `sink ENDPOINT count|decode`: counts messages (and decoded samples) until
-/// told `report` on stdin.
-async fn sink(endpoint: &str, decode: bool) {
+/// `sink ENDPOINT count|decode THRUSTERS PREFIX`: counts messages (and
+/// decoded samples) until told `report` on stdin. It first declares the
+/// measurement keys of [`Payloads::new`]`(THRUSTERS, _, PREFIX)`, as the
+/// service declares those of its streams, so that zenoh routes each
+/// message on a cached route in both.
+async fn sink(endpoint: &str, decode: bool, thrusters: usize, prefix: &str) {
     let session = zenoh::open(zconfig(Some(endpoint), None))
         .await
         .expect("open");
+    let mut declared = Vec::with_capacity(thrusters);
+    for key in Payloads::new(thrusters, 1, prefix).keys {
+        declared.push(session.declare_keyexpr(key).await.expect("declare"));
+    }
     let msgs = Arc::new(AtomicU64::new(0));
     let samples = Arc::new(AtomicU64::new(0));
     let first = Arc::new(Mutex::new(None::<Instant>));
@@ -328,12 +335,19 @@ async fn wait_accepted(session: &zenoh::Session, expected: u64, patience: Durati
 /// Samples/s that reach a bare subscriber (counting, or decoding too).
 async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> f64 {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut child = ChildProc::spawn(&["sink", &endpoint, if decode { "decode" } else { "count" }]);
+    let thrusters = 1000;
+    let mut child = ChildProc::spawn(&[
+        "sink",
+        &endpoint,
+        if decode { "decode" } else { "count" },
+        &thrusters.to_string(),
+        "raw-",
+    ]);
     let session = zenoh::open(zconfig(None, Some(&endpoint)))
         .await
         .expect("open");
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let payloads = Payloads::new(1000, batch, "raw-");
+    let payloads = Payloads::new(thrusters, batch, "raw-");
     let pubs = publishers(&session, &payloads.keys).await;
     // Size the run so it lasts about `seconds` at ~150k messages/s.
     let rounds = ((150_000.0 * seconds) / 1000.0).ceil() as u64;
@@ -865,7 +879,19 @@ fn main() {
         .build()
         .expect("runtime");
     match args.first().map(String::as_str) {
-        Some("sink") => rt.block_on(sink(&args[1], args.get(2).is_some_and(|m| m == "decode"))),
+        Some("sink") => rt.block_on(sink(
+            &args[1],
+            args.get(2).is_some_and(|m| m == "decode"),
+            args.get(3).and_then(|n| n.parse().ok()).unwrap_or(0),
+            args.get(4).map_or("", String::as_str),
+        )),
+        // `raw BATCH`: the raw baselines alone (count-only, then decoding).
+        Some("raw") => rt.block_on(async {
+            let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
+            let count = raw_baseline(batch, false, 3.0).await;
+            let decode = raw_baseline(batch, true, 3.0).await;
+            println!("raw batch {batch}: count-only {count:.0} samples/s, decoding {decode:.0} samples/s");
+        }),
         Some("service") => rt.block_on(service(&args[1], args.get(2).map(String::as_str))),
         // `latency RATE`: the isolation-event latency alone, with RATE
         // background samples/s (0: light load only).
