@@ -29,14 +29,17 @@ pub struct ZenohSettings {
     /// buffer) then allocates and zeroes a fresh 64 KiB for nearly every
     /// read. 4 MiB keeps 64 in the pool; untouched ones cost no RSS.
     pub rx_buffer_bytes: usize,
-    /// Most streams whose measurement key the service declares to zenoh
-    /// (shared evenly by the workers). A batch on a declared key finds its
-    /// resource in zenoh's routing tables and reuses the route cached
-    /// there; on any other key zenoh computes the route of every batch
-    /// anew (~25,000 instructions: a quarter of the service's at 100
-    /// samples per batch). A declared stream costs ~2.6 KB more memory,
-    /// and declaring one ~10–15 ns per key already declared (zenoh looks
-    /// them up linearly). 0: none.
+    /// Most streams whose measurement keys the service declares to zenoh,
+    /// shared evenly by the workers: a worker declares the key of each of
+    /// its streams while it has at most its share of them, and none beyond
+    /// (some declared and the rest not costs more than none). A batch on a
+    /// declared key finds its resource in zenoh's routing tables and reuses
+    /// the route cached there; on any other key zenoh computes the route of
+    /// every batch anew (~25,000 instructions; at 10 samples per batch,
+    /// declaring cut the receive thread's CPU per sample by a third). A
+    /// declared stream costs ~2.6 KB more memory, and declaring one
+    /// ~10–15 ns per key already declared (zenoh looks them up linearly).
+    /// 0: none.
     pub declared_streams: usize,
     /// A full zenoh JSON5 config; the fields above are applied on top.
     pub config_file: Option<PathBuf>,
@@ -50,7 +53,7 @@ impl Default for ZenohSettings {
             listen: Vec::new(),
             multicast_scouting: false,
             rx_buffer_bytes: 4 << 20,
-            declared_streams: 4096,
+            declared_streams: 2048,
             config_file: None,
         }
     }
@@ -154,7 +157,7 @@ connect = []                  # e.g. ["tcp/10.0.0.1:7447"] for a client of a sho
 listen = []                   # e.g. ["tcp/0.0.0.0:7447"]
 multicast_scouting = false    # fleets configure their routers explicitly
 rx_buffer_bytes = 4194304     # per link: 64 receive buffers of 64 KiB (zenoh's default is one)
-declared_streams = 4096       # measurement keys declared to zenoh so it caches their routes (~2.6 KB each); 0 = none
+declared_streams = 2048       # up to this many streams, their keys are declared so zenoh caches their routes (~2.6 KB each)
 # config_file = "zenoh.json5" # a full zenoh config; the keys above override it
 
 [service]

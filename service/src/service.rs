@@ -228,9 +228,11 @@ struct Worker {
     samples: Vec<fleetdiag_fdi::Sample>,
     estimate_interval_ns: i64,
     idle_timeout: Duration,
-    /// Streams this worker may still declare (`zenoh.declared_streams`,
-    /// its share).
-    declarations_left: usize,
+    /// This worker's share of `zenoh.declared_streams`: it declares the
+    /// keys of its streams while it has at most this many.
+    declaration_share: usize,
+    /// Entries whose `route_key` is set.
+    declared: usize,
     metrics: WorkerMetrics,
 }
 
@@ -323,7 +325,12 @@ impl Worker {
             // Designs were synthesised at start (configured models) or at
             // the announcement: a new bank is only fresh state.
             let bank = Bank::from_design(self.design_for(key.stream, &id));
-            let route_key = self.declare_route(&id);
+            let route_key = if self.banks.len() < self.declaration_share {
+                self.declare_route(&id)
+            } else {
+                self.undeclare_routes();
+                None
+            };
             self.metrics.active_banks.increment(1.0);
             tracing::info!(thruster = %id, worker = self.index, "bank created");
             // Numbers continue across retirement and, with a store, restarts.
@@ -350,19 +357,15 @@ impl Worker {
         self.banks.get_mut(key.stream).map(|e| &mut **e)
     }
 
-    /// Declares the stream's measurement key to the session, within this
-    /// worker's share of `zenoh.declared_streams`. zenoh then holds a
-    /// resource for the key in its routing tables, and every later batch
-    /// on it reuses the route cached there instead of matching the key
+    /// Declares the stream's measurement key to the session. zenoh then
+    /// holds a resource for the key in its routing tables, and every later
+    /// batch on it reuses the route cached there instead of matching the key
     /// against every subscription anew. A failure only costs that saving.
     fn declare_route(&mut self, id: &ThrusterId) -> Option<KeyExpr<'static>> {
         use zenoh::Wait;
-        if self.declarations_left == 0 {
-            return None;
-        }
         match self.session.declare_keyexpr(id.measurements_key()).wait() {
             Ok(key) => {
-                self.declarations_left -= 1;
+                self.declared += 1;
                 self.metrics.declared_streams.increment(1.0);
                 Some(key)
             }
@@ -371,6 +374,33 @@ impl Worker {
                 None
             }
         }
+    }
+
+    /// Undeclares every stream's key, once the worker has more streams than
+    /// its share. Some keys declared and the rest not is the worst case:
+    /// each batch on an undeclared key is matched against a routing tree
+    /// that the declared ones have made large (measured at 10,000 streams,
+    /// 4,096 of them declared: +60% receive-thread CPU per sample over
+    /// none declared), while declaring every key of a fleet that large
+    /// saves nothing measurable.
+    fn undeclare_routes(&mut self) {
+        if self.declared == 0 {
+            return;
+        }
+        for entry in self.banks.values_mut() {
+            // Dropping the declared key undeclares it.
+            entry.route_key = None;
+        }
+        self.metrics
+            .declared_streams
+            .decrement(self.declared as f64);
+        tracing::info!(
+            worker = self.index,
+            streams = self.banks.len(),
+            share = self.declaration_share,
+            "more streams than this worker's share of zenoh.declared_streams: their keys are undeclared"
+        );
+        self.declared = 0;
     }
 
     async fn payload(&mut self, key: &str, payload: &ZBytes) {
@@ -615,7 +645,7 @@ impl Worker {
             self.metrics.active_banks.decrement(1.0);
             if entry.route_key.is_some() {
                 // Undeclared when the entry is dropped, below.
-                self.declarations_left += 1;
+                self.declared -= 1;
                 self.metrics.declared_streams.decrement(1.0);
             }
             let status = entry.status(true, &self.instance, self.restored.get(&stream));
@@ -890,7 +920,8 @@ pub async fn run(
                 active_banks: metrics::gauge!("fleetdiag_active_banks"),
                 declared_streams: metrics::gauge!("fleetdiag_declared_streams"),
             },
-            declarations_left: config.config.zenoh.declared_streams.div_ceil(workers),
+            declaration_share: config.config.zenoh.declared_streams.div_ceil(workers),
+            declared: 0,
             estimate_interval_ns: (1e9 / settings.estimate_rate_hz).round() as i64,
             idle_timeout: Duration::from_secs_f64(settings.idle_timeout_s),
         };

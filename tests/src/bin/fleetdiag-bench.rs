@@ -636,12 +636,20 @@ async fn memory() -> (u64, u64, u64) {
     let mut at = Vec::new();
     let mut seen = 0usize;
     for n in [1000usize, 10_000] {
-        // One batch of 10 samples for each thruster not seen yet: a bank each.
+        // Two batches of 10 samples for each thruster not seen yet: a bank
+        // each, made by the first; the second, once the bank has declared
+        // its key (while the streams are within zenoh.declared_streams),
+        // leaves its cached route in zenoh's tables, as any stream's
+        // further batches would.
         let p = Payloads::new(n, 10, "mem-");
-        let msgs: Vec<(usize, Vec<u8>)> = (seen..n).map(|k| (k, p.encode(k, 0))).collect();
+        let pubs = publishers(&session, &p.keys).await;
+        for j in 0..2 {
+            let msgs: Vec<(usize, Vec<u8>)> = (seen..n).map(|k| (k, p.encode(k, j))).collect();
+            blast(&pubs, msgs, None).await;
+            let expected = seen * 20 + (n - seen) * 10 * (j as usize + 1);
+            wait_accepted(&session, expected as u64, Duration::from_secs(20)).await;
+        }
         seen = n;
-        blast(&publishers(&session, &p.keys).await, msgs, None).await;
-        wait_accepted(&session, (n * 10) as u64, Duration::from_secs(20)).await;
         at.push(child.ask("rss").parse::<u64>().unwrap_or(0));
     }
     let _ = session.close().await;
@@ -845,11 +853,12 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
     );
     let (base, m1k, m10k) = memory().await;
     println!(
-        "memory: service RSS {:.1} MB idle, {:.1} MB with 1,000 banks, {:.1} MB with 10,000 banks: {:.0} bytes per bank",
+        "memory: service RSS {:.1} MB idle, {:.1} MB with 1,000 banks, {:.1} MB with 10,000 banks: {:.0} bytes per bank (zenoh.declared_streams = {}, the default: with 1,000 banks every key declared, with 10,000 none)",
         base as f64 / 1e6,
         m1k as f64 / 1e6,
         m10k as f64 / 1e6,
-        (m10k.saturating_sub(base)) as f64 / 10_000.0
+        (m10k.saturating_sub(base)) as f64 / 10_000.0,
+        fleetdiag::config::ZenohSettings::default().declared_streams
     );
     if let Some(path) = json {
         let runs = |v: &[f64]| {
@@ -885,6 +894,18 @@ fn main() {
             args.get(3).and_then(|n| n.parse().ok()).unwrap_or(0),
             args.get(4).map_or("", String::as_str),
         )),
+        // `capacity BATCH THRUSTERS`: the service's zero-loss rate alone.
+        Some("capacity") => rt.block_on(async {
+            let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
+            let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
+            let start = match batch {
+                1 => 50_000.0,
+                10 => 200_000.0,
+                _ => 500_000.0,
+            };
+            let rate = service_capacity(batch, thrusters, 2.0, start).await;
+            println!("service batch {batch}, {thrusters} thrusters: {rate:.0} samples/s with zero loss");
+        }),
         // `raw BATCH`: the raw baselines alone (count-only, then decoding).
         Some("raw") => rt.block_on(async {
             let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
