@@ -30,9 +30,10 @@ pub struct ZenohSettings {
     /// read. 4 MiB keeps 64 in the pool; untouched ones cost no RSS.
     pub rx_buffer_bytes: usize,
     /// Most streams whose measurement keys the service declares to zenoh,
-    /// shared evenly by the workers: a worker declares the key of each of
-    /// its streams while it has at most its share of them, and none beyond
-    /// (some declared and the rest not costs more than none). A batch on a
+    /// shared evenly by the workers: a worker declares the keys of its
+    /// streams once their number has held still for 250 ms within its
+    /// share, and none beyond it (some declared and the rest not costs more
+    /// than none). A batch on a
     /// declared key finds its resource in zenoh's routing tables and reuses
     /// the route cached there; on any other key zenoh computes the route of
     /// every batch anew (~25,000 instructions; at 10 samples per batch,

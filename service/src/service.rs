@@ -76,7 +76,7 @@ struct Entry {
     last_seen: Instant,
     next_estimate_ns: i64,
     /// The measurement key as declared to this session (see
-    /// [`Worker::declare_route`]); dropping it undeclares it.
+    /// [`Worker::manage_declarations`]); dropping it undeclares it.
     route_key: Option<KeyExpr<'static>>,
 }
 
@@ -233,6 +233,8 @@ struct Worker {
     declaration_share: usize,
     /// Entries whose `route_key` is set.
     declared: usize,
+    /// Streams at the previous tick.
+    streams_at_last_tick: usize,
     metrics: WorkerMetrics,
 }
 
@@ -275,6 +277,7 @@ impl Worker {
                 },
                 _ = tick.tick() => {
                     self.retire_idle().await;
+                    self.manage_declarations();
                     self.metrics
                         .queue_depth
                         .set((work.max_capacity() - work.capacity()) as f64);
@@ -325,12 +328,6 @@ impl Worker {
             // Designs were synthesised at start (configured models) or at
             // the announcement: a new bank is only fresh state.
             let bank = Bank::from_design(self.design_for(key.stream, &id));
-            let route_key = if self.banks.len() < self.declaration_share {
-                self.declare_route(&id)
-            } else {
-                self.undeclare_routes();
-                None
-            };
             self.metrics.active_banks.increment(1.0);
             tracing::info!(thruster = %id, worker = self.index, "bank created");
             // Numbers continue across retirement and, with a store, restarts.
@@ -350,28 +347,46 @@ impl Worker {
                     event_sequence,
                     last_seen: Instant::now(),
                     next_estimate_ns: i64::MIN,
-                    route_key,
+                    route_key: None,
                 }),
             );
         }
         self.banks.get_mut(key.stream).map(|e| &mut **e)
     }
 
-    /// Declares the stream's measurement key to the session. zenoh then
-    /// holds a resource for the key in its routing tables, and every later
-    /// batch on it reuses the route cached there instead of matching the key
-    /// against every subscription anew. A failure only costs that saving.
-    fn declare_route(&mut self, id: &ThrusterId) -> Option<KeyExpr<'static>> {
-        use zenoh::Wait;
-        match self.session.declare_keyexpr(id.measurements_key()).wait() {
-            Ok(key) => {
-                self.declared += 1;
-                self.metrics.declared_streams.increment(1.0);
-                Some(key)
-            }
-            Err(e) => {
-                tracing::debug!(thruster = %id, error = %e, "measurement key not declared");
-                None
+    /// Every tick: declares the measurement keys of this worker's streams
+    /// once their number has held still for a tick within its share of
+    /// `zenoh.declared_streams`, and undeclares them all when it exceeds
+    /// it. zenoh then holds a resource for each key in its routing tables,
+    /// and every batch on it reuses the route cached there instead of
+    /// matching the key against every subscription anew. Waiting for the
+    /// count to settle keeps a fleet that appears at once, beyond the
+    /// share, from being declared and undeclared on the way (which left
+    /// the undeclared routing ~10% dearer than never declaring, measured
+    /// at 10,000 streams).
+    fn manage_declarations(&mut self) {
+        let streams = self.banks.len();
+        let settled = streams == std::mem::replace(&mut self.streams_at_last_tick, streams);
+        if streams > self.declaration_share {
+            self.undeclare_routes();
+        } else if settled && self.declared < streams {
+            use zenoh::Wait;
+            for entry in self.banks.values_mut().filter(|e| e.route_key.is_none()) {
+                // A failure only costs the saving.
+                match self
+                    .session
+                    .declare_keyexpr(entry.id.measurements_key())
+                    .wait()
+                {
+                    Ok(key) => {
+                        entry.route_key = Some(key);
+                        self.declared += 1;
+                        self.metrics.declared_streams.increment(1.0);
+                    }
+                    Err(e) => {
+                        tracing::debug!(thruster = %entry.id, error = %e, "measurement key not declared");
+                    }
+                }
             }
         }
     }
@@ -922,6 +937,7 @@ pub async fn run(
             },
             declaration_share: config.config.zenoh.declared_streams.div_ceil(workers),
             declared: 0,
+            streams_at_last_tick: 0,
             estimate_interval_ns: (1e9 / settings.estimate_rate_hz).round() as i64,
             idle_timeout: Duration::from_secs_f64(settings.idle_timeout_s),
         };

@@ -106,12 +106,18 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
         "{text}"
     );
     assert!(metric_in(&text, "fleetdiag_events_total") >= 2.0, "{text}");
-    // Its measurement key is declared, so zenoh caches its route.
-    assert_eq!(
-        metric_in(&text, "fleetdiag_declared_streams"),
-        1.0,
-        "{text}"
-    );
+    // Its measurement key is declared once the worker's streams have held
+    // still for a tick (250 ms), so that zenoh caches its route.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut declared = metric_in(&text, "fleetdiag_declared_streams");
+    while declared != 1.0 && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        declared = metric_in(
+            &http_get(&metrics_addr, "/metrics"),
+            "fleetdiag_declared_streams",
+        );
+    }
+    assert_eq!(declared, 1.0);
     assert!(text.contains("fleetdiag_batch_latency_seconds"), "{text}");
 
     let status = Command::new("kill")
