@@ -207,8 +207,8 @@ struct Worker {
     /// Banks by stream (`{vehicle}/thruster/{thruster}`), looked up from the
     /// key without allocating.
     /// Entries are boxed: a map grown to 2ⁿ slots keeps its spare slots
-    /// at a pointer's size instead of an entry's (~0.5 KB per bank at
-    /// 10,000 banks).
+    /// at a pointer's size instead of an entry's (0.2–0.3 KB less RSS per
+    /// bank, measured at 10,000 banks).
     banks: HashMap<Box<str>, Box<Entry>>,
     /// Designs of announced models, by stream.
     announced: HashMap<Box<str>, Arc<BankDesign>>,
