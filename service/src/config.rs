@@ -33,14 +33,13 @@ pub struct ZenohSettings {
     /// shared evenly by the workers: a worker declares the keys of its
     /// streams once their number has held still for 250 ms within its
     /// share, and none beyond it (some declared and the rest not costs more
-    /// than none). A batch on a
-    /// declared key finds its resource in zenoh's routing tables and reuses
-    /// the route cached there; on any other key zenoh computes the route of
-    /// every batch anew (~25,000 instructions; at 10 samples per batch,
-    /// declaring cut the receive thread's CPU per sample by a third). A
-    /// declared stream costs ~2.6 KB more memory, and declaring one
-    /// ~10–15 ns per key already declared (zenoh looks them up linearly).
-    /// 0: none.
+    /// than none). A batch on a declared key finds its resource in zenoh's
+    /// routing tables and reuses the route cached there; on any other key
+    /// zenoh computes the route of every batch anew (~25,000 instructions;
+    /// at 10 samples per batch, declaring cut the receive thread's CPU per
+    /// sample by a third). A declared stream costs ~2.6 KB more memory, and
+    /// declaring one ~10–15 ns per key already declared (zenoh looks them
+    /// up linearly). 0: none.
     pub declared_streams: usize,
     /// A full zenoh JSON5 config; the fields above are applied on top.
     pub config_file: Option<PathBuf>,

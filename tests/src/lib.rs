@@ -37,9 +37,7 @@ impl Service {
     /// file in `dir`, loads it the way `fleetdiag run --config` does, and
     /// starts the service listening on a fresh port.
     pub async fn start(dir: &Path, extra: &str) -> Service {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let zenoh = format!("mode = \"peer\"\nlisten = [\"{endpoint}\"]");
-        Self::start_with(dir, &zenoh, &endpoint, extra).await
+        Self::start_with_zenoh(dir, "", extra).await
     }
 
     /// As [`Service::start`], with `zenoh_extra` (lines) added to the

@@ -373,6 +373,16 @@ async fn raw_baseline(batch: usize, decode: bool, seconds: f64) -> f64 {
 /// as a paced one (a short burst measures the ramp-up, not the rate).
 const UNPACED_SAMPLES_PER_S: f64 = 12_000_000.0;
 
+/// The first paced rate of the capacity search at `batch` samples per batch,
+/// samples/s.
+fn search_start(batch: usize) -> f64 {
+    match batch {
+        1 => 50_000.0,
+        10 => 200_000.0,
+        _ => 500_000.0,
+    }
+}
+
 /// Highest paced rate the service takes with zero loss.
 async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_rate: f64) -> f64 {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
@@ -789,11 +799,7 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
     let mut svc: Vec<(usize, usize, Vec<f64>, f64)> = Vec::new();
     for &b in batches {
         for &k in thruster_counts {
-            let start = match b {
-                1 => 50_000.0,
-                10 => 200_000.0,
-                _ => 500_000.0,
-            };
+            let start = search_start(b);
             let mut rates = Vec::new();
             for _ in 0..repeat {
                 rates.push(service_capacity(b, k, trial_s, start).await);
@@ -898,12 +904,7 @@ fn main() {
         Some("capacity") => rt.block_on(async {
             let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
             let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
-            let start = match batch {
-                1 => 50_000.0,
-                10 => 200_000.0,
-                _ => 500_000.0,
-            };
-            let rate = service_capacity(batch, thrusters, 2.0, start).await;
+            let rate = service_capacity(batch, thrusters, 2.0, search_start(batch)).await;
             println!("service batch {batch}, {thrusters} thrusters: {rate:.0} samples/s with zero loss");
         }),
         // `raw BATCH`: the raw baselines alone (count-only, then decoding).
