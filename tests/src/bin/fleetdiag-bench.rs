@@ -647,10 +647,11 @@ async fn memory() -> (u64, u64, u64) {
     let mut seen = 0usize;
     for n in [1000usize, 10_000] {
         // Two batches of 10 samples for each thruster not seen yet: a bank
-        // each, made by the first; the second, once the bank has declared
-        // its key (while the streams are within zenoh.declared_streams),
-        // leaves its cached route in zenoh's tables, as any stream's
-        // further batches would.
+        // each, made by the first; the second, once the workers have
+        // declared the keys (at their 250 ms tick, after the stream count
+        // held still for one; while the streams are within
+        // zenoh.declared_streams), leaves its cached route in zenoh's
+        // tables, as any stream's further batches would.
         let p = Payloads::new(n, 10, "mem-");
         let pubs = publishers(&session, &p.keys).await;
         for j in 0..2 {
@@ -658,6 +659,9 @@ async fn memory() -> (u64, u64, u64) {
             blast(&pubs, msgs, None).await;
             let expected = seen * 20 + (n - seen) * 10 * (j as usize + 1);
             wait_accepted(&session, expected as u64, Duration::from_secs(20)).await;
+            if j == 0 {
+                tokio::time::sleep(Duration::from_millis(600)).await;
+            }
         }
         seen = n;
         at.push(child.ask("rss").parse::<u64>().unwrap_or(0));
