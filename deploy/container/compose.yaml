@@ -15,7 +15,7 @@ services:
       - ./credentials.txt:/etc/fleetdiag/zenoh/credentials.txt:ro
       - ./pki:/etc/fleetdiag/pki:ro
     ports:
-      - "7447:7447"
+      - "7447:7447/udp"   # QUIC is UDP
     restart: on-failure
 
   service:
@@ -23,7 +23,7 @@ services:
       context: ../..
       dockerfile: deploy/container/Containerfile
     image: fleetdiag:latest
-    command: ["run", "--config", "/etc/fleetdiag/service/fleetdiag.toml", "--connect", "tls/router:7447"]
+    command: ["run", "--config", "/etc/fleetdiag/service/fleetdiag.toml", "--connect", "quic/router:7447?multistream=0"]
     volumes:
       - ./pki:/etc/fleetdiag/pki:ro
     depends_on: [router]
@@ -36,7 +36,7 @@ services:
     entrypoint: ["/usr/local/bin/fleetdiag-sim"]
     command: ["run", "--scenario", "/etc/fleetdiag/sim/soak.toml", "--duration", "10m",
               "--zenoh-config", "/etc/fleetdiag/zenoh/vehicle-auv-1-client.json5",
-              "--connect", "tls/router:7447"]
+              "--connect", "quic/router:7447?multistream=0"]
     volumes:
       - ./pki:/etc/fleetdiag/pki:ro
     depends_on: [service]

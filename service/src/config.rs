@@ -390,8 +390,42 @@ impl LoadedConfig {
             &z.rx_buffer_bytes.max(1).to_string(),
         )
         .map_err(bad)?;
+        refuse_tls_endpoints(&c)?;
         Ok(c)
     }
+}
+
+/// zenoh 1.10's `tls/` link loses data under load (deploy/README.md, "Why
+/// QUIC"), and fleetdiag is built without it. Rather than zenoh's "Unicast not
+/// supported for tls protocol", say what to use instead.
+fn refuse_tls_endpoints(c: &zenoh::Config) -> Result<(), ConfigError> {
+    fn tls_endpoints(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::String(s) if s.starts_with("tls/") => out.push(s.clone()),
+            serde_json::Value::Array(items) => items.iter().for_each(|i| tls_endpoints(i, out)),
+            serde_json::Value::Object(map) => map.values().for_each(|i| tls_endpoints(i, out)),
+            _ => {}
+        }
+    }
+    let mut found = Vec::new();
+    for key in ["connect/endpoints", "listen/endpoints"] {
+        if let Some(v) = c
+            .get_json(key)
+            .ok()
+            .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok())
+        {
+            tls_endpoints(&v, &mut found);
+        }
+    }
+    if found.is_empty() {
+        return Ok(());
+    }
+    Err(ConfigError::Value(format!(
+        "zenoh: {} uses zenoh's TLS link, which fleetdiag is built without: in zenoh 1.10 \
+         it closes links under load and loses what is in flight (eclipse-zenoh/zenoh#2557). \
+         Use quic/ with the same certificates (deploy/README.md, \"Why QUIC\")",
+        found.join(", ")
+    )))
 }
 
 fn serde_json_list(items: &[String]) -> String {
@@ -402,6 +436,33 @@ fn serde_json_list(items: &[String]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tls_endpoints_are_refused_with_the_reason() {
+        let zenoh = |text: &str| {
+            ServiceConfig::parse(text, "test")
+                .expect("parses")
+                .resolve(Path::new("."))
+                .expect("resolves")
+                .zenoh_config()
+        };
+        let err = zenoh("[zenoh]\nconnect = [\"tcp/10.0.0.1:7448\", \"tls/10.0.0.1:7447\"]\n")
+            .expect_err("tls/ refused")
+            .to_string();
+        assert!(err.contains("tls/10.0.0.1:7447"), "{err}");
+        assert!(err.contains("quic/"), "{err}");
+        assert!(!err.contains("tcp/10.0.0.1"), "{err}");
+        let err = zenoh("[zenoh]\nmode = \"peer\"\nlisten = [\"tls/0.0.0.0:7447\"]\n")
+            .expect_err("tls/ listener refused")
+            .to_string();
+        assert!(err.contains("tls/0.0.0.0:7447"), "{err}");
+        for ok in [
+            "[zenoh]\nconnect = [\"quic/10.0.0.1:7447\", \"tcp/10.0.0.1:7448\"]\n",
+            "",
+        ] {
+            zenoh(ok).expect("quic/ and tcp/ are accepted");
+        }
+    }
 
     #[test]
     fn receive_buffer_reaches_the_zenoh_config() {

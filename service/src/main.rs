@@ -70,7 +70,7 @@ enum Command {
         /// Zenoh mode of the consumer.
         #[arg(long, default_value = "client")]
         mode: String,
-        /// A full zenoh JSON5 config (credentials, TLS), e.g.
+        /// A full zenoh JSON5 config (credentials, certificates), e.g.
         /// deploy/zenoh/consumer-client.json5; --connect and --mode apply on top.
         #[arg(long)]
         zenoh_config: Option<PathBuf>,

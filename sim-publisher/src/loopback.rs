@@ -8,6 +8,13 @@ pub fn free_port() -> std::io::Result<u16> {
         .port())
 }
 
+/// A free UDP port on 127.0.0.1 (bound, read, released), for QUIC.
+pub fn free_udp_port() -> std::io::Result<u16> {
+    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
 /// `tcp/127.0.0.1:<free port>`.
 pub fn endpoint() -> std::io::Result<String> {
     Ok(format!("tcp/127.0.0.1:{}", free_port()?))

@@ -16,6 +16,19 @@ use tokio::task::JoinHandle;
 /// Every await in the tests is bounded by this.
 pub const TIMEOUT: Duration = Duration::from_secs(30);
 
+/// Logs of the processes under test (zenoh's and the service's) by
+/// `RUST_LOG`, into the test's captured output; nothing when it is unset.
+pub fn logs_from_env() {
+    if std::env::var_os("RUST_LOG").is_some() {
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+            .with_thread_names(true)
+            .with_ansi(false)
+            .with_test_writer()
+            .try_init();
+    }
+}
+
 /// A free TCP port on loopback.
 pub fn free_port() -> u16 {
     fleetdiag_sim::loopback::free_port().expect("free port")

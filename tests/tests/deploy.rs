@@ -16,7 +16,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
-use fleetdiag_tests::{TIMEOUT, collect, free_port, snapshot};
+use fleetdiag_tests::{TIMEOUT, collect, free_port, logs_from_env, snapshot};
 use tokio::sync::oneshot;
 
 fn repo() -> PathBuf {
@@ -26,15 +26,19 @@ fn repo() -> PathBuf {
 /// The deploy tree instantiated in a temporary directory.
 struct Deploy {
     dir: tempfile::TempDir,
-    endpoint: String,
 }
 
 impl Deploy {
-    fn new(tls: bool) -> Deploy {
+    /// `quic`: the shipped QUIC endpoints (mutual TLS), with their metadata,
+    /// on a loopback port; otherwise TCP endpoints (user/password only).
+    fn new(quic: bool) -> Deploy {
         let dir = tempfile::tempdir().expect("dir");
-        let port = free_port();
-        let proto = if tls { "tls" } else { "tcp" };
-        let endpoint = format!("{proto}/127.0.0.1:{port}");
+        let port = if quic {
+            fleetdiag_sim::loopback::free_udp_port().expect("free UDP port")
+        } else {
+            free_port()
+        };
+        let address = format!("127.0.0.1:{port}");
         let root = dir.path();
         for sub in ["zenoh", "service", "pki"] {
             std::fs::create_dir_all(root.join(sub)).expect("mkdir");
@@ -53,10 +57,24 @@ impl Deploy {
         let etc = format!("{}/", root.display());
         let state = format!("{}/state/", root.display());
         let substitute = |text: &str| {
-            text.replace("/etc/fleetdiag/", &etc)
-                .replace("/var/lib/fleetdiag/", &state)
-                .replace("tls/router.example:7447", &endpoint)
-                .replace("tls/0.0.0.0:7447", &endpoint)
+            let text = text
+                .replace("/etc/fleetdiag/", &etc)
+                .replace("/var/lib/fleetdiag/", &state);
+            let text = if quic {
+                text.replace("router.example:7447", &address)
+                    .replace("0.0.0.0:7447", &address)
+            } else {
+                text.replace(
+                    "quic/router.example:7447?multistream=0",
+                    &format!("tcp/{address}"),
+                )
+                .replace("quic/0.0.0.0:7447?multistream=0", &format!("tcp/{address}"))
+            };
+            assert!(
+                !text.contains("router.example:7447") && !text.contains("0.0.0.0:7447"),
+                "a shipped endpoint was not replaced:\n{text}"
+            );
+            text
         };
         for entry in std::fs::read_dir(repo().join("deploy/zenoh")).expect("deploy/zenoh") {
             let path = entry.expect("entry").path();
@@ -71,7 +89,7 @@ impl Deploy {
         let service = std::fs::read_to_string(repo().join("deploy/service/fleetdiag.toml"))
             .expect("service config");
         std::fs::write(root.join("service/fleetdiag.toml"), substitute(&service)).expect("write");
-        Deploy { dir, endpoint }
+        Deploy { dir }
     }
 
     fn path(&self, rel: &str) -> PathBuf {
@@ -79,11 +97,8 @@ impl Deploy {
     }
 
     fn client_config(&self, file: &str) -> zenoh::Config {
-        let mut c = zenoh::Config::from_file(self.path(&format!("zenoh/{file}")))
-            .expect("client config loads");
-        c.insert_json5("connect/endpoints", &format!("[\"{}\"]", self.endpoint))
-            .expect("endpoint");
-        c
+        // The endpoints are the shipped ones, with the test's address and port.
+        zenoh::Config::from_file(self.path(&format!("zenoh/{file}"))).expect("client config loads")
     }
 
     async fn client(&self, file: &str) -> zenoh::Session {
@@ -199,8 +214,9 @@ async fn wait_subscribed(session: &zenoh::Session, key: &str) {
     }
 }
 
-async fn access_control_holds(tls: bool) {
-    let d = Deploy::new(tls);
+async fn access_control_holds(quic: bool) {
+    logs_from_env();
+    let d = Deploy::new(quic);
     let router = d.router().await;
     let (stop, join) = d.service().await;
     let consumer = d.client("consumer-client.json5").await;
@@ -215,8 +231,7 @@ async fn access_control_holds(tls: bool) {
     let own = vehicle_run("auv-1", "t0", Some(FaultKind::Torque));
     wait_subscribed(&auv1, &own.id.measurements_key()).await;
     // Paced like a vehicle (30× real time): this test is about who may
-    // publish what. (A max-rate burst over TLS lost its last batches in some
-    // runs; see the issue notes.)
+    // publish what; bursts are `bursts_through_the_shipped_router_lose_nothing`.
     let sent = publish_fleet(&auv1, std::slice::from_ref(&own), 100, Some(30.0)).await;
     let st = wait_status(&consumer, &own.id, sent.samples).await;
     assert_eq!(st.len(), 1, "status of auv-1/t0 through the router");
@@ -290,7 +305,7 @@ async fn access_control_holds(tls: bool) {
         .expect("password");
     assert!(d.refused(wrong).await, "wrong password accepted");
 
-    if tls {
+    if quic {
         // 5. A certificate from another CA is refused.
         let mut other = d.client_config("vehicle-auv-1-client.json5");
         let p = |f: &str| format!("\"{}\"", d.path(&format!("other-ca/{f}")).display());
@@ -326,6 +341,50 @@ async fn access_control_and_passwords_over_tcp() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn access_control_passwords_and_mutual_tls() {
+async fn access_control_passwords_and_mutual_tls_over_quic() {
     access_control_holds(true).await;
+}
+
+/// Ten bursts from one vehicle, each a new stream of 61 batches of 100
+/// samples put as fast as the session takes them, through the shipped router
+/// (QUIC on one stream, mutual TLS, ACL) to the shipped service: every sample
+/// of every burst is accepted. Over zenoh 1.10's `tls/` link, 2 to 4 bursts
+/// of 15 lost 4 to 11 batches when a write met a read on the same rustls
+/// connection and the link was closed; over multi-stream QUIC, a new
+/// stream's first batch could overtake its key's declaration and be dropped
+/// by the router's access control (deploy/README.md, "Why QUIC, on one
+/// stream").
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bursts_through_the_shipped_router_lose_nothing() {
+    logs_from_env();
+    let d = Deploy::new(true);
+    let router = d.router().await;
+    let (stop, join) = d.service().await;
+    let consumer = d.client("consumer-client.json5").await;
+    let auv1 = d.client("vehicle-auv-1-client.json5").await;
+    for burst in 0..10 {
+        let run = vehicle_run("auv-1", &format!("t{burst}"), None);
+        wait_subscribed(&auv1, &run.id.measurements_key()).await;
+        let sent = publish_fleet(&auv1, std::slice::from_ref(&run), 100, None).await;
+        assert_eq!(
+            (sent.failed, sent.unmatched),
+            (0, 0),
+            "burst {burst}: {sent:?}"
+        );
+        let st = wait_status(&consumer, &run.id, sent.samples).await;
+        assert_eq!(
+            st.first().map(|s| s.samples_accepted),
+            Some(sent.samples),
+            "burst {burst}: {sent:?}"
+        );
+    }
+    let _ = stop.send(());
+    tokio::time::timeout(TIMEOUT, join)
+        .await
+        .expect("stops")
+        .expect("joined")
+        .expect("ran");
+    for s in [consumer, auv1, router] {
+        let _ = s.close().await;
+    }
 }
