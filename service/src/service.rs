@@ -13,7 +13,8 @@
 use std::collections::HashMap;
 use std::future::Future;
 use std::hash::BuildHasher;
-use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use fleetdiag_fdi::{Bank, BankDesign, Output};
@@ -233,6 +234,8 @@ struct Worker {
     declaration_share: usize,
     /// Entries whose `route_key` is set.
     declared: usize,
+    /// Where keys go to be undeclared while their streams run.
+    pending_undeclare: Arc<PendingUndeclare>,
     /// Streams at the previous tick.
     streams_at_last_tick: usize,
     metrics: WorkerMetrics,
@@ -371,13 +374,17 @@ impl Worker {
             self.undeclare_routes();
         } else if settled && self.declared < streams {
             use zenoh::Wait;
-            for entry in self.banks.values_mut().filter(|e| e.route_key.is_none()) {
+            for (stream, entry) in self.banks.iter_mut().filter(|(_, e)| e.route_key.is_none()) {
+                // Still declared if its stream has sent nothing since.
+                let key = match self.pending_undeclare.take(stream) {
+                    Some(key) => Ok(key),
+                    None => self
+                        .session
+                        .declare_keyexpr(entry.id.measurements_key())
+                        .wait(),
+                };
                 // A failure only costs the saving.
-                match self
-                    .session
-                    .declare_keyexpr(entry.id.measurements_key())
-                    .wait()
-                {
+                match key {
                     Ok(key) => {
                         entry.route_key = Some(key);
                         self.declared += 1;
@@ -398,13 +405,17 @@ impl Worker {
     /// 4,096 of them declared: +60% receive-thread CPU per sample over
     /// none declared), while declaring every key of a fleet that large
     /// saves nothing measurable.
+    ///
+    /// The streams are running, so the keys are handed to the receive
+    /// threads to undeclare (see [`PendingUndeclare`]).
     fn undeclare_routes(&mut self) {
         if self.declared == 0 {
             return;
         }
-        for entry in self.banks.values_mut() {
-            // Dropping the declared key undeclares it.
-            entry.route_key = None;
+        for (stream, entry) in self.banks.iter_mut() {
+            if let Some(key) = entry.route_key.take() {
+                self.pending_undeclare.hand_over(stream.clone(), key);
+            }
         }
         self.metrics
             .declared_streams
@@ -663,6 +674,9 @@ impl Worker {
                 self.declared -= 1;
                 self.metrics.declared_streams.decrement(1.0);
             }
+            // Idle for `idle_timeout`: no batch of it is in flight, so its
+            // key can be undeclared here.
+            drop(self.pending_undeclare.take(&stream));
             let status = entry.status(true, &self.instance, self.restored.get(&stream));
             tracing::info!(thruster = %entry.id, accepted = entry.accepted, "bank retired");
             self.known_sequences.insert(stream, entry.event_sequence);
@@ -806,6 +820,57 @@ fn answer_history(store: &EventStore, query: &zenoh::query::Query) {
 struct Router {
     work: Arc<Vec<mpsc::Sender<Work>>>,
     hasher: std::collections::hash_map::RandomState,
+    pending_undeclare: Arc<PendingUndeclare>,
+}
+
+/// Measurement keys that a worker has stopped using, waiting to be
+/// undeclared by a receive thread.
+///
+/// zenoh 1.10's session forgets a declared key's id before its routing
+/// tables stop using the id, so a batch routed with the id in between is
+/// dropped ("Received Data for unknown expr_id"; the service then counts a
+/// sequence gap). Undeclaring 64 running keys 48 times, each key at 1,000
+/// batches/s, lost 3 batches that way. The receive thread delivers a link's
+/// batches one at a time; undeclaring a stream's key right after one of its
+/// batches was delivered, on that thread, leaves no batch of the stream
+/// routed with the id and not yet delivered (unless a second link carries
+/// the same stream).
+#[derive(Default)]
+struct PendingUndeclare {
+    /// `keys.len()`, read without the lock on every batch.
+    count: AtomicUsize,
+    keys: Mutex<HashMap<Box<str>, KeyExpr<'static>>>,
+}
+
+impl PendingUndeclare {
+    fn hand_over(&self, stream: Box<str>, key: KeyExpr<'static>) {
+        let mut keys = self.keys.lock().unwrap_or_else(|e| e.into_inner());
+        if keys.insert(stream, key).is_none() {
+            self.count.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Takes `stream`'s key back, still declared.
+    fn take(&self, stream: &str) -> Option<KeyExpr<'static>> {
+        if self.count.load(Ordering::Relaxed) == 0 {
+            return None;
+        }
+        let key = self
+            .keys
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(stream);
+        if key.is_some() {
+            self.count.fetch_sub(1, Ordering::Relaxed);
+        }
+        key
+    }
+
+    /// On the receive thread, once a batch of `stream` was delivered.
+    fn after_delivery(&self, stream: &str) {
+        // Dropping the key undeclares it, outside the lock.
+        drop(self.take(stream));
+    }
 }
 
 impl Router {
@@ -838,6 +903,7 @@ impl Router {
             }
             Err(mpsc::error::TrySendError::Closed(_)) => {}
         }
+        self.pending_undeclare.after_delivery(stream);
     }
 }
 
@@ -907,6 +973,7 @@ pub async fn run(
     let (journal_tx, journal) = journal::start(store.clone(), session.clone(), 1024);
     let mut work_tx = Vec::with_capacity(workers);
     let mut control_tx = Vec::with_capacity(workers);
+    let pending_undeclare = Arc::new(PendingUndeclare::default());
     let mut handles = Vec::with_capacity(workers);
     for (index, (restored, known_sequences)) in
         restored.into_iter().zip(known_sequences).enumerate()
@@ -937,6 +1004,7 @@ pub async fn run(
             },
             declaration_share: config.config.zenoh.declared_streams.div_ceil(workers),
             declared: 0,
+            pending_undeclare: pending_undeclare.clone(),
             streams_at_last_tick: 0,
             estimate_interval_ns: (1e9 / settings.estimate_rate_hz).round() as i64,
             idle_timeout: Duration::from_secs_f64(settings.idle_timeout_s),
@@ -949,6 +1017,7 @@ pub async fn run(
     let router = Router {
         work: Arc::new(work_tx),
         hasher,
+        pending_undeclare,
     };
     let zerr = |what: &str, e: zenoh::Error| anyhow::anyhow!("{what}: {e}");
     let r = router.clone();

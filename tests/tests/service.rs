@@ -370,6 +370,76 @@ async fn streams_are_served_alike_with_and_without_a_declared_key() {
     service.stop().await;
 }
 
+/// A worker over its share undeclares the keys of streams that are
+/// running. Here 64 streams, as fast as the publisher paces them (up to
+/// 1,000 batches/s each), have their keys undeclared about 15 times (a 65th
+/// stream comes, bursts and retires, and the 64 are declared again once it
+/// has gone): no batch may be lost. When the worker dropped the keys
+/// itself, zenoh dropped a batch routed with a key's id in between
+/// ("Received Data for unknown expr_id"): 3 batches in 48 such rounds.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn undeclaring_the_keys_of_running_streams_loses_nothing() {
+    const STREAMS: usize = 64;
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start_with_zenoh(
+        dir.path(),
+        &format!("declared_streams = {STREAMS}"),
+        "[service]\ninstance_id = \"e2e-undeclare\"\nworkers = 1\nidle_timeout_s = 0.4\n",
+    )
+    .await;
+    let residents = service.peer().await;
+    let (_st, statuses) = collect(&residents, keys::ALL_STATUS, codec::decode_status).await;
+    let visitors = service.peer().await;
+    // 60 s of samples at up to 10× real time (the publisher sets the pace,
+    // ~25 s here), batches of 10.
+    let fleet: Vec<SimThruster> = (0..STREAMS)
+        .map(|i| {
+            let mut t = thruster("auv-r", &format!("t{i}"), vec![]);
+            t.run.duration_s = 60.0;
+            t
+        })
+        .collect();
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let visiting = {
+        let done = done.clone();
+        tokio::spawn(async move {
+            let mut rounds = 0;
+            // Let the residents' keys be declared first.
+            tokio::time::sleep(Duration::from_millis(1500)).await;
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                let mut t = thruster("auv-v", &format!("t{rounds}"), vec![]);
+                t.run.duration_s = 0.2;
+                publish_fleet(&visitors, std::slice::from_ref(&t), 10, None).await;
+                rounds += 1;
+                tokio::time::sleep(Duration::from_millis(1200)).await;
+            }
+            rounds
+        })
+    };
+    let report = publish_fleet(&residents, &fleet, 10, Some(10.0)).await;
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let rounds = visiting.await.expect("visitors");
+    assert!(rounds >= 5, "only {rounds} rounds of undeclaring");
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    let finals = loop {
+        let finals: Vec<v1::ThrusterStatus> = snapshot(&statuses)
+            .into_iter()
+            .filter(|s| s.stale && s.vehicle_id == "auv-r")
+            .collect();
+        if finals.len() >= STREAMS || tokio::time::Instant::now() > deadline {
+            break finals;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(finals.len(), STREAMS);
+    assert_eq!(
+        finals.iter().map(|s| s.samples_accepted).sum::<u64>(),
+        report.samples,
+        "{rounds} rounds; {report:?}"
+    );
+    service.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_drains_the_queues_and_publishes_final_statuses() {
     let dir = tempfile::tempdir().expect("dir");
