@@ -396,8 +396,8 @@ impl LoadedConfig {
 }
 
 /// zenoh 1.10's `tls/` link loses data under load (deploy/README.md, "Why
-/// QUIC"), and fleetdiag is built without it. Rather than zenoh's "Unicast not
-/// supported for tls protocol", say what to use instead.
+/// QUIC, on one stream"), and fleetdiag is built without it. Rather than
+/// zenoh's "Unicast not supported for tls protocol", say what to use instead.
 fn refuse_tls_endpoints(c: &zenoh::Config) -> Result<(), ConfigError> {
     fn tls_endpoints(v: &serde_json::Value, out: &mut Vec<String>) {
         match v {
@@ -423,7 +423,8 @@ fn refuse_tls_endpoints(c: &zenoh::Config) -> Result<(), ConfigError> {
     Err(ConfigError::Value(format!(
         "zenoh: {} uses zenoh's TLS link, which fleetdiag is built without: in zenoh 1.10 \
          it closes links under load and loses what is in flight (eclipse-zenoh/zenoh#2557). \
-         Use quic/ with the same certificates (deploy/README.md, \"Why QUIC\")",
+         Use quic/…?multistream=0 with the same certificates (deploy/README.md, \
+         \"Why QUIC, on one stream\")",
         found.join(", ")
     )))
 }
