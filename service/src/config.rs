@@ -438,22 +438,25 @@ fn serde_json_list(items: &[String]) -> String {
 mod tests {
     use super::*;
 
+    /// The zenoh config that `text` (a service config file) makes.
+    fn zenoh_config_of(text: &str) -> Result<zenoh::Config, ConfigError> {
+        ServiceConfig::parse(text, "test")
+            .expect("parses")
+            .resolve(Path::new("."))
+            .expect("resolves")
+            .zenoh_config()
+    }
+
     #[test]
     fn tls_endpoints_are_refused_with_the_reason() {
-        let zenoh = |text: &str| {
-            ServiceConfig::parse(text, "test")
-                .expect("parses")
-                .resolve(Path::new("."))
-                .expect("resolves")
-                .zenoh_config()
-        };
-        let err = zenoh("[zenoh]\nconnect = [\"tcp/10.0.0.1:7448\", \"tls/10.0.0.1:7447\"]\n")
-            .expect_err("tls/ refused")
-            .to_string();
+        let err =
+            zenoh_config_of("[zenoh]\nconnect = [\"tcp/10.0.0.1:7448\", \"tls/10.0.0.1:7447\"]\n")
+                .expect_err("tls/ refused")
+                .to_string();
         assert!(err.contains("tls/10.0.0.1:7447"), "{err}");
         assert!(err.contains("quic/"), "{err}");
         assert!(!err.contains("tcp/10.0.0.1"), "{err}");
-        let err = zenoh("[zenoh]\nmode = \"peer\"\nlisten = [\"tls/0.0.0.0:7447\"]\n")
+        let err = zenoh_config_of("[zenoh]\nmode = \"peer\"\nlisten = [\"tls/0.0.0.0:7447\"]\n")
             .expect_err("tls/ listener refused")
             .to_string();
         assert!(err.contains("tls/0.0.0.0:7447"), "{err}");
@@ -461,18 +464,14 @@ mod tests {
             "[zenoh]\nconnect = [\"quic/10.0.0.1:7447\", \"tcp/10.0.0.1:7448\"]\n",
             "",
         ] {
-            zenoh(ok).expect("quic/ and tcp/ are accepted");
+            zenoh_config_of(ok).expect("quic/ and tcp/ are accepted");
         }
     }
 
     #[test]
     fn receive_buffer_reaches_the_zenoh_config() {
         let rx = |text: &str| {
-            ServiceConfig::parse(text, "test")
-                .expect("parses")
-                .resolve(Path::new("."))
-                .expect("resolves")
-                .zenoh_config()
+            zenoh_config_of(text)
                 .expect("zenoh config")
                 .get_json("transport/link/rx/buffer_size")
                 .expect("key")

@@ -23,6 +23,12 @@ fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// The service's stop signal and its task.
+type RunningService = (
+    oneshot::Sender<()>,
+    tokio::task::JoinHandle<anyhow::Result<fleetdiag::service::RunReport>>,
+);
+
 /// The deploy tree instantiated in a temporary directory.
 struct Deploy {
     dir: tempfile::TempDir,
@@ -139,12 +145,7 @@ impl Deploy {
             .expect("router opens")
     }
 
-    async fn service(
-        &self,
-    ) -> (
-        oneshot::Sender<()>,
-        tokio::task::JoinHandle<anyhow::Result<fleetdiag::service::RunReport>>,
-    ) {
+    async fn service(&self) -> RunningService {
         let loaded = ServiceConfig::load(&self.path("service/fleetdiag.toml"))
             .expect("shipped service config parses")
             .resolve(&self.path("service"))
@@ -164,6 +165,21 @@ impl Deploy {
             .expect("ready");
         assert_eq!(instance, "shore-1");
         (stop, join)
+    }
+}
+
+/// Stops the service started by [`Deploy::service`] (it must stop cleanly),
+/// then closes `sessions`.
+async fn stop_all(service: RunningService, sessions: impl IntoIterator<Item = zenoh::Session>) {
+    let (stop, join) = service;
+    let _ = stop.send(());
+    tokio::time::timeout(TIMEOUT, join)
+        .await
+        .expect("stops")
+        .expect("joined")
+        .expect("ran");
+    for s in sessions {
+        let _ = s.close().await;
     }
 }
 
@@ -218,7 +234,7 @@ async fn access_control_holds(quic: bool) {
     logs_from_env();
     let d = Deploy::new(quic);
     let router = d.router().await;
-    let (stop, join) = d.service().await;
+    let service = d.service().await;
     let consumer = d.client("consumer-client.json5").await;
     // Events are collected on a session of their own: a session delivers its
     // own puts to its own subscribers without the router, so forgeries must
@@ -324,15 +340,7 @@ async fn access_control_holds(quic: bool) {
         );
     }
 
-    let _ = stop.send(());
-    tokio::time::timeout(TIMEOUT, join)
-        .await
-        .expect("stops")
-        .expect("joined")
-        .expect("ran");
-    for s in [consumer, watcher, auv1, auv2, router] {
-        let _ = s.close().await;
-    }
+    stop_all(service, [consumer, watcher, auv1, auv2, router]).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -359,7 +367,7 @@ async fn bursts_through_the_shipped_router_lose_nothing() {
     logs_from_env();
     let d = Deploy::new(true);
     let router = d.router().await;
-    let (stop, join) = d.service().await;
+    let service = d.service().await;
     let consumer = d.client("consumer-client.json5").await;
     let auv1 = d.client("vehicle-auv-1-client.json5").await;
     for burst in 0..10 {
@@ -378,13 +386,5 @@ async fn bursts_through_the_shipped_router_lose_nothing() {
             "burst {burst}: {sent:?}"
         );
     }
-    let _ = stop.send(());
-    tokio::time::timeout(TIMEOUT, join)
-        .await
-        .expect("stops")
-        .expect("joined")
-        .expect("ran");
-    for s in [consumer, auv1, router] {
-        let _ = s.close().await;
-    }
+    stop_all(service, [consumer, auv1, router]).await;
 }

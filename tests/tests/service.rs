@@ -8,7 +8,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, batch, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Record, ThrusterRun, paper_fault};
-use fleetdiag_tests::{Service, TIMEOUT, collect, snapshot, wait_accepted};
+use fleetdiag_tests::{Collected, Service, TIMEOUT, collect, snapshot, wait_accepted};
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 
@@ -18,6 +18,27 @@ fn thruster(vehicle: &str, thruster: &str, faults: Vec<FaultSpec>) -> SimThruste
     SimThruster {
         id: ThrusterId::new(vehicle, thruster).expect("id"),
         run,
+    }
+}
+
+/// The final (stale) statuses of `vehicle`'s thrusters collected so far,
+/// once there are `n` of them or `within` has passed.
+async fn wait_finals(
+    statuses: &Collected<v1::ThrusterStatus>,
+    n: usize,
+    vehicle: &str,
+    within: Duration,
+) -> Vec<v1::ThrusterStatus> {
+    let deadline = tokio::time::Instant::now() + within;
+    loop {
+        let finals: Vec<v1::ThrusterStatus> = snapshot(statuses)
+            .into_iter()
+            .filter(|s| s.stale && s.vehicle_id == vehicle)
+            .collect();
+        if finals.len() >= n || tokio::time::Instant::now() > deadline {
+            return finals;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
@@ -348,17 +369,7 @@ async fn streams_are_served_alike_with_and_without_a_declared_key() {
         );
         // Retired: one final status per thruster per round, each with
         // exactly its own samples.
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
-        let finals = loop {
-            let finals: Vec<_> = snapshot(&statuses)
-                .into_iter()
-                .filter(|s| s.stale)
-                .collect();
-            if finals.len() >= 3 * (round + 1) || tokio::time::Instant::now() > deadline {
-                break finals;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        };
+        let finals = wait_finals(&statuses, 3 * (round + 1), "auv-8", Duration::from_secs(5)).await;
         assert_eq!(finals.len(), 3 * (round + 1), "round {round}");
         assert!(
             finals[3 * round..]
@@ -420,17 +431,7 @@ async fn undeclaring_the_keys_of_running_streams_loses_nothing() {
     done.store(true, std::sync::atomic::Ordering::Relaxed);
     let rounds = visiting.await.expect("visitors");
     assert!(rounds >= 5, "only {rounds} rounds of undeclaring");
-    let deadline = tokio::time::Instant::now() + TIMEOUT;
-    let finals = loop {
-        let finals: Vec<v1::ThrusterStatus> = snapshot(&statuses)
-            .into_iter()
-            .filter(|s| s.stale && s.vehicle_id == "auv-r")
-            .collect();
-        if finals.len() >= STREAMS || tokio::time::Instant::now() > deadline {
-            break finals;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    };
+    let finals = wait_finals(&statuses, STREAMS, "auv-r", TIMEOUT).await;
     assert_eq!(finals.len(), STREAMS);
     assert_eq!(
         finals.iter().map(|s| s.samples_accepted).sum::<u64>(),
