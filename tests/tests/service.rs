@@ -8,7 +8,9 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, batch, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Record, ThrusterRun, paper_fault};
-use fleetdiag_tests::{Collected, Service, TIMEOUT, collect, snapshot, wait_accepted};
+use fleetdiag_tests::{
+    Collected, Service, TIMEOUT, collect, logs_from_env, snapshot, wait_accepted,
+};
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 
@@ -391,6 +393,7 @@ async fn streams_are_served_alike_with_and_without_a_declared_key() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn undeclaring_the_keys_of_running_streams_loses_nothing() {
     const STREAMS: usize = 64;
+    logs_from_env();
     let dir = tempfile::tempdir().expect("dir");
     let service = Service::start_with_zenoh(
         dir.path(),
