@@ -433,7 +433,7 @@ async fn undeclaring_the_keys_of_running_streams_loses_nothing() {
     let report = publish_fleet(&residents, &fleet, 10, Some(10.0)).await;
     done.store(true, std::sync::atomic::Ordering::Relaxed);
     let rounds = visiting.await.expect("visitors");
-    assert!(rounds >= 5, "only {rounds} rounds of undeclaring");
+    assert!(rounds >= 5, "only {rounds} visits by a 65th stream");
     let finals = wait_finals(&statuses, STREAMS, "auv-r", TIMEOUT).await;
     assert_eq!(finals.len(), STREAMS);
     assert_eq!(
