@@ -30,6 +30,9 @@ services:
     stop_signal: SIGTERM
     stop_grace_period: 15s
     restart: on-failure
+    # service.realtime_priority = 10 (SCHED_FIFO): allowed by this limit.
+    ulimits:
+      rtprio: 10
 
   simulator:
     image: fleetdiag:latest

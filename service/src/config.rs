@@ -78,6 +78,13 @@ pub struct ServiceSettings {
     pub metrics_addr: String,
     /// Bound on the graceful shutdown, s.
     pub shutdown_timeout_s: f64,
+    /// `SCHED_FIFO` priority (1–99) of every thread of `fleetdiag run`, set
+    /// before any thread starts, so that a batch is processed as soon as it
+    /// arrives instead of after other processes' time slices; 0: normal
+    /// scheduling. Needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least this
+    /// (systemd: `LimitRTPRIO=`); without it the service refuses to start.
+    /// See [`crate::scheduling`].
+    pub realtime_priority: u8,
 }
 
 impl Default for ServiceSettings {
@@ -90,6 +97,7 @@ impl Default for ServiceSettings {
             estimate_rate_hz: 10.0,
             metrics_addr: String::new(),
             shutdown_timeout_s: 5.0,
+            realtime_priority: 0,
         }
     }
 }
@@ -168,6 +176,7 @@ idle_timeout_s = 60.0         # a silent bank is retired and a final stale statu
 estimate_rate_hz = 10.0       # EstimateUpdate rate per thruster while a fault is active
 metrics_addr = ""             # e.g. "127.0.0.1:9464" for Prometheus; "" = off
 shutdown_timeout_s = 5.0      # bound on draining at SIGINT/SIGTERM
+realtime_priority = 0         # 1–99: SCHED_FIFO for every thread (event latency on a busy box); needs CAP_SYS_NICE or LimitRTPRIO
 
 [store]
 path = ""                     # redb file of the event log and active faults, e.g. "/var/lib/fleetdiag/events.redb";
@@ -278,6 +287,11 @@ impl ServiceConfig {
             return Err(ConfigError::Value(
                 "store.restore_confirm_s must be ≥ 0 and store.retain_events_per_thruster > 0"
                     .into(),
+            ));
+        }
+        if s.realtime_priority > crate::scheduling::MAX_PRIORITY {
+            return Err(ConfigError::Value(
+                crate::scheduling::SchedulingError::OutOfRange(s.realtime_priority).to_string(),
             ));
         }
         if s.queue_capacity == 0 {
@@ -502,5 +516,20 @@ mod tests {
         assert!(ServiceConfig::parse("[service]\nworkerz = 2\n", "x").is_err());
         let c = ServiceConfig::parse("[service]\nqueue_capacity = 0\n", "x").expect("parses");
         assert!(c.resolve(Path::new(".")).is_err());
+        let rt = |p: u32| {
+            ServiceConfig::parse(&format!("[service]\nrealtime_priority = {p}\n"), "x")
+                .and_then(|c| c.resolve(Path::new(".")))
+        };
+        assert_eq!(
+            rt(99)
+                .expect("99 is the top")
+                .config
+                .service
+                .realtime_priority,
+            99
+        );
+        let err = rt(100).expect_err("100 is out of range").to_string();
+        assert!(err.contains("0 (normal scheduling) or 1–99"), "{err}");
+        assert!(rt(300).is_err(), "not a u8 at all");
     }
 }

@@ -12,6 +12,7 @@ pub mod journal;
 pub mod model_file;
 pub mod observe;
 pub mod replay;
+pub mod scheduling;
 pub mod service;
 pub mod store;
 pub mod watch;

@@ -169,6 +169,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run { config, overrides } => {
             init_logging();
             let loaded = load_config(config.as_deref(), overrides)?;
+            // Before the runtime: its threads, and zenoh's, inherit it.
+            let priority = loaded.config.service.realtime_priority;
+            fleetdiag::scheduling::apply(priority)?;
+            if priority > 0 {
+                tracing::info!(priority, "every thread under SCHED_FIFO");
+            }
             runtime()?.block_on(async {
                 let addr = loaded.config.service.metrics_addr.clone();
                 if !addr.is_empty() {

@@ -926,6 +926,14 @@ pub async fn run(
     ready: Option<oneshot::Sender<String>>,
 ) -> anyhow::Result<RunReport> {
     let instance = config.instance_id();
+    let priority = config.config.service.realtime_priority;
+    if priority > 0 && crate::scheduling::current() != Some(priority) {
+        // Only the process's first thread can give it to all the others.
+        tracing::warn!(
+            priority,
+            "realtime_priority is not in effect: call fleetdiag::scheduling::apply before the runtime starts (fleetdiag run does)"
+        );
+    }
     let zenoh_config = config.zenoh_config()?;
     let session = zenoh::open(zenoh_config)
         .await

@@ -152,6 +152,169 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     );
 }
 
+/// The scheduling policy and real-time priority of every thread of `pid`,
+/// from `/proc/<pid>/task/<tid>/stat` (fields 41 and 40), with its name.
+fn thread_scheduling(pid: u32) -> Vec<(String, u32, u32)> {
+    let mut threads = Vec::new();
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).expect("tasks");
+    for task in tasks.flatten() {
+        let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else {
+            continue; // the thread ended meanwhile
+        };
+        let (head, rest) = stat.rsplit_once(')').expect("stat has (comm)");
+        let name = head.split_once('(').map_or("", |(_, n)| n).to_string();
+        // `rest` starts at field 3 (state).
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        let rt_priority = fields[40 - 3].parse().expect("rt_priority");
+        let policy = fields[41 - 3].parse().expect("policy");
+        threads.push((name, policy, rt_priority));
+    }
+    threads
+}
+
+const RT_PRIORITY: u32 = 7;
+
+/// `fleetdiag run` with `realtime_priority = 7`, started through `wrapper`
+/// (a command and its arguments, or nothing).
+fn realtime_service(dir: &std::path::Path, endpoint: &str, wrapper: &[&str]) -> common::Process {
+    let (config, _) = metrics_service_config(
+        dir,
+        endpoint,
+        "proc-rt",
+        &format!("realtime_priority = {RT_PRIORITY}\n"),
+    );
+    let exe = env!("CARGO_BIN_EXE_fleetdiag");
+    let (program, before) = wrapper
+        .split_first()
+        .map_or((exe, &[][..]), |(p, a)| (*p, a));
+    let mut command = Command::new(program);
+    if !wrapper.is_empty() {
+        command.args(before).arg(exe);
+    }
+    command
+        .args(["run", "--config", config.to_str().expect("utf-8")])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    common::Process::spawn(&mut command, "fleetdiag run")
+}
+
+/// Once it answers, its runtime, its zenoh session and the link to this
+/// test's peer (zenoh's rx/tx threads) all exist: every one of them must be
+/// under `SCHED_FIFO` 7.
+async fn assert_every_thread_fifo(mut service: common::Process, endpoint: &str) {
+    let session = peer(endpoint).await;
+    tokio::time::timeout(
+        Duration::from_secs(20),
+        fleetdiag::demo::wait_for_instance(&session, "proc-rt"),
+    )
+    .await
+    .expect("in time")
+    .expect("service visible");
+    let threads = thread_scheduling(service.pid());
+    const SCHED_FIFO: u32 = 1;
+    let off: Vec<_> = threads
+        .iter()
+        .filter(|(_, policy, priority)| (*policy, *priority) != (SCHED_FIFO, RT_PRIORITY))
+        .collect();
+    assert!(
+        off.is_empty(),
+        "not under SCHED_FIFO {RT_PRIORITY}: {off:?}"
+    );
+    let named = |prefix: &str| threads.iter().any(|(n, _, _)| n.starts_with(prefix));
+    assert!(
+        named("tokio-rt-worker") && named("rx-") && named("tx-"),
+        "tokio's and zenoh's threads were all looked at: {threads:?}"
+    );
+    eprintln!("{} threads under SCHED_FIFO {RT_PRIORITY}", threads.len());
+    let _ = session.close().await;
+    service.kill();
+}
+
+/// It exits at once, non-zero, saying what to change.
+fn assert_refused(mut service: common::Process) {
+    let status = service.wait(Duration::from_secs(20));
+    let mut stderr = String::new();
+    service
+        .child
+        .stderr
+        .take()
+        .expect("stderr")
+        .read_to_string(&mut stderr)
+        .expect("read stderr");
+    assert!(!status.success(), "started without the priority: {stderr}");
+    assert!(
+        stderr.contains(&format!("LimitRTPRIO={RT_PRIORITY}")),
+        "{stderr}"
+    );
+}
+
+/// `service.realtime_priority` as this test process may use it: where it
+/// may use `SCHED_FIFO`, every thread of `fleetdiag run` runs under it,
+/// tokio's and zenoh's (created after the setting, by inheritance); where it
+/// may not, the service refuses to start and says what to change.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn realtime_priority_reaches_every_thread_or_is_refused_with_the_reason() {
+    // Tried on a thread of its own: the policy is per thread.
+    let permitted = std::thread::spawn(|| fleetdiag::scheduling::apply(RT_PRIORITY as u8).is_ok())
+        .join()
+        .expect("probe thread");
+    let dir = tempfile::tempdir().expect("dir");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let service = realtime_service(dir.path(), &endpoint, &[]);
+    if permitted {
+        assert_every_thread_fifo(service, &endpoint).await;
+    } else {
+        assert_refused(service);
+    }
+}
+
+/// The refusal, whoever runs the test: without CAP_SYS_NICE (dropped from
+/// the bounding set) and with an RLIMIT_RTPRIO of 0 the service refuses to
+/// start. Then, where this process may raise the limit to the priority (as
+/// systemd's `LimitRTPRIO=` does for the shipped unit), it runs under it
+/// without the capability.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn realtime_priority_follows_the_rtprio_limit_without_the_capability() {
+    let drop_nice = ["setpriv", "--bounding-set", "-sys_nice"];
+    let can_drop = Command::new(drop_nice[0])
+        .args(&drop_nice[1..])
+        .arg("true")
+        .status()
+        .is_ok_and(|s| s.success());
+    if !can_drop {
+        eprintln!(
+            "setpriv cannot drop CAP_SYS_NICE here (needs util-linux and CAP_SETPCAP): skipped"
+        );
+        return;
+    }
+    let limited = |limit: u32| {
+        let mut w = vec!["prlimit".to_string(), format!("--rtprio={limit}:{limit}")];
+        w.extend(drop_nice.iter().map(|s| s.to_string()));
+        w
+    };
+    let dir = tempfile::tempdir().expect("dir");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let none = limited(0);
+    let none: Vec<&str> = none.iter().map(String::as_str).collect();
+    assert_refused(realtime_service(dir.path(), &endpoint, &none));
+    let enough = limited(RT_PRIORITY);
+    let enough: Vec<&str> = enough.iter().map(String::as_str).collect();
+    // Raising the hard limit needs CAP_SYS_RESOURCE (systemd has it).
+    let can_raise = Command::new(enough[0])
+        .args(&enough[1..])
+        .arg("true")
+        .status()
+        .is_ok_and(|s| s.success());
+    if !can_raise {
+        eprintln!(
+            "prlimit cannot raise RLIMIT_RTPRIO here (needs CAP_SYS_RESOURCE): that half skipped"
+        );
+        return;
+    }
+    let service = realtime_service(dir.path(), &endpoint, &enough);
+    assert_every_thread_fifo(service, &endpoint).await;
+}
+
 #[test]
 fn demo_runs_the_whole_product_and_exits_zero() {
     let out = Command::new(env!("CARGO_BIN_EXE_fleetdiag"))

@@ -39,6 +39,12 @@ use fleetdiag_sim::publish::measurement_publisher;
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
 use zenoh::pubsub::Publisher;
 
+/// The `service` child's `SCHED_FIFO` priority (0: normal), applied as
+/// `fleetdiag run` applies `service.realtime_priority`: before its runtime.
+const REALTIME_ENV: &str = "FLEETDIAG_BENCH_REALTIME";
+/// The priority of the real-time latency rows (the shipped deploy config's).
+const BENCH_REALTIME_PRIORITY: u8 = 10;
+
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const PERIOD_NS: i64 = 1_000_000;
 
@@ -186,8 +192,13 @@ struct ChildProc {
 
 impl ChildProc {
     fn spawn(args: &[&str]) -> ChildProc {
+        Self::spawn_env(args, &[])
+    }
+
+    fn spawn_env(args: &[&str], env: &[(&str, String)]) -> ChildProc {
         let mut child = Command::new(std::env::current_exe().expect("exe"))
             .args(args)
+            .envs(env.iter().map(|(k, v)| (k, v)))
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -384,9 +395,20 @@ fn search_start(batch: usize) -> f64 {
 }
 
 /// Highest paced rate the service takes with zero loss.
-async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_rate: f64) -> f64 {
+/// The service's zero-loss rate, the service under `SCHED_FIFO`
+/// `realtime_priority` (0: normal scheduling).
+async fn service_capacity(
+    batch: usize,
+    thrusters: usize,
+    trial_s: f64,
+    start_rate: f64,
+    realtime_priority: u8,
+) -> f64 {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let child = ChildProc::spawn(&["service", &endpoint]);
+    let child = ChildProc::spawn_env(
+        &["service", &endpoint],
+        &[(REALTIME_ENV, realtime_priority.to_string())],
+    );
     let session = zenoh::open(zconfig(None, Some(&endpoint)))
         .await
         .expect("open");
@@ -473,18 +495,46 @@ async fn service_capacity(batch: usize, thrusters: usize, trial_s: f64, start_ra
 /// is, if any.
 type Scheduled = (usize, Vec<u8>, Option<usize>);
 
+/// One latency run: the isolation events' latency, and the load as it was
+/// offered and taken.
+struct LatencyRun {
+    p50_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+    events: usize,
+    /// Samples put per second of the publishing loop, all streams.
+    offered_samples_per_s: f64,
+    /// Samples put but not accepted by the service.
+    lost_samples: u64,
+}
+
+impl LatencyRun {
+    fn line(&self) -> String {
+        format!(
+            "p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events; {:.0} samples/s offered, {} lost)",
+            self.p50_ms,
+            self.p99_ms,
+            self.max_ms,
+            self.events,
+            self.offered_samples_per_s,
+            self.lost_samples
+        )
+    }
+}
+
 async fn latency(
     faulty: usize,
     background_rate: f64,
     store_dir: Option<&std::path::Path>,
-) -> (f64, f64, f64, usize) {
+    realtime_priority: u8,
+) -> LatencyRun {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let store = store_dir.map(|d| d.join("events.redb").display().to_string());
     let mut args = vec!["service", endpoint.as_str()];
     if let Some(s) = &store {
         args.push(s);
     }
-    let child = ChildProc::spawn(&args);
+    let child = ChildProc::spawn_env(&args, &[(REALTIME_ENV, realtime_priority.to_string())]);
     let session = zenoh::open(zconfig(None, Some(&endpoint)))
         .await
         .expect("open");
@@ -592,6 +642,7 @@ async fn latency(
         schedule.push(msgs);
     }
     let mut sent_at: Vec<Option<Instant>> = vec![None; faulty];
+    let sent_samples = schedule.iter().map(Vec::len).sum::<usize>() as u64 * batch as u64;
     let start = Instant::now();
     for (round, msgs) in schedule.into_iter().enumerate() {
         let per_msg = 0.1 / msgs.len().max(1) as f64;
@@ -609,7 +660,8 @@ async fn latency(
             pubs[key].put(payload).await.expect("put");
         }
     }
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    let offered_samples_per_s = sent_samples as f64 / start.elapsed().as_secs_f64();
+    let accepted = wait_accepted(&session, sent_samples, Duration::from_secs(5)).await;
     let arrivals = arrivals.lock().unwrap_or_else(|p| p.into_inner()).clone();
     let mut lat: Vec<f64> = Vec::new();
     for (f, t0) in sent_at.iter().enumerate() {
@@ -624,12 +676,14 @@ async fn latency(
             .copied()
             .unwrap_or(f64::NAN)
     };
-    let result = (
-        pct(0.5),
-        pct(0.99),
-        lat.last().copied().unwrap_or(f64::NAN),
-        lat.len(),
-    );
+    let result = LatencyRun {
+        p50_ms: pct(0.5),
+        p99_ms: pct(0.99),
+        max_ms: lat.last().copied().unwrap_or(f64::NAN),
+        events: lat.len(),
+        offered_samples_per_s,
+        lost_samples: sent_samples.saturating_sub(accepted),
+    };
     let _ = session.close().await;
     child.finish();
     result
@@ -806,7 +860,7 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
             let start = search_start(b);
             let mut rates = Vec::new();
             for _ in 0..repeat {
-                rates.push(service_capacity(b, k, trial_s, start).await);
+                rates.push(service_capacity(b, k, trial_s, start, 0).await);
             }
             let base = raw
                 .iter()
@@ -829,37 +883,92 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
     // Latency: (background samples/s, p50 per run, p99 per run, max per run)
     type Curve = Vec<(f64, Vec<f64>, Vec<f64>, Vec<f64>)>;
     let mut curve: Curve = Vec::new();
-    for load in std::iter::once(0.0).chain(LOAD_FRACTIONS) {
-        let rate = (load * capacity_100 - 100_000.0).max(0.0);
-        let (mut p50, mut p99, mut max) = (Vec::new(), Vec::new(), Vec::new());
+    let mut curve_realtime: Curve = Vec::new();
+    // Under normal scheduling, then (where this process may) with the
+    // service under SCHED_FIFO, as the shipped deploy config runs it.
+    let realtime_permitted =
+        std::thread::spawn(|| fleetdiag::scheduling::apply(BENCH_REALTIME_PRIORITY).is_ok())
+            .join()
+            .unwrap_or(false);
+    if !realtime_permitted {
+        println!(
+            "latency under SCHED_FIFO: not permitted here (CAP_SYS_NICE or RLIMIT_RTPRIO), skipped"
+        );
+    }
+    // Under SCHED_FIFO the service takes the CPU from the publisher on the
+    // same cores: the load fractions are of the capacity measured so.
+    let mut capacity_realtime = Vec::new();
+    if realtime_permitted {
         for _ in 0..repeat {
-            let r = latency(100, rate, None).await;
-            p50.push(r.0);
-            p99.push(r.1);
-            max.push(r.2);
+            capacity_realtime.push(
+                service_capacity(
+                    100,
+                    1000,
+                    trial_s,
+                    search_start(100),
+                    BENCH_REALTIME_PRIORITY,
+                )
+                .await,
+            );
         }
         println!(
-            "latency {}: p50 {} ms, p99 {} ms, max {} ms",
+            "service  B=100 K= 1000, service under SCHED_FIFO {BENCH_REALTIME_PRIORITY}: {} thruster-samples/s with zero loss",
+            shown(&capacity_realtime, 1.0, 0)
+        );
+    }
+    let schedules: Vec<(u8, f64)> = if realtime_permitted {
+        vec![
+            (0, capacity_100),
+            (BENCH_REALTIME_PRIORITY, spread(&capacity_realtime).0),
+        ]
+    } else {
+        vec![(0, capacity_100)]
+    };
+    for (priority, capacity, load) in schedules.iter().flat_map(|&(p, c)| {
+        std::iter::once(0.0)
+            .chain(LOAD_FRACTIONS)
+            .map(move |l| (p, c, l))
+    }) {
+        let rate = (load * capacity - 100_000.0).max(0.0);
+        let (mut p50, mut p99, mut max) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..repeat {
+            let r = latency(100, rate, None, priority).await;
+            println!("  latency run: {}", r.line());
+            p50.push(r.p50_ms);
+            p99.push(r.p99_ms);
+            max.push(r.max_ms);
+        }
+        println!(
+            "latency{} {}: p50 {} ms, p99 {} ms, max {} ms",
+            if priority > 0 {
+                format!(" (service under SCHED_FIFO {priority})")
+            } else {
+                String::new()
+            },
             if load == 0.0 {
                 "light load (100 thrusters, 100k samples/s)".to_string()
             } else {
                 format!(
                     "at {:.0}% of capacity ({:.0} samples/s)",
                     load * 100.0,
-                    load * capacity_100
+                    load * capacity
                 )
             },
             shown(&p50, 1.0, 2),
             shown(&p99, 1.0, 2),
             shown(&max, 1.0, 2)
         );
-        curve.push((load, p50, p99, max));
+        if priority > 0 {
+            curve_realtime.push((load, p50, p99, max));
+        } else {
+            curve.push((load, p50, p99, max));
+        }
     }
     let store_dir = tempfile::tempdir().expect("temp dir");
-    let durable = latency(100, 0.0, Some(store_dir.path())).await;
+    let durable = latency(100, 0.0, Some(store_dir.path()), 0).await;
     println!(
-        "latency light load, event store in a file (commit before publish): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} events)",
-        durable.0, durable.1, durable.2, durable.3
+        "latency light load, event store in a file (commit before publish): {}",
+        durable.line()
     );
     let (base, m1k, m10k) = memory().await;
     println!(
@@ -883,7 +992,9 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
             "raw": raw.iter().map(|(b, c, d)| serde_json::json!({"batch": b, "count_samples_per_s": runs(c), "decode_samples_per_s": runs(d)})).collect::<Vec<_>>(),
             "service": svc.iter().map(|(b, k, r, base)| serde_json::json!({"batch": b, "thrusters": k, "samples_per_s": runs(r), "ratio_to_raw": spread(r).0 / base})).collect::<Vec<_>>(),
             "latency_ms": curve.iter().map(|(load, p50, p99, max)| serde_json::json!({"load_fraction": load, "p50": runs(p50), "p99": runs(p99), "max": runs(max)})).collect::<Vec<_>>(),
-            "latency_light_durable_store_ms": {"p50": durable.0, "p99": durable.1, "max": durable.2, "events": durable.3},
+            "capacity_sched_fifo_batch_100_thrusters_1000": runs(&capacity_realtime),
+            "latency_sched_fifo_ms": curve_realtime.iter().map(|(load, p50, p99, max)| serde_json::json!({"load_fraction": load, "priority": BENCH_REALTIME_PRIORITY, "p50": runs(p50), "p99": runs(p99), "max": runs(max)})).collect::<Vec<_>>(),
+            "latency_light_durable_store_ms": {"p50": durable.p50_ms, "p99": durable.p99_ms, "max": durable.max_ms, "events": durable.events},
             "rss_bytes": {"idle": base, "banks_1000": m1k, "banks_10000": m10k},
         });
         std::fs::write(&path, serde_json::to_string_pretty(&v).expect("json")).expect("write json");
@@ -893,6 +1004,17 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.first().is_some_and(|a| a == "service") {
+        let priority = std::env::var(REALTIME_ENV)
+            .ok()
+            .and_then(|p| p.parse().ok())
+            .unwrap_or(0);
+        // Before the runtime, so that its threads and zenoh's inherit it.
+        if let Err(e) = fleetdiag::scheduling::apply(priority) {
+            eprintln!("{e}");
+            std::process::exit(2);
+        }
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -904,12 +1026,17 @@ fn main() {
             args.get(3).and_then(|n| n.parse().ok()).unwrap_or(0),
             args.get(4).map_or("", String::as_str),
         )),
-        // `capacity BATCH THRUSTERS`: the service's zero-loss rate alone.
+        // `capacity BATCH THRUSTERS [PRIORITY]`: the service's zero-loss rate
+        // alone (under SCHED_FIFO PRIORITY if given).
         Some("capacity") => rt.block_on(async {
             let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
             let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
-            let rate = service_capacity(batch, thrusters, 2.0, search_start(batch)).await;
-            println!("service batch {batch}, {thrusters} thrusters: {rate:.0} samples/s with zero loss");
+            let priority: u8 = args.get(3).and_then(|p| p.parse().ok()).unwrap_or(0);
+            let rate =
+                service_capacity(batch, thrusters, 2.0, search_start(batch), priority).await;
+            println!(
+                "service batch {batch}, {thrusters} thrusters, SCHED_FIFO {priority}: {rate:.0} samples/s with zero loss"
+            );
         }),
         // `raw BATCH`: the raw baselines alone (count-only, then decoding).
         Some("raw") => rt.block_on(async {
@@ -919,13 +1046,16 @@ fn main() {
             println!("raw batch {batch}: count-only {count:.0} samples/s, decoding {decode:.0} samples/s");
         }),
         Some("service") => rt.block_on(service(&args[1], args.get(2).map(String::as_str))),
-        // `latency RATE`: the isolation-event latency alone, with RATE
-        // background samples/s (0: light load only).
+        // `latency RATE [PRIORITY]`: the isolation-event latency alone, with
+        // RATE background samples/s (0: light load only), the service under
+        // SCHED_FIFO PRIORITY if given.
         Some("latency") => rt.block_on(async {
             let rate: f64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(0.0);
-            let (p50, p99, max, n) = latency(100, rate, None).await;
+            let priority: u8 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(0);
+            let r = latency(100, rate, None, priority).await;
             println!(
-                "latency with {rate:.0} background samples/s: p50 {p50:.2} ms, p99 {p99:.2} ms, max {max:.2} ms ({n} events)"
+                "latency with {rate:.0} background samples/s, service SCHED_FIFO {priority}: {}",
+                r.line()
             );
         }),
         // `core`: the in-process figures alone (diagnosis and decoding).
