@@ -2,7 +2,9 @@
 //! process. Memory stays bounded, the overflow is dropped and counted exactly
 //! as documented (`queue_full`, and a sequence gap on the thruster), status
 //! queries are answered throughout, and once the load is normal again nothing
-//! is lost and a fault is diagnosed as usual.
+//! is lost and a fault is diagnosed as usual. Under normal scheduling, and
+//! again with `realtime_priority = 10` (the shipped deploy setting) where the
+//! test may use it.
 
 use std::time::{Duration, Instant};
 
@@ -79,13 +81,29 @@ async fn statuses(session: &zenoh::Session) -> Vec<v1::ThrusterStatus> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
+    overload(0).await;
+    // The same guarantees with the shipped deploy setting, where this
+    // process may use it (one after the other: two floods at once would
+    // each get half the cores).
+    let permitted = std::thread::spawn(|| fleetdiag::scheduling::apply(10).is_ok())
+        .join()
+        .expect("probe thread");
+    if permitted {
+        overload(10).await;
+    } else {
+        println!("realtime_priority = 10 not permitted here: that case skipped");
+    }
+}
+
+/// The whole case, the service at `realtime_priority`.
+async fn overload(realtime_priority: u8) {
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = loopback::endpoint().expect("endpoint");
     let (config, metrics_addr) = metrics_service_config(
         dir.path(),
         &endpoint,
         "overload-1",
-        "workers = 1\nqueue_capacity = 256\n",
+        &format!("workers = 1\nqueue_capacity = 256\nrealtime_priority = {realtime_priority}\n"),
     );
     let service = Process::service(&config);
     let pid = service.pid();
@@ -192,7 +210,7 @@ async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
     let rss_end = rss.last().copied().unwrap_or(0);
     let worst = latencies.iter().map(|(d, _)| *d).max().unwrap_or_default();
     println!(
-        "overload: offered {:.2} M samples/s, processed {:.2} M/s ({:.1}× overload); {} of {} batches dropped (queue_full); \
+        "overload (realtime_priority = {realtime_priority}): offered {:.2} M samples/s, processed {:.2} M/s ({:.1}× overload); {} of {} batches dropped (queue_full); \
          status queries: {} answered, worst {:.1} ms; RSS base {:.1} MB, max {:.1} MB, at 1 s {:.1} MB, at 4 s {:.1} MB",
         offered / 1e6,
         processed / 1e6,
