@@ -69,6 +69,14 @@ pub fn current() -> Option<u8> {
     imp::current()
 }
 
+/// Whether this process may use `SCHED_FIFO` at `priority`: tried on a
+/// thread of its own, which then ends, so that no other thread changes.
+pub fn permitted(priority: u8) -> bool {
+    std::thread::spawn(move || apply(priority).is_ok())
+        .join()
+        .unwrap_or(false)
+}
+
 /// Puts the calling thread, and every thread it creates from now on, under
 /// `SCHED_FIFO` at `priority` (1–99); 0 does nothing.
 pub fn apply(priority: u8) -> Result<(), SchedulingError> {

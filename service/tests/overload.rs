@@ -85,10 +85,7 @@ async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
     // The same guarantees with the shipped deploy setting, where this
     // process may use it (one after the other: two floods at once would
     // each get half the cores).
-    let permitted = std::thread::spawn(|| fleetdiag::scheduling::apply(10).is_ok())
-        .join()
-        .expect("probe thread");
-    if permitted {
+    if fleetdiag::scheduling::permitted(10) {
         overload(10).await;
     } else {
         println!("realtime_priority = 10 not permitted here: that case skipped");

@@ -176,7 +176,7 @@ const RT_PRIORITY: u32 = 7;
 
 /// `fleetdiag run` with `realtime_priority = 7`, started through `wrapper`
 /// (a command and its arguments, or nothing).
-fn realtime_service(dir: &std::path::Path, endpoint: &str, wrapper: &[&str]) -> common::Process {
+fn realtime_service(dir: &std::path::Path, endpoint: &str, wrapper: &[String]) -> common::Process {
     let (config, _) = metrics_service_config(
         dir,
         endpoint,
@@ -184,18 +184,30 @@ fn realtime_service(dir: &std::path::Path, endpoint: &str, wrapper: &[&str]) -> 
         &format!("realtime_priority = {RT_PRIORITY}\n"),
     );
     let exe = env!("CARGO_BIN_EXE_fleetdiag");
-    let (program, before) = wrapper
-        .split_first()
-        .map_or((exe, &[][..]), |(p, a)| (*p, a));
-    let mut command = Command::new(program);
-    if !wrapper.is_empty() {
-        command.args(before).arg(exe);
-    }
+    let mut command = match wrapper.split_first() {
+        Some((program, args)) => {
+            let mut c = Command::new(program);
+            c.args(args).arg(exe);
+            c
+        }
+        None => Command::new(exe),
+    };
     command
         .args(["run", "--config", config.to_str().expect("utf-8")])
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
     common::Process::spawn(&mut command, "fleetdiag run")
+}
+
+/// Whether `wrapper` runs `true` successfully here.
+fn wrapper_works(wrapper: &[String]) -> bool {
+    wrapper.split_first().is_some_and(|(program, args)| {
+        Command::new(program)
+            .args(args)
+            .arg("true")
+            .status()
+            .is_ok_and(|s| s.success())
+    })
 }
 
 /// Once it answers, its runtime, its zenoh session and the link to this
@@ -254,10 +266,7 @@ fn assert_refused(mut service: common::Process) {
 /// may not, the service refuses to start and says what to change.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn realtime_priority_reaches_every_thread_or_is_refused_with_the_reason() {
-    // Tried on a thread of its own: the policy is per thread.
-    let permitted = std::thread::spawn(|| fleetdiag::scheduling::apply(RT_PRIORITY as u8).is_ok())
-        .join()
-        .expect("probe thread");
+    let permitted = fleetdiag::scheduling::permitted(RT_PRIORITY as u8);
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let service = realtime_service(dir.path(), &endpoint, &[]);
@@ -275,37 +284,31 @@ async fn realtime_priority_reaches_every_thread_or_is_refused_with_the_reason() 
 /// without the capability.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn realtime_priority_follows_the_rtprio_limit_without_the_capability() {
-    let drop_nice = ["setpriv", "--bounding-set", "-sys_nice"];
-    let can_drop = Command::new(drop_nice[0])
-        .args(&drop_nice[1..])
-        .arg("true")
-        .status()
-        .is_ok_and(|s| s.success());
-    if !can_drop {
+    // prlimit sets RLIMIT_RTPRIO, then setpriv drops CAP_SYS_NICE.
+    let limited = |limit: u32| -> Vec<String> {
+        [
+            "prlimit",
+            &format!("--rtprio={limit}:{limit}"),
+            "setpriv",
+            "--bounding-set",
+            "-sys_nice",
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    let none = limited(0);
+    if !wrapper_works(&none) {
         eprintln!(
             "setpriv cannot drop CAP_SYS_NICE here (needs util-linux and CAP_SETPCAP): skipped"
         );
         return;
     }
-    let limited = |limit: u32| {
-        let mut w = vec!["prlimit".to_string(), format!("--rtprio={limit}:{limit}")];
-        w.extend(drop_nice.iter().map(|s| s.to_string()));
-        w
-    };
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let none = limited(0);
-    let none: Vec<&str> = none.iter().map(String::as_str).collect();
     assert_refused(realtime_service(dir.path(), &endpoint, &none));
     let enough = limited(RT_PRIORITY);
-    let enough: Vec<&str> = enough.iter().map(String::as_str).collect();
     // Raising the hard limit needs CAP_SYS_RESOURCE (systemd has it).
-    let can_raise = Command::new(enough[0])
-        .args(&enough[1..])
-        .arg("true")
-        .status()
-        .is_ok_and(|s| s.success());
-    if !can_raise {
+    if !wrapper_works(&enough) {
         eprintln!(
             "prlimit cannot raise RLIMIT_RTPRIO here (needs CAP_SYS_RESOURCE): that half skipped"
         );
