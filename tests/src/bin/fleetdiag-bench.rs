@@ -394,9 +394,8 @@ fn search_start(batch: usize) -> f64 {
     }
 }
 
-/// Highest paced rate the service takes with zero loss.
-/// The service's zero-loss rate, the service under `SCHED_FIFO`
-/// `realtime_priority` (0: normal scheduling).
+/// Highest rate the service takes with zero loss, the service under
+/// `SCHED_FIFO` `realtime_priority` (0: normal scheduling).
 async fn service_capacity(
     batch: usize,
     thrusters: usize,
