@@ -18,7 +18,7 @@ use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
 use zenoh::qos::CongestionControl;
 
 mod common;
-use common::{Process, metric, metrics_service_config, rss_bytes};
+use common::{Process, metric, metrics_service_config, rss_bytes, visible};
 
 const THRUSTERS: usize = 100;
 /// Samples per batch in the overload (the largest batch the schema allows).
@@ -108,13 +108,7 @@ async fn overload(realtime_priority: u8) {
     let publisher = open(loopback::config("peer", None, Some(&endpoint)).expect("config")).await;
     let consumer = open(loopback::config("peer", None, Some(&endpoint)).expect("config")).await;
     for session in [&publisher, &consumer] {
-        tokio::time::timeout(
-            Duration::from_secs(20),
-            fleetdiag::demo::wait_for_instance(session, "overload-1"),
-        )
-        .await
-        .expect("in time")
-        .expect("visible");
+        visible(session, "overload-1").await;
     }
     let mut streams: Vec<Stream> = (0..THRUSTERS).map(Stream::new).collect();
     let mut publishers = Vec::new();

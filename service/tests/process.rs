@@ -13,7 +13,7 @@ use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
 
 mod common;
-use common::{http_get, metric_in, metrics_service_config};
+use common::{http_get, metric_in, metrics_service_config, visible};
 
 fn free_port() -> u16 {
     loopback::free_port().expect("free port")
@@ -37,13 +37,7 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
         .expect("spawn");
 
     let session = peer(&endpoint).await;
-    tokio::time::timeout(
-        Duration::from_secs(20),
-        fleetdiag::demo::wait_for_instance(&session, "proc-1"),
-    )
-    .await
-    .expect("in time")
-    .expect("service visible");
+    visible(&session, "proc-1").await;
     let mut watch_out = Vec::new();
     let (_sub, finals) = {
         let out = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
@@ -215,13 +209,7 @@ fn wrapper_works(wrapper: &[String]) -> bool {
 /// under `SCHED_FIFO` 7.
 async fn assert_every_thread_fifo(mut service: common::Process, endpoint: &str) {
     let session = peer(endpoint).await;
-    tokio::time::timeout(
-        Duration::from_secs(20),
-        fleetdiag::demo::wait_for_instance(&session, "proc-rt"),
-    )
-    .await
-    .expect("in time")
-    .expect("service visible");
+    visible(&session, "proc-rt").await;
     let threads = thread_scheduling(service.pid());
     const SCHED_FIFO: u32 = 1;
     let off: Vec<_> = threads

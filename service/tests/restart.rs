@@ -17,7 +17,7 @@ use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, ThrusterRun};
 
 mod common;
-use common::Process;
+use common::{Process, visible};
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const THRUSTERS: usize = 40;
@@ -25,16 +25,6 @@ const THRUSTERS: usize = 40;
 async fn open(mode: &str, listen: Option<&str>, connect: Option<&str>) -> zenoh::Session {
     let c = loopback::config(mode, listen, connect).expect("config");
     zenoh::open(c).await.expect("open")
-}
-
-async fn visible(session: &zenoh::Session, instance: &str) {
-    tokio::time::timeout(
-        Duration::from_secs(20),
-        fleetdiag::demo::wait_for_instance(session, instance),
-    )
-    .await
-    .expect("in time")
-    .expect("service visible");
 }
 
 async fn collect<T: Send + 'static>(

@@ -143,3 +143,15 @@ pub fn metric(addr: &str, name: &str) -> f64 {
         metric_in(&text, name)
     }
 }
+
+/// Waits up to 20 s until `session` sees the liveliness token of the
+/// service instance `instance`.
+pub async fn visible(session: &zenoh::Session, instance: &str) {
+    tokio::time::timeout(
+        Duration::from_secs(20),
+        fleetdiag::demo::wait_for_instance(session, instance),
+    )
+    .await
+    .expect("in time")
+    .expect("service visible");
+}
