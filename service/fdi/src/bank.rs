@@ -455,9 +455,9 @@ pub struct Bank {
     prev: Option<Point>,
     cache_h_ns: i64,
     /// [`ScalarModel::innovation_row`] of the three models for the cached
-    /// interval, term by term (lanes: the models, and a zero), so that the
+    /// interval, term by term (lanes: the models), so that the
     /// three dot products are computed side by side.
-    cache_innovation: [[f64; 4]; INNOVATION_TERMS],
+    cache_innovation: [[f64; 3]; INNOVATION_TERMS],
     cache_diag: (f64, f64),
     cache_inv_h: f64,
     warm_until_ns: i64,
@@ -680,7 +680,7 @@ impl Bank {
             isolator: Isolator::new(&design.syndrome, design.timing),
             prev: None,
             cache_h_ns: 0,
-            cache_innovation: [[0.0; 4]; INNOVATION_TERMS],
+            cache_innovation: [[0.0; 3]; INNOVATION_TERMS],
             cache_diag: (0.0, 0.0),
             cache_inv_h: 0.0,
             warm_until_ns: i64::MIN,
@@ -906,7 +906,7 @@ impl Bank {
             }
         }
         let terms = innovation_terms(prev, next, &drift);
-        let mut lanes = [0.0; 4];
+        let mut lanes = [0.0; 3];
         for (coefficients, x) in self.cache_innovation.iter().zip(terms) {
             for (lane, c) in lanes.iter_mut().zip(coefficients) {
                 *lane += c * x;
