@@ -4,7 +4,7 @@
 
 use crate::config::{BankConfig, FixedGain, SlidingGain, ThresholdMode};
 use crate::design::{FaultRef, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
-use crate::discrete::{channel_weights, first_order_hold, implicit_injection_step, phi1, phi2};
+use crate::discrete::{channel_weights, first_order_hold, phi1, phi2};
 use crate::isolation::{
     DiagnosisState, FaultKind, IsolationTiming, Isolator, RESIDUALS, Transition,
 };
@@ -358,36 +358,69 @@ struct SlidingObserver {
 }
 
 impl SlidingObserver {
-    #[inline]
+    /// The constants of [`implicit_injection_step`] for an interval of `h`
+    /// s with feedback gain `k`, per unit of the gain law's multiplier
+    /// (max(|I|, I_min) for the per-ampere law, else 1): G and δ are both
+    /// proportional to it.
+    fn interval(&self, h: f64, k: f64) -> SlidingInterval {
+        let a = 1.0 + h * k;
+        let (gain, delta, per_ampere) = match self.law {
+            GainLaw::Adaptive {
+                scale,
+                per_ampere,
+                time_constant_s,
+            } => (scale, scale * time_constant_s, per_ampere),
+            GainLaw::Fixed { gain, delta } => (gain, delta, false),
+        };
+        SlidingInterval {
+            p_per_unit: a * delta + h * gain,
+            disc_per_unit: 4.0 * a * delta,
+            numerator_per_unit: 2.0 * delta,
+            per_ampere,
+        }
+    }
+}
+
+/// [`implicit_injection_step`] factored for one interval length and gain
+/// law: with a = 1 + hK, b = hG, c = e₀ − hq and G, δ = m·(G₁, δ₁) for the
+/// law's multiplier m,
+/// p = m(aδ₁ + hG₁) − |c| and the discriminant is p² + m·4aδ₁·|c|.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct SlidingInterval {
+    p_per_unit: f64,
+    disc_per_unit: f64,
+    numerator_per_unit: f64,
+    per_ampere: bool,
+}
+
+impl SlidingInterval {
     /// One interval; returns v_eq − K e at the new error, which by the
     /// implicit equation equals q + (e₁ − e₀)/h exactly (no second division).
-    /// `gain_current_a` is max(|I|, I_min), A, for the per-ampere law.
+    /// `gain_current_a` is max(|I|, I_min), A, for the per-ampere law;
+    /// `two_a` is 2(1 + hK).
+    #[inline]
     fn step(
         &self,
         error: &mut f64,
         q: f64,
         h: f64,
         inv_h: f64,
-        k: f64,
+        two_a: f64,
         gain_current_a: f64,
     ) -> f64 {
-        let (gain, delta) = match self.law {
-            GainLaw::Adaptive {
-                scale,
-                per_ampere,
-                time_constant_s,
-            } => {
-                let g = if per_ampere {
-                    scale * gain_current_a
-                } else {
-                    scale
-                };
-                (g, g * time_constant_s)
-            }
-            GainLaw::Fixed { gain, delta } => (gain, delta),
-        };
+        let m = if self.per_ampere { gain_current_a } else { 1.0 };
         let e0 = *error;
-        *error = implicit_injection_step(e0, q, h, gain, delta, k);
+        let c = e0 - h * q;
+        let mag = c.abs();
+        let p = m * self.p_per_unit - mag;
+        let disc = (p * p + m * self.disc_per_unit * mag).sqrt();
+        // The cancellation-free root of `implicit_injection_step`.
+        let root = if p > 0.0 {
+            m * self.numerator_per_unit * mag / (p + disc)
+        } else {
+            (disc - p) / two_a
+        };
+        *error = root.copysign(c);
         q + (*error - e0) * inv_h
     }
 }
@@ -458,6 +491,10 @@ pub struct Bank {
     /// interval, term by term (lanes: the models), so that the
     /// three dot products are computed side by side.
     cache_innovation: [[f64; 3]; INNOVATION_TERMS],
+    /// [`SlidingObserver::interval`] of SO2, SO1, SO3 for the cached interval.
+    cache_sliding: [SlidingInterval; 3],
+    /// 2(1 + hK) for the cached interval.
+    cache_two_a: f64,
     cache_diag: (f64, f64),
     cache_inv_h: f64,
     warm_until_ns: i64,
@@ -681,6 +718,8 @@ impl Bank {
             prev: None,
             cache_h_ns: 0,
             cache_innovation: [[0.0; 3]; INNOVATION_TERMS],
+            cache_sliding: [SlidingInterval::default(); 3],
+            cache_two_a: 0.0,
             cache_diag: (0.0, 0.0),
             cache_inv_h: 0.0,
             warm_until_ns: i64::MIN,
@@ -792,6 +831,11 @@ impl Bank {
                     term[lane] = coefficient;
                 }
             }
+            let k = d.config.observers.feedback_gain_per_s;
+            for (cached, so) in self.cache_sliding.iter_mut().zip(&d.sliding) {
+                *cached = so.interval(h, k);
+            }
+            self.cache_two_a = 2.0 * (1.0 + h * k);
             self.cache_diag = first_order_hold(d.config.observers.diagnostic_gain_per_s, h);
             self.cache_inv_h = 1.0 / h;
             self.cache_h_ns = h_ns;
@@ -926,18 +970,18 @@ impl Bank {
         for (r, &qi) in self.residuals.iter_mut().zip(&q) {
             *r = decay * *r + gain * qi;
         }
-        let k = d.config.observers.feedback_gain_per_s;
         let min_i = d.config.observers.min_current_a;
         let current = next.y[1];
         // SO1's gain follows |I|, floored (module docs of the gain law).
         let gain_current = current.abs().max(min_i);
         let mut injected = [0.0; 3];
-        for ((out, so), error) in injected
+        for (((out, so), interval), error) in injected
             .iter_mut()
             .zip(&d.sliding)
+            .zip(&self.cache_sliding)
             .zip(&mut self.sliding_error)
         {
-            *out = so.step(error, q[so.model], h, inv_h, k, gain_current);
+            *out = interval.step(error, q[so.model], h, inv_h, self.cache_two_a, gain_current);
         }
         for ((last, change), &value) in self
             .innovation
@@ -1134,8 +1178,67 @@ fn validate_config(c: &BankConfig) -> Result<(), BankError> {
 }
 
 #[cfg(test)]
-mod innovation_tests {
+mod factored_tests {
     use super::*;
+    use crate::discrete::implicit_injection_step;
+
+    /// The sliding mode step factored per interval gives the implicit step
+    /// of `discrete` for every gain law of the paper's design, over errors,
+    /// innovations and currents from sliding (|c| ≪ δ) to reaching (|c| ≫ δ)
+    /// and interval lengths from 0.1 to 20 ms.
+    #[test]
+    fn factored_sliding_step_matches_the_implicit_step() {
+        let design = BankDesign::new(ThrusterParams::PAPER, BankConfig::default()).expect("design");
+        let k = design.config.observers.feedback_gain_per_s;
+        let mut compared = 0;
+        for so in &design.sliding {
+            for h in [1e-4, 1e-3, 1e-2, 2e-2] {
+                let interval = so.interval(h, k);
+                for gain_current in [0.5, 20.0, 193.0, 1500.0] {
+                    let (gain, delta) = match so.law {
+                        GainLaw::Adaptive {
+                            scale,
+                            per_ampere,
+                            time_constant_s,
+                        } => {
+                            let g = if per_ampere {
+                                scale * gain_current
+                            } else {
+                                scale
+                            };
+                            (g, g * time_constant_s)
+                        }
+                        GainLaw::Fixed { gain, delta } => (gain, delta),
+                    };
+                    for e0 in [-3.0, -1e-3, 0.0, 2e-7, 0.4, 50.0] {
+                        for q in [-1e4, -2.5, 0.0, 1e-5, 7.0, 3e3] {
+                            let reference = implicit_injection_step(e0, q, h, gain, delta, k);
+                            let mut error = e0;
+                            let out = interval.step(
+                                &mut error,
+                                q,
+                                h,
+                                1.0 / h,
+                                2.0 * (1.0 + h * k),
+                                gain_current,
+                            );
+                            let tolerance = 1e-12 * (e0.abs() + h * q.abs()).max(1e-300);
+                            assert!(
+                                (error - reference).abs() <= tolerance,
+                                "h {h} I {gain_current} e0 {e0} q {q}: {error} against {reference}"
+                            );
+                            assert!(
+                                (out - (q + (error - e0) / h)).abs()
+                                    <= 1e-9 * (1.0 + q.abs() + (error - e0).abs() / h)
+                            );
+                            compared += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert_eq!(compared, 3 * 4 * 4 * 6 * 6);
+    }
 
     /// The expanded form the step uses gives the nested form's innovation
     /// (module docs of `discrete`) for every model, interval length and
