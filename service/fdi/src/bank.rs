@@ -364,19 +364,38 @@ impl SlidingObserver {
     /// proportional to it.
     fn interval(&self, h: f64, k: f64) -> SlidingInterval {
         let a = 1.0 + h * k;
-        let (gain, delta, per_ampere) = match self.law {
-            GainLaw::Adaptive {
-                scale,
-                per_ampere,
-                time_constant_s,
-            } => (scale, scale * time_constant_s, per_ampere),
-            GainLaw::Fixed { gain, delta } => (gain, delta, false),
-        };
+        let (gain, delta) = self.gain_and_width(1.0);
         SlidingInterval {
             p_per_unit: a * delta + h * gain,
             disc_per_unit: 4.0 * a * delta,
             numerator_per_unit: 2.0 * delta,
-            per_ampere,
+            per_ampere: matches!(
+                self.law,
+                GainLaw::Adaptive {
+                    per_ampere: true,
+                    ..
+                }
+            ),
+        }
+    }
+
+    /// G = g|D*| and δ of the gain law at `gain_current_a` = max(|I|,
+    /// I_min), A (used by the per-ampere law only).
+    fn gain_and_width(&self, gain_current_a: f64) -> (f64, f64) {
+        match self.law {
+            GainLaw::Adaptive {
+                scale,
+                per_ampere,
+                time_constant_s,
+            } => {
+                let g = if per_ampere {
+                    scale * gain_current_a
+                } else {
+                    scale
+                };
+                (g, g * time_constant_s)
+            }
+            GainLaw::Fixed { gain, delta } => (gain, delta),
         }
     }
 }
@@ -1195,21 +1214,7 @@ mod factored_tests {
             for h in [1e-4, 1e-3, 1e-2, 2e-2] {
                 let interval = so.interval(h, k);
                 for gain_current in [0.5, 20.0, 193.0, 1500.0] {
-                    let (gain, delta) = match so.law {
-                        GainLaw::Adaptive {
-                            scale,
-                            per_ampere,
-                            time_constant_s,
-                        } => {
-                            let g = if per_ampere {
-                                scale * gain_current
-                            } else {
-                                scale
-                            };
-                            (g, g * time_constant_s)
-                        }
-                        GainLaw::Fixed { gain, delta } => (gain, delta),
-                    };
+                    let (gain, delta) = so.gain_and_width(gain_current);
                     for e0 in [-3.0, -1e-3, 0.0, 2e-7, 0.4, 50.0] {
                         for q in [-1e4, -2.5, 0.0, 1e-5, 7.0, 3e3] {
                             let reference = implicit_injection_step(e0, q, h, gain, delta, k);
