@@ -358,7 +358,7 @@ struct SlidingObserver {
 }
 
 impl SlidingObserver {
-    /// The constants of [`implicit_injection_step`] for an interval of `h`
+    /// The constants of [`implicit_injection_step`](crate::discrete::implicit_injection_step) for an interval of `h`
     /// s with feedback gain `k`, per unit of the gain law's multiplier
     /// (max(|I|, I_min) for the per-ampere law, else 1): G and δ are both
     /// proportional to it.
@@ -400,7 +400,7 @@ impl SlidingObserver {
     }
 }
 
-/// [`implicit_injection_step`] factored for one interval length and gain
+/// [`implicit_injection_step`](crate::discrete::implicit_injection_step) factored for one interval length and gain
 /// law: with a = 1 + hK, b = hG, c = e₀ − hq and G, δ = m·(G₁, δ₁) for the
 /// law's multiplier m,
 /// p = m(aδ₁ + hG₁) − |c| and the discriminant is p² + m·4aδ₁·|c|.
@@ -471,7 +471,7 @@ pub struct BankDesign {
     /// F and C of (1) for the inter-sample paths of the channels (u is held,
     /// so G adds no drift).
     f: [[f64; 2]; 2],
-    /// F[j][i] when channel j's drift carries the other channel i's change
+    /// `F[j][i]` when channel j's drift carries the other channel i's change
     /// (only when i is the slower channel, module docs of `discrete`).
     cross_drift: [Option<f64>; 2],
     c_psi: [f64; 2],
