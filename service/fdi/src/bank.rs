@@ -296,7 +296,7 @@ fn innovation_terms(prev: &Point, next: &Point, drift: &[f64; 2]) -> [f64; INNOV
 }
 
 /// Interval constants of one model for one sample interval h.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct IntervalCoefficients {
     decay: f64,
     gamma: f64,
@@ -358,10 +358,11 @@ struct SlidingObserver {
 }
 
 impl SlidingObserver {
-    /// The constants of [`implicit_injection_step`](crate::discrete::implicit_injection_step) for an interval of `h`
-    /// s with feedback gain `k`, per unit of the gain law's multiplier
-    /// (max(|I|, I_min) for the per-ampere law, else 1): G and δ are both
-    /// proportional to it.
+    /// The constants of
+    /// [`implicit_injection_step`](crate::discrete::implicit_injection_step)
+    /// for an interval of `h` s with feedback gain `k`, per unit of the gain
+    /// law's multiplier (max(|I|, I_min) for the per-ampere law, else 1): G
+    /// and δ are both proportional to it.
     fn interval(&self, h: f64, k: f64) -> SlidingInterval {
         let a = 1.0 + h * k;
         let (gain, delta) = self.gain_and_width(1.0);
@@ -400,9 +401,9 @@ impl SlidingObserver {
     }
 }
 
-/// [`implicit_injection_step`](crate::discrete::implicit_injection_step) factored for one interval length and gain
-/// law: with a = 1 + hK, b = hG, c = e₀ − hq and G, δ = m·(G₁, δ₁) for the
-/// law's multiplier m,
+/// [`implicit_injection_step`](crate::discrete::implicit_injection_step)
+/// factored for one interval length and gain law: with a = 1 + hK,
+/// c = e₀ − hq and G, δ = m·(G₁, δ₁) for the law's multiplier m,
 /// p = m(aδ₁ + hG₁) − |c| and the discriminant is p² + m·4aδ₁·|c|.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct SlidingInterval {
