@@ -172,14 +172,19 @@ impl PublishReport {
 }
 
 /// A publisher of one thruster's measurement batches, made as gateways
-/// should make theirs: on a declared key expression, so that each put
-/// carries a small id instead of the whole key, and blocking under
+/// should make theirs: one declared publisher per thruster, blocking under
 /// congestion rather than dropping.
+///
+/// Its key is not declared as a key expression of its own
+/// (`declare_keyexpr`). zenoh 1.10.2 puts each batch on the id of the
+/// `fleet` prefix that the service declared with its subscription, followed
+/// by the rest of the key, whether the publisher declared its key or not
+/// (the service's trace log shows the same wire expression both ways), and
+/// declaring it changed neither side's CPU per sample measurably.
 pub async fn measurement_publisher(
     session: &zenoh::Session,
     key: String,
 ) -> zenoh::Result<zenoh::pubsub::Publisher<'static>> {
-    let key = session.declare_keyexpr(key).await?;
     session
         .declare_publisher(key)
         .congestion_control(CongestionControl::Block)

@@ -144,8 +144,11 @@ async fn service(endpoint: &str, store: Option<&str>) {
             .install()
             .expect("metrics listener");
     }
+    // FLEETDIAG_BENCH_WORKERS and FLEETDIAG_BENCH_DECLARED: the service's
+    // `service.workers` and `zenoh.declared_streams` (defaults 0 and 2048).
     let text = format!(
-        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\nworkers = {}\n{store}",
+        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\ndeclared_streams = {}\n[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\nworkers = {}\n{store}",
+        std::env::var("FLEETDIAG_BENCH_DECLARED").unwrap_or_else(|_| "2048".into()),
         std::env::var("FLEETDIAG_BENCH_WORKERS").unwrap_or_else(|_| "0".into())
     );
     let config = ServiceConfig::parse(&text, "bench")
@@ -290,8 +293,7 @@ impl Payloads {
     }
 }
 
-/// One publisher per key, made as `fleetdiag-sim` makes its own (a declared
-/// key expression: every put carries an id rather than the whole key).
+/// One publisher per key, made as `fleetdiag-sim` makes its own.
 async fn publishers(session: &zenoh::Session, keys: &[String]) -> Vec<Publisher<'static>> {
     let mut out = Vec::with_capacity(keys.len());
     for k in keys {
