@@ -145,10 +145,11 @@ async fn service(endpoint: &str, store: Option<&str>) {
             .expect("metrics listener");
     }
     // FLEETDIAG_BENCH_WORKERS and FLEETDIAG_BENCH_DECLARED: the service's
-    // `service.workers` and `zenoh.declared_streams` (defaults 0 and 2048).
+    // `service.workers` and `zenoh.declared_streams` (unset: the defaults).
+    let declared = std::env::var("FLEETDIAG_BENCH_DECLARED")
+        .map_or(String::new(), |n| format!("declared_streams = {n}\n"));
     let text = format!(
-        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\ndeclared_streams = {}\n[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\nworkers = {}\n{store}",
-        std::env::var("FLEETDIAG_BENCH_DECLARED").unwrap_or_else(|_| "2048".into()),
+        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n{declared}[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\nworkers = {}\n{store}",
         std::env::var("FLEETDIAG_BENCH_WORKERS").unwrap_or_else(|_| "0".into())
     );
     let config = ServiceConfig::parse(&text, "bench")
