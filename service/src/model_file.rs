@@ -6,13 +6,16 @@
 //! kv = 67.5610e-5       # ... as in the README
 //! [envelope]            # optional: largest faults to identify
 //! [observers]           # optional: gains
-//! [detection]           # optional: thresholds, debounce, gaps
+//! [detection]           # optional: false-alarm rate, smallest faults, debounce, gaps
+//! [identification]      # optional: the size trackers' time scales
 //! [limits]              # optional: sample plausibility
 //! ```
 
 use std::path::Path;
 
-use fleetdiag_fdi::config::{Detection, FaultEnvelope, ObserverGains, SampleLimits};
+use fleetdiag_fdi::config::{
+    Detection, FaultEnvelope, Identification, ObserverGains, SampleLimits,
+};
 use fleetdiag_fdi::{BankConfig, ThrusterParams};
 use serde::{Deserialize, Serialize};
 
@@ -31,6 +34,9 @@ pub struct ModelFile {
     /// Detection and isolation.
     #[serde(default)]
     pub detection: Detection,
+    /// Identification of the fault sizes.
+    #[serde(default)]
+    pub identification: Identification,
     /// Sample plausibility limits.
     #[serde(default)]
     pub limits: SampleLimits,
@@ -71,6 +77,7 @@ impl ModelFile {
             envelope: bank.envelope,
             observers: bank.observers,
             detection: bank.detection,
+            identification: bank.identification,
             limits: bank.limits,
         }
     }
@@ -81,6 +88,7 @@ impl ModelFile {
             envelope: self.envelope,
             observers: self.observers,
             detection: self.detection,
+            identification: self.identification,
             limits: self.limits,
         }
     }

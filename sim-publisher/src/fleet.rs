@@ -290,6 +290,7 @@ impl Scenario {
             return Err(format!("batch = {} must be 1..=1000", self.batch));
         }
         self.thruster.validate().map_err(|e| e.to_string())?;
+        self.noise.validate()?;
         for (i, r) in self.faults.iter().enumerate() {
             r.spec().map_err(|e| format!("faults[{i}]: {e}"))?;
         }

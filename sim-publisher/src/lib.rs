@@ -9,3 +9,4 @@ pub mod plant;
 pub mod publish;
 pub mod scenario;
 pub mod score;
+pub mod telemetry;

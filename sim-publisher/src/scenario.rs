@@ -2,8 +2,8 @@
 //! simulation of one thruster.
 
 use fleetdiag_fdi::{FaultKind, Sample, ThrusterParams};
-use rand::SeedableRng;
 use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
@@ -129,6 +129,11 @@ pub enum Signal {
         /// End, s.
         end_s: f64,
     },
+    /// The sum of several signals.
+    Sum {
+        /// The parts.
+        parts: Vec<Signal>,
+    },
     /// offset + Σ amplitude·sin(2π f t + phase).
     Sines {
         /// Constant part.
@@ -201,6 +206,13 @@ impl Signal {
                     knots: std::sync::Arc::new(knots),
                 }
             }
+            Signal::Sum { parts } => Signal::Sum {
+                parts: parts
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| p.realise(duration_s, seed.wrapping_add(i as u64 * 7919)))
+                    .collect(),
+            },
             other => other.clone(),
         }
     }
@@ -229,6 +241,7 @@ impl Signal {
                 let x = ((t_s - start_s) / (end_s - start_s)).clamp(0.0, 1.0);
                 from + (to - from) * x
             }
+            Signal::Sum { parts } => parts.iter().map(|p| p.at(t_s)).sum(),
             Signal::Sines { offset, terms } => {
                 offset
                     + terms
@@ -255,8 +268,16 @@ impl Signal {
     }
 }
 
-/// Measurement noise and quantisation per channel.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// The sensor and gateway model: per-channel noise and quantisation, and
+/// the timing of what reaches the service.
+///
+/// The plant's control loop runs at the run's `rate_hz`, its input held
+/// between the loop's instants. Each instant is moved by up to
+/// `jitter_fraction` of the period (uniformly, the plant sees the moved
+/// instants); a sample is dropped with probability `drop_probability` (lost
+/// on the way: the loop went on); and only every `decimation`-th sample is
+/// sent, as a gateway that thins a fast loop does.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Noise {
     /// Gaussian noise σ on the measured speed, rad/s.
@@ -267,6 +288,72 @@ pub struct Noise {
     pub speed_quantum_rad_s: f64,
     /// Quantisation step of the current reading, A (0: none).
     pub current_quantum_a: f64,
+    /// Largest timing jitter of a sample instant, as a fraction of the
+    /// period (0 ≤ j < 0.5).
+    pub jitter_fraction: f64,
+    /// Probability that a sample is lost (0 ≤ p < 1).
+    pub drop_probability: f64,
+    /// Only every n-th sample of the loop is sent (1: all).
+    pub decimation: u32,
+}
+
+impl Default for Noise {
+    fn default() -> Self {
+        Self {
+            speed_rad_s: 0.0,
+            current_a: 0.0,
+            speed_quantum_rad_s: 0.0,
+            current_quantum_a: 0.0,
+            jitter_fraction: 0.0,
+            drop_probability: 0.0,
+            decimation: 1,
+        }
+    }
+}
+
+impl Noise {
+    /// Light, realistic sensor noise: σ_ω = 0.002 rad/s, σ_I = 0.01 A, a
+    /// 0.001 rad/s and 1 mA quantisation.
+    pub const LIGHT: Noise = Noise {
+        speed_rad_s: 0.002,
+        current_a: 0.01,
+        speed_quantum_rad_s: 0.001,
+        current_quantum_a: 0.001,
+        jitter_fraction: 0.0,
+        drop_probability: 0.0,
+        decimation: 1,
+    };
+
+    /// Checks the values.
+    pub fn validate(&self) -> Result<(), String> {
+        let non_negative = [
+            ("noise.speed_rad_s", self.speed_rad_s),
+            ("noise.current_a", self.current_a),
+            ("noise.speed_quantum_rad_s", self.speed_quantum_rad_s),
+            ("noise.current_quantum_a", self.current_quantum_a),
+        ];
+        for (name, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} = {v} must be finite and >= 0"));
+            }
+        }
+        if !(0.0..0.5).contains(&self.jitter_fraction) {
+            return Err(format!(
+                "noise.jitter_fraction = {} must be in [0, 0.5)",
+                self.jitter_fraction
+            ));
+        }
+        if !(0.0..1.0).contains(&self.drop_probability) {
+            return Err(format!(
+                "noise.drop_probability = {} must be in [0, 1)",
+                self.drop_probability
+            ));
+        }
+        if self.decimation == 0 {
+            return Err("noise.decimation must be >= 1".into());
+        }
+        Ok(())
+    }
 }
 
 fn quantise(x: f64, quantum: f64) -> f64 {
@@ -383,14 +470,21 @@ impl ThrusterRun {
 
     /// The run as an iterator of samples, for interleaving many thrusters.
     pub fn sampler(&self) -> Sampler {
+        let period_ns = (1e9 / self.rate_hz).round() as i64;
+        let rng = StdRng::seed_from_u64(self.seed);
+        // The timing draws have a stream of their own, so that adding
+        // jitter or drops leaves the sensor noise sequence unchanged.
+        let timing = StdRng::seed_from_u64(self.seed ^ 0x5EED_71A1_0000_0001);
         Sampler {
             plant: Plant::at_equilibrium(self.params, self.input_v.at(0.0), self.eta_m_s.at(0.0)),
-            rng: StdRng::seed_from_u64(self.seed),
+            rng,
+            timing,
             speed_noise: Normal::new(0.0, self.noise.speed_rad_s.max(0.0)).ok(),
             current_noise: Normal::new(0.0, self.noise.current_a.max(0.0)).ok(),
-            period_ns: (1e9 / self.rate_hz).round() as i64,
+            period_ns,
             samples: (self.duration_s * self.rate_hz).round() as i64,
             k: 0,
+            next_t_ns: 0,
             run: self.clone(),
         }
     }
@@ -402,22 +496,42 @@ pub struct Sampler {
     run: ThrusterRun,
     plant: Plant,
     rng: StdRng,
+    timing: StdRng,
     speed_noise: Option<Normal<f64>>,
     current_noise: Option<Normal<f64>>,
     period_ns: i64,
     samples: i64,
     k: i64,
+    /// Time of the loop's next instant since the start, ns (jittered).
+    next_t_ns: i64,
 }
 
 impl Iterator for Sampler {
     type Item = Record;
 
     fn next(&mut self) -> Option<Record> {
-        if self.k > self.samples {
-            return None;
+        loop {
+            if self.k > self.samples {
+                return None;
+            }
+            let record = self.instant();
+            let noise = self.run.noise;
+            let sent = self.k % i64::from(noise.decimation.max(1)) == 0;
+            let lost = noise.drop_probability > 0.0
+                && self.timing.random::<f64>() < noise.drop_probability;
+            self.advance_to_next_instant();
+            if sent && !lost {
+                return Some(record);
+            }
         }
+    }
+}
+
+impl Sampler {
+    /// The sensors' reading at the loop's current instant.
+    fn instant(&mut self) -> Record {
         let run = &self.run;
-        let t_ns = self.k * self.period_ns;
+        let t_ns = self.next_t_ns;
         let t_s = t_ns as f64 * 1e-9;
         let truth = fault_values(&run.faults, t_s);
         let u = run.input_v.at(t_s);
@@ -432,7 +546,7 @@ impl Iterator for Sampler {
         }
         let omega = quantise(omega, run.noise.speed_quantum_rad_s);
         let current = quantise(current, run.noise.current_quantum_a);
-        let record = Record {
+        Record {
             t_s,
             sample: Sample {
                 t_ns: run.epoch_ns + t_ns,
@@ -442,8 +556,25 @@ impl Iterator for Sampler {
                 eta_m_s: eta,
             },
             truth,
+        }
+    }
+
+    /// Integrates the plant, input held, to the loop's next (jittered) instant.
+    fn advance_to_next_instant(&mut self) {
+        let run = &self.run;
+        let t_ns = self.next_t_ns;
+        let t_s = t_ns as f64 * 1e-9;
+        self.k += 1;
+        let jitter = run.noise.jitter_fraction;
+        let offset = if jitter > 0.0 {
+            let x: f64 = self.timing.random::<f64>() * 2.0 - 1.0;
+            (x * jitter * self.period_ns as f64).round() as i64
+        } else {
+            0
         };
-        let h = self.period_ns as f64 * 1e-9;
+        self.next_t_ns = (self.k * self.period_ns + offset).max(t_ns + 1);
+        let h = (self.next_t_ns - t_ns) as f64 * 1e-9;
+        let u = run.input_v.at(t_s);
         self.plant.advance(
             t_s,
             h,
@@ -451,8 +582,6 @@ impl Iterator for Sampler {
             |t| run.eta_m_s.at(t),
             |t| fault_values(&run.faults, t),
         );
-        self.k += 1;
-        Some(record)
     }
 }
 

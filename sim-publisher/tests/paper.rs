@@ -2,7 +2,6 @@
 //! 100 Hz, 1 kHz and 10 kHz, noise-free, and a second thruster with other
 //! parameters, a moving vehicle and sensor noise.
 
-use fleetdiag_fdi::config::ThresholdMode;
 use fleetdiag_fdi::{Bank, BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::{reproduce, score_run};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, small_thruster};
@@ -114,12 +113,8 @@ fn sample_rate_changing_between_samples_keeps_identification() {
 }
 
 #[test]
-fn second_thruster_moving_vehicle_light_noise_learned_thresholds() {
-    let mut config = BankConfig::default();
-    config.detection.thresholds = ThresholdMode::Learn {
-        window_s: 2.0,
-        false_alarm_rate: 1e-6,
-    };
+fn second_thruster_moving_vehicle_light_noise_default_config() {
+    let config = BankConfig::default();
     let faults = [
         (FaultKind::Torque, FaultShape::Step, 0.1),
         (FaultKind::Resistance, FaultShape::Ramp { rise_s: 1.0 }, 0.2),

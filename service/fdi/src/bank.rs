@@ -2,14 +2,15 @@
 //! isolation, three sliding mode observers for identification, one
 //! `step` per sample.
 
-use crate::config::{BankConfig, FixedGain, SlidingGain, ThresholdMode};
+use crate::config::{BankConfig, FixedGain, SlidingGain};
 use crate::design::{FaultRef, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
 use crate::discrete::{channel_weights, first_order_hold, phi1, phi2};
+use crate::evidence::{Evidence, EvidenceDesign, MODELS, ModelSignature};
 use crate::isolation::{
     DiagnosisState, FaultKind, IsolationTiming, Isolator, RESIDUALS, Transition,
 };
 use crate::model::ThrusterParams;
-use crate::threshold::{RunningStats, gaussian_two_sided_quantile};
+use crate::tracking::TrackerTuning;
 use std::sync::Arc;
 
 /// One measurement of one thruster.
@@ -149,8 +150,9 @@ impl std::fmt::Display for BankError {
 
 impl std::error::Error for BankError {}
 
-/// The identified fault sizes, each from its own sliding mode observer.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The identified fault sizes, each from its own sliding mode observer
+/// through its tracker ([`crate::tracking`]), with their standard errors.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimates {
     /// M̃ from SO2 (22)–(23), N·m.
     pub torque_nm: f64,
@@ -158,6 +160,25 @@ pub struct Estimates {
     pub resistance_ohm: f64,
     /// ω̃ from SO3 (24), rad/s.
     pub speed_bias_rad_s: f64,
+    /// Standard error of `torque_nm`, N·m (infinite before the first block).
+    pub torque_std_nm: f64,
+    /// Standard error of `resistance_ohm`, Ω.
+    pub resistance_std_ohm: f64,
+    /// Standard error of `speed_bias_rad_s`, rad/s.
+    pub speed_bias_std_rad_s: f64,
+}
+
+impl Default for Estimates {
+    fn default() -> Self {
+        Self {
+            torque_nm: 0.0,
+            resistance_ohm: 0.0,
+            speed_bias_rad_s: 0.0,
+            torque_std_nm: f64::INFINITY,
+            resistance_std_ohm: f64::INFINITY,
+            speed_bias_std_rad_s: f64::INFINITY,
+        }
+    }
 }
 
 impl Estimates {
@@ -169,6 +190,28 @@ impl Estimates {
             FaultKind::SpeedSensor => (self.speed_bias_rad_s, "rad/s"),
         }
     }
+
+    /// The standard error of the estimate of one fault kind.
+    pub fn std_error_of(&self, kind: FaultKind) -> f64 {
+        match kind {
+            FaultKind::Torque => self.torque_std_nm,
+            FaultKind::Resistance => self.resistance_std_ohm,
+            FaultKind::SpeedSensor => self.speed_bias_std_rad_s,
+        }
+    }
+}
+
+/// The smallest fault of each kind that the bank detects and isolates
+/// within `detection.detectable_within_s` at the noise and operating point
+/// it measures, never below the configured `detection.min_*`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Detectable {
+    /// Torque M̃, N·m.
+    pub torque_nm: f64,
+    /// Resistance deviation R̃, Ω.
+    pub resistance_ohm: f64,
+    /// Speed-sensor error ω̃, rad/s.
+    pub speed_bias_rad_s: f64,
 }
 
 /// What one accepted sample produced.
@@ -176,10 +219,18 @@ impl Estimates {
 pub struct Output {
     /// The sample's time, ns.
     pub t_ns: i64,
-    /// r₁ (model (17), A) and r₂ (model (18), rad/s).
+    /// r₁ (model (17), A) and r₂ (model (18), rad/s): the diagnostic
+    /// observers (19).
     pub residuals: [f64; RESIDUALS],
-    /// Thresholds in force for r₁ and r₂.
+    /// The steady r₁, r₂ of the smallest innovation shift the sequential
+    /// test detects within `detection.detectable_within_s` (A, rad/s):
+    /// the residuals' scale, not a crossing level ([`crate::sequential`]).
     pub thresholds: [f64; RESIDUALS],
+    /// Each residual's test statistic relative to its threshold (≥ 1: the
+    /// residual is flagged).
+    pub test_levels: [f64; RESIDUALS],
+    /// The smallest detectable faults at the measured noise.
+    pub detectable: Detectable,
     /// State after this sample.
     pub state: DiagnosisState,
     /// Identified deviations (always filled).
@@ -188,7 +239,7 @@ pub struct Output {
     pub transition: Option<Transition>,
     /// The observers were (re-)initialised at this sample (first sample or gap).
     pub reinitialised: bool,
-    /// Thresholds are still being learned.
+    /// The residuals' noise is still being measured: no decision yet.
     pub learning: bool,
 }
 
@@ -445,19 +496,6 @@ impl SlidingInterval {
     }
 }
 
-/// Threshold learning progress.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Thresholds {
-    Ready([f64; RESIDUALS]),
-    Learning {
-        until_ns: Option<i64>,
-        window_ns: i64,
-        z: f64,
-        floor: [f64; RESIDUALS],
-        stats: [RunningStats; RESIDUALS],
-    },
-}
-
 /// Everything about a bank that follows from the thruster's model and the
 /// configuration alone: the synthesised reduced models (17), (18) and SO3's,
 /// the gain laws checked against Theorems 1–2, the syndrome and the initial
@@ -485,8 +523,9 @@ pub struct BankDesign {
     /// −Lm/D*₂ (resistance, before dividing by I), −1/(J*D_s) (speed bias).
     estimate_scale: [f64; 3],
     syndrome: SyndromeMatrix,
-    thresholds: Thresholds,
+    evidence: EvidenceDesign,
     timing: IsolationTiming,
+    hole_factor: f64,
     max_gap_ns: i64,
     warmup_ns: i64,
 }
@@ -503,8 +542,12 @@ pub struct Bank {
     /// Sliding variables (errors) of SO2, SO1, SO3.
     sliding_error: [f64; 3],
     residuals: [f64; RESIDUALS],
-    thresholds: Thresholds,
+    evidence: Evidence,
     isolator: Isolator,
+    /// The stream's typical interval, ns (holes are measured against it).
+    typical_h_ns: i64,
+    /// The residual flags after the last block.
+    flags_before: [bool; RESIDUALS],
     prev: Option<Point>,
     cache_h_ns: i64,
     /// [`ScalarModel::innovation_row`] of the three models for the cached
@@ -659,26 +702,12 @@ impl BankDesign {
             },
         ];
 
-        let model_thresholds = model_thresholds(&params, &config, &models);
+        let reference = reference_drifts(&params, &config, &models);
         let det = config.detection;
-        let thresholds = match det.thresholds {
-            ThresholdMode::Model => Thresholds::Ready(model_thresholds),
-            ThresholdMode::Fixed { r1_a, r2_rad_s } => Thresholds::Ready([r1_a, r2_rad_s]),
-            ThresholdMode::Learn {
-                window_s,
-                false_alarm_rate,
-            } => Thresholds::Learning {
-                until_ns: None,
-                window_ns: seconds_to_ns(window_s),
-                z: gaussian_two_sided_quantile(false_alarm_rate),
-                floor: model_thresholds.map(|t| 0.1 * t),
-                stats: [RunningStats::default(); RESIDUALS],
-            },
-        };
         let timing = IsolationTiming {
             debounce_ns: seconds_to_ns(det.debounce_s),
             clear_after_ns: seconds_to_ns(det.clear_after_s),
-            hysteresis: det.hysteresis,
+            relabel_ns: seconds_to_ns(det.relabel_s),
         };
         let f = &system.f;
         let channel_model = [0, 1].map(|j| {
@@ -691,6 +720,15 @@ impl BankDesign {
             (f[(i, i)].abs() < f[(j, j)].abs()).then_some(f[(j, i)])
         });
         let c = &system.nonlinear[0].c;
+        let estimate_scale = [-params.j / d_torque, -params.lm / d_resistance, -1.0 / jd_s];
+        let evidence = evidence_design(
+            &params,
+            &config,
+            &models,
+            [sliding[0].model, sliding[1].model, sliding[2].model],
+            reference,
+            estimate_scale,
+        );
         Ok(Arc::new(Self {
             params,
             config,
@@ -700,10 +738,11 @@ impl BankDesign {
             c_psi: [c[0], c[1]],
             channel_model,
             sliding,
-            estimate_scale: [-params.j / d_torque, -params.lm / d_resistance, -1.0 / jd_s],
+            estimate_scale,
             syndrome,
-            thresholds,
+            evidence,
             timing,
+            hole_factor: det.hole_factor,
             max_gap_ns: seconds_to_ns(det.max_gap_s),
             warmup_ns: seconds_to_ns(det.warmup_s),
         }))
@@ -733,8 +772,10 @@ impl Bank {
             innovation_change: [[0.0; 2]; 3],
             sliding_error: [0.0; 3],
             residuals: [0.0; RESIDUALS],
-            thresholds: design.thresholds,
+            evidence: Evidence::default(),
             isolator: Isolator::new(&design.syndrome, design.timing),
+            typical_h_ns: 0,
+            flags_before: [false; RESIDUALS],
             prev: None,
             cache_h_ns: 0,
             cache_innovation: [[0.0; 3]; INNOVATION_TERMS],
@@ -783,12 +824,29 @@ impl Bank {
         self.prev.map(|p| p.t_ns)
     }
 
-    /// Thresholds in force (None while learning).
+    /// The steady residuals of the smallest detectable shifts (None while
+    /// the noise is being measured), see [`Output::thresholds`].
     pub fn thresholds(&self) -> Option<[f64; RESIDUALS]> {
-        match self.thresholds {
-            Thresholds::Ready(t) => Some(t),
-            Thresholds::Learning { .. } => None,
-        }
+        self.evidence
+            .established()
+            .then(|| self.evidence.thresholds().map(|s| s / self.kd()))
+    }
+
+    /// The smallest detectable faults at the measured noise (None while the
+    /// noise is being measured).
+    pub fn detectable(&self) -> Option<Detectable> {
+        self.evidence.established().then(|| {
+            let [torque_nm, resistance_ohm, speed_bias_rad_s] = self.evidence.detectable();
+            Detectable {
+                torque_nm,
+                resistance_ohm,
+                speed_bias_rad_s,
+            }
+        })
+    }
+
+    fn kd(&self) -> f64 {
+        self.design.config.observers.diagnostic_gain_per_s
     }
 
     /// Forgets the previous sample: the next one re-initialises the
@@ -870,15 +928,8 @@ impl Bank {
         self.innovation = [0.0; 3];
         self.innovation_change = [[0.0; 2]; 3];
         self.warm_until_ns = point.t_ns.saturating_add(self.design.warmup_ns);
-        if let Thresholds::Learning {
-            until_ns,
-            window_ns,
-            ..
-        } = &mut self.thresholds
-            && until_ns.is_none()
-        {
-            *until_ns = Some(point.t_ns.saturating_add(*window_ns));
-        }
+        self.evidence.restart();
+        self.estimates = Estimates::default();
     }
 
     /// Processes one sample. A rejected sample leaves the bank untouched.
@@ -897,16 +948,19 @@ impl Bank {
             // Saturating: sample times an i64 apart (garbage clocks) are a
             // gap like any other, never an overflow.
             Some(prev) if sample.t_ns.saturating_sub(prev.t_ns) <= self.design.max_gap_ns => {
-                self.advance(&prev, &point, sample.t_ns - prev.t_ns);
+                let h_ns = sample.t_ns - prev.t_ns;
+                let closed = self.interval(&prev, &point, h_ns, sample.eta_m_s);
                 self.prev = Some(point);
                 if self.state_is_finite() {
+                    if closed {
+                        self.raise_trackers();
+                    }
                     false
                 } else {
                     // Last line of defence: an interval that produced a
                     // non-finite number (no input known to do so remains)
                     // restarts the observers here instead of poisoning them.
                     self.reinitialise(point);
-                    self.estimates = Estimates::default();
                     true
                 }
             }
@@ -915,15 +969,36 @@ impl Bank {
                 true
             }
         };
-        let (thresholds, learning) = self.update_thresholds(sample.t_ns);
+        let learning = !self.evidence.established();
         let frozen = learning || sample.t_ns < self.warm_until_ns;
-        let transition = self
-            .isolator
-            .update(sample.t_ns, self.residuals, thresholds, frozen);
+        let (size, error) = self.evidence.sizes_at(sample.t_ns);
+        self.estimates = Estimates {
+            torque_nm: size[0],
+            resistance_ohm: size[1],
+            speed_bias_rad_s: size[2],
+            torque_std_nm: error[0],
+            resistance_std_ohm: error[1],
+            speed_bias_std_rad_s: error[2],
+        };
+        let transition = self.isolator.update(
+            sample.t_ns,
+            self.residuals,
+            self.evidence.flags(),
+            self.evidence.credible(),
+            frozen,
+        );
+        let [torque_nm, resistance_ohm, speed_bias_rad_s] = self.evidence.detectable();
+        let kd = self.kd();
         Ok(Output {
             t_ns: sample.t_ns,
             residuals: self.residuals,
-            thresholds,
+            thresholds: self.evidence.thresholds().map(|s| s / kd),
+            test_levels: self.evidence.levels(),
+            detectable: Detectable {
+                torque_nm,
+                resistance_ohm,
+                speed_bias_rad_s,
+            },
             state: self.isolator.state(),
             estimates: self.estimates,
             transition,
@@ -932,25 +1007,86 @@ impl Bank {
         })
     }
 
+    /// A residual's flag that rose at the block just closed, outside a
+    /// fault episode, starts a new one: the trackers of the sizes it is
+    /// sensitive to restart, so that they average only the fault's data.
+    fn raise_trackers(&mut self) {
+        let flags = self.evidence.flags();
+        let in_episode = self.isolator.state().is_active();
+        for (i, (&now, was)) in flags.iter().zip(&mut self.flags_before).enumerate() {
+            if now && !*was && !in_episode {
+                self.evidence.residual_raised(&self.design.evidence, i);
+            }
+            *was = now;
+        }
+    }
+
     /// Whether every observer state and output is a finite number.
     #[inline]
     fn state_is_finite(&self) -> bool {
         // One test: a NaN or an infinity anywhere makes the sum non-finite.
-        let e = &self.estimates;
         let sum = self.residuals[0]
             + self.residuals[1]
             + self.sliding_error[0]
             + self.sliding_error[1]
-            + self.sliding_error[2]
-            + e.torque_nm
-            + e.resistance_ohm
-            + e.speed_bias_rad_s;
+            + self.sliding_error[2];
         sum.is_finite()
     }
 
-    /// One interval of every observer.
+    /// One interval: the observers, then the evidence. Returns whether an
+    /// evidence block closed.
     #[inline]
-    fn advance(&mut self, prev: &Point, next: &Point, h_ns: i64) {
+    fn interval(&mut self, prev: &Point, next: &Point, h_ns: i64, eta: f64) -> bool {
+        let hole = self.typical_h_ns > 0
+            && (h_ns as f64) > self.design.hole_factor * self.typical_h_ns as f64;
+        if !hole {
+            // The typical interval follows the stream slowly (1/16 per sample).
+            self.typical_h_ns = if self.typical_h_ns == 0 {
+                h_ns
+            } else {
+                self.typical_h_ns + (h_ns - self.typical_h_ns) / 16
+            };
+        }
+        let (q, injected) = self.advance(prev, next, h_ns, hole);
+        if hole {
+            return false;
+        }
+        let d = &*self.design;
+        let current = next.y[1];
+        let [torque, resistance, speed] = d.estimate_scale;
+        let size = [
+            torque * injected[0],
+            if current.abs() >= d.config.observers.min_current_a {
+                resistance * injected[1] / current
+            } else {
+                f64::NAN
+            },
+            speed * injected[2],
+        ];
+        self.evidence.add(
+            &d.evidence,
+            next.t_ns,
+            h_ns,
+            &q,
+            &size,
+            next.y,
+            eta,
+            self.typical_h_ns,
+        )
+    }
+
+    /// One interval of every observer; returns the models' innovations and
+    /// the sliding mode observers' v_eq − Ke. A hole's interval (samples
+    /// missing) is given the last block's mean innovations instead of its
+    /// own, which the unknown inputs in between would falsify.
+    #[inline]
+    fn advance(
+        &mut self,
+        prev: &Point,
+        next: &Point,
+        h_ns: i64,
+        hole: bool,
+    ) -> ([f64; MODELS], [f64; 3]) {
         let h = self.coefficients(h_ns);
         let inv_h = self.cache_inv_h;
         let d = &*self.design;
@@ -976,7 +1112,7 @@ impl Bank {
                 *lane += c * x;
             }
         }
-        let q = [
+        let mut q = [
             lanes[MODEL_R1],
             lanes[MODEL_R2],
             if d.sliding[2].model == 2 {
@@ -985,6 +1121,10 @@ impl Bank {
                 0.0
             },
         ];
+        if hole {
+            q = self.evidence.last_innovation;
+            self.innovation_change = [[0.0; 2]; 3];
+        }
         // Diagnostic observers (19): r' = −K_D r + q, exact for held q.
         let (decay, gain) = self.cache_diag;
         for (r, &qi) in self.residuals.iter_mut().zip(&q) {
@@ -1003,63 +1143,30 @@ impl Bank {
         {
             *out = interval.step(error, q[so.model], h, inv_h, self.cache_two_a, gain_current);
         }
-        for ((last, change), &value) in self
-            .innovation
-            .iter_mut()
-            .zip(&mut self.innovation_change)
-            .zip(&q)
-        {
-            *change = [value - *last, change[0]];
-            *last = value;
-        }
-        // v_eq − Ke = D* d at the sliding equilibrium:
-        // M̃ = −J d₁ (23), R̃ = −Lm d₂/I (21), ω̃ = −q/(J*D_s) (24).
-        let [torque, resistance, speed] = d.estimate_scale;
-        self.estimates.torque_nm = torque * injected[0];
-        if current.abs() >= min_i {
-            self.estimates.resistance_ohm = resistance * injected[1] / current;
-        }
-        self.estimates.speed_bias_rad_s = speed * injected[2];
-    }
-
-    fn update_thresholds(&mut self, t_ns: i64) -> ([f64; RESIDUALS], bool) {
-        match &mut self.thresholds {
-            Thresholds::Ready(t) => (*t, false),
-            Thresholds::Learning {
-                until_ns,
-                z,
-                floor,
-                stats,
-                ..
-            } => {
-                for (s, &r) in stats.iter_mut().zip(&self.residuals) {
-                    s.push(r);
-                }
-                if until_ns.is_some_and(|until| t_ns >= until) {
-                    let mut learned = [0.0; RESIDUALS];
-                    for i in 0..RESIDUALS {
-                        learned[i] =
-                            (stats[i].mean().abs() + *z * stats[i].std_dev()).max(floor[i]);
-                    }
-                    self.thresholds = Thresholds::Ready(learned);
-                    (learned, false)
-                } else {
-                    ([f64::INFINITY; RESIDUALS], true)
-                }
+        if !hole {
+            for ((last, change), &value) in self
+                .innovation
+                .iter_mut()
+                .zip(&mut self.innovation_change)
+                .zip(&q)
+            {
+                *change = [value - *last, change[0]];
+                *last = value;
             }
         }
+        (q, injected)
     }
 }
 
-/// Half the steady residual |q/K_D| of the smallest fault each residual must
-/// see, at the nominal operating point (steady state at the nominal input).
-fn model_thresholds(
+/// Half the innovation of the smallest fault each residual must see, at
+/// the nominal operating point (steady state at the nominal input): the
+/// reference drift of each residual's CUSUM ([`crate::sequential`]).
+fn reference_drifts(
     params: &ThrusterParams,
     config: &BankConfig,
     models: &[ScalarModel; 3],
 ) -> [f64; RESIDUALS] {
     let det = &config.detection;
-    let kd = config.observers.diagnostic_gain_per_s;
     let (omega0, current0) = params.steady_state(det.nominal_input_v, 0.0);
     let mut out = [f64::INFINITY; RESIDUALS];
     for (i, m) in models.iter().take(RESIDUALS).enumerate() {
@@ -1075,11 +1182,68 @@ fn model_thresholds(
             - m.c_star * (params.load_torque(omega0 + w, 0.0) - params.load_torque(omega0, 0.0));
         for q in [torque, resistance, sensor] {
             if q.abs() > 1e-12 {
-                out[i] = out[i].min(0.5 * q.abs() / kd);
+                out[i] = out[i].min(0.5 * q.abs());
             }
         }
     }
     out
+}
+
+/// The evidence's constants: the models' sensor signatures, the reference
+/// drifts, and the trackers' tuning from `identification` and the smallest
+/// faults (module docs of [`crate::tracking`]).
+fn evidence_design(
+    params: &ThrusterParams,
+    config: &BankConfig,
+    models: &[ScalarModel; 3],
+    kind_model: [usize; 3],
+    reference: [f64; RESIDUALS],
+    estimate_scale: [f64; 3],
+) -> EvidenceDesign {
+    let det = &config.detection;
+    let id = &config.identification;
+    let min_size = [
+        det.min_torque_nm,
+        det.min_resistance_ohm,
+        det.min_speed_bias_rad_s,
+    ];
+    let gains = &config.observers;
+    let bandwidth = [
+        gains.torque.bandwidth_per_s,
+        gains.resistance.bandwidth_per_s,
+        gains.speed_bias.bandwidth_per_s,
+    ];
+    let tuning = [0, 1, 2].map(|k| {
+        let min = min_size[k];
+        TrackerTuning {
+            level_rate: min * min / id.level_drift_time_s,
+            acceleration_rate: min * min * id.agility_per_s.powi(3),
+            to_trend_per_s: 1.0 / id.steady_time_s,
+            to_level_per_s: 1.0 / id.moving_time_s,
+            restart_sigma: id.restart_sigma,
+            lag_s: 1.0 / bandwidth[k],
+        }
+    });
+    EvidenceDesign {
+        params: *params,
+        block_ns: seconds_to_ns(det.block_s),
+        residual_model: [MODEL_R1, MODEL_R2],
+        kind_model,
+        signatures: models.map(|m| ModelSignature {
+            // An entry at rounding level of the synthesis is a structural zero.
+            r_star: m.r_star.map(|x| if x.abs() < 1e-9 { 0.0 } else { x }),
+            j_ds: m.alpha * m.r_star[0] + m.j_perp[0],
+            c_star: m.c_star,
+        }),
+        reference,
+        min_size,
+        estimate_scale,
+        tuning,
+        false_alarms_per_hour: det.false_alarms_per_hour,
+        warmup_ns: seconds_to_ns(det.noise_warmup_s),
+        memory_s: det.noise_memory_s,
+        detectable_within_s: det.detectable_within_s,
+    }
 }
 
 fn validate_config(c: &BankConfig) -> Result<(), BankError> {
@@ -1110,6 +1274,37 @@ fn validate_config(c: &BankConfig) -> Result<(), BankError> {
         ),
         ("envelope.max_input_v", c.envelope.max_input_v),
         ("detection.max_gap_s", c.detection.max_gap_s),
+        (
+            "detection.false_alarms_per_hour",
+            c.detection.false_alarms_per_hour,
+        ),
+        ("detection.block_s", c.detection.block_s),
+        ("detection.noise_memory_s", c.detection.noise_memory_s),
+        (
+            "detection.detectable_within_s",
+            c.detection.detectable_within_s,
+        ),
+        ("detection.hole_factor", c.detection.hole_factor),
+        (
+            "identification.level_drift_time_s",
+            c.identification.level_drift_time_s,
+        ),
+        (
+            "identification.agility_per_s",
+            c.identification.agility_per_s,
+        ),
+        (
+            "identification.steady_time_s",
+            c.identification.steady_time_s,
+        ),
+        (
+            "identification.moving_time_s",
+            c.identification.moving_time_s,
+        ),
+        (
+            "identification.restart_sigma",
+            c.identification.restart_sigma,
+        ),
         ("detection.min_torque_nm", c.detection.min_torque_nm),
         (
             "detection.min_resistance_ohm",
@@ -1135,6 +1330,8 @@ fn validate_config(c: &BankConfig) -> Result<(), BankError> {
         ("detection.debounce_s", c.detection.debounce_s),
         ("detection.clear_after_s", c.detection.clear_after_s),
         ("detection.warmup_s", c.detection.warmup_s),
+        ("detection.noise_warmup_s", c.detection.noise_warmup_s),
+        ("detection.relabel_s", c.detection.relabel_s),
     ];
     for (name, v) in non_negative {
         if !(v.is_finite() && v >= 0.0) {
@@ -1142,12 +1339,6 @@ fn validate_config(c: &BankConfig) -> Result<(), BankError> {
                 "{name} = {v} must be finite and >= 0"
             )));
         }
-    }
-    if !(c.detection.hysteresis > 0.0 && c.detection.hysteresis <= 1.0) {
-        return Err(BankError::Config(format!(
-            "detection.hysteresis = {} must be in (0, 1]",
-            c.detection.hysteresis
-        )));
     }
     if let Some(i) = c.envelope.max_current_a
         && !(i.is_finite() && i > 0.0)
@@ -1169,30 +1360,11 @@ fn validate_config(c: &BankConfig) -> Result<(), BankError> {
             )));
         }
     }
-    match c.detection.thresholds {
-        ThresholdMode::Model => {}
-        ThresholdMode::Fixed { r1_a, r2_rad_s } => {
-            if !(r1_a > 0.0 && r2_rad_s > 0.0 && r1_a.is_finite() && r2_rad_s.is_finite()) {
-                return Err(BankError::Config(
-                    "fixed thresholds must be finite and > 0".into(),
-                ));
-            }
-        }
-        ThresholdMode::Learn {
-            window_s,
-            false_alarm_rate,
-        } => {
-            if !(window_s > 0.0 && window_s.is_finite()) {
-                return Err(BankError::Config(format!(
-                    "learn window_s = {window_s} must be > 0"
-                )));
-            }
-            if !(false_alarm_rate > 0.0 && false_alarm_rate < 1.0) {
-                return Err(BankError::Config(format!(
-                    "false_alarm_rate = {false_alarm_rate} must be in (0, 1)"
-                )));
-            }
-        }
+    if c.detection.hole_factor <= 1.0 {
+        return Err(BankError::Config(format!(
+            "detection.hole_factor = {} must be > 1",
+            c.detection.hole_factor
+        )));
     }
     Ok(())
 }

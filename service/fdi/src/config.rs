@@ -54,6 +54,12 @@ pub struct FixedGain {
     pub delta: f64,
 }
 
+/// Default linear bandwidth of the sliding mode observers inside their
+/// boundary layer, 1/s: fast (a small δ, close to the discontinuous
+/// injection of Section 3), so that the equivalent injection passes the
+/// fault's time course and the noise is left to [`Identification`].
+pub const DEFAULT_SLIDING_BANDWIDTH_PER_S: f64 = 5000.0;
+
 /// How one sliding mode observer gets its gain.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -77,7 +83,7 @@ impl SlidingGain {
 
 impl Default for SlidingGain {
     fn default() -> Self {
-        Self::adaptive(200.0)
+        Self::adaptive(DEFAULT_SLIDING_BANDWIDTH_PER_S)
     }
 }
 
@@ -95,8 +101,7 @@ pub struct ObserverGains {
     pub torque: SlidingGain,
     /// SO1, resistance R̃ on model (17), eq. (20)–(21).
     pub resistance: SlidingGain,
-    /// SO3, speed-sensor error ω̃ on model (17), eq. (24). Slower, because the
-    /// current noise enters it multiplied by Rm/kw.
+    /// SO3, speed-sensor error ω̃ on model (17), eq. (24).
     pub speed_bias: SlidingGain,
     /// Below this |I| the resistance estimate R̃ = −Lm d₂/I is held, A.
     pub min_current_a: f64,
@@ -108,60 +113,59 @@ impl Default for ObserverGains {
             diagnostic_gain_per_s: 10.0,
             feedback_gain_per_s: 0.1,
             gain_margin: 2.0,
-            torque: SlidingGain::adaptive(200.0),
-            resistance: SlidingGain::adaptive(200.0),
-            speed_bias: SlidingGain::adaptive(20.0),
+            torque: SlidingGain::adaptive(DEFAULT_SLIDING_BANDWIDTH_PER_S),
+            resistance: SlidingGain::adaptive(DEFAULT_SLIDING_BANDWIDTH_PER_S),
+            speed_bias: SlidingGain::adaptive(DEFAULT_SLIDING_BANDWIDTH_PER_S),
             min_current_a: 1.0,
         }
     }
 }
 
-/// Where the residual thresholds come from.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "snake_case", tag = "mode")]
-pub enum ThresholdMode {
-    /// Half the steady residual of the smallest fault to detect
-    /// ([`Detection::min_torque_nm`] …) at the nominal operating point.
-    Model,
-    /// Given thresholds.
-    Fixed {
-        /// |r₁| threshold (model (17), current), A.
-        r1_a: f64,
-        /// |r₂| threshold (model (18), speed), rad/s.
-        r2_rad_s: f64,
-    },
-    /// Learned from the first `window_s` of healthy data: |mean| + z·σ per
-    /// residual, z the two-sided Gaussian quantile of the per-sample
-    /// false-alarm probability; never below a tenth of the model thresholds.
-    Learn {
-        /// Length of the healthy window, s.
-        window_s: f64,
-        /// Probability that one healthy sample exceeds the threshold.
-        false_alarm_rate: f64,
-    },
-}
-
 /// Fault detection and isolation logic.
+///
+/// Each residual is tested by a two-sided CUSUM (Basseville & Nikiforov,
+/// §2.2) on the block means of its model's innovation, standardised by the
+/// noise measured on the thruster's own data ([`crate::sequential`]). The
+/// test's threshold follows from `false_alarms_per_hour`; the smallest
+/// faults (`min_*`) set its reference drift and are the floor of every
+/// reported detectable size.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Detection {
-    /// Threshold source.
-    pub thresholds: ThresholdMode,
-    /// Smallest torque fault to detect, N·m (model thresholds).
+    /// Target rate of false alarms of one healthy thruster, per hour of
+    /// sample time (all residuals and both signs together).
+    pub false_alarms_per_hour: f64,
+    /// Length of the evidence blocks the test runs on, s (a block holds at
+    /// least one sample interval).
+    pub block_s: f64,
+    /// The residual noise is first measured over this much healthy data
+    /// before any decision, s (and at least 30 blocks).
+    pub noise_warmup_s: f64,
+    /// Memory of the running noise estimate afterwards, s.
+    pub noise_memory_s: f64,
+    /// Smallest torque fault to detect, N·m: half its signature is the
+    /// test's reference drift, and no detectable size is reported below it.
     pub min_torque_nm: f64,
-    /// Smallest resistance deviation to detect, Ω (model thresholds).
+    /// Smallest resistance deviation to detect, Ω (as `min_torque_nm`).
     pub min_resistance_ohm: f64,
-    /// Smallest speed-sensor error to detect, rad/s (model thresholds).
+    /// Smallest speed-sensor error to detect, rad/s (as `min_torque_nm`).
     pub min_speed_bias_rad_s: f64,
-    /// Input voltage of the nominal operating point, V (model thresholds).
+    /// Input voltage of the nominal operating point the signatures of the
+    /// smallest faults are taken at, V.
     pub nominal_input_v: f64,
+    /// The reported detectable size of a fault kind is the one the test
+    /// detects within this delay on average, s.
+    pub detectable_within_s: f64,
     /// A residual pattern must hold this long before a fault is isolated, s.
     pub debounce_s: f64,
-    /// All residuals must stay below the release level this long before a
-    /// fault is cleared, s.
+    /// An isolated fault is relabelled only when another kind's pattern and
+    /// evidence have held this long, s.
+    pub relabel_s: f64,
+    /// All residuals must stay released this long before a fault is cleared, s.
     pub clear_after_s: f64,
-    /// A residual flag, once set, is released below this fraction of its threshold.
-    pub hysteresis: f64,
+    /// An interval longer than this many typical intervals is a hole: it
+    /// carries no evidence, and its innovation is not fed to the observers.
+    pub hole_factor: f64,
     /// A gap between samples longer than this re-initialises the observers, s.
     pub max_gap_s: f64,
     /// After (re-)initialisation no new fault is declared for this long, s.
@@ -171,16 +175,60 @@ pub struct Detection {
 impl Default for Detection {
     fn default() -> Self {
         Self {
-            thresholds: ThresholdMode::Model,
+            false_alarms_per_hour: 1e-3,
+            block_s: 0.01,
+            noise_warmup_s: 1.0,
+            noise_memory_s: 30.0,
             min_torque_nm: 0.01,
             min_resistance_ohm: 0.005,
             min_speed_bias_rad_s: 0.02,
             nominal_input_v: 5.0,
+            detectable_within_s: 1.0,
             debounce_s: 0.05,
+            relabel_s: 0.2,
             clear_after_s: 0.3,
-            hysteresis: 0.5,
+            hole_factor: 1.5,
             max_gap_s: 0.1,
             warmup_s: 0.2,
+        }
+    }
+}
+
+/// Identification of the fault sizes from the sliding mode observers'
+/// equivalent output injection ([`crate::tracking`]).
+///
+/// Each size is tracked by an interacting-multiple-model Kalman filter of
+/// two fault models: a level that drifts slowly, and a level with a slope
+/// driven by white acceleration. The measurement noise is the one the
+/// detection measures; the process noises follow from the smallest fault of
+/// each kind (`detection.min_*`) and the time scales below.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Identification {
+    /// Time over which a steady fault's level may drift by the smallest
+    /// fault's size, s (the level model's process noise).
+    pub level_drift_time_s: f64,
+    /// Angular rate at which a fault of the smallest size may move in the
+    /// trend model, rad/s: its acceleration noise is min²·rate³.
+    pub agility_per_s: f64,
+    /// Mean time a fault is expected to hold steady before it starts to
+    /// move, s (the IMM's switch from the level to the trend model).
+    pub steady_time_s: f64,
+    /// Mean time a fault is expected to keep moving, s (the switch back).
+    pub moving_time_s: f64,
+    /// A block whose innovation exceeds this many standard errors restarts
+    /// the filter at the new level (a step).
+    pub restart_sigma: f64,
+}
+
+impl Default for Identification {
+    fn default() -> Self {
+        Self {
+            level_drift_time_s: 100.0,
+            agility_per_s: 3.0,
+            steady_time_s: 5.0,
+            moving_time_s: 0.5,
+            restart_sigma: 5.0,
         }
     }
 }
@@ -220,6 +268,8 @@ pub struct BankConfig {
     pub observers: ObserverGains,
     /// Detection and isolation.
     pub detection: Detection,
+    /// Identification of the fault sizes.
+    pub identification: Identification,
     /// Sample plausibility limits.
     pub limits: SampleLimits,
 }

@@ -1,20 +1,29 @@
-//! Fault isolation by the matrix of syndromes (Section 4) with debounce and
-//! hysteresis.
+//! Fault isolation by the matrix of syndromes (Section 4), with debounce
+//! and evidence.
 //!
-//! Each residual raises its flag above its threshold and releases it below
-//! `hysteresis × threshold`. The flags form a pattern over the residuals; a
-//! pattern that has held for the debounce time is matched against the
-//! columns of S. The states are
+//! The residual flags come from the sequential tests of
+//! [`crate::sequential`] (a flag is itself evidence of a change, never a
+//! single crossing) and form a pattern over the residuals. The states are
 //!
 //! ```text
-//! Healthy ──flag──▶ Detected ──stable pattern = column j──▶ Isolated(j)
-//!                      │     └─stable pattern, no column──▶ Unisolable
+//! Healthy ──flag──▶ Detected ──stable pattern = column j, j credible──▶ Isolated(j)
+//!                      │     └─stable pattern, no single column──────▶ Unisolable
 //!                      └──quiet──▶ Cleared ◀──quiet── Isolated / Unisolable
 //! ```
 //!
-//! and an isolated fault whose pattern gains a flag and settles on another
-//! column is re-isolated (a pattern that only loses flags is the fault's
-//! signature fading as it ends: the residuals decay at different speeds). Cleared behaves like Healthy until the next detection.
+//! where *stable* is `debounce` and *credible* is the identified size's
+//! support for the kind ([`crate::evidence`]): a pattern whose kind the
+//! sizes do not support waits in Detected. Within an episode the kind
+//! changes only on strong evidence:
+//!
+//! * a pattern that only loses flags is the fault's signature fading (the
+//!   residuals decay at different speeds): the kind is kept;
+//! * another kind is taken only when its column's pattern has held for
+//!   `relabel` (longer than `debounce`) *and* that kind is credible, so a
+//!   flag raised by noise on the other residual does not relabel a running
+//!   fault.
+//!
+//! Cleared behaves like Healthy until the next detection.
 
 use serde::{Deserialize, Serialize};
 
@@ -127,8 +136,8 @@ pub struct IsolationTiming {
     pub debounce_ns: i64,
     /// Quiet time needed to clear.
     pub clear_after_ns: i64,
-    /// Release level as a fraction of the threshold.
-    pub hysteresis: f64,
+    /// Pattern and evidence stability needed to relabel an isolated fault.
+    pub relabel_ns: i64,
 }
 
 /// The isolation state machine.
@@ -174,18 +183,25 @@ impl Isolator {
         self.flags.map(u8::from)
     }
 
-    fn outcome(&self) -> DiagnosisState {
+    /// What the pattern says, given which kinds the sizes support: the
+    /// single matching column's kind if credible, Unisolable if no single
+    /// column matches, None (wait) if the kind is not credible yet.
+    fn outcome(&self, credible: [bool; 3]) -> Option<DiagnosisState> {
         let pattern = self.pattern();
         let mut found = None;
         for (j, col) in self.columns.iter().enumerate() {
             if *col == pattern {
                 if found.is_some() {
-                    return DiagnosisState::Unisolable;
+                    return Some(DiagnosisState::Unisolable);
                 }
                 found = Some(FaultKind::ALL[j]);
             }
         }
-        found.map_or(DiagnosisState::Unisolable, DiagnosisState::Isolated)
+        match found {
+            None => Some(DiagnosisState::Unisolable),
+            Some(kind) if credible[kind.column()] => Some(DiagnosisState::Isolated(kind)),
+            Some(_) => None,
+        }
     }
 
     /// Whether the pattern is a strict subset of the isolated fault's
@@ -197,31 +213,24 @@ impl Isolator {
         pattern != column && pattern.iter().zip(&column).all(|(&p, &c)| p <= c)
     }
 
-    /// Feeds the residuals of one sample. With `frozen` (warm-up after a
-    /// (re-)initialisation, or threshold learning) the flags are tracked but
-    /// no transition happens and the debounce restarts.
+    /// Feeds the flags of one sample (`residuals` are recorded in a
+    /// transition) and which kinds the identified sizes support. With
+    /// `frozen` (warm-up after a (re-)initialisation, or the noise still
+    /// being measured) the flags are tracked but no transition happens and
+    /// the debounce restarts.
     #[inline]
     pub fn update(
         &mut self,
         t_ns: i64,
         residuals: [f64; RESIDUALS],
-        thresholds: [f64; RESIDUALS],
+        flags: [bool; RESIDUALS],
+        credible: [bool; 3],
         frozen: bool,
     ) -> Option<Transition> {
-        let mut changed = false;
-        for i in 0..RESIDUALS {
-            let level = residuals[i].abs();
-            let flag = if self.flags[i] {
-                level >= self.timing.hysteresis * thresholds[i]
-            } else {
-                level > thresholds[i]
-            };
-            changed |= flag != self.flags[i];
-            self.flags[i] = flag;
-        }
-        if changed || frozen {
+        if flags != self.flags || frozen {
             self.pattern_since_ns = t_ns;
         }
+        self.flags = flags;
         let any = self.flags.iter().any(|&f| f);
         if any {
             self.quiet_since_ns = None;
@@ -231,7 +240,8 @@ impl Isolator {
         if frozen {
             return None;
         }
-        let stable = t_ns.saturating_sub(self.pattern_since_ns) >= self.timing.debounce_ns;
+        let held = t_ns.saturating_sub(self.pattern_since_ns);
+        let stable = held >= self.timing.debounce_ns;
         let quiet = self
             .quiet_since_ns
             .is_some_and(|since| t_ns.saturating_sub(since) >= self.timing.clear_after_ns);
@@ -243,7 +253,14 @@ impl Isolator {
             DiagnosisState::Healthy | DiagnosisState::Cleared => self.state,
             _ if quiet => DiagnosisState::Cleared,
             DiagnosisState::Isolated(kind) if any && stable && self.fading(kind) => self.state,
-            _ if any && stable => self.outcome(),
+            DiagnosisState::Isolated(_) if any && held >= self.timing.relabel_ns => {
+                match self.outcome(credible) {
+                    Some(DiagnosisState::Isolated(other)) => DiagnosisState::Isolated(other),
+                    _ => self.state,
+                }
+            }
+            DiagnosisState::Isolated(_) => self.state,
+            _ if any && stable => self.outcome(credible).unwrap_or(self.state),
             _ => self.state,
         };
         if next == self.state {
@@ -266,6 +283,8 @@ impl Isolator {
 mod tests {
     use super::*;
 
+    const ALL: [bool; 3] = [true; 3];
+
     fn isolator() -> Isolator {
         let s = SyndromeMatrix {
             rows: vec![vec![0, 1, 1], vec![1, 0, 1]],
@@ -275,68 +294,105 @@ mod tests {
             IsolationTiming {
                 debounce_ns: 50,
                 clear_after_ns: 100,
-                hysteresis: 0.5,
+                relabel_ns: 200,
             },
         )
+    }
+
+    fn flags(r1: bool, r2: bool) -> [bool; RESIDUALS] {
+        [r1, r2]
     }
 
     #[test]
     fn debounce_then_isolate_then_clear() {
         let mut iso = isolator();
-        let th = [1.0, 1.0];
-        assert!(iso.update(0, [0.0, 0.0], th, false).is_none());
-        let t = iso.update(10, [0.0, 2.0], th, false).expect("detected");
+        let r = [0.0; 2];
+        assert!(iso.update(0, r, flags(false, false), ALL, false).is_none());
+        let t = iso
+            .update(10, r, flags(false, true), ALL, false)
+            .expect("detected");
         assert_eq!(t.to, DiagnosisState::Detected);
-        assert!(
-            iso.update(40, [0.0, 2.0], th, false).is_none(),
-            "not yet stable"
-        );
-        let t = iso.update(60, [0.0, 2.0], th, false).expect("isolated");
+        assert!(iso.update(40, r, flags(false, true), ALL, false).is_none());
+        let t = iso
+            .update(60, r, flags(false, true), ALL, false)
+            .expect("isolated");
         assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::Torque));
         assert_eq!(t.onset_ns, 10);
-        // Hysteresis: 0.6 is below the threshold but above the release level.
-        assert!(iso.update(100, [0.0, 0.6], th, false).is_none());
-        assert!(iso.update(300, [0.0, 0.6], th, false).is_none());
-        assert!(iso.update(310, [0.0, 0.4], th, false).is_none());
-        let t = iso.update(420, [0.0, 0.1], th, false).expect("cleared");
+        assert!(iso.update(300, r, flags(false, true), ALL, false).is_none());
+        assert!(
+            iso.update(310, r, flags(false, false), ALL, false)
+                .is_none()
+        );
+        let t = iso
+            .update(420, r, flags(false, false), ALL, false)
+            .expect("cleared");
         assert_eq!(t.to, DiagnosisState::Cleared);
     }
 
     #[test]
-    fn unstable_pattern_waits_and_reisolates() {
+    fn a_kind_the_sizes_do_not_support_waits_in_detected() {
         let mut iso = isolator();
-        let th = [1.0, 1.0];
-        iso.update(0, [2.0, 0.0], th, false);
-        iso.update(30, [2.0, 2.0], th, false);
+        let r = [0.0; 2];
+        iso.update(0, r, flags(true, false), [true, false, true], false);
+        assert!(
+            iso.update(100, r, flags(true, false), [true, false, true], false)
+                .is_none(),
+            "resistance not credible: stays detected"
+        );
         assert_eq!(iso.state(), DiagnosisState::Detected);
-        let t = iso.update(80, [2.0, 2.0], th, false).expect("isolated");
+        iso.update(110, r, flags(true, true), [true, false, true], false);
+        let t = iso
+            .update(170, r, flags(true, true), [true, false, true], false)
+            .expect("isolated");
+        assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::SpeedSensor));
+    }
+
+    #[test]
+    fn relabelling_needs_the_longer_hold_and_credibility() {
+        let mut iso = isolator();
+        let r = [0.0; 2];
+        iso.update(0, r, flags(false, true), ALL, false);
+        iso.update(60, r, flags(false, true), ALL, false);
+        assert_eq!(iso.state(), DiagnosisState::Isolated(FaultKind::Torque));
+        // A flag on r1 (noise) on top: the sensor is not credible, no relabel.
+        let no_sensor = [true, true, false];
+        iso.update(100, r, flags(true, true), no_sensor, false);
+        assert!(
+            iso.update(400, r, flags(true, true), no_sensor, false)
+                .is_none()
+        );
+        // Credible, but not held for the relabel time yet.
+        iso.update(410, r, flags(false, true), ALL, false);
+        iso.update(420, r, flags(true, true), ALL, false);
+        assert!(iso.update(500, r, flags(true, true), ALL, false).is_none());
+        let t = iso
+            .update(620, r, flags(true, true), ALL, false)
+            .expect("relabel");
         assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::SpeedSensor));
         // (1,0) is a subset of the speed sensor's (1,1): a fading signature.
-        iso.update(90, [2.0, 0.0], th, false);
+        iso.update(630, r, flags(true, false), ALL, false);
         assert!(
-            iso.update(140, [2.0, 0.0], th, false).is_none(),
-            "fading, kept"
+            iso.update(1000, r, flags(true, false), ALL, false)
+                .is_none()
         );
-        // A new flag on top of an isolated fault's column re-isolates.
-        let mut iso = isolator();
-        iso.update(0, [2.0, 0.0], th, false);
-        let t = iso.update(60, [2.0, 0.0], th, false).expect("isolated");
-        assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::Resistance));
-        iso.update(70, [2.0, 2.0], th, false);
-        let t = iso.update(130, [2.0, 2.0], th, false).expect("re-isolated");
-        assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::SpeedSensor));
     }
 
     #[test]
     fn frozen_never_transitions() {
         let mut iso = isolator();
-        assert!(iso.update(0, [5.0, 5.0], [1.0, 1.0], true).is_none());
-        assert!(iso.update(1000, [5.0, 5.0], [1.0, 1.0], true).is_none());
+        assert!(
+            iso.update(0, [0.0; 2], flags(true, true), ALL, true)
+                .is_none()
+        );
+        assert!(
+            iso.update(1000, [0.0; 2], flags(true, true), ALL, true)
+                .is_none()
+        );
         assert_eq!(iso.state(), DiagnosisState::Healthy);
     }
 
     #[test]
-    fn a_pattern_matching_no_column_is_unisolable() {
+    fn a_pattern_matching_no_single_column_is_unisolable() {
         let s = SyndromeMatrix {
             rows: vec![vec![1, 1, 0], vec![0, 0, 1]],
         };
@@ -345,24 +401,20 @@ mod tests {
             IsolationTiming {
                 debounce_ns: 1,
                 clear_after_ns: 100,
-                hysteresis: 0.5,
+                relabel_ns: 1,
             },
         );
-        iso.update(0, [2.0, 0.0], [1.0, 1.0], false);
+        let r = [0.0; 2];
+        iso.update(0, r, flags(true, false), ALL, false);
         let t = iso
-            .update(1, [2.0, 0.0], [1.0, 1.0], false)
+            .update(1, r, flags(true, false), ALL, false)
             .expect("outcome");
         // Columns 0 and 1 share the pattern (1,0): not isolable.
         assert_eq!(t.to, DiagnosisState::Unisolable);
-        iso.update(2, [0.0, 2.0], [1.0, 1.0], false);
+        iso.update(2, r, flags(false, true), ALL, false);
         let t = iso
-            .update(3, [0.0, 2.0], [1.0, 1.0], false)
+            .update(3, r, flags(false, true), ALL, false)
             .expect("outcome");
         assert_eq!(t.to, DiagnosisState::Isolated(FaultKind::SpeedSensor));
-        iso.update(4, [2.0, 2.0], [1.0, 1.0], false);
-        let t = iso
-            .update(5, [2.0, 2.0], [1.0, 1.0], false)
-            .expect("outcome");
-        assert_eq!(t.to, DiagnosisState::Unisolable, "(1,1) is no column");
     }
 }

@@ -10,19 +10,24 @@
 //! * [`model`]: the thruster model (16) and its parameters;
 //! * [`design`]: reduced-order synthesis (Sections 2–4), general in n;
 //! * [`discrete`]: the sampled-data discretisation of the observers;
-//! * [`isolation`]: syndrome-matrix isolation with debounce and hysteresis;
-//! * [`threshold`]: thresholds learned from healthy data;
+//! * [`sequential`]: the residuals' measured noise and sequential tests;
+//! * [`tracking`]: the fault sizes' Kalman (IMM) trackers;
+//! * [`isolation`]: syndrome-matrix isolation with debounce and evidence;
 //! * [`bank`]: one thruster's observer bank, one `step` per sample.
 
 pub mod bank;
 pub mod config;
 pub mod design;
 pub mod discrete;
+mod evidence;
 pub mod isolation;
 pub mod model;
-pub mod threshold;
+pub mod sequential;
+pub mod tracking;
 
-pub use bank::{Bank, BankDesign, BankError, Estimates, Output, RejectReason, Sample, SampleError};
+pub use bank::{
+    Bank, BankDesign, BankError, Detectable, Estimates, Output, RejectReason, Sample, SampleError,
+};
 pub use config::BankConfig;
 pub use isolation::{DiagnosisState, FaultKind, Transition};
 pub use model::ThrusterParams;

@@ -1,0 +1,359 @@
+//! The evidence of one bank: block means of the models' innovations and of
+//! the sliding mode observers' scaled injections, the residuals' noise and
+//! sequential tests ([`crate::sequential`]), the size trackers
+//! ([`crate::tracking`]), and from them the flags, the credibility of each
+//! fault kind and the detectable sizes.
+//!
+//! # Credibility of a kind
+//!
+//! The syndrome pattern says which kinds are possible; the identified sizes
+//! say which one the data support. A speed-sensor error ω̃ acts on both
+//! models: on model (18) it looks like a torque M̃ = g·ω̃ with
+//! g = −(kv + ∂M/∂ω) at the operating point (the signature of D_s on (18)
+//! scaled as (23)). So, with T̂, R̂, ω̂ the tracked sizes and s their
+//! standard errors,
+//!
+//! ```text
+//! sensor explains  ⇔  |T̂ − g ω̂| ≤ 4 √(s_T² + g² s_ω²) + 0.2 |g ω̂|
+//! credible(kind)   ⇔  |size| ≥ max(3 s, min/2)  and
+//!                     (sensor explains) for the sensor, (not) for the others,
+//! ```
+//!
+//! where `min` is the kind's smallest fault (`detection.min_*`). A pattern
+//! is isolated as a kind only when that kind is credible
+//! ([`crate::isolation`]): a small sensor error that has so far flagged only
+//! r₁ is not called a resistance fault of 10⁻⁵ Ω, and a flag on r₁ from
+//! noise on top of a torque fault does not make it a sensor error.
+
+use crate::isolation::{FaultKind, RESIDUALS};
+use crate::model::ThrusterParams;
+use crate::sequential::{Cusum, NoiseEstimate};
+use crate::tracking::{Tracker, TrackerTuning};
+
+/// Models of the bank (lanes of the innovation).
+pub(crate) const MODELS: usize = 3;
+
+/// What the evidence needs of one reduced model: z = R* y and the
+/// sensitivity of its innovation to a speed-sensor error, −J*D_s − C*∂Ψ/∂ω.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ModelSignature {
+    pub r_star: [f64; 2],
+    pub j_ds: f64,
+    pub c_star: f64,
+}
+
+/// Everything about the evidence that follows from the design.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct EvidenceDesign {
+    pub params: ThrusterParams,
+    pub block_ns: i64,
+    /// The model of each residual: r₁ (17), r₂ (18).
+    pub residual_model: [usize; RESIDUALS],
+    /// The model of each sliding mode observer, in [`FaultKind`] order.
+    pub kind_model: [usize; 3],
+    pub signatures: [ModelSignature; MODELS],
+    /// Half the innovation of the smallest fault on each residual.
+    pub reference: [f64; RESIDUALS],
+    /// The smallest fault of each kind, in its unit.
+    pub min_size: [f64; 3],
+    /// From v_eq − Ke to the size of each kind (resistance: before ÷ I).
+    pub estimate_scale: [f64; 3],
+    pub tuning: [TrackerTuning; 3],
+    pub false_alarms_per_hour: f64,
+    pub warmup_ns: i64,
+    pub memory_s: f64,
+    pub detectable_within_s: f64,
+}
+
+/// Sizes of the three fault kinds, in [`FaultKind`] order (N·m, Ω, rad/s).
+pub type PerKind = [f64; 3];
+
+/// Sums of one block.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Block {
+    duration_ns: i64,
+    innovation: [f64; MODELS],
+    size: PerKind,
+    size_s: PerKind,
+    speed: f64,
+    current: f64,
+    eta: f64,
+}
+
+/// The evidence state of one bank.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct Evidence {
+    block: Block,
+    /// Block means of the last closed block, per model: what a hole's
+    /// interval is given instead of its own innovation.
+    pub last_innovation: [f64; MODELS],
+    noise: [NoiseEstimate; MODELS],
+    cusum: [Cusum; RESIDUALS],
+    trackers: [Tracker; 3],
+    /// Tracked (level, slope) per kind at `tracked_at_ns`, and variance.
+    level: PerKind,
+    slope: PerKind,
+    variance: PerKind,
+    tracked_at_ns: i64,
+    /// Sample time of the first block of the noise warm-up.
+    warmup_from_ns: Option<i64>,
+    established: bool,
+    credible: [bool; 3],
+    detectable: PerKind,
+    thresholds: [f64; RESIDUALS],
+}
+
+impl Evidence {
+    /// The residual flags.
+    #[inline]
+    pub fn flags(&self) -> [bool; RESIDUALS] {
+        [self.cusum[0].flagged(), self.cusum[1].flagged()]
+    }
+
+    /// Whether each kind is supported by its identified size (module docs).
+    #[inline]
+    pub fn credible(&self) -> [bool; 3] {
+        self.credible
+    }
+
+    /// Whether the noise is known and the tests decide.
+    #[inline]
+    pub fn established(&self) -> bool {
+        self.established
+    }
+
+    /// The smallest fault of each kind detectable within
+    /// `detection.detectable_within_s` at the measured noise.
+    pub fn detectable(&self) -> PerKind {
+        self.detectable
+    }
+
+    /// Each residual's statistic relative to its threshold (≥ 1: flagged).
+    pub fn levels(&self) -> [f64; RESIDUALS] {
+        [self.cusum[0].level(), self.cusum[1].level()]
+    }
+
+    /// The steady DO residual |q/K_D| of the smallest detectable shift of
+    /// each residual's innovation, for comparison with r₁, r₂.
+    pub fn thresholds(&self) -> [f64; RESIDUALS] {
+        self.thresholds
+    }
+
+    /// Sizes and standard errors at `t_ns` (extrapolated along the slope).
+    #[inline]
+    pub fn sizes_at(&self, t_ns: i64) -> (PerKind, PerKind) {
+        let dt = (t_ns - self.tracked_at_ns) as f64 * 1e-9;
+        let mut size = [0.0; 3];
+        let mut error = [0.0; 3];
+        for k in 0..3 {
+            size[k] = self.level[k] + self.slope[k] * dt;
+            error[k] = self.variance[k].sqrt();
+        }
+        (size, error)
+    }
+
+    /// Forgets the block in progress and restarts the tests and trackers
+    /// (a re-initialisation); the noise estimate is kept.
+    pub fn restart(&mut self) {
+        self.block = Block::default();
+        self.last_innovation = [0.0; MODELS];
+        for n in &mut self.noise {
+            n.break_sequence();
+        }
+        for c in &mut self.cusum {
+            c.reset();
+        }
+        for t in &mut self.trackers {
+            t.restart();
+        }
+        self.level = [0.0; 3];
+        self.slope = [0.0; 3];
+        self.variance = [f64::INFINITY; 3];
+        self.credible = [false; 3];
+    }
+
+    /// Adds one interval of `h_ns`; `size` holds each kind's scaled
+    /// injection (NaN where undefined: R̃ at |I| below the floor).
+    /// Returns whether a block closed.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    pub fn add(
+        &mut self,
+        d: &EvidenceDesign,
+        t_ns: i64,
+        h_ns: i64,
+        innovation: &[f64; MODELS],
+        size: &PerKind,
+        y: [f64; 2],
+        eta: f64,
+        typical_h_ns: i64,
+    ) -> bool {
+        let h = h_ns as f64 * 1e-9;
+        let b = &mut self.block;
+        b.duration_ns += h_ns;
+        for (sum, q) in b.innovation.iter_mut().zip(innovation) {
+            *sum += q * h;
+        }
+        for k in 0..3 {
+            if size[k].is_finite() {
+                b.size[k] += size[k] * h;
+                b.size_s[k] += h;
+            }
+        }
+        b.speed += y[0] * h;
+        b.current += y[1] * h;
+        b.eta += eta * h;
+        if b.duration_ns + typical_h_ns / 2 < d.block_ns {
+            return false;
+        }
+        self.close(d, t_ns);
+        true
+    }
+
+    fn close(&mut self, d: &EvidenceDesign, t_ns: i64) {
+        let block = std::mem::take(&mut self.block);
+        let t = block.duration_ns as f64 * 1e-9;
+        let inv = 1.0 / t;
+        let mean = block.innovation.map(|s| s * inv);
+        self.last_innovation = mean;
+        let warmup_from = *self.warmup_from_ns.get_or_insert(t_ns);
+        let warming = !self.established;
+        let memory = d.memory_s / t;
+        let mut jumped = [false; MODELS];
+        for ((n, &x), j) in self.noise.iter_mut().zip(&mean).zip(&mut jumped) {
+            *j = n.push(x, t, memory, warming);
+        }
+        if warming {
+            self.established = t_ns.saturating_sub(warmup_from) >= d.warmup_ns
+                && d.residual_model
+                    .iter()
+                    .chain(&d.kind_model)
+                    .all(|&m| self.noise[m].established());
+        }
+        let speed = block.speed * inv;
+        let current = block.current * inv;
+        let eta = block.eta * inv;
+        let sensor_gain = self.sensor_signatures(d, speed, eta);
+        self.test(d, t, &mean, current, &sensor_gain);
+        self.track(d, t, t_ns, &block, current, &sensor_gain);
+        let _ = jumped;
+    }
+
+    /// −J*D_s − C*∂Ψ/∂ω of every model at the block's operating point:
+    /// the innovation of a speed-sensor error of 1 rad/s.
+    fn sensor_signatures(&self, d: &EvidenceDesign, speed: f64, eta: f64) -> [f64; MODELS] {
+        let step = 1e-3 * (1.0 + speed.abs());
+        let slope = (d.params.load_torque(speed + step, eta)
+            - d.params.load_torque(speed - step, eta))
+            / (2.0 * step);
+        d.signatures.map(|s| -s.j_ds - s.c_star * slope)
+    }
+
+    /// The innovation of one unit of each kind on model `m`.
+    fn kind_signatures(d: &EvidenceDesign, m: usize, current: f64, sensor: f64) -> PerKind {
+        let s = &d.signatures[m];
+        let p = &d.params;
+        [-s.r_star[0] / p.j, -s.r_star[1] * current / p.lm, sensor]
+    }
+
+    /// The residuals' sequential tests and the detectable sizes.
+    fn test(
+        &mut self,
+        d: &EvidenceDesign,
+        t: f64,
+        mean: &[f64; MODELS],
+        current: f64,
+        sensor: &[f64; MODELS],
+    ) {
+        // Four one-sided tests share the hourly false-alarm budget.
+        let arl = 4.0 * (3600.0 / t) / d.false_alarms_per_hour;
+        let blocks_within = d.detectable_within_s / t;
+        let mut detectable = [0.0f64; 3];
+        for i in 0..RESIDUALS {
+            let m = d.residual_model[i];
+            let sigma = self.noise[m].sigma(t).max(1e-300);
+            let density = sigma * sigma * t;
+            let k = d.reference[i] / sigma;
+            if self.established {
+                self.cusum[i].update(mean[m] / sigma, k, density, arl);
+            }
+            let shift = self.cusum[i].detectable_shift(k, blocks_within) * sigma;
+            self.thresholds[i] = shift;
+            let signature = Self::kind_signatures(d, m, current, sensor[m]);
+            for (j, s) in signature.iter().enumerate() {
+                if s.abs() > 1e-12 {
+                    // Isolation needs every residual of the kind's column.
+                    detectable[j] = detectable[j].max(shift / s.abs());
+                }
+            }
+        }
+        for j in 0..3 {
+            self.detectable[j] = detectable[j].max(d.min_size[j]);
+        }
+    }
+
+    /// The size trackers and the kinds' credibility.
+    fn track(
+        &mut self,
+        d: &EvidenceDesign,
+        t: f64,
+        t_ns: i64,
+        block: &Block,
+        current: f64,
+        sensor: &[f64; MODELS],
+    ) {
+        for k in 0..3 {
+            if block.size_s[k] <= 0.0 {
+                continue;
+            }
+            let m = d.kind_model[k];
+            let sigma = self.noise[m].sigma(block.size_s[k]);
+            let mut scale = d.estimate_scale[k].abs();
+            if k == FaultKind::Resistance.column() {
+                scale /= current.abs().max(1e-9);
+            }
+            let r = (scale * sigma).powi(2).max(1e-300);
+            let mean = block.size[k] / block.size_s[k];
+            self.trackers[k].update(mean, r, t, &d.tuning[k]);
+            let (level, slope, variance) = self.trackers[k].estimate();
+            self.level[k] = level;
+            self.slope[k] = slope;
+            self.variance[k] = variance;
+        }
+        self.tracked_at_ns = t_ns;
+        // A sensor error ω̃ seen through the torque observer SO2.
+        let torque = FaultKind::Torque.column();
+        let speed = FaultKind::SpeedSensor.column();
+        let g = d.estimate_scale[torque] * sensor[d.kind_model[torque]];
+        let se = self.variance.map(f64::sqrt);
+        let predicted = g * self.level[speed];
+        let explains = (self.level[torque] - predicted).abs()
+            <= 4.0 * (se[torque].powi(2) + (g * se[speed]).powi(2)).sqrt() + 0.2 * predicted.abs();
+        for k in 0..3 {
+            let size = self.level[k].abs();
+            let large = size.is_finite()
+                && se[k].is_finite()
+                && size >= (3.0 * se[k]).max(0.5 * d.min_size[k]);
+            let consistent = if k == speed { explains } else { !explains };
+            self.credible[k] = large && consistent;
+        }
+    }
+
+    /// A residual's flag rose: the sizes it is sensitive to have changed,
+    /// so their trackers start afresh.
+    pub fn residual_raised(&mut self, d: &EvidenceDesign, residual: usize) {
+        let m = d.residual_model[residual];
+        for k in 0..3 {
+            let sensitive = match k {
+                0 => d.signatures[m].r_star[0] != 0.0,
+                1 => d.signatures[m].r_star[1] != 0.0,
+                _ => true,
+            };
+            if sensitive {
+                self.trackers[k].restart();
+                self.variance[k] = f64::INFINITY;
+                self.credible[k] = false;
+            }
+        }
+    }
+}

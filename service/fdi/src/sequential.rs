@@ -1,0 +1,355 @@
+//! Noise-aware detection: each residual's noise measured on the data, and a
+//! two-sided CUSUM on its block means with a false-alarm rate as parameter.
+//!
+//! # Evidence blocks
+//!
+//! The innovation q of a reduced model (module docs of [`crate::discrete`])
+//! is averaged over blocks of about `detection.block_s`. Its noise has two
+//! shapes: white (model (17): the measured current enters divided by the
+//! interval's Γ ≈ Lm/Rm) and differenced (model (18): z(h) − z(0) of the
+//! measured speed divided by h), whose sum over many samples telescopes.
+//! Both are handled by testing block means with their *measured* standard
+//! deviation: a block mean of differenced noise is as noisy as its end
+//! points, a block mean of white noise shrinks with √n.
+//!
+//! # Noise
+//!
+//! The variance of a block mean x_b is measured from successive
+//! differences, σ² ≈ ½ E[(x_b − x_{b−1})²] (von Neumann), which a steady or
+//! slowly moving fault does not inflate; it is kept as a density σ²·T so
+//! that blocks of unequal length T compare. Over the warm-up it is a plain
+//! mean; afterwards an exponential mean with memory `noise_memory_s`, each
+//! term winsorised at 4σ so that a step does not inflate it.
+//!
+//! # The test
+//!
+//! With s = x_b/σ_b and the reference drift k = ν/(2σ_b) for ν the
+//! signature of the smallest fault on this residual (the `min_*` sizes at
+//! the nominal operating point),
+//!
+//! ```text
+//! g⁺ ← max(0, g⁺ + s − k),   g⁻ ← max(0, g⁻ − s − k),
+//! ```
+//!
+//! and the residual is flagged when max(g⁺, g⁻) reaches h; a mirror CUSUM
+//! ([`Cusum`]) releases it when the shift is gone. The threshold h solves Siegmund's approximation of the
+//! mean run length to a false alarm,
+//!
+//! ```text
+//! ARL₀ = (e^{2k(h+1.166)} − 1 − 2k(h+1.166)) / (2k²),
+//! ```
+//!
+//! with ARL₀ = 4 × (blocks per hour) / `false_alarms_per_hour` per one-sided
+//! test (two residuals, two signs). The mean delay to detect a shift μ (in σ_b) is (h + 1.166)/(μ − k) blocks,
+//! which inverted at `detectable_within_s` gives the smallest fault that is
+//! detectable at the current noise.
+
+/// Siegmund's correction of the CUSUM threshold for the overshoot.
+const OVERSHOOT: f64 = 1.166;
+
+/// Winsorising bound of one noise term, in standard deviations.
+const WINSOR_SIGMA: f64 = 4.0;
+
+/// Blocks the warm-up needs at least, besides its duration.
+pub const MIN_WARMUP_BLOCKS: u32 = 30;
+
+/// The threshold h (in standard deviations) of a one-sided CUSUM with
+/// reference drift `k` whose mean run length to a false alarm is `arl`
+/// blocks (Siegmund's approximation, module docs).
+pub fn cusum_threshold(k: f64, arl: f64) -> f64 {
+    let k = k.max(1e-9);
+    let c = 2.0 * k * k * arl.max(1.0);
+    // Solve e^y − 1 − y = c for y = 2k(h + 1.166) > 0 by Newton from above.
+    let mut y = if c > 1.0 {
+        (c + 1.0).ln() + (1.0 + (c + 1.0).ln()).ln()
+    } else {
+        (2.0 * c).sqrt().max(1e-12) * 1.5
+    };
+    for _ in 0..30 {
+        let e = y.exp();
+        let f = e - 1.0 - y - c;
+        let step = f / (e - 1.0).max(1e-300);
+        y -= step;
+        if step.abs() <= 1e-12 * y.abs() {
+            break;
+        }
+    }
+    (y / (2.0 * k) - OVERSHOOT).max(0.5)
+}
+
+/// The noise of one residual's block means, as a density σ²·T.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct NoiseEstimate {
+    density: f64,
+    terms: u32,
+    previous: Option<f64>,
+}
+
+impl NoiseEstimate {
+    /// Whether the warm-up has enough terms (the caller checks its duration).
+    pub fn established(&self) -> bool {
+        self.terms >= MIN_WARMUP_BLOCKS
+    }
+
+    /// σ of a block mean of `block_s` s, in the residual's unit.
+    #[inline]
+    pub fn sigma(&self, block_s: f64) -> f64 {
+        (self.density / block_s).sqrt()
+    }
+
+    /// Adds block mean `x` of a block `block_s` long; `memory_blocks` is the
+    /// exponential memory once established. Returns whether the term was
+    /// winsorised (a jump the noise does not explain).
+    pub fn push(&mut self, x: f64, block_s: f64, memory_blocks: f64, warming: bool) -> bool {
+        let Some(previous) = self.previous.replace(x) else {
+            return false;
+        };
+        let d = x - previous;
+        let mut term = 0.5 * d * d * block_s;
+        let bound = WINSOR_SIGMA * WINSOR_SIGMA * self.density;
+        let clipped = self.terms >= MIN_WARMUP_BLOCKS && term > bound;
+        if clipped {
+            term = bound;
+        }
+        self.terms = self.terms.saturating_add(1);
+        let weight = if warming {
+            1.0 / f64::from(self.terms)
+        } else {
+            1.0 / memory_blocks.max(1.0)
+        };
+        self.density += weight * (term - self.density);
+        clipped
+    }
+
+    /// Forgets the previous block (the next difference would span a gap).
+    pub fn break_sequence(&mut self) {
+        self.previous = None;
+    }
+}
+
+/// Longest memory of the flagged shift's running mean, blocks.
+const SHIFT_MEMORY_BLOCKS: f64 = 500.0;
+
+/// The two-sided CUSUM of one residual with its flag, and the mirror test
+/// that releases it.
+///
+/// While flagged, the shift x = ±s on the flagged side is tracked by its
+/// running mean μ̂ since the flag (at most 500 blocks of memory, so that a
+/// fault's end does not pull it down before the test sees the end), and a
+/// CUSUM with reference
+/// k_r = max(μ̂/2, k) tests that it is gone:
+///
+/// ```text
+/// g_r ← max(0, g_r + k_r − x),   released when g_r ≥ h(k_r)
+/// ```
+///
+/// with h(k_r) the threshold of the same run length: a large fault is
+/// released soon after it ends, a small one as slowly as it was detected.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Cusum {
+    up: f64,
+    down: f64,
+    /// Threshold h in standard deviations, for the noise it was solved at.
+    threshold: f64,
+    /// The σ_b-density the threshold was solved at (0: not yet).
+    solved_density: f64,
+    flagged: bool,
+    /// +1 or −1: the side that flagged.
+    side: f64,
+    shift: f64,
+    shift_blocks: f64,
+    release: f64,
+}
+
+impl Cusum {
+    /// Whether the residual is flagged.
+    #[inline]
+    pub fn flagged(&self) -> bool {
+        self.flagged
+    }
+
+    /// The statistic max(g⁺, g⁻) relative to the threshold (1 = flagged).
+    pub fn level(&self) -> f64 {
+        if self.flagged {
+            1.0
+        } else if self.threshold > 0.0 {
+            self.up.max(self.down) / self.threshold
+        } else {
+            0.0
+        }
+    }
+
+    /// The threshold h in standard deviations.
+    pub fn threshold(&self) -> f64 {
+        self.threshold
+    }
+
+    /// Restarts the statistics and lowers the flag.
+    pub fn reset(&mut self) {
+        self.up = 0.0;
+        self.down = 0.0;
+        self.flagged = false;
+        self.release = 0.0;
+    }
+
+    /// One block: `s` is the block mean in standard deviations, `k` the
+    /// reference drift in standard deviations; `density` is the noise the
+    /// threshold is for, `arl` the run length it must give.
+    pub fn update(&mut self, s: f64, k: f64, density: f64, arl: f64) -> bool {
+        // Re-solve only when the noise moved by more than 1 % (in σ).
+        if self.solved_density <= 0.0 || (density / self.solved_density - 1.0).abs() > 0.02 {
+            self.threshold = cusum_threshold(k, arl);
+            self.solved_density = density;
+        }
+        let h = self.threshold;
+        if self.flagged {
+            let x = self.side * s;
+            self.shift_blocks = (self.shift_blocks + 1.0).min(SHIFT_MEMORY_BLOCKS);
+            self.shift += (x - self.shift) / self.shift_blocks;
+            let reference = (0.5 * self.shift).max(k);
+            self.release = (self.release + reference - x).max(0.0);
+            let release_at = if reference > k {
+                cusum_threshold(reference, arl)
+            } else {
+                h
+            };
+            if self.release >= release_at {
+                self.reset();
+            }
+            return self.flagged;
+        }
+        self.up = (self.up + s - k).max(0.0);
+        self.down = (self.down - s - k).max(0.0);
+        if self.up >= h || self.down >= h {
+            self.flagged = true;
+            self.side = if self.up >= self.down { 1.0 } else { -1.0 };
+            self.shift = self.side * s;
+            self.shift_blocks = 1.0;
+            self.release = 0.0;
+        }
+        self.flagged
+    }
+
+    /// The shift (in standard deviations) this test detects within
+    /// `blocks` blocks on average, for the reference drift `k`.
+    pub fn detectable_shift(&self, k: f64, blocks: f64) -> f64 {
+        k + (self.threshold + OVERSHOOT) / blocks.max(1.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic standard-normal sequence (Box–Muller on an LCG).
+    fn normals(seed: u64) -> impl Iterator<Item = f64> {
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+        let mut uniform = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        std::iter::from_fn(move || {
+            let (a, b) = (uniform(), uniform());
+            Some((-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos())
+        })
+    }
+
+    #[test]
+    fn threshold_solves_siegmund() {
+        for (k, arl) in [(0.5, 1e4), (0.1, 1e8), (2.0, 1e9), (1e-3, 1e6)] {
+            let h = cusum_threshold(k, arl);
+            let b = h + OVERSHOOT;
+            let y = 2.0 * k * b;
+            let approx = ((y.exp() - 1.0 - y) / (2.0 * k * k)).max(1.0);
+            assert!(
+                (approx / arl - 1.0).abs() < 1e-6 || h == 0.5,
+                "k {k} arl {arl}: h {h} gives {approx}"
+            );
+        }
+        // Larger run lengths need larger thresholds.
+        assert!(cusum_threshold(0.5, 1e8) > cusum_threshold(0.5, 1e4));
+    }
+
+    /// The measured run length of a two-sided CUSUM on white noise is of
+    /// the order Siegmund's approximation promises: half the one-sided run
+    /// length, since either side can alarm.
+    #[test]
+    fn run_length_on_white_noise_is_about_the_target() {
+        let (k, arl) = (0.5, 2000.0);
+        let mut runs = Vec::new();
+        let mut noise = normals(3);
+        for _ in 0..200 {
+            let mut c = Cusum::default();
+            let mut n = 0u32;
+            loop {
+                n += 1;
+                let s = noise.next().unwrap_or(0.0);
+                if c.update(s, k, 1.0, arl) || n > 200_000 {
+                    break;
+                }
+            }
+            runs.push(f64::from(n));
+        }
+        let mean = runs.iter().sum::<f64>() / runs.len() as f64;
+        assert!(
+            (0.25 * arl..=1.5 * arl).contains(&mean),
+            "mean run length {mean} for a target of {arl}"
+        );
+    }
+
+    #[test]
+    fn a_shift_is_detected_in_about_the_promised_delay_and_released() {
+        let (k, arl) = (0.5, 1e8);
+        let mut c = Cusum::default();
+        let mut noise = normals(9);
+        for _ in 0..1000 {
+            assert!(!c.update(noise.next().unwrap_or(0.0), k, 1.0, arl));
+        }
+        let shift = 2.0;
+        let mut delay = 0;
+        while !c.update(shift + noise.next().unwrap_or(0.0), k, 1.0, arl) {
+            delay += 1;
+            assert!(delay < 200, "not detected");
+        }
+        let expected = (c.threshold() + OVERSHOOT) / (shift - k);
+        assert!(
+            f64::from(delay) < 2.0 * expected,
+            "{delay} against {expected}"
+        );
+        // The mirror test releases a shift of 2σ about as fast as a shift
+        // of 2σ is detected.
+        for _ in 0..1000 {
+            c.update(shift + noise.next().unwrap_or(0.0), k, 1.0, arl);
+        }
+        let mut release = 0;
+        while c.update(noise.next().unwrap_or(0.0), k, 1.0, arl) {
+            release += 1;
+            assert!(release < 200, "not released");
+        }
+        let reference = 0.5 * shift;
+        let expected = (cusum_threshold(reference, arl) + OVERSHOOT) / reference;
+        assert!(
+            f64::from(release) <= 2.0 * expected,
+            "{release} against {expected}"
+        );
+    }
+
+    #[test]
+    fn noise_from_differences_ignores_a_steady_offset_and_a_step() {
+        let mut n = NoiseEstimate::default();
+        let mut noise = normals(5);
+        for i in 0..2000 {
+            let offset = if i < 1000 { 3.0 } else { 50.0 };
+            n.push(
+                offset + 0.2 * noise.next().unwrap_or(0.0),
+                0.01,
+                500.0,
+                i < 100,
+            );
+        }
+        let sigma = n.sigma(0.01);
+        assert!((sigma / 0.2 - 1.0).abs() < 0.15, "σ {sigma}");
+    }
+}
