@@ -2,7 +2,7 @@
 //! isolation, three sliding mode observers for identification, one
 //! `step` per sample.
 
-use crate::config::{BankConfig, FixedGain, SlidingGain};
+use crate::config::{BankConfig, FixedGain, InputPath, SlidingGain};
 use crate::design::{FaultRef, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
 use crate::discrete::{channel_weights, first_order_hold, phi1, phi2};
 use crate::evidence::{Evidence, EvidenceDesign, MODELS, ModelSignature};
@@ -313,7 +313,11 @@ impl ScalarModel {
 /// nested form's: by at most 4·10⁻¹² in residuals that reach 7·10⁻⁴ over
 /// the paper's torque scenario (no state decision changed).
 impl ScalarModel {
-    fn innovation_row(&self, c: &IntervalCoefficients) -> [f64; INNOVATION_TERMS] {
+    fn innovation_row(
+        &self,
+        c: &IntervalCoefficients,
+        input: &[f64; 2],
+    ) -> [f64; INNOVATION_TERMS] {
         let [r0, r1] = self.r_star;
         let [j0, j1] = self.j_perp;
         let g = c.gamma;
@@ -329,20 +333,36 @@ impl ScalarModel {
             -psi_ramp,
             -j0 * c.w_drift[0],
             -j1 * c.w_drift[1],
+            // u ramping by λΔu over the interval: G* Γ₁ in the model's own
+            // integral and G_j in each channel's forcing drift.
+            -(self.g_star * c.gamma_ramp
+                + j0 * c.w_drift[0] * input[0]
+                + j1 * c.w_drift[1] * input[1]),
         ];
         row.map(|coefficient| coefficient * c.inv_gamma)
     }
 }
 
 /// Terms of the innovation's linear form, in this order: y(h) (2), y(0)
-/// (2), u(0), Ψ(0), Ψ(h), and the channels' drifts c₁ (2).
-const INNOVATION_TERMS: usize = 9;
+/// (2), u(0), Ψ(0), Ψ(h), the channels' drifts c₁ (2), and λΔu, the part
+/// of the next sample's input change applied over the interval
+/// ([`InputPath`]).
+const INNOVATION_TERMS: usize = 10;
+
+/// Index of λΔu in [`innovation_terms`].
+const RAMP_TERM: usize = 9;
 
 /// The terms of [`ScalarModel::innovation_row`] for one interval.
 #[inline]
-fn innovation_terms(prev: &Point, next: &Point, drift: &[f64; 2]) -> [f64; INNOVATION_TERMS] {
+fn innovation_terms(
+    prev: &Point,
+    next: &Point,
+    drift: &[f64; 2],
+    ramp: f64,
+) -> [f64; INNOVATION_TERMS] {
     [
         next.y[0], next.y[1], prev.y[0], prev.y[1], prev.u, prev.psi, next.psi, drift[0], drift[1],
+        ramp,
     ]
 }
 
@@ -510,6 +530,9 @@ pub struct BankDesign {
     /// F and C of (1) for the inter-sample paths of the channels (u is held,
     /// so G adds no drift).
     f: [[f64; 2]; 2],
+    /// G of (1): the input's entry in each channel.
+    g_input: [f64; 2],
+    input_path: InputPath,
     /// `F[j][i]` when channel j's drift carries the other channel i's change
     /// (only when i is the slower channel, module docs of `discrete`).
     cross_drift: [Option<f64>; 2],
@@ -548,6 +571,13 @@ pub struct Bank {
     typical_h_ns: i64,
     /// The residual flags after the last block.
     flags_before: [bool; RESIDUALS],
+    /// λ of the input path: the fraction of the next sample's input change
+    /// applied over an interval.
+    input_ramp: f64,
+    /// Least-squares sums of λ (forgetting): −Σ x q₀ and Σ x², x = a Δu.
+    ramp_fit: [f64; 2],
+    /// The same sums over the block in progress.
+    ramp_block: [f64; 2],
     prev: Option<Point>,
     cache_h_ns: i64,
     /// [`ScalarModel::innovation_row`] of the three models for the cached
@@ -734,6 +764,8 @@ impl BankDesign {
             config,
             models,
             f: [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]],
+            g_input: [system.g[(0, 0)], system.g[(1, 0)]],
+            input_path: config.observers.input_path,
             cross_drift,
             c_psi: [c[0], c[1]],
             channel_model,
@@ -776,6 +808,12 @@ impl Bank {
             isolator: Isolator::new(&design.syndrome, design.timing),
             typical_h_ns: 0,
             flags_before: [false; RESIDUALS],
+            input_ramp: match design.config.observers.input_path {
+                InputPath::Linear => 1.0,
+                InputPath::Held | InputPath::Auto => 0.0,
+            },
+            ramp_fit: [0.0; 2],
+            ramp_block: [0.0; 2],
             prev: None,
             cache_h_ns: 0,
             cache_innovation: [[0.0; 3]; INNOVATION_TERMS],
@@ -845,6 +883,12 @@ impl Bank {
         })
     }
 
+    /// λ of the input path in use: the fraction of the next sample's input
+    /// change applied over an interval ([`InputPath`]).
+    pub fn input_ramp(&self) -> f64 {
+        self.input_ramp
+    }
+
     fn kd(&self) -> f64 {
         self.design.config.observers.diagnostic_gain_per_s
     }
@@ -904,7 +948,7 @@ impl Bank {
         if h_ns != self.cache_h_ns {
             let d = &*self.design;
             for (lane, m) in d.models.iter().enumerate() {
-                let row = m.innovation_row(&interval_coefficients(m, &d.f, h));
+                let row = m.innovation_row(&interval_coefficients(m, &d.f, h), &d.g_input);
                 for (term, coefficient) in self.cache_innovation.iter_mut().zip(row) {
                     term[lane] = coefficient;
                 }
@@ -954,6 +998,9 @@ impl Bank {
                 if self.state_is_finite() {
                     if closed {
                         self.raise_trackers();
+                        if self.design.input_path == InputPath::Auto {
+                            self.close_input_ramp();
+                        }
                     }
                     false
                 } else {
@@ -1018,6 +1065,42 @@ impl Bank {
                 self.evidence.residual_raised(&self.design.evidence, i);
             }
             *was = now;
+        }
+    }
+
+    /// One interval's evidence on λ ([`InputPath::Auto`]): model (17)'s
+    /// innovation is q(λ) = q(0) + a λ Δu, with a the ramp coefficient, and a
+    /// healthy thruster has q(0) + a λ Δu = noise, so λ is the least-squares
+    /// fit of −q(0) on x = a Δu. The sums of a block join the fit only if
+    /// the block closed with no residual flagged (so the block in which a
+    /// fault starts is left out); the fit forgets over about 10³ blocks and
+    /// is used once its standard error is below 0.05.
+    #[inline]
+    fn learn_input_ramp(&mut self, q: f64, x: f64) {
+        let q0 = q - self.input_ramp * x;
+        self.ramp_block[0] -= x * q0;
+        self.ramp_block[1] += x * x;
+    }
+
+    /// Folds the closed block's λ sums into the fit if it was healthy.
+    fn close_input_ramp(&mut self) {
+        let block = std::mem::take(&mut self.ramp_block);
+        let healthy = !self.isolator.state().is_active()
+            && !self.evidence.flags().iter().any(|&f| f)
+            && self.evidence.established();
+        if !healthy {
+            return;
+        }
+        const FORGET: f64 = 1.0 - 1e-3;
+        for (fit, b) in self.ramp_fit.iter_mut().zip(block) {
+            *fit = FORGET * *fit + b;
+        }
+        let [sxy, sxx] = self.ramp_fit;
+        let noise = self
+            .evidence
+            .per_sample_variance(MODEL_R1, self.typical_h_ns);
+        if sxx > 0.0 && noise / sxx < 0.05 * 0.05 {
+            self.input_ramp = (sxy / sxx).clamp(0.0, 1.0);
         }
     }
 
@@ -1105,7 +1188,8 @@ impl Bank {
                 *dj += minmod(last, before);
             }
         }
-        let terms = innovation_terms(prev, next, &drift);
+        let du = next.u - prev.u;
+        let terms = innovation_terms(prev, next, &drift, self.input_ramp * du);
         let mut lanes = [0.0; 3];
         for (coefficients, x) in self.cache_innovation.iter().zip(terms) {
             for (lane, c) in lanes.iter_mut().zip(coefficients) {
@@ -1125,6 +1209,7 @@ impl Bank {
             q = self.evidence.last_innovation;
             self.innovation_change = [[0.0; 2]; 3];
         }
+        let learn_ramp = !hole && d.input_path == InputPath::Auto;
         // Diagnostic observers (19): r' = −K_D r + q, exact for held q.
         let (decay, gain) = self.cache_diag;
         for (r, &qi) in self.residuals.iter_mut().zip(&q) {
@@ -1153,6 +1238,10 @@ impl Bank {
                 *change = [value - *last, change[0]];
                 *last = value;
             }
+        }
+        if learn_ramp {
+            let ramp_coefficient = self.cache_innovation[RAMP_TERM][MODEL_R1];
+            self.learn_input_ramp(q[MODEL_R1], ramp_coefficient * du);
         }
         (q, injected)
     }
@@ -1462,11 +1551,11 @@ mod factored_tests {
             let h = h_ns as f64 * 1e-9;
             for (prev, drift, (ky0, ky1, u1, eta1)) in cases {
                 let next = point(h_ns, prev.y[0] * ky0, prev.y[1] * ky1, u1, eta1);
-                let terms = innovation_terms(&prev, &next, &drift);
+                let terms = innovation_terms(&prev, &next, &drift, 0.0);
                 for m in &design.models {
                     let c = interval_coefficients(m, &design.f, h);
                     let nested = m.innovation(&c, &prev, &next, &drift);
-                    let row = m.innovation_row(&c);
+                    let row = m.innovation_row(&c, &design.g_input);
                     let expanded: f64 = row.iter().zip(terms).map(|(a, x)| a * x).sum();
                     let size: f64 = row.iter().zip(terms).map(|(a, x)| (a * x).abs()).sum();
                     assert!(

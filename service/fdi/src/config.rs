@@ -54,6 +54,21 @@ pub struct FixedGain {
     pub delta: f64,
 }
 
+/// What the input column `u` of a sample means between samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputPath {
+    /// u is the voltage applied from the sample's instant until the next
+    /// sample: exact for a gateway that sends every control update.
+    Held,
+    /// u moves linearly from this sample's value to the next one's.
+    Linear,
+    /// Learned from healthy data: u moves by λ times the next sample's
+    /// change over the interval, 0 ≤ λ ≤ 1 (λ = 0 is `held`; a gateway that
+    /// sends every n-th sample of a held loop gives λ ≈ 1 − 1/n).
+    Auto,
+}
+
 /// Default linear bandwidth of the sliding mode observers inside their
 /// boundary layer, 1/s: fast (a small δ, close to the discontinuous
 /// injection of Section 3), so that the equivalent injection passes the
@@ -105,6 +120,8 @@ pub struct ObserverGains {
     pub speed_bias: SlidingGain,
     /// Below this |I| the resistance estimate R̃ = −Lm d₂/I is held, A.
     pub min_current_a: f64,
+    /// What `u` means between samples.
+    pub input_path: InputPath,
 }
 
 impl Default for ObserverGains {
@@ -117,6 +134,7 @@ impl Default for ObserverGains {
             resistance: SlidingGain::adaptive(DEFAULT_SLIDING_BANDWIDTH_PER_S),
             speed_bias: SlidingGain::adaptive(DEFAULT_SLIDING_BANDWIDTH_PER_S),
             min_current_a: 1.0,
+            input_path: InputPath::Auto,
         }
     }
 }

@@ -139,6 +139,17 @@ impl Evidence {
         self.thresholds
     }
 
+    /// The variance of one interval's innovation of model `m` for an
+    /// interval of `h_ns` (white-noise reading of the measured density;
+    /// infinite before the noise is known).
+    pub fn per_sample_variance(&self, m: usize, h_ns: i64) -> f64 {
+        if !self.established || h_ns <= 0 {
+            return f64::INFINITY;
+        }
+        let s = self.noise[m].sigma(h_ns as f64 * 1e-9);
+        s * s
+    }
+
     /// Sizes and standard errors at `t_ns` (extrapolated along the slope).
     #[inline]
     pub fn sizes_at(&self, t_ns: i64) -> (PerKind, PerKind) {
