@@ -3,11 +3,11 @@
 //! at 1 kHz and 100 Hz, on the paper's thruster and another one.
 //!
 //! ```text
-//! cargo run --release -p fleetdiag-sim --example telemetry -- [healthy_seconds]
+//! cargo run --release -p fleetdiag-sim --example telemetry -- [healthy_samples] [healthy|faults]
 //! ```
 //!
-//! `healthy_seconds` is the healthy sample time per configuration (default
-//! 120 s; 10⁷ samples at 1 kHz is 10,000 s). Prints one line per case.
+//! `healthy_samples` is the number of healthy samples per configuration
+//! (default 120,000; the target is 0 alarms in 10⁷). Prints one line per case.
 
 use fleetdiag_fdi::{BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::score_run;
@@ -15,22 +15,32 @@ use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun,
 use fleetdiag_sim::telemetry::{AlarmCount, OTHER_THRUSTER, count_alarms, healthy_run};
 
 fn main() {
-    let healthy_s: f64 = std::env::args()
+    let healthy_samples: f64 = std::env::args()
         .nth(1)
         .and_then(|a| a.parse().ok())
-        .unwrap_or(120.0);
+        .unwrap_or(120_000.0);
+    let only = std::env::args().nth(2).unwrap_or_default();
     let config = BankConfig::default();
+    if only != "faults" {
+        healthy(healthy_samples, config);
+    }
+    if only != "healthy" {
+        faults(config);
+    }
+}
+
+fn healthy(healthy_samples: f64, config: BankConfig) {
     let ten_times = Noise {
         speed_rad_s: 0.02,
         current_a: 0.1,
         ..Noise::LIGHT
     };
-    println!("# healthy runs ({healthy_s} s each configuration, 12 s runs)");
+    println!("# healthy runs ({healthy_samples} samples each configuration, 12 s runs)");
     for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
         for rate in [1000.0, 100.0] {
             for (noise_name, noise) in [("light", Noise::LIGHT), ("10x", ten_times)] {
                 let mut total = AlarmCount::default();
-                let runs = (healthy_s / 12.0).ceil() as u64;
+                let runs = (healthy_samples / rate / 12.0).ceil() as u64;
                 for seed in 0..runs {
                     let run = healthy_run(params, rate, 12.0, noise, 1000 + seed);
                     match count_alarms(&run, config) {
@@ -50,6 +60,9 @@ fn main() {
             }
         }
     }
+}
+
+fn faults(config: BankConfig) {
     println!("# faults");
     let steps = [
         (FaultKind::Torque, 0.2),

@@ -1018,7 +1018,9 @@ impl Bank {
         };
         let learning = !self.evidence.established();
         let frozen = learning || sample.t_ns < self.warm_until_ns;
-        let (size, error) = self.evidence.sizes_at(sample.t_ns);
+        let sensor_isolated =
+            self.isolator.state() == DiagnosisState::Isolated(FaultKind::SpeedSensor);
+        let (size, error) = self.evidence.sizes_at(sample.t_ns, sensor_isolated);
         self.estimates = Estimates {
             torque_nm: size[0],
             resistance_ohm: size[1],
@@ -1085,9 +1087,9 @@ impl Bank {
     /// Folds the closed block's λ sums into the fit if it was healthy.
     fn close_input_ramp(&mut self) {
         let block = std::mem::take(&mut self.ramp_block);
-        let healthy = !self.isolator.state().is_active()
-            && !self.evidence.flags().iter().any(|&f| f)
-            && self.evidence.established();
+        // The noise warm-up counts as healthy, as it does for the noise.
+        let healthy =
+            !self.isolator.state().is_active() && !self.evidence.flags().iter().any(|&f| f);
         if !healthy {
             return;
         }

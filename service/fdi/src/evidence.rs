@@ -30,6 +30,11 @@ use crate::model::ThrusterParams;
 use crate::sequential::{Cusum, NoiseEstimate};
 use crate::tracking::{Tracker, TrackerTuning};
 
+/// Reference drift of the second CUSUM of each residual, in standard
+/// deviations of a block mean: a shift of twice this is caught in a block
+/// or two however small the smallest fault's drift is.
+const FAST_DRIFT_SIGMA: f64 = 3.0;
+
 /// Models of the bank (lanes of the innovation).
 pub(crate) const MODELS: usize = 3;
 
@@ -88,7 +93,9 @@ pub(crate) struct Evidence {
     /// interval is given instead of its own innovation.
     pub last_innovation: [f64; MODELS],
     noise: [NoiseEstimate; MODELS],
-    cusum: [Cusum; RESIDUALS],
+    /// Per residual: the CUSUM of the smallest fault, and one of a large
+    /// shift ([`FAST_DRIFT_SIGMA`]) that sees a large fault in a block.
+    cusum: [[Cusum; 2]; RESIDUALS],
     trackers: [Tracker; 3],
     /// Tracked (level, slope) per kind at `tracked_at_ns`, and variance.
     level: PerKind,
@@ -99,6 +106,9 @@ pub(crate) struct Evidence {
     warmup_from_ns: Option<i64>,
     established: bool,
     credible: [bool; 3],
+    /// g of the module docs at the last block: the torque SO2 sees of a
+    /// speed-sensor error of 1 rad/s, N·m.
+    sensor_gain: f64,
     detectable: PerKind,
     thresholds: [f64; RESIDUALS],
 }
@@ -107,7 +117,8 @@ impl Evidence {
     /// The residual flags.
     #[inline]
     pub fn flags(&self) -> [bool; RESIDUALS] {
-        [self.cusum[0].flagged(), self.cusum[1].flagged()]
+        self.cusum
+            .map(|[slow, fast]| slow.flagged() || fast.flagged())
     }
 
     /// Whether each kind is supported by its identified size (module docs).
@@ -130,7 +141,8 @@ impl Evidence {
 
     /// Each residual's statistic relative to its threshold (≥ 1: flagged).
     pub fn levels(&self) -> [f64; RESIDUALS] {
-        [self.cusum[0].level(), self.cusum[1].level()]
+        self.cusum
+            .map(|[slow, fast]| slow.level().max(fast.level()))
     }
 
     /// The steady DO residual |q/K_D| of the smallest detectable shift of
@@ -141,9 +153,9 @@ impl Evidence {
 
     /// The variance of one interval's innovation of model `m` for an
     /// interval of `h_ns` (white-noise reading of the measured density;
-    /// infinite before the noise is known).
+    /// infinite before a first third of the warm-up).
     pub fn per_sample_variance(&self, m: usize, h_ns: i64) -> f64 {
-        if !self.established || h_ns <= 0 {
+        if !self.noise[m].has_terms(crate::sequential::MIN_WARMUP_BLOCKS / 3) || h_ns <= 0 {
             return f64::INFINITY;
         }
         let s = self.noise[m].sigma(h_ns as f64 * 1e-9);
@@ -151,16 +163,32 @@ impl Evidence {
     }
 
     /// Sizes and standard errors at `t_ns` (extrapolated along the slope).
+    ///
+    /// With `sensor_isolated`, the speed-sensor error is the one fault, and
+    /// SO2's injection measures it too (as g ω̃, module docs): the two
+    /// estimates of ω̃, from SO3 and from SO2, are combined by their inverse
+    /// variances. Otherwise SO2's injection is a torque and ω̃ is SO3's alone.
     #[inline]
-    pub fn sizes_at(&self, t_ns: i64) -> (PerKind, PerKind) {
+    pub fn sizes_at(&self, t_ns: i64, sensor_isolated: bool) -> (PerKind, PerKind) {
         let dt = (t_ns - self.tracked_at_ns) as f64 * 1e-9;
         let mut size = [0.0; 3];
-        let mut error = [0.0; 3];
+        let mut variance = [0.0; 3];
         for k in 0..3 {
             size[k] = self.level[k] + self.slope[k] * dt;
-            error[k] = self.variance[k].sqrt();
+            variance[k] = self.variance[k];
         }
-        (size, error)
+        let g = self.sensor_gain;
+        if sensor_isolated && g.abs() > 0.0 && variance[0].is_finite() && variance[2].is_finite() {
+            let (from_torque, var_torque) = (size[0] / g, variance[0] / (g * g));
+            // Only two estimates that agree are one measurement (a step of
+            // ω̃ is an impulse in SO2's injection for a block).
+            if (from_torque - size[2]).powi(2) <= 16.0 * (var_torque + variance[2]) {
+                let w = var_torque / (var_torque + variance[2]);
+                size[2] = w * size[2] + (1.0 - w) * from_torque;
+                variance[2] = w * variance[2];
+            }
+        }
+        (size, variance.map(f64::sqrt))
     }
 
     /// Forgets the block in progress and restarts the tests and trackers
@@ -171,7 +199,7 @@ impl Evidence {
         for n in &mut self.noise {
             n.break_sequence();
         }
-        for c in &mut self.cusum {
+        for c in self.cusum.iter_mut().flatten() {
             c.reset();
         }
         for t in &mut self.trackers {
@@ -250,13 +278,19 @@ impl Evidence {
         let _ = jumped;
     }
 
-    /// −J*D_s − C*∂Ψ/∂ω of every model at the block's operating point:
-    /// the innovation of a speed-sensor error of 1 rad/s.
+    /// −J*D_s − C*(Ψ(y₁) − Ψ(y₁ − ω̃))/ω̃ of every model at the block's
+    /// operating point: the innovation per rad/s of a speed-sensor error
+    /// ω̃, by the secant at the tracked ω̃ (the tangent while it is small).
     fn sensor_signatures(&self, d: &EvidenceDesign, speed: f64, eta: f64) -> [f64; MODELS] {
-        let step = 1e-3 * (1.0 + speed.abs());
-        let slope = (d.params.load_torque(speed + step, eta)
-            - d.params.load_torque(speed - step, eta))
-            / (2.0 * step);
+        let tracked = self.level[FaultKind::SpeedSensor.column()];
+        let small = 1e-3 * (1.0 + speed.abs());
+        let slope = if tracked.is_finite() && tracked.abs() > small {
+            (d.params.load_torque(speed, eta) - d.params.load_torque(speed - tracked, eta))
+                / tracked
+        } else {
+            (d.params.load_torque(speed + small, eta) - d.params.load_torque(speed - small, eta))
+                / (2.0 * small)
+        };
         d.signatures.map(|s| -s.j_ds - s.c_star * slope)
     }
 
@@ -276,8 +310,9 @@ impl Evidence {
         current: f64,
         sensor: &[f64; MODELS],
     ) {
-        // Four one-sided tests share the hourly false-alarm budget.
-        let arl = 4.0 * (3600.0 / t) / d.false_alarms_per_hour;
+        // Eight one-sided tests (two residuals, two signs, two drifts)
+        // share the hourly false-alarm budget.
+        let arl = 8.0 * (3600.0 / t) / d.false_alarms_per_hour;
         let blocks_within = d.detectable_within_s / t;
         let mut detectable = [0.0f64; 3];
         for i in 0..RESIDUALS {
@@ -285,10 +320,13 @@ impl Evidence {
             let sigma = self.noise[m].sigma(t).max(1e-300);
             let density = sigma * sigma * t;
             let k = d.reference[i] / sigma;
+            let [slow, fast] = &mut self.cusum[i];
             if self.established {
-                self.cusum[i].update(mean[m] / sigma, k, density, arl);
+                let s = mean[m] / sigma;
+                slow.update(s, k, density, arl);
+                fast.update(s, k.max(FAST_DRIFT_SIGMA), density, arl);
             }
-            let shift = self.cusum[i].detectable_shift(k, blocks_within) * sigma;
+            let shift = slow.detectable_shift(k, blocks_within) * sigma;
             self.thresholds[i] = shift;
             let signature = Self::kind_signatures(d, m, current, sensor[m]);
             for (j, s) in signature.iter().enumerate() {
@@ -336,6 +374,7 @@ impl Evidence {
         let torque = FaultKind::Torque.column();
         let speed = FaultKind::SpeedSensor.column();
         let g = d.estimate_scale[torque] * sensor[d.kind_model[torque]];
+        self.sensor_gain = g;
         let se = self.variance.map(f64::sqrt);
         let predicted = g * self.level[speed];
         let explains = (self.level[torque] - predicted).abs()

@@ -39,8 +39,10 @@
 //! ARL₀ = (e^{2k(h+1.166)} − 1 − 2k(h+1.166)) / (2k²),
 //! ```
 //!
-//! with ARL₀ = 4 × (blocks per hour) / `false_alarms_per_hour` per one-sided
-//! test (two residuals, two signs). The mean delay to detect a shift μ (in σ_b) is (h + 1.166)/(μ − k) blocks,
+//! with ARL₀ = 8 × (blocks per hour) / `false_alarms_per_hour` per one-sided
+//! test (two residuals, two signs, and a second CUSUM per residual with a
+//! drift of 3σ, which catches a large fault in a block or two where the
+//! first, tuned to the smallest fault, would take longer). The mean delay to detect a shift μ (in σ_b) is (h + 1.166)/(μ − k) blocks,
 //! which inverted at `detectable_within_s` gives the smallest fault that is
 //! detectable at the current noise.
 
@@ -89,6 +91,11 @@ impl NoiseEstimate {
     /// Whether the warm-up has enough terms (the caller checks its duration).
     pub fn established(&self) -> bool {
         self.terms >= MIN_WARMUP_BLOCKS
+    }
+
+    /// Whether at least `n` terms have been measured.
+    pub fn has_terms(&self, n: u32) -> bool {
+        self.terms >= n
     }
 
     /// σ of a block mean of `block_s` s, in the residual's unit.
