@@ -115,6 +115,8 @@ impl Entry {
     ) -> v1::ThrusterStatus {
         let state = self.bank.state();
         let est = self.bank.estimates();
+        let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+        let detectable = self.bank.detectable().unwrap_or_default();
         let status = v1::ThrusterStatus {
             vehicle_id: self.id.vehicle.clone(),
             thruster_id: self.id.thruster.clone(),
@@ -140,6 +142,14 @@ impl Entry {
             restored: false,
             last_event_sequence: self.event_sequence,
             stream_resets: self.stream_resets,
+            torque_std_error_nm: finite(est.torque_std_nm),
+            resistance_std_error_ohm: finite(est.resistance_std_ohm),
+            speed_bias_std_error_rad_s: finite(est.speed_bias_std_rad_s),
+            detectable_torque_nm: detectable.torque_nm,
+            detectable_resistance_ohm: detectable.resistance_ohm,
+            detectable_speed_bias_rad_s: detectable.speed_bias_rad_s,
+            noise_warmup: self.bank.detectable().is_none(),
+            input_ramp: self.bank.input_ramp(),
         };
         match restored {
             Some(r) => r.overlay(status),

@@ -52,6 +52,7 @@ pub fn fault_event(
 ) -> v1::FaultEvent {
     let kind = tr.to.fault();
     let (magnitude, unit) = kind.map_or((0.0, ""), |k| out.estimates.of(k));
+    let std_error = kind.map_or(0.0, |k| out.estimates.std_error_of(k));
     v1::FaultEvent {
         vehicle_id: id.vehicle.clone(),
         thruster_id: id.thruster.clone(),
@@ -69,6 +70,7 @@ pub fn fault_event(
         magnitude: finite(magnitude),
         magnitude_unit: unit.to_string(),
         instance_id: instance.to_string(),
+        magnitude_std_error: finite(std_error),
     }
 }
 
@@ -86,6 +88,9 @@ pub fn estimate_update(id: &ThrusterId, out: &Output, instance: &str) -> v1::Est
         r1_a: finite(out.residuals[0]),
         r2_rad_s: finite(out.residuals[1]),
         instance_id: instance.to_string(),
+        torque_std_error_nm: finite(out.estimates.torque_std_nm),
+        resistance_std_error_ohm: finite(out.estimates.resistance_std_ohm),
+        speed_bias_std_error_rad_s: finite(out.estimates.speed_bias_std_rad_s),
     }
 }
 
@@ -115,6 +120,7 @@ pub fn restored_cleared_event(
         magnitude: 0.0,
         magnitude_unit: String::new(),
         instance_id: instance.to_string(),
+        magnitude_std_error: 0.0,
     }
 }
 

@@ -156,6 +156,9 @@ impl Gate {
 
 /// The time of the last discontinuity of the fault at or before t (its
 /// onset, or an intermittent switch).
+/// Times this close before a fault's edge count as at the edge, s.
+const EDGE_TOLERANCE_S: f64 = 1e-6;
+
 fn last_edge(f: &FaultSpec, t_s: f64) -> f64 {
     match f.shape {
         FaultShape::Intermittent { on_s, off_s } => {
@@ -257,7 +260,11 @@ pub fn score(
                 .iter()
                 .filter(|e| {
                     let t = to_s(e.t_ns);
-                    t >= f.start_s && t < end && t - last_edge(f, t) >= rules.settling_s
+                    // A sample at an edge, within the rounding of the
+                    // truth's times through ns, belongs to the new phase.
+                    t >= f.start_s
+                        && t < end
+                        && t - last_edge(f, t + EDGE_TOLERANCE_S) >= rules.settling_s
                 })
                 .map(|e| {
                     let t = to_s(e.t_ns);

@@ -1076,7 +1076,9 @@ impl Bank {
     /// fit of −q(0) on x = a Δu. The sums of a block join the fit only if
     /// the block closed with no residual flagged (so the block in which a
     /// fault starts is left out); the fit forgets over about 10³ blocks and
-    /// is used once its standard error is below 0.05.
+    /// is used once its standard error s is below 0.05. A fit within 3s of
+    /// 0 is taken as 0 (a held input, the common case, stays exactly held:
+    /// noise in λ would otherwise show at every input step).
     #[inline]
     fn learn_input_ramp(&mut self, q: f64, x: f64) {
         let q0 = q - self.input_ramp * x;
@@ -1102,7 +1104,9 @@ impl Bank {
             .evidence
             .per_sample_variance(MODEL_R1, self.typical_h_ns);
         if sxx > 0.0 && noise / sxx < 0.05 * 0.05 {
-            self.input_ramp = (sxy / sxx).clamp(0.0, 1.0);
+            let fit = sxy / sxx;
+            let error = (noise / sxx).sqrt();
+            self.input_ramp = if fit < 3.0 * error { 0.0 } else { fit.min(1.0) };
         }
     }
 

@@ -133,10 +133,11 @@ fn steady_state_step_does_not_allocate() {
 
 #[test]
 fn a_bank_is_small() {
-    // The model-derived part (BankDesign) is shared; a bank is its state.
+    // The model-derived part (BankDesign) is shared; a bank is its state:
+    // the observers, and the evidence (noise, tests, trackers), ~1.7 KB.
     let size = std::mem::size_of::<Bank>();
     println!("Bank: {size} bytes");
-    assert!(size <= 1024, "Bank is {size} bytes");
+    assert!(size <= 2048, "Bank is {size} bytes");
 }
 
 #[test]
