@@ -139,14 +139,14 @@ pub fn count_alarms(run: &ThrusterRun, config: BankConfig) -> Result<AlarmCount,
         count.samples += 1;
         count.worst_level = count
             .worst_level
-            .max(out.test_levels[0].max(out.test_levels[1]));
+            .max(bank.test_levels()[0].max(bank.test_levels()[1]));
         if out
             .transition
             .is_some_and(|t| t.from == DiagnosisState::Healthy || t.from == DiagnosisState::Cleared)
         {
             count.alarms += 1;
         }
-        let d = out.detectable;
+        let d = bank.detectable().unwrap_or_default();
         count.detectable = [d.torque_nm, d.resistance_ohm, d.speed_bias_rad_s];
     });
     Ok(count)

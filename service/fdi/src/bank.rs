@@ -226,11 +226,6 @@ pub struct Output {
     /// test detects within `detection.detectable_within_s` (A, rad/s):
     /// the residuals' scale, not a crossing level ([`crate::sequential`]).
     pub thresholds: [f64; RESIDUALS],
-    /// Each residual's test statistic relative to its threshold (≥ 1: the
-    /// residual is flagged).
-    pub test_levels: [f64; RESIDUALS],
-    /// The smallest detectable faults at the measured noise.
-    pub detectable: Detectable,
     /// State after this sample.
     pub state: DiagnosisState,
     /// Identified deviations (always filled).
@@ -799,12 +794,14 @@ impl Bank {
 
     /// A fresh bank on a shared design: no synthesis, no allocation.
     pub fn from_design(design: Arc<BankDesign>) -> Self {
+        let mut evidence = Evidence::default();
+        evidence.restart();
         Self {
             innovation: [0.0; 3],
             innovation_change: [[0.0; 2]; 3],
             sliding_error: [0.0; 3],
             residuals: [0.0; RESIDUALS],
-            evidence: Evidence::default(),
+            evidence,
             isolator: Isolator::new(&design.syndrome, design.timing),
             typical_h_ns: 0,
             flags_before: [false; RESIDUALS],
@@ -867,7 +864,7 @@ impl Bank {
     pub fn thresholds(&self) -> Option<[f64; RESIDUALS]> {
         self.evidence
             .established()
-            .then(|| self.evidence.thresholds().map(|s| s / self.kd()))
+            .then(|| self.evidence.thresholds())
     }
 
     /// The smallest detectable faults at the measured noise (None while the
@@ -887,6 +884,12 @@ impl Bank {
     /// change applied over an interval ([`InputPath`]).
     pub fn input_ramp(&self) -> f64 {
         self.input_ramp
+    }
+
+    /// Each residual's test statistic relative to its threshold after the
+    /// last block (≥ 1: the residual is flagged).
+    pub fn test_levels(&self) -> [f64; RESIDUALS] {
+        self.evidence.levels()
     }
 
     fn kd(&self) -> f64 {
@@ -1036,18 +1039,10 @@ impl Bank {
             self.evidence.credible(),
             frozen,
         );
-        let [torque_nm, resistance_ohm, speed_bias_rad_s] = self.evidence.detectable();
-        let kd = self.kd();
         Ok(Output {
             t_ns: sample.t_ns,
             residuals: self.residuals,
-            thresholds: self.evidence.thresholds().map(|s| s / kd),
-            test_levels: self.evidence.levels(),
-            detectable: Detectable {
-                torque_nm,
-                resistance_ohm,
-                speed_bias_rad_s,
-            },
+            thresholds: self.evidence.thresholds(),
             state: self.isolator.state(),
             estimates: self.estimates,
             transition,
@@ -1133,13 +1128,14 @@ impl Bank {
             self.typical_h_ns = if self.typical_h_ns == 0 {
                 h_ns
             } else {
-                self.typical_h_ns + (h_ns - self.typical_h_ns) / 16
+                self.typical_h_ns + ((h_ns - self.typical_h_ns) >> 4)
             };
         }
         let (q, injected) = self.advance(prev, next, h_ns, hole);
         if hole {
             return false;
         }
+        self.evidence.in_episode = self.isolator.state().is_active();
         let d = &*self.design;
         let current = next.y[1];
         let [torque, resistance, speed] = d.estimate_scale;
@@ -1335,6 +1331,7 @@ fn evidence_design(
         estimate_scale,
         tuning,
         false_alarms_per_hour: det.false_alarms_per_hour,
+        diagnostic_gain_per_s: config.observers.diagnostic_gain_per_s,
         warmup_ns: seconds_to_ns(det.noise_warmup_s),
         memory_s: det.noise_memory_s,
         detectable_within_s: det.detectable_within_s,

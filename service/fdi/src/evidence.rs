@@ -65,6 +65,8 @@ pub(crate) struct EvidenceDesign {
     pub estimate_scale: [f64; 3],
     pub tuning: [TrackerTuning; 3],
     pub false_alarms_per_hour: f64,
+    /// K_D of (19), 1/s: a steady innovation q gives the residual q/K_D.
+    pub diagnostic_gain_per_s: f64,
     pub warmup_ns: i64,
     pub memory_s: f64,
     pub detectable_within_s: f64,
@@ -79,6 +81,7 @@ struct Block {
     duration_ns: i64,
     innovation: [f64; MODELS],
     size: PerKind,
+    /// Time each size was defined over the block (only R̃ can be undefined).
     size_s: PerKind,
     speed: f64,
     current: f64,
@@ -109,6 +112,19 @@ pub(crate) struct Evidence {
     /// g of the module docs at the last block: the torque SO2 sees of a
     /// speed-sensor error of 1 rad/s, N·m.
     sensor_gain: f64,
+    /// Each model's innovation per rad/s of speed-sensor error, refreshed
+    /// every block while tracking, every 16 blocks otherwise.
+    sensor_signature: [f64; MODELS],
+    blocks: u32,
+    /// A fault episode is in progress (set by the bank): the sizes are
+    /// tracked while it lasts or a residual is flagged, and the trackers
+    /// rest (restarted, sizes 0) while the thruster is quiet.
+    pub in_episode: bool,
+    /// Per-sample outputs, computed at the block's close.
+    standard_error: PerKind,
+    /// ω̃ fused with SO2's g ω̃ (level, slope, standard error).
+    fused_speed: [f64; 3],
+    test_levels: [f64; RESIDUALS],
     detectable: PerKind,
     thresholds: [f64; RESIDUALS],
 }
@@ -140,13 +156,13 @@ impl Evidence {
     }
 
     /// Each residual's statistic relative to its threshold (≥ 1: flagged).
+    #[inline]
     pub fn levels(&self) -> [f64; RESIDUALS] {
-        self.cusum
-            .map(|[slow, fast]| slow.level().max(fast.level()))
+        self.test_levels
     }
 
     /// The steady DO residual |q/K_D| of the smallest detectable shift of
-    /// each residual's innovation, for comparison with r₁, r₂.
+    /// each residual's innovation, for comparison with r₁, r₂ (A, rad/s).
     pub fn thresholds(&self) -> [f64; RESIDUALS] {
         self.thresholds
     }
@@ -172,23 +188,58 @@ impl Evidence {
     pub fn sizes_at(&self, t_ns: i64, sensor_isolated: bool) -> (PerKind, PerKind) {
         let dt = (t_ns - self.tracked_at_ns) as f64 * 1e-9;
         let mut size = [0.0; 3];
-        let mut variance = [0.0; 3];
         for k in 0..3 {
             size[k] = self.level[k] + self.slope[k] * dt;
-            variance[k] = self.variance[k];
         }
+        let mut error = self.standard_error;
+        if sensor_isolated {
+            let [level, slope, se] = self.fused_speed;
+            size[2] = level + slope * dt;
+            error[2] = se;
+        }
+        (size, error)
+    }
+
+    /// The per-sample outputs of the block just closed.
+    fn publish(&mut self) {
+        self.standard_error = self.variance.map(f64::sqrt);
+        let speed = FaultKind::SpeedSensor.column();
+        let torque = FaultKind::Torque.column();
+        self.fused_speed = [
+            self.level[speed],
+            self.slope[speed],
+            self.standard_error[speed],
+        ];
         let g = self.sensor_gain;
-        if sensor_isolated && g.abs() > 0.0 && variance[0].is_finite() && variance[2].is_finite() {
-            let (from_torque, var_torque) = (size[0] / g, variance[0] / (g * g));
+        let variance = self.variance;
+        if g.abs() > 0.0 && variance[torque].is_finite() && variance[speed].is_finite() {
+            let from_torque = self.level[torque] / g;
+            let var_torque = variance[torque] / (g * g);
             // Only two estimates that agree are one measurement (a step of
             // ω̃ is an impulse in SO2's injection for a block).
-            if (from_torque - size[2]).powi(2) <= 16.0 * (var_torque + variance[2]) {
-                let w = var_torque / (var_torque + variance[2]);
-                size[2] = w * size[2] + (1.0 - w) * from_torque;
-                variance[2] = w * variance[2];
+            if (from_torque - self.level[speed]).powi(2) <= 16.0 * (var_torque + variance[speed]) {
+                let w = var_torque / (var_torque + variance[speed]);
+                self.fused_speed = [
+                    w * self.level[speed] + (1.0 - w) * from_torque,
+                    w * self.slope[speed] + (1.0 - w) * self.slope[torque] / g,
+                    (w * variance[speed]).sqrt(),
+                ];
             }
         }
-        (size, variance.map(f64::sqrt))
+        self.test_levels = self
+            .cusum
+            .map(|[slow, fast]| slow.level().max(fast.level()));
+    }
+
+    /// Stops the trackers while the thruster is quiet.
+    fn rest_trackers(&mut self) {
+        for t in &mut self.trackers {
+            t.restart();
+        }
+        self.level = [0.0; 3];
+        self.slope = [0.0; 3];
+        self.variance = [f64::INFINITY; 3];
+        self.credible = [false; 3];
     }
 
     /// Forgets the block in progress and restarts the tests and trackers
@@ -202,13 +253,8 @@ impl Evidence {
         for c in self.cusum.iter_mut().flatten() {
             c.reset();
         }
-        for t in &mut self.trackers {
-            t.restart();
-        }
-        self.level = [0.0; 3];
-        self.slope = [0.0; 3];
-        self.variance = [f64::INFINITY; 3];
-        self.credible = [false; 3];
+        self.rest_trackers();
+        self.publish();
     }
 
     /// Adds one interval of `h_ns`; `size` holds each kind's scaled
@@ -233,11 +279,13 @@ impl Evidence {
         for (sum, q) in b.innovation.iter_mut().zip(innovation) {
             *sum += q * h;
         }
-        for k in 0..3 {
-            if size[k].is_finite() {
-                b.size[k] += size[k] * h;
-                b.size_s[k] += h;
-            }
+        // Only R̃ can be undefined (|I| below the floor).
+        for k in [0, 2] {
+            b.size[k] += size[k] * h;
+        }
+        if size[1].is_finite() {
+            b.size[1] += size[1] * h;
+            b.size_s[1] += h;
         }
         b.speed += y[0] * h;
         b.current += y[1] * h;
@@ -272,9 +320,21 @@ impl Evidence {
         let speed = block.speed * inv;
         let current = block.current * inv;
         let eta = block.eta * inv;
-        let sensor_gain = self.sensor_signatures(d, speed, eta);
-        self.test(d, t, &mean, current, &sensor_gain);
-        self.track(d, t, t_ns, &block, current, &sensor_gain);
+        let tracking = self.in_episode || self.flags().iter().any(|&f| f);
+        if tracking || self.blocks % 16 == 0 {
+            self.sensor_signature = self.sensor_signatures(d, speed, eta);
+        }
+        self.blocks = self.blocks.wrapping_add(1);
+        let signature = self.sensor_signature;
+        self.test(d, t, &mean, current, &signature);
+        // The flags after this block decide whether the sizes matter.
+        if self.in_episode || self.flags().iter().any(|&f| f) {
+            self.track(d, t, t_ns, &block, current, &signature);
+        } else if self.trackers.iter().any(Tracker::started) {
+            self.rest_trackers();
+        }
+        self.tracked_at_ns = t_ns;
+        self.publish();
         let _ = jumped;
     }
 
@@ -327,7 +387,7 @@ impl Evidence {
                 fast.update(s, k.max(FAST_DRIFT_SIGMA), density, arl);
             }
             let shift = slow.detectable_shift(k, blocks_within) * sigma;
-            self.thresholds[i] = shift;
+            self.thresholds[i] = shift / d.diagnostic_gain_per_s;
             let signature = Self::kind_signatures(d, m, current, sensor[m]);
             for (j, s) in signature.iter().enumerate() {
                 if s.abs() > 1e-12 {
@@ -352,17 +412,22 @@ impl Evidence {
         sensor: &[f64; MODELS],
     ) {
         for k in 0..3 {
-            if block.size_s[k] <= 0.0 {
+            let span = if k == FaultKind::Resistance.column() {
+                block.size_s[k]
+            } else {
+                t
+            };
+            if span <= 0.0 {
                 continue;
             }
             let m = d.kind_model[k];
-            let sigma = self.noise[m].sigma(block.size_s[k]);
+            let sigma = self.noise[m].sigma(span);
             let mut scale = d.estimate_scale[k].abs();
             if k == FaultKind::Resistance.column() {
                 scale /= current.abs().max(1e-9);
             }
             let r = (scale * sigma).powi(2).max(1e-300);
-            let mean = block.size[k] / block.size_s[k];
+            let mean = block.size[k] / span;
             self.trackers[k].update(mean, r, t, &d.tuning[k]);
             let (level, slope, variance) = self.trackers[k].estimate();
             self.level[k] = level;
