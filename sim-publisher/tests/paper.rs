@@ -6,9 +6,10 @@ use fleetdiag_fdi::{Bank, BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::{reproduce, score_run};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, small_thruster};
 
-/// Identification error allowed after settling, % of the amplitude.
+/// Identification error allowed after settling, % of the amplitude:
+/// 0.1 % from 1 kHz on, 1 % at 100 Hz (noise-free).
 fn allowed_error_pct(rate_hz: f64) -> f64 {
-    if rate_hz >= 1000.0 { 1.0 } else { 5.0 }
+    if rate_hz >= 1000.0 { 0.1 } else { 1.0 }
 }
 
 fn check_paper_rate(rate_hz: f64) {

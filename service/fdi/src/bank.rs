@@ -573,6 +573,8 @@ pub struct Bank {
     ramp_fit: [f64; 2],
     /// The same sums over the block in progress.
     ramp_block: [f64; 2],
+    /// Mean square of the input's change per interval (1/256 memory), V².
+    input_change_ms: f64,
     prev: Option<Point>,
     cache_h_ns: i64,
     /// [`ScalarModel::innovation_row`] of the three models for the cached
@@ -811,6 +813,7 @@ impl Bank {
             },
             ramp_fit: [0.0; 2],
             ramp_block: [0.0; 2],
+            input_change_ms: 0.0,
             prev: None,
             cache_h_ns: 0,
             cache_innovation: [[0.0; 3]; INNOVATION_TERMS],
@@ -1121,8 +1124,14 @@ impl Bank {
     /// evidence block closed.
     #[inline]
     fn interval(&mut self, prev: &Point, next: &Point, h_ns: i64, eta: f64) -> bool {
-        let hole = self.typical_h_ns > 0
-            && (h_ns as f64) > self.design.hole_factor * self.typical_h_ns as f64;
+        // An input step between samples of a stream that is not held
+        // (λ > 0) happened at an unknown instant: its interval is a hole too.
+        let du = next.u - prev.u;
+        let jump = self.input_ramp > 0.0 && du * du > 25.0 * self.input_change_ms + 1e-12;
+        self.input_change_ms += (du * du - self.input_change_ms) / 256.0;
+        let hole = jump
+            || self.typical_h_ns > 0
+                && (h_ns as f64) > self.design.hole_factor * self.typical_h_ns as f64;
         if !hole {
             // The typical interval follows the stream slowly (1/16 per sample).
             self.typical_h_ns = if self.typical_h_ns == 0 {

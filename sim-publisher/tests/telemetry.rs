@@ -1,0 +1,289 @@
+//! The diagnosis on realistic telemetry, with the default configuration:
+//! sensor noise and quantisation, a dynamic input and vehicle speed, two
+//! thrusters, 1 kHz and 100 Hz, jitter, dropped and thinned samples,
+//! intermittent faults. Each test is one row of the accuracy table in the
+//! README; the long healthy run (10⁷ samples) is the `telemetry` example.
+
+use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Sample, ThrusterParams};
+use fleetdiag_sim::paper::{FaultScore, Trace, score_run};
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
+use fleetdiag_sim::telemetry::{AlarmCount, OTHER_THRUSTER, count_alarms, healthy_run};
+
+const TEN_TIMES: Noise = Noise {
+    speed_rad_s: 0.02,
+    current_a: 0.1,
+    ..Noise::LIGHT
+};
+
+fn healthy_total(params: ThrusterParams, rate_hz: f64, noise: Noise, runs: u64) -> AlarmCount {
+    let mut total = AlarmCount::default();
+    for seed in 0..runs {
+        let run = healthy_run(params, rate_hz, 12.0, noise, 500 + seed);
+        total.add(&count_alarms(&run, BankConfig::default()).expect("bank builds"));
+    }
+    total
+}
+
+#[test]
+fn healthy_noisy_thrusters_raise_no_alarm_and_report_what_they_can_detect() {
+    for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
+        for rate in [1000.0, 100.0] {
+            let light = healthy_total(params, rate, Noise::LIGHT, 6);
+            let heavy = healthy_total(params, rate, TEN_TIMES, 6);
+            println!("{name} {rate} Hz: light {light:?}, 10x {heavy:?}");
+            assert_eq!(light.alarms, 0, "{name} at {rate} Hz, light noise");
+            assert_eq!(heavy.alarms, 0, "{name} at {rate} Hz, 10x noise");
+            assert!(light.samples > 0 && heavy.samples > 0);
+            // The floor is the configured smallest fault; more noise can
+            // only raise what is detectable, and raises the sensor's.
+            let floor = [0.01, 0.005, 0.02];
+            for k in 0..3 {
+                assert!(light.detectable[k] >= floor[k] * (1.0 - 1e-9));
+                assert!(heavy.detectable[k] >= light.detectable[k] * (1.0 - 1e-9));
+            }
+            assert!(heavy.detectable[2] > 2.0 * light.detectable[2]);
+        }
+    }
+}
+
+/// A run with the paper's input, the given thruster, noise and fault.
+fn noisy_run(params: ThrusterParams, rate_hz: f64, noise: Noise, fault: FaultSpec) -> ThrusterRun {
+    ThrusterRun {
+        params,
+        noise,
+        seed: 77,
+        input_v: Signal::paper_input(),
+        ..ThrusterRun::paper(vec![fault], rate_hz)
+    }
+}
+
+fn score(run: &ThrusterRun, fault: &FaultSpec) -> (FaultScore, Trace) {
+    let (s, trace) = score_run(run, fault, BankConfig::default()).expect("bank builds");
+    println!("{s:?}");
+    (s, trace)
+}
+
+fn step(kind: FaultKind, magnitude: f64) -> FaultSpec {
+    FaultSpec {
+        kind,
+        shape: FaultShape::Step,
+        magnitude,
+        start_s: 4.0,
+        end_s: Some(9.0),
+    }
+}
+
+const PAPER_SIZE: [(FaultKind, f64); 3] = [
+    (FaultKind::Torque, 0.2),
+    (FaultKind::Resistance, 0.1),
+    (FaultKind::SpeedSensor, 0.2),
+];
+
+#[test]
+fn paper_size_steps_under_noise_at_1_khz_are_fast_and_accurate() {
+    for params in [ThrusterParams::PAPER, OTHER_THRUSTER] {
+        for (kind, magnitude) in PAPER_SIZE {
+            let fault = step(kind, magnitude);
+            let (s, _) = score(&noisy_run(params, 1000.0, Noise::LIGHT, fault), &fault);
+            assert!(s.correctly_isolated(), "{kind:?}: {:?}", s.isolated_as);
+            assert_eq!(s.early_events, 0, "{kind:?}: alarm before onset");
+            assert!(s.detection_delay_s.is_some_and(|d| d <= 0.020), "{kind:?}");
+            assert!(s.isolation_delay_s.is_some_and(|d| d <= 0.100), "{kind:?}");
+            assert!(
+                s.rms_error_pct <= 2.0,
+                "{kind:?}: RMS {:.2}%",
+                s.rms_error_pct
+            );
+            assert!(s.cleared_after_end, "{kind:?} not cleared");
+        }
+    }
+}
+
+#[test]
+fn paper_shape_faults_under_noise_at_1_khz_and_100_hz() {
+    for (rate, allowed) in [(1000.0, 2.0), (100.0, 3.0)] {
+        for kind in FaultKind::ALL {
+            for fault in [paper_fault(kind), step(kind, PAPER_SIZE[kind.column()].1)] {
+                let run = noisy_run(ThrusterParams::PAPER, rate, Noise::LIGHT, fault);
+                let (s, _) = score(&run, &fault);
+                assert!(
+                    s.correctly_isolated(),
+                    "{kind:?} at {rate} Hz: {:?}",
+                    s.isolated_as
+                );
+                assert_eq!(s.early_events, 0, "{kind:?} at {rate} Hz");
+                assert!(
+                    s.rms_error_pct <= allowed,
+                    "{kind:?} at {rate} Hz: RMS {:.2}%",
+                    s.rms_error_pct
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn small_faults_under_noise_are_isolated_within_a_second() {
+    let small = [
+        (FaultKind::Torque, 0.02),
+        (FaultKind::Resistance, 0.005),
+        (FaultKind::SpeedSensor, 0.02),
+    ];
+    for (kind, magnitude) in small {
+        let fault = step(kind, magnitude);
+        let run = noisy_run(ThrusterParams::PAPER, 1000.0, Noise::LIGHT, fault);
+        let (s, _) = score(&run, &fault);
+        assert!(s.correctly_isolated(), "{kind:?}: {:?}", s.isolated_as);
+        assert_eq!(s.early_events, 0);
+        assert!(s.isolation_delay_s.is_some_and(|d| d <= 1.0), "{kind:?}");
+        assert!(
+            s.rms_error_pct <= 10.0,
+            "{kind:?}: RMS {:.2}%",
+            s.rms_error_pct
+        );
+    }
+}
+
+#[test]
+fn every_episode_of_an_intermittent_fault_is_isolated_and_cleared() {
+    for (kind, magnitude) in [
+        (FaultKind::Torque, 0.1),
+        (FaultKind::Resistance, 0.05),
+        (FaultKind::SpeedSensor, 0.2),
+    ] {
+        let fault = FaultSpec {
+            kind,
+            shape: FaultShape::Intermittent {
+                on_s: 1.0,
+                off_s: 1.0,
+            },
+            magnitude,
+            start_s: 3.0,
+            end_s: Some(10.5),
+        };
+        let run = noisy_run(ThrusterParams::PAPER, 1000.0, Noise::LIGHT, fault);
+        let (s, trace) = score(&run, &fault);
+        assert!(s.correctly_isolated(), "{kind:?}: {:?}", s.isolated_as);
+        // Four episodes (3, 5, 7 and 9 s), each isolated and then cleared.
+        let starts = trace
+            .states
+            .windows(2)
+            .filter(|w| !w[0].is_active() && w[1].is_active())
+            .count();
+        let clears = trace
+            .states
+            .windows(2)
+            .filter(|w| w[0].is_active() && w[1] == DiagnosisState::Cleared)
+            .count();
+        assert_eq!((starts, clears), (4, 4), "{kind:?}");
+        assert_eq!(
+            s.isolated_as.len(),
+            4,
+            "{kind:?}: one isolation per episode"
+        );
+        assert!(!trace.states.last().is_some_and(|st| st.is_active()));
+    }
+}
+
+#[test]
+fn jitter_drops_and_thinning_diagnose_as_regular_sampling() {
+    let cases = [
+        Noise {
+            jitter_fraction: 0.2,
+            ..Noise::LIGHT
+        },
+        Noise {
+            drop_probability: 0.01,
+            ..Noise::LIGHT
+        },
+        Noise {
+            decimation: 10,
+            ..Noise::LIGHT
+        },
+    ];
+    for noise in cases {
+        for kind in FaultKind::ALL {
+            let fault = paper_fault(kind);
+            let run = noisy_run(ThrusterParams::PAPER, 1000.0, noise, fault);
+            let (s, _) = score(&run, &fault);
+            assert!(
+                s.correctly_isolated(),
+                "{kind:?} {noise:?}: {:?}",
+                s.isolated_as
+            );
+            assert_eq!(s.early_events, 0, "{kind:?} {noise:?}");
+            assert!(
+                s.rms_error_pct <= 3.0,
+                "{kind:?} {noise:?}: {:.2}%",
+                s.rms_error_pct
+            );
+        }
+        // Healthy and dynamic: quiet.
+        let run = healthy_run(ThrusterParams::PAPER, 1000.0, 12.0, noise, 3);
+        let count = count_alarms(&run, BankConfig::default()).expect("bank builds");
+        assert_eq!(count.alarms, 0, "{noise:?}");
+    }
+}
+
+/// A NaN sample is rejected and its hole moves no residual by more than
+/// its noise: the same run with and without NaN holes reports the same
+/// state, and no alarm.
+#[test]
+fn rejected_samples_leave_holes_the_residuals_do_not_see() {
+    let run = healthy_run(ThrusterParams::PAPER, 1000.0, 12.0, Noise::default(), 9);
+    let mut clean = Bank::new(run.params, BankConfig::default()).expect("bank");
+    let mut holed = Bank::new(run.params, BankConfig::default()).expect("bank");
+    let mut worst: f64 = 0.0;
+    let mut k = 0u64;
+    let mut transitions = 0;
+    run.simulate(|rec| {
+        k += 1;
+        let a = clean.step(&rec.sample).expect("accepted");
+        // Three holes close together every 2 s, as in a flaky link.
+        let hole = k % 2000 < 20 && k % 7 == 0;
+        let sample = if hole {
+            Sample {
+                current_a: f64::NAN,
+                ..rec.sample
+            }
+        } else {
+            rec.sample
+        };
+        match holed.step(&sample) {
+            Ok(b) => {
+                worst = worst.max((a.residuals[0] - b.residuals[0]).abs());
+                transitions += usize::from(b.transition.is_some());
+            }
+            Err(e) => assert!(hole, "{e}"),
+        }
+    });
+    println!("largest r1 difference {worst:.2e} A");
+    assert_eq!(transitions, 0);
+    // r1's noise at this rate under light sensor noise is ~0.17 A.
+    assert!(worst < 0.02, "a hole moved r1 by {worst} A");
+}
+
+/// The reported standard error describes the estimate's error: over a
+/// steady fault the error is within 3 standard errors nearly always.
+#[test]
+fn standard_errors_cover_the_estimates() {
+    for (kind, magnitude) in PAPER_SIZE {
+        let fault = step(kind, magnitude);
+        let run = noisy_run(ThrusterParams::PAPER, 1000.0, Noise::LIGHT, fault);
+        let mut bank = Bank::new(run.params, BankConfig::default()).expect("bank");
+        let (mut inside, mut total) = (0u32, 0u32);
+        run.simulate(|rec| {
+            let out = bank.step(&rec.sample).expect("accepted");
+            if rec.t_s > 5.0 && rec.t_s < 8.5 && out.state.fault() == Some(kind) {
+                let (estimate, _) = out.estimates.of(kind);
+                let se = out.estimates.std_error_of(kind);
+                assert!(se.is_finite() && se > 0.0, "{kind:?}: standard error {se}");
+                total += 1;
+                inside += u32::from((estimate - magnitude).abs() <= 3.0 * se);
+            }
+        });
+        println!("{kind:?}: {inside} of {total} within 3σ");
+        assert!(total > 3000, "{kind:?} isolated for {total} samples");
+        assert!(f64::from(inside) >= 0.9 * f64::from(total), "{kind:?}");
+    }
+}
