@@ -78,6 +78,9 @@ pub async fn wait_for_instance(session: &zenoh::Session, instance: &str) -> anyh
 
 fn scenario(opts: &DemoOptions) -> anyhow::Result<Scenario> {
     let mut s = Scenario::paper(opts.vehicles, opts.thrusters);
+    // Real-looking telemetry: sensor noise and quantisation, a moving vehicle.
+    s.noise = fleetdiag_sim::scenario::Noise::LIGHT;
+    s.vehicle_speed = fleetdiag_sim::telemetry::dynamic_vehicle_speed(s.seed);
     s.rate_hz = opts.rate_hz;
     s.batch = opts.batch;
     s.duration_s = opts.duration_s;

@@ -37,9 +37,9 @@ fn healthy_noisy_thrusters_raise_no_alarm_and_report_what_they_can_detect() {
             // The floor is the configured smallest fault; more noise can
             // only raise what is detectable, and raises the sensor's.
             let floor = [0.01, 0.005, 0.02];
-            for k in 0..3 {
-                assert!(light.detectable[k] >= floor[k] * (1.0 - 1e-9));
-                assert!(heavy.detectable[k] >= light.detectable[k] * (1.0 - 1e-9));
+            for ((l, h), f) in light.detectable.iter().zip(&heavy.detectable).zip(floor) {
+                assert!(*l >= f * (1.0 - 1e-9));
+                assert!(*h >= l * (1.0 - 1e-9));
             }
             assert!(heavy.detectable[2] > 2.0 * light.detectable[2]);
         }

@@ -895,10 +895,6 @@ impl Bank {
         self.evidence.levels()
     }
 
-    fn kd(&self) -> f64 {
-        self.design.config.observers.diagnostic_gain_per_s
-    }
-
     /// Forgets the previous sample: the next one re-initialises the
     /// observers (used by the service when a stream is known to have lost
     /// samples). The diagnosis state is kept.

@@ -187,9 +187,9 @@ impl Evidence {
     #[inline]
     pub fn sizes_at(&self, t_ns: i64, sensor_isolated: bool) -> (PerKind, PerKind) {
         let dt = (t_ns - self.tracked_at_ns) as f64 * 1e-9;
-        let mut size = [0.0; 3];
-        for k in 0..3 {
-            size[k] = self.level[k] + self.slope[k] * dt;
+        let mut size = self.level;
+        for (s, slope) in size.iter_mut().zip(&self.slope) {
+            *s += slope * dt;
         }
         let mut error = self.standard_error;
         if sensor_isolated {
@@ -306,9 +306,8 @@ impl Evidence {
         let warmup_from = *self.warmup_from_ns.get_or_insert(t_ns);
         let warming = !self.established;
         let memory = d.memory_s / t;
-        let mut jumped = [false; MODELS];
-        for ((n, &x), j) in self.noise.iter_mut().zip(&mean).zip(&mut jumped) {
-            *j = n.push(x, t, memory, warming);
+        for (n, &x) in self.noise.iter_mut().zip(&mean) {
+            n.push(x, t, memory, warming);
         }
         if warming {
             self.established = t_ns.saturating_sub(warmup_from) >= d.warmup_ns
@@ -335,7 +334,6 @@ impl Evidence {
         }
         self.tracked_at_ns = t_ns;
         self.publish();
-        let _ = jumped;
     }
 
     /// −J*D_s − C*(Ψ(y₁) − Ψ(y₁ − ω̃))/ω̃ of every model at the block's
@@ -396,9 +394,7 @@ impl Evidence {
                 }
             }
         }
-        for j in 0..3 {
-            self.detectable[j] = detectable[j].max(d.min_size[j]);
-        }
+        self.detectable = [0, 1, 2].map(|j| detectable[j].max(d.min_size[j]));
     }
 
     /// The size trackers and the kinds' credibility.
@@ -444,14 +440,14 @@ impl Evidence {
         let predicted = g * self.level[speed];
         let explains = (self.level[torque] - predicted).abs()
             <= 4.0 * (se[torque].powi(2) + (g * se[speed]).powi(2)).sqrt() + 0.2 * predicted.abs();
-        for k in 0..3 {
+        self.credible = [0, 1, 2].map(|k| {
             let size = self.level[k].abs();
             let large = size.is_finite()
                 && se[k].is_finite()
                 && size >= (3.0 * se[k]).max(0.5 * d.min_size[k]);
             let consistent = if k == speed { explains } else { !explains };
-            self.credible[k] = large && consistent;
-        }
+            large && consistent
+        });
     }
 
     /// A residual's flag rose: the sizes it is sensitive to have changed,
