@@ -544,6 +544,10 @@ pub struct BankDesign {
     evidence: EvidenceDesign,
     timing: IsolationTiming,
     hole_factor: f64,
+    /// Which models are mechanical: not driven by u (G* = 0) but by the load.
+    mechanical: [bool; 3],
+    /// The shaft's time constant J/(kv + ∂M/∂ω) at the nominal point, ns.
+    mechanical_time_ns: i64,
     max_gap_ns: i64,
     warmup_ns: i64,
 }
@@ -575,6 +579,8 @@ pub struct Bank {
     ramp_block: [f64; 2],
     /// Mean square of the input's change per interval (1/256 memory), V².
     input_change_ms: f64,
+    /// Until this sample time the mechanical models carry no evidence, ns.
+    mechanical_quiet_until_ns: i64,
     prev: Option<Point>,
     cache_h_ns: i64,
     /// [`ScalarModel::innovation_row`] of the three models for the cached
@@ -772,6 +778,12 @@ impl BankDesign {
             evidence,
             timing,
             hole_factor: det.hole_factor,
+            // Zero at the synthesis' rounding level is a structural zero.
+            mechanical: models.map(|m| {
+                let input = system.g[(0, 0)].abs() + system.g[(1, 0)].abs();
+                m.g_star.abs() <= 1e-9 * input && m.c_star.abs() > 0.0
+            }),
+            mechanical_time_ns: mechanical_time_ns(&params, det.nominal_input_v),
             max_gap_ns: seconds_to_ns(det.max_gap_s),
             warmup_ns: seconds_to_ns(det.warmup_s),
         }))
@@ -814,6 +826,7 @@ impl Bank {
             ramp_fit: [0.0; 2],
             ramp_block: [0.0; 2],
             input_change_ms: 0.0,
+            mechanical_quiet_until_ns: i64::MIN,
             prev: None,
             cache_h_ns: 0,
             cache_innovation: [[0.0; 3]; INNOVATION_TERMS],
@@ -1123,7 +1136,17 @@ impl Bank {
         // An input step between samples of a stream that is not held
         // (λ > 0) happened at an unknown instant: its interval is a hole too.
         let du = next.u - prev.u;
-        let jump = self.input_ramp > 0.0 && du * du > 25.0 * self.input_change_ms + 1e-12;
+        let step = du * du > 25.0 * self.input_change_ms + 1e-12;
+        let jump = self.input_ramp > 0.0 && step;
+        // After an input step the shaft's speed curves towards its new value
+        // with τ = J/(kv + ∂M/∂ω); over intervals not short against τ the
+        // load's linear interpolation misses that curvature, so the
+        // mechanical model carries no evidence for 2τ.
+        if step && h_ns * 20 > self.design.mechanical_time_ns {
+            self.mechanical_quiet_until_ns =
+                next.t_ns.saturating_add(2 * self.design.mechanical_time_ns);
+        }
+        let mechanical_counted = next.t_ns > self.mechanical_quiet_until_ns;
         self.input_change_ms += (du * du - self.input_change_ms) / 256.0;
         let hole = jump
             || self.typical_h_ns > 0
@@ -1153,6 +1176,7 @@ impl Bank {
             },
             speed * injected[2],
         ];
+        let counted = d.mechanical.map(|m| !m || mechanical_counted);
         self.evidence.add(
             &d.evidence,
             next.t_ns,
@@ -1162,6 +1186,7 @@ impl Bank {
             next.y,
             eta,
             self.typical_h_ns,
+            counted,
         )
     }
 
@@ -1283,6 +1308,17 @@ fn reference_drifts(
         }
     }
     out
+}
+
+/// The shaft's time constant J/(kv + ∂M/∂ω) at the nominal operating
+/// point, ns (capped at 1 s).
+fn mechanical_time_ns(params: &ThrusterParams, input_v: f64) -> i64 {
+    let (omega, _) = params.steady_state(input_v, 0.0);
+    let step = 1e-3 * (1.0 + omega.abs());
+    let slope = (params.load_torque(omega + step, 0.0) - params.load_torque(omega - step, 0.0))
+        / (2.0 * step);
+    let tau = params.j / (params.kv + slope).max(1e-12);
+    seconds_to_ns(tau.min(1.0))
 }
 
 /// The evidence's constants: the models' sensor signatures, the reference

@@ -80,6 +80,8 @@ pub type PerKind = [f64; 3];
 struct Block {
     duration_ns: i64,
     innovation: [f64; MODELS],
+    /// Time each model's innovation was counted over the block, s.
+    innovation_s: [f64; MODELS],
     size: PerKind,
     /// Time each size was defined over the block (only R̃ can be undefined).
     size_s: PerKind,
@@ -125,6 +127,8 @@ pub(crate) struct Evidence {
     /// ω̃ fused with SO2's g ω̃ (level, slope, standard error).
     fused_speed: [f64; 3],
     test_levels: [f64; RESIDUALS],
+    /// Whether each model's innovation was counted over most of the last block.
+    fresh: [bool; MODELS],
     detectable: PerKind,
     thresholds: [f64; RESIDUALS],
 }
@@ -272,12 +276,22 @@ impl Evidence {
         y: [f64; 2],
         eta: f64,
         typical_h_ns: i64,
+        counted: [bool; MODELS],
     ) -> bool {
         let h = h_ns as f64 * 1e-9;
         let b = &mut self.block;
         b.duration_ns += h_ns;
-        for (sum, q) in b.innovation.iter_mut().zip(innovation) {
-            *sum += q * h;
+        for (((sum, span), q), &c) in b
+            .innovation
+            .iter_mut()
+            .zip(&mut b.innovation_s)
+            .zip(innovation)
+            .zip(&counted)
+        {
+            if c {
+                *sum += q * h;
+                *span += h;
+            }
         }
         // Only R̃ can be undefined (|I| below the floor).
         for k in [0, 2] {
@@ -301,14 +315,27 @@ impl Evidence {
         let block = std::mem::take(&mut self.block);
         let t = block.duration_ns as f64 * 1e-9;
         let inv = 1.0 / t;
-        let mean = block.innovation.map(|s| s * inv);
+        let mean = [0, 1, 2].map(|m| {
+            if block.innovation_s[m] > 0.0 {
+                block.innovation[m] / block.innovation_s[m]
+            } else {
+                // No evidence this block: the last block's mean stands in.
+                self.last_innovation[m]
+            }
+        });
+        let fresh = block.innovation_s.map(|s| s > 0.5 * t);
         self.last_innovation = mean;
         let warmup_from = *self.warmup_from_ns.get_or_insert(t_ns);
         let warming = !self.established;
         let memory = d.memory_s / t;
-        for (n, &x) in self.noise.iter_mut().zip(&mean) {
-            n.push(x, t, memory, warming);
+        for ((n, &x), &f) in self.noise.iter_mut().zip(&mean).zip(&fresh) {
+            if f {
+                n.push(x, t, memory, warming);
+            } else {
+                n.break_sequence();
+            }
         }
+        self.fresh = fresh;
         if warming {
             self.established = t_ns.saturating_sub(warmup_from) >= d.warmup_ns
                 && d.residual_model
@@ -379,7 +406,7 @@ impl Evidence {
             let density = sigma * sigma * t;
             let k = d.reference[i] / sigma;
             let [slow, fast] = &mut self.cusum[i];
-            if self.established {
+            if self.established && self.fresh[m] {
                 let s = mean[m] / sigma;
                 slow.update(s, k, density, arl);
                 fast.update(s, k.max(FAST_DRIFT_SIGMA), density, arl);
