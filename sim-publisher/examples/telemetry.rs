@@ -12,7 +12,9 @@
 use fleetdiag_fdi::{BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::score_run;
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
-use fleetdiag_sim::telemetry::{AlarmCount, OTHER_THRUSTER, count_alarms, healthy_run};
+use fleetdiag_sim::telemetry::{
+    AlarmCount, OTHER_THRUSTER, count_alarms, healthy_run, intermittent,
+};
 
 fn main() {
     let healthy_samples: f64 = std::env::args()
@@ -151,16 +153,7 @@ fn faults(config: BankConfig) {
             FaultKind::Resistance => 0.05,
             FaultKind::SpeedSensor => 0.2,
         };
-        let fault = FaultSpec {
-            kind,
-            shape: FaultShape::Intermittent {
-                on_s: 1.0,
-                off_s: 1.0,
-            },
-            magnitude,
-            start_s: 3.0,
-            end_s: Some(10.5),
-        };
+        let fault = intermittent(kind, magnitude);
         fault_case(
             "intermittent",
             "paper",

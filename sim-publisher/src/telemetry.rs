@@ -5,11 +5,11 @@
 //! The tests of the core on real-looking data and the `telemetry` bench
 //! both build their runs here, so that they score the same thing.
 
-use fleetdiag_fdi::{Bank, BankConfig, BankError, DiagnosisState, ThrusterParams};
+use fleetdiag_fdi::{Bank, BankConfig, BankError, DiagnosisState, FaultKind, ThrusterParams};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use crate::scenario::{Noise, Signal, ThrusterRun};
+use crate::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun};
 
 /// A thruster unlike the paper's: heavier rotor, higher resistance and
 /// inductance, weaker motor, smaller propeller.
@@ -25,6 +25,20 @@ pub const OTHER_THRUSTER: ThrusterParams = ThrusterParams {
     k: [0.015, 0.02, 0.0002, -0.02],
     rho: 1025.0,
 };
+
+/// A fault of `kind` on 1 s, off 1 s from 3 s to 10.5 s: four episodes.
+pub fn intermittent(kind: FaultKind, magnitude: f64) -> FaultSpec {
+    FaultSpec {
+        kind,
+        shape: FaultShape::Intermittent {
+            on_s: 1.0,
+            off_s: 1.0,
+        },
+        magnitude,
+        start_s: 3.0,
+        end_s: Some(10.5),
+    }
+}
 
 /// The input u(t): 5 V, two sines and a step every 1.5–3 s, within 2–8 V.
 pub fn dynamic_input(duration_s: f64, seed: u64) -> Signal {

@@ -7,7 +7,9 @@
 use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Sample, ThrusterParams};
 use fleetdiag_sim::paper::{FaultScore, Trace, score_run};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
-use fleetdiag_sim::telemetry::{AlarmCount, OTHER_THRUSTER, count_alarms, healthy_run};
+use fleetdiag_sim::telemetry::{
+    AlarmCount, OTHER_THRUSTER, count_alarms, healthy_run, intermittent,
+};
 
 const TEN_TIMES: Noise = Noise {
     speed_rad_s: 0.02,
@@ -151,16 +153,7 @@ fn every_episode_of_an_intermittent_fault_is_isolated_and_cleared() {
         (FaultKind::Resistance, 0.05),
         (FaultKind::SpeedSensor, 0.2),
     ] {
-        let fault = FaultSpec {
-            kind,
-            shape: FaultShape::Intermittent {
-                on_s: 1.0,
-                off_s: 1.0,
-            },
-            magnitude,
-            start_s: 3.0,
-            end_s: Some(10.5),
-        };
+        let fault = intermittent(kind, magnitude);
         let run = noisy_run(ThrusterParams::PAPER, 1000.0, Noise::LIGHT, fault);
         let (s, trace) = score(&run, &fault);
         assert!(s.correctly_isolated(), "{kind:?}: {:?}", s.isolated_as);

@@ -23,6 +23,8 @@ mod evidence;
 pub mod isolation;
 pub mod model;
 pub mod sequential;
+#[cfg(test)]
+mod test_noise;
 pub mod tracking;
 
 pub use bank::{
