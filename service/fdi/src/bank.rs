@@ -1096,9 +1096,12 @@ impl Bank {
     /// Folds the closed block's λ sums into the fit if it was healthy.
     fn close_input_ramp(&mut self) {
         let block = std::mem::take(&mut self.ramp_block);
-        // The noise warm-up counts as healthy, as it does for the noise.
-        let healthy =
-            !self.isolator.state().is_active() && !self.evidence.flags().iter().any(|&f| f);
+        // The noise warm-up counts as healthy, as it does for the noise;
+        // afterwards a block that surprises a residual (a fault starting
+        // before its test flags) is left out.
+        let healthy = !self.isolator.state().is_active()
+            && !self.evidence.flags().iter().any(|&f| f)
+            && self.evidence.surprise() < 4.0;
         if !healthy {
             return;
         }

@@ -129,6 +129,8 @@ pub(crate) struct Evidence {
     test_levels: [f64; RESIDUALS],
     /// Whether each model's innovation was counted over most of the last block.
     fresh: [bool; MODELS],
+    /// The largest |block mean| of the residuals in the last block, in σ.
+    surprise: f64,
     detectable: PerKind,
     thresholds: [f64; RESIDUALS],
 }
@@ -145,6 +147,12 @@ impl Evidence {
     #[inline]
     pub fn credible(&self) -> [bool; 3] {
         self.credible
+    }
+
+    /// The largest |block mean| of the residuals in the last block, in
+    /// standard deviations (0 before the noise is known).
+    pub fn surprise(&self) -> f64 {
+        self.surprise
     }
 
     /// Whether the noise is known and the tests decide.
@@ -328,8 +336,11 @@ impl Evidence {
         let warmup_from = *self.warmup_from_ns.get_or_insert(t_ns);
         let warming = !self.established;
         let memory = d.memory_s / t;
+        // The noise is kept current while the thruster is quiet only: a
+        // fault's own movement would otherwise be learned as noise.
+        let quiet = !self.in_episode && !self.flags().iter().any(|&f| f);
         for ((n, &x), &f) in self.noise.iter_mut().zip(&mean).zip(&fresh) {
-            if f {
+            if f && (quiet || warming) {
                 n.push(x, t, memory, warming);
             } else {
                 n.break_sequence();
@@ -400,14 +411,16 @@ impl Evidence {
         let arl = 8.0 * (3600.0 / t) / d.false_alarms_per_hour;
         let blocks_within = d.detectable_within_s / t;
         let mut detectable = [0.0f64; 3];
+        self.surprise = 0.0;
         for i in 0..RESIDUALS {
             let m = d.residual_model[i];
-            let sigma = self.noise[m].sigma(t).max(1e-300);
+            let sigma = self.noise[m].sigma_bound(t, d.memory_s / t).max(1e-300);
             let density = sigma * sigma * t;
             let k = d.reference[i] / sigma;
             let [slow, fast] = &mut self.cusum[i];
             if self.established && self.fresh[m] {
                 let s = mean[m] / sigma;
+                self.surprise = self.surprise.max(s.abs());
                 slow.update(s, k, density, arl);
                 fast.update(s, k.max(FAST_DRIFT_SIGMA), density, arl);
             }

@@ -23,7 +23,8 @@
 //!
 //! # The test
 //!
-//! With s = x_b/σ_b and the reference drift k = ν/(2σ_b) for ν the
+//! The test's σ_b is the estimate raised by three of its standard errors
+//! ([`NoiseEstimate::sigma_bound`]). With s = x_b/σ_b and the reference drift k = ν/(2σ_b) for ν the
 //! signature of the smallest fault on this residual (the `min_*` sizes at
 //! the nominal operating point),
 //!
@@ -31,7 +32,8 @@
 //! g⁺ ← max(0, g⁺ + s − k),   g⁻ ← max(0, g⁻ − s − k),
 //! ```
 //!
-//! and the residual is flagged when max(g⁺, g⁻) reaches h; a mirror CUSUM
+//! with s clipped to ±(k + 0.6h), so that one block (a glitch) never flags
+//! alone, and the residual is flagged when max(g⁺, g⁻) reaches h; a mirror CUSUM
 //! ([`Cusum`]) releases it when the shift is gone. The threshold h solves Siegmund's approximation of the
 //! mean run length to a false alarm,
 //!
@@ -91,6 +93,17 @@ impl NoiseEstimate {
     /// Whether the warm-up has enough terms (the caller checks its duration).
     pub fn established(&self) -> bool {
         self.terms >= MIN_WARMUP_BLOCKS
+    }
+
+    /// σ of a block mean of `block_s` s raised to an upper confidence
+    /// bound: by 3 standard errors of the estimate, 3/√(2n) relative for n
+    /// terms (n capped at the memory). A threshold set in units of an
+    /// estimated σ would otherwise false-alarm far more often than its run
+    /// length promises whenever the estimate is low.
+    #[inline]
+    pub fn sigma_bound(&self, block_s: f64, memory_blocks: f64) -> f64 {
+        let n = f64::from(self.terms.max(1)).min(memory_blocks.max(1.0));
+        self.sigma(block_s) * (1.0 + 3.0 / (2.0 * n).sqrt())
     }
 
     /// Whether at least `n` terms have been measured.
@@ -225,6 +238,9 @@ impl Cusum {
             }
             return self.flagged;
         }
+        // One block moves a statistic by at most 0.6 h: a single glitch
+        // (a spike in one sample) never flags; two blocks of evidence do.
+        let s = s.clamp(-(k + 0.6 * h), k + 0.6 * h);
         self.up = (self.up + s - k).max(0.0);
         self.down = (self.down - s - k).max(0.0);
         if self.up >= h || self.down >= h {
