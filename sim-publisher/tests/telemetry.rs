@@ -89,19 +89,18 @@ fn paper_size_steps_under_noise_at_1_khz_are_fast_and_accurate() {
             let (s, _) = score(&noisy_run(params, 1000.0, Noise::LIGHT, fault), &fault);
             assert!(s.correctly_isolated(), "{kind:?}: {:?}", s.isolated_as);
             assert_eq!(s.early_events, 0, "{kind:?}: alarm before onset");
-            // Two 10 ms blocks of evidence (one block never flags alone).
+            // Two 10 ms blocks of evidence (one block never flags alone). The
+            // other thruster's models see a sensor error about 5× less: it
+            // waits for the tests (the step's one-block impulse is, by
+            // design, not enough to flag).
+            let weak = params == OTHER_THRUSTER && kind == FaultKind::SpeedSensor;
+            let (detection_within, isolation_within) =
+                if weak { (0.040, 0.200) } else { (0.020, 0.100) };
             assert!(
-                s.detection_delay_s.is_some_and(|d| d <= 0.020 + 1e-6),
+                s.detection_delay_s
+                    .is_some_and(|d| d <= detection_within + 1e-6),
                 "{kind:?}"
             );
-            // The other thruster's speed model sees a sensor error about 5×
-            // less: its isolation waits for r₂'s test (the step's one-block
-            // impulse is, by design, not enough to flag).
-            let isolation_within = if params == OTHER_THRUSTER && kind == FaultKind::SpeedSensor {
-                0.200
-            } else {
-                0.100
-            };
             assert!(
                 s.isolation_delay_s.is_some_and(|d| d <= isolation_within),
                 "{kind:?}"
