@@ -414,7 +414,13 @@ impl Evidence {
         self.surprise = 0.0;
         for i in 0..RESIDUALS {
             let m = d.residual_model[i];
-            let sigma = self.noise[m].sigma_bound(t, d.memory_s / t).max(1e-300);
+            // Noise-free data has σ = 0: the test is then held to resolving
+            // a thousandth of the smallest fault in a block, which keeps its
+            // arithmetic finite.
+            let sigma = self.noise[m]
+                .sigma_bound(t, d.memory_s / t)
+                .max(1e-3 * d.reference[i])
+                .max(1e-300);
             let density = sigma * sigma * t;
             let k = d.reference[i] / sigma;
             let [slow, fast] = &mut self.cusum[i];

@@ -18,8 +18,9 @@
 //! differences, σ² ≈ ½ E[(x_b − x_{b−1})²] (von Neumann), which a steady or
 //! slowly moving fault does not inflate; it is kept as a density σ²·T so
 //! that blocks of unequal length T compare. Over the warm-up it is a plain
-//! mean; afterwards an exponential mean with memory `noise_memory_s`, each
-//! term winsorised at 4σ so that a step does not inflate it.
+//! mean; afterwards an exponential mean with memory `noise_memory_s`; from
+//! the fifth term on each term is winsorised at 4σ so that a step does not
+//! inflate it, and it is kept current only while the thruster is quiet.
 //!
 //! # The test
 //!
@@ -127,7 +128,9 @@ impl NoiseEstimate {
         let d = x - previous;
         let mut term = 0.5 * d * d * block_s;
         let bound = WINSOR_SIGMA * WINSOR_SIGMA * self.density;
-        let clipped = self.terms >= MIN_WARMUP_BLOCKS && term > bound;
+        // From the fifth term on (the warm-up too: a fault starting in it
+        // must not be learned as noise), a term is winsorised at 4σ.
+        let clipped = self.terms >= 5 && term > bound;
         if clipped {
             term = bound;
         }
