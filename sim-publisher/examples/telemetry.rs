@@ -13,7 +13,7 @@ use fleetdiag_fdi::{BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::score_run;
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
 use fleetdiag_sim::telemetry::{
-    AlarmCount, OTHER_THRUSTER, count_alarms, healthy_run, intermittent,
+    AlarmCount, OTHER_THRUSTER, count_alarms, episodes, healthy_run, intermittent,
 };
 
 fn main() {
@@ -179,25 +179,12 @@ fn fault_case(
         params,
         noise,
         seed: 77,
-        faults: vec![fault],
-        ..ThrusterRun::paper(vec![fault], rate_hz)
-    };
-    let run = ThrusterRun {
         input_v: Signal::paper_input(),
-        ..run
+        ..ThrusterRun::paper(vec![fault], rate_hz)
     };
     match score_run(&run, &fault, config) {
         Ok((s, trace)) => {
-            let episodes = trace
-                .states
-                .windows(2)
-                .filter(|w| !w[0].is_active() && w[1].is_active())
-                .count();
-            let clears = trace
-                .states
-                .windows(2)
-                .filter(|w| w[0].is_active() && !w[1].is_active())
-                .count();
+            let (began, clears) = episodes(&trace.states);
             println!(
                 "{label:22} {name:5} {:?} {:<5}: as {:?} early {} detect {:?} isolate {:?} rms {:.2}% max {:.2}% cleared {} episodes {} clears {}",
                 fault.kind,
@@ -209,7 +196,7 @@ fn fault_case(
                 s.rms_error_pct,
                 s.max_error_pct,
                 s.cleared_after_end,
-                episodes,
+                began,
                 clears
             );
         }

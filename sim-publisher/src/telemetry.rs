@@ -40,6 +40,19 @@ pub fn intermittent(kind: FaultKind, magnitude: f64) -> FaultSpec {
     }
 }
 
+/// Fault episodes in a run's states: how many began (a quiet state to an
+/// active one) and how many were cleared (an active state to Cleared).
+pub fn episodes(states: &[DiagnosisState]) -> (usize, usize) {
+    let pairs = || states.windows(2);
+    let began = pairs()
+        .filter(|w| !w[0].is_active() && w[1].is_active())
+        .count();
+    let cleared = pairs()
+        .filter(|w| w[0].is_active() && w[1] == DiagnosisState::Cleared)
+        .count();
+    (began, cleared)
+}
+
 /// The input u(t): 5 V, two sines and a step every 1.5–3 s, within 2–8 V.
 pub fn dynamic_input(duration_s: f64, seed: u64) -> Signal {
     let mut rng = StdRng::seed_from_u64(seed);

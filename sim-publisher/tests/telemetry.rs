@@ -4,11 +4,11 @@
 //! intermittent faults. Each test is one row of the accuracy table in the
 //! README; the long healthy run (10⁷ samples) is the `telemetry` example.
 
-use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Sample, ThrusterParams};
+use fleetdiag_fdi::{Bank, BankConfig, FaultKind, Sample, ThrusterParams};
 use fleetdiag_sim::paper::{FaultScore, Trace, score_run};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
 use fleetdiag_sim::telemetry::{
-    AlarmCount, OTHER_THRUSTER, count_alarms, healthy_run, intermittent,
+    AlarmCount, OTHER_THRUSTER, count_alarms, episodes, healthy_run, intermittent,
 };
 
 const TEN_TIMES: Noise = Noise {
@@ -172,17 +172,7 @@ fn every_episode_of_an_intermittent_fault_is_isolated_and_cleared() {
         let (s, trace) = score(&run, &fault);
         assert!(s.correctly_isolated(), "{kind:?}: {:?}", s.isolated_as);
         // Four episodes (3, 5, 7 and 9 s), each isolated and then cleared.
-        let starts = trace
-            .states
-            .windows(2)
-            .filter(|w| !w[0].is_active() && w[1].is_active())
-            .count();
-        let clears = trace
-            .states
-            .windows(2)
-            .filter(|w| w[0].is_active() && w[1] == DiagnosisState::Cleared)
-            .count();
-        assert_eq!((starts, clears), (4, 4), "{kind:?}");
+        assert_eq!(episodes(&trace.states), (4, 4), "{kind:?}");
         assert_eq!(
             s.isolated_as.len(),
             4,

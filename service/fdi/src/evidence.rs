@@ -366,7 +366,7 @@ impl Evidence {
         self.test(d, t, &mean, current, &signature);
         // The flags after this block decide whether the sizes matter.
         if self.in_episode || self.flags().iter().any(|&f| f) {
-            self.track(d, t, t_ns, &block, current, &signature);
+            self.track(d, t, &block, current, &signature);
         } else if self.trackers.iter().any(Tracker::started) {
             self.rest_trackers();
         }
@@ -448,7 +448,6 @@ impl Evidence {
         &mut self,
         d: &EvidenceDesign,
         t: f64,
-        t_ns: i64,
         block: &Block,
         current: f64,
         sensor: &[f64; MODELS],
@@ -476,7 +475,6 @@ impl Evidence {
             self.slope[k] = slope;
             self.variance[k] = variance;
         }
-        self.tracked_at_ns = t_ns;
         // A sensor error ω̃ seen through the torque observer SO2.
         let torque = FaultKind::Torque.column();
         let speed = FaultKind::SpeedSensor.column();
