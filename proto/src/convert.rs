@@ -13,7 +13,8 @@ pub fn state_to_wire(state: DiagnosisState) -> v1::DiagnosisState {
         DiagnosisState::Healthy => v1::DiagnosisState::Healthy,
         DiagnosisState::Detected => v1::DiagnosisState::Detected,
         DiagnosisState::Isolated(_) => v1::DiagnosisState::Isolated,
-        DiagnosisState::Unisolable => v1::DiagnosisState::Unisolable,
+        DiagnosisState::Multiple(_) => v1::DiagnosisState::Multiple,
+        DiagnosisState::Unisolable(_) => v1::DiagnosisState::Unisolable,
         DiagnosisState::Cleared => v1::DiagnosisState::Cleared,
     }
 }

@@ -150,6 +150,8 @@ impl Entry {
             detectable_speed_bias_rad_s: detectable.speed_bias_rad_s,
             noise_warmup: self.bank.detectable().is_none(),
             input_ramp: self.bank.input_ramp(),
+            faults: wire::fault_estimates(state, &est),
+            candidates: wire::candidates(state),
         };
         match restored {
             Some(r) => r.overlay(status),

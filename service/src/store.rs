@@ -35,7 +35,10 @@ fn err(e: impl std::fmt::Display) -> StoreError {
 pub fn is_active(state: i32) -> bool {
     matches!(
         DiagnosisState::try_from(state),
-        Ok(DiagnosisState::Detected | DiagnosisState::Isolated | DiagnosisState::Unisolable)
+        Ok(DiagnosisState::Detected
+            | DiagnosisState::Isolated
+            | DiagnosisState::Multiple
+            | DiagnosisState::Unisolable)
     )
 }
 

@@ -30,6 +30,7 @@ fn state_name(s: i32) -> &'static str {
         Ok(DiagnosisState::Detected) => "detected",
         Ok(DiagnosisState::Isolated) => "isolated",
         Ok(DiagnosisState::Unisolable) => "unisolable",
+        Ok(DiagnosisState::Multiple) => "multiple",
         Ok(DiagnosisState::Cleared) => "cleared",
         _ => "?",
     }
@@ -44,9 +45,30 @@ fn kind_name(k: i32) -> &'static str {
     }
 }
 
+/// The fault column of an event: one kind, two joined by `+` (multiple),
+/// or an unisolable fault's candidates joined by `|`.
+fn faults_name(e: &v1::FaultEvent) -> String {
+    if e.faults.len() > 1 {
+        let names: Vec<_> = e.faults.iter().map(|f| kind_name(f.kind)).collect();
+        names.join("+")
+    } else if !e.candidates.is_empty() {
+        let names: Vec<_> = e.candidates.iter().map(|&k| kind_name(k)).collect();
+        names.join("|")
+    } else {
+        kind_name(e.kind).to_string()
+    }
+}
+
 /// One table row for an event.
 pub fn event_row(e: &v1::FaultEvent) -> String {
-    let magnitude = if e.magnitude_unit.is_empty() {
+    let magnitude = if e.faults.len() > 1 {
+        let parts: Vec<_> = e
+            .faults
+            .iter()
+            .map(|f| format!("{:.4} {}", f.magnitude, f.magnitude_unit))
+            .collect();
+        parts.join(", ")
+    } else if e.magnitude_unit.is_empty() {
         "-".to_string()
     } else {
         format!("{:.4} {}", e.magnitude, e.magnitude_unit)
@@ -58,7 +80,7 @@ pub fn event_row(e: &v1::FaultEvent) -> String {
         e.thruster_id,
         e.event_sequence,
         format!("{} → {}", state_name(e.from_state), state_name(e.to_state)),
-        kind_name(e.kind),
+        faults_name(e),
         magnitude,
         e.r1_a,
         e.r2_rad_s

@@ -1,6 +1,6 @@
 //! Conversions between the core's types and the fleetdiag.v1 messages.
 
-use fleetdiag_fdi::{Output, Sample, Transition};
+use fleetdiag_fdi::{DiagnosisState, Estimates, Output, Sample, Transition};
 use fleetdiag_proto::keys::ThrusterId;
 use fleetdiag_proto::v1;
 
@@ -42,6 +42,32 @@ fn finite(x: f64) -> f64 {
     if x.is_finite() { x } else { 0.0 }
 }
 
+/// The identified faults of a state: one when isolated, two when multiple.
+pub fn fault_estimates(state: DiagnosisState, estimates: &Estimates) -> Vec<v1::FaultEstimate> {
+    state
+        .faults()
+        .iter()
+        .map(|k| {
+            let (magnitude, unit) = estimates.of(k);
+            v1::FaultEstimate {
+                kind: kind_to_wire(Some(k)) as i32,
+                magnitude: finite(magnitude),
+                magnitude_unit: unit.to_string(),
+                magnitude_std_error: finite(estimates.std_error_of(k)),
+            }
+        })
+        .collect()
+}
+
+/// The candidate kinds of an unisolable state (empty otherwise).
+pub fn candidates(state: DiagnosisState) -> Vec<i32> {
+    state
+        .candidates()
+        .iter()
+        .map(|k| kind_to_wire(Some(k)) as i32)
+        .collect()
+}
+
 /// A fault event from a transition.
 pub fn fault_event(
     id: &ThrusterId,
@@ -71,6 +97,8 @@ pub fn fault_event(
         magnitude_unit: unit.to_string(),
         instance_id: instance.to_string(),
         magnitude_std_error: finite(std_error),
+        faults: fault_estimates(tr.to, &out.estimates),
+        candidates: candidates(tr.to),
     }
 }
 
@@ -121,6 +149,8 @@ pub fn restored_cleared_event(
         magnitude_unit: String::new(),
         instance_id: instance.to_string(),
         magnitude_std_error: 0.0,
+        faults: Vec::new(),
+        candidates: Vec::new(),
     }
 }
 

@@ -186,7 +186,10 @@ fn estimate_of(e: &v1::EstimateUpdate, kind: FaultKind) -> f64 {
 fn active(state: i32) -> bool {
     matches!(
         DiagnosisState::try_from(state),
-        Ok(DiagnosisState::Detected | DiagnosisState::Isolated | DiagnosisState::Unisolable)
+        Ok(DiagnosisState::Detected
+            | DiagnosisState::Isolated
+            | DiagnosisState::Multiple
+            | DiagnosisState::Unisolable)
     )
 }
 

@@ -506,6 +506,11 @@ impl SlidingInterval {
         } else {
             (disc - p) / two_a
         };
+        // Beyond 4δ the observer is not sliding (an innovation the gain
+        // cannot hold, such as another kind's fault far outside this one's
+        // envelope): the error is held there, so that the output is the
+        // innovation itself and it slides again as soon as the gain holds.
+        let root = root.min(2.0 * m * self.numerator_per_unit);
         *error = root.copysign(c);
         q + (*error - e0) * inv_h
     }
@@ -896,6 +901,12 @@ impl Bank {
         })
     }
 
+    /// What the identified sizes say for the isolation logic after the
+    /// last block ([`crate::isolation::SizeEvidence`]).
+    pub fn size_evidence(&self) -> crate::isolation::SizeEvidence {
+        self.evidence.sizes()
+    }
+
     /// λ of the input path in use: the fraction of the next sample's input
     /// change applied over an interval ([`InputPath`]).
     pub fn input_ramp(&self) -> f64 {
@@ -1033,9 +1044,17 @@ impl Bank {
         };
         let learning = !self.evidence.established();
         let frozen = learning || sample.t_ns < self.warm_until_ns;
-        let sensor_isolated =
-            self.isolator.state() == DiagnosisState::Isolated(FaultKind::SpeedSensor);
-        let (size, error) = self.evidence.sizes_at(sample.t_ns, sensor_isolated);
+        let transition = self.isolator.update(
+            sample.t_ns,
+            self.residuals,
+            self.evidence.flags(),
+            &self.evidence.sizes(),
+            frozen,
+        );
+        // After the update: a new state's first sample reports its sizes.
+        let (size, error) =
+            self.evidence
+                .sizes_at(&self.design.evidence, sample.t_ns, self.isolator.state());
         self.estimates = Estimates {
             torque_nm: size[0],
             resistance_ohm: size[1],
@@ -1044,13 +1063,6 @@ impl Bank {
             resistance_std_ohm: error[1],
             speed_bias_std_rad_s: error[2],
         };
-        let transition = self.isolator.update(
-            sample.t_ns,
-            self.residuals,
-            self.evidence.flags(),
-            self.evidence.credible(),
-            frozen,
-        );
         Ok(Output {
             t_ns: sample.t_ns,
             residuals: self.residuals,
@@ -1167,6 +1179,7 @@ impl Bank {
             return false;
         }
         self.evidence.in_episode = self.isolator.state().is_active();
+        self.evidence.isolated = self.isolator.base_kind();
         let d = &*self.design;
         let current = next.y[1];
         let [torque, resistance, speed] = d.estimate_scale;
@@ -1513,12 +1526,14 @@ mod factored_tests {
     /// The sliding mode step factored per interval gives the implicit step
     /// of `discrete` for every gain law of the paper's design, over errors,
     /// innovations and currents from sliding (|c| ≪ δ) to reaching (|c| ≫ δ)
-    /// and interval lengths from 0.1 to 20 ms.
+    /// and interval lengths from 0.1 to 20 ms, the error held within 4δ
+    /// (out of sliding).
     #[test]
     fn factored_sliding_step_matches_the_implicit_step() {
         let design = BankDesign::new(ThrusterParams::PAPER, BankConfig::default()).expect("design");
         let k = design.config.observers.feedback_gain_per_s;
         let mut compared = 0;
+        let mut held = 0;
         for so in &design.sliding {
             for h in [1e-4, 1e-3, 1e-2, 2e-2] {
                 let interval = so.interval(h, k);
@@ -1526,7 +1541,9 @@ mod factored_tests {
                     let (gain, delta) = so.gain_and_width(gain_current);
                     for e0 in [-3.0, -1e-3, 0.0, 2e-7, 0.4, 50.0] {
                         for q in [-1e4, -2.5, 0.0, 1e-5, 7.0, 3e3] {
-                            let reference = implicit_injection_step(e0, q, h, gain, delta, k);
+                            let implicit = implicit_injection_step(e0, q, h, gain, delta, k);
+                            let reference = implicit.abs().min(4.0 * delta).copysign(implicit);
+                            held += usize::from(reference != implicit);
                             let mut error = e0;
                             let out = interval.step(
                                 &mut error,
@@ -1536,7 +1553,8 @@ mod factored_tests {
                                 2.0 * (1.0 + h * k),
                                 gain_current,
                             );
-                            let tolerance = 1e-12 * (e0.abs() + h * q.abs()).max(1e-300);
+                            let tolerance =
+                                1e-12 * (e0.abs() + h * q.abs()).max(1e-300) + 1e-15 * delta;
                             assert!(
                                 (error - reference).abs() <= tolerance,
                                 "h {h} I {gain_current} e0 {e0} q {q}: {error} against {reference}"
@@ -1552,6 +1570,7 @@ mod factored_tests {
             }
         }
         assert_eq!(compared, 3 * 4 * 4 * 6 * 6);
+        assert!(held > 0 && held < compared / 2, "{held}");
     }
 
     /// The expanded form the step uses gives the nested form's innovation

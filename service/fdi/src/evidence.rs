@@ -25,7 +25,7 @@
 //! r₁ is not called a resistance fault of 10⁻⁵ Ω, and a flag on r₁ from
 //! noise on top of a torque fault does not make it a sensor error.
 
-use crate::isolation::{FaultKind, RESIDUALS};
+use crate::isolation::{DiagnosisState, FaultKind, FaultSet, RESIDUALS, SizeEvidence};
 use crate::model::ThrusterParams;
 use crate::sequential::{Cusum, NoiseEstimate};
 use crate::tracking::{Tracker, TrackerTuning};
@@ -90,6 +90,18 @@ struct Block {
     eta: f64,
 }
 
+/// The innovations of the two residuals' models as the sizes of the kinds
+/// on them say (q₁ from R̃ on (17), q₂ from M̃ on (18)), at one block.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Snapshot {
+    t_ns: i64,
+    /// The isolated kind when it was taken (None: no snapshot).
+    kind: Option<FaultKind>,
+    q: [f64; RESIDUALS],
+    slope: [f64; RESIDUALS],
+    variance: [f64; RESIDUALS],
+}
+
 /// The evidence state of one bank.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub(crate) struct Evidence {
@@ -111,6 +123,17 @@ pub(crate) struct Evidence {
     warmup_from_ns: Option<i64>,
     established: bool,
     credible: [bool; 3],
+    /// What the sizes say for the isolation logic (credible is above).
+    sizes: SizeEvidence,
+    /// The isolated single kind (set by the bank), whose snapshots the
+    /// two-fault logic compares against.
+    pub isolated: Option<FaultKind>,
+    /// Recent and older snapshot of the residual models' innovations taken
+    /// while the isolated kind fitted the data alone (every 8 blocks).
+    snapshots: [Snapshot; 2],
+    /// Each residual model's innovation per unit of each kind at the last
+    /// tracked block (tangent for the sensor).
+    residual_signature: [PerKind; RESIDUALS],
     /// g of the module docs at the last block: the torque SO2 sees of a
     /// speed-sensor error of 1 rad/s, N·m.
     sensor_gain: f64,
@@ -143,10 +166,14 @@ impl Evidence {
             .map(|[slow, fast]| slow.flagged() || fast.flagged())
     }
 
-    /// Whether each kind is supported by its identified size (module docs).
+    /// What the identified sizes say for the isolation logic: which kinds
+    /// are credible alone (module docs), and the two-fault evidence.
     #[inline]
-    pub fn credible(&self) -> [bool; 3] {
-        self.credible
+    pub fn sizes(&self) -> SizeEvidence {
+        SizeEvidence {
+            credible: self.credible,
+            ..self.sizes
+        }
     }
 
     /// The largest |block mean| of the residuals in the last block, in
@@ -196,20 +223,104 @@ impl Evidence {
     /// SO2's injection measures it too (as g ω̃, module docs): the two
     /// estimates of ω̃, from SO3 and from SO2, are combined by their inverse
     /// variances. Otherwise SO2's injection is a torque and ω̃ is SO3's alone.
+    ///
+    /// With two kinds isolated, those two are solved jointly from both
+    /// residuals' innovations ([`Self::pair_solution`]).
     #[inline]
-    pub fn sizes_at(&self, t_ns: i64, sensor_isolated: bool) -> (PerKind, PerKind) {
+    pub fn sizes_at(
+        &self,
+        d: &EvidenceDesign,
+        t_ns: i64,
+        state: DiagnosisState,
+    ) -> (PerKind, PerKind) {
         let dt = (t_ns - self.tracked_at_ns) as f64 * 1e-9;
         let mut size = self.level;
         for (s, slope) in size.iter_mut().zip(&self.slope) {
             *s += slope * dt;
         }
         let mut error = self.standard_error;
-        if sensor_isolated {
-            let [level, slope, se] = self.fused_speed;
-            size[2] = level + slope * dt;
-            error[2] = se;
+        match state {
+            DiagnosisState::Isolated(FaultKind::SpeedSensor) => {
+                let [level, slope, se] = self.fused_speed;
+                size[2] = level + slope * dt;
+                error[2] = se;
+            }
+            DiagnosisState::Multiple(set) => {
+                if let Some(excluded) = FaultKind::ALL.into_iter().find(|&k| !set.contains(k)) {
+                    let from_sensor = !set.contains(FaultKind::Resistance);
+                    let (q, variance) = self.residual_innovations(d, &size, from_sensor);
+                    if let Some((members, value, se)) = self.pair_solution(excluded, q, variance) {
+                        for ((k, v), e) in members.into_iter().zip(value).zip(se) {
+                            size[k.column()] = v;
+                            error[k.column()] = e;
+                        }
+                    }
+                }
+            }
+            _ => {}
         }
         (size, error)
+    }
+
+    /// q₁ and q₂, the innovations of the residuals' models (17), (18), as
+    /// the sizes of the kinds on them say (q₂ from M̃ on (18); q₁ from R̃ on
+    /// (17), or from ω̃ when `q1_from_sensor` and SO3 runs on (17) too),
+    /// with their variances.
+    fn residual_innovations(
+        &self,
+        d: &EvidenceDesign,
+        size: &PerKind,
+        q1_from_sensor: bool,
+    ) -> ([f64; RESIDUALS], [f64; RESIDUALS]) {
+        let sig = &self.residual_signature;
+        let speed = FaultKind::SpeedSensor.column();
+        let first = if q1_from_sensor && d.kind_model[speed] == d.residual_model[0] {
+            speed
+        } else {
+            FaultKind::Resistance.column()
+        };
+        let t = FaultKind::Torque.column();
+        (
+            [size[first] * sig[0][first], size[t] * sig[1][t]],
+            [
+                self.variance[first] * sig[0][first] * sig[0][first],
+                self.variance[t] * sig[1][t] * sig[1][t],
+            ],
+        )
+    }
+
+    /// The pair of kinds without `excluded` solved from q₁, q₂:
+    /// Σ_k σ_ik θ_k = q_i for the two members k, with σ_ik the innovation of
+    /// one unit of kind k on residual i's model. Returns the members, their
+    /// sizes and standard errors; None when the two signatures are
+    /// (nearly) parallel and the pair is not determined.
+    fn pair_solution(
+        &self,
+        excluded: FaultKind,
+        q: [f64; RESIDUALS],
+        variance: [f64; RESIDUALS],
+    ) -> Option<([FaultKind; 2], [f64; 2], [f64; 2])> {
+        let mut members = FaultKind::ALL.into_iter().filter(|&k| k != excluded);
+        let (a, b) = (members.next()?, members.next()?);
+        let sig = &self.residual_signature;
+        let m = [
+            [sig[0][a.column()], sig[0][b.column()]],
+            [sig[1][a.column()], sig[1][b.column()]],
+        ];
+        let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+        let scale = (m[0][0] * m[1][1]).abs() + (m[0][1] * m[1][0]).abs();
+        if det.is_nan() || det.abs() <= 1e-9 * scale {
+            return None;
+        }
+        // M⁻¹ = [[m11, −m01], [−m10, m00]] / det.
+        let inv = [
+            [m[1][1] / det, -m[0][1] / det],
+            [-m[1][0] / det, m[0][0] / det],
+        ];
+        let value = inv.map(|row| row[0] * q[0] + row[1] * q[1]);
+        let se =
+            inv.map(|row| (row[0] * row[0] * variance[0] + row[1] * row[1] * variance[1]).sqrt());
+        Some(([a, b], value, se))
     }
 
     /// The per-sample outputs of the block just closed.
@@ -252,6 +363,8 @@ impl Evidence {
         self.slope = [0.0; 3];
         self.variance = [f64::INFINITY; 3];
         self.credible = [false; 3];
+        self.sizes = SizeEvidence::default();
+        self.snapshots = [Snapshot::default(); 2];
     }
 
     /// Forgets the block in progress and restarts the tests and trackers
@@ -366,7 +479,8 @@ impl Evidence {
         self.test(d, t, &mean, current, &signature);
         // The flags after this block decide whether the sizes matter.
         if self.in_episode || self.flags().iter().any(|&f| f) {
-            self.track(d, t, &block, current, &signature);
+            let explains = self.track(d, t, &block, current, &signature);
+            self.assess(d, t_ns, speed, current, eta, explains);
         } else if self.trackers.iter().any(Tracker::started) {
             self.rest_trackers();
         }
@@ -443,7 +557,8 @@ impl Evidence {
         self.detectable = [0, 1, 2].map(|j| detectable[j].max(d.min_size[j]));
     }
 
-    /// The size trackers and the kinds' credibility.
+    /// The size trackers and the kinds' credibility; returns whether the
+    /// sensor alone explains SO2's torque (module docs).
     fn track(
         &mut self,
         d: &EvidenceDesign,
@@ -451,7 +566,7 @@ impl Evidence {
         block: &Block,
         current: f64,
         sensor: &[f64; MODELS],
-    ) {
+    ) -> bool {
         for k in 0..3 {
             let span = if k == FaultKind::Resistance.column() {
                 block.size_s[k]
@@ -492,6 +607,156 @@ impl Evidence {
             let consistent = if k == speed { explains } else { !explains };
             large && consistent
         });
+        explains
+    }
+
+    /// The two-fault evidence of the block just tracked (module docs of
+    /// [`crate::isolation`]): the misfit of each kind alone, what a change
+    /// since the snapshot adds, the pairs' significant members.
+    fn assess(
+        &mut self,
+        d: &EvidenceDesign,
+        t_ns: i64,
+        speed: f64,
+        current: f64,
+        eta: f64,
+        explains: bool,
+    ) {
+        let small = 1e-3 * (1.0 + speed.abs());
+        let slope = (d.params.load_torque(speed + small, eta)
+            - d.params.load_torque(speed - small, eta))
+            / (2.0 * small);
+        for (i, sig) in self.residual_signature.iter_mut().enumerate() {
+            let m = d.residual_model[i];
+            let s = &d.signatures[m];
+            *sig = Self::kind_signatures(d, m, current, -s.j_ds - s.c_star * slope);
+        }
+        let (q, variance) = self.residual_innovations(d, &self.level, false);
+        let sig = self.residual_signature;
+        // A residual's innovation is significant when it is 3 standard
+        // errors and half the smallest fault of a kind it could come from.
+        let significant = |i: usize, q: f64, variance: f64, except: usize| {
+            let smallest = (0..3)
+                .filter(|&k| k != except && sig[i][k] != 0.0)
+                .map(|k| (sig[i][k] * d.min_size[k]).abs())
+                .fold(f64::INFINITY, f64::min);
+            q.is_finite() && q.abs() >= (3.0 * variance.sqrt()).max(0.5 * smallest)
+        };
+        let (torque, resistance, sensor) = (0, 1, 2);
+        let flags = self.flags();
+        let extra_torque = {
+            let g = self.sensor_gain;
+            (self.level[torque] - g * self.level[sensor]).abs() >= 0.5 * d.min_size[torque]
+        };
+        let q_large = [
+            significant(0, q[0], variance[0], torque),
+            significant(1, q[1], variance[1], resistance),
+        ];
+        let misfit = [
+            flags[0] && q_large[0],
+            flags[1] && q_large[1],
+            !explains && extra_torque,
+        ];
+        let mut added = [FaultSet::EMPTY; 3];
+        if let Some(kind) = self.isolated {
+            let k = kind.column();
+            if misfit[k] {
+                added[k] = self.added_since_snapshot(d, kind, t_ns, q, variance);
+            } else {
+                let now = Snapshot {
+                    t_ns,
+                    kind: Some(kind),
+                    q,
+                    slope: self.residual_innovations(d, &self.slope, false).0,
+                    variance,
+                };
+                if self.snapshots[0].kind != Some(kind) {
+                    self.snapshots = [now; 2];
+                } else if self.blocks % 8 == 0 {
+                    self.snapshots = [now, self.snapshots[0]];
+                }
+            }
+        }
+        let pair_significant = FaultKind::ALL.map(|excluded| {
+            let mut set = FaultSet::EMPTY;
+            let from_sensor = excluded == FaultKind::Resistance;
+            let (q, variance) = self.residual_innovations(d, &self.level, from_sensor);
+            if let Some((members, value, se)) = self.pair_solution(excluded, q, variance) {
+                for ((kind, v), e) in members.into_iter().zip(value).zip(se) {
+                    let min = d.min_size[kind.column()];
+                    if v.is_finite() && v.abs() >= (3.0 * e).max(0.5 * min) {
+                        set = set.with(kind);
+                    }
+                }
+            }
+            set
+        });
+        self.sizes = SizeEvidence {
+            credible: self.credible,
+            misfit,
+            added,
+            pair_significant,
+            several: !explains && extra_torque && q_large[0] && q_large[1],
+        };
+    }
+
+    /// The kinds other than the isolated `kind` whose signature explains the
+    /// change of q₁, q₂ since the older snapshot, `kind`'s own size held
+    /// (extrapolated along its slope): Δq = q − σ_k θ_k,before must be
+    /// σ_j φ for one φ, component by component within 4 standard errors
+    /// (θ_k taken to 2 %) and 20 % of Δq (the sensor's signature is a
+    /// tangent).
+    fn added_since_snapshot(
+        &self,
+        d: &EvidenceDesign,
+        kind: FaultKind,
+        t_ns: i64,
+        q: [f64; RESIDUALS],
+        variance: [f64; RESIDUALS],
+    ) -> FaultSet {
+        let Some(before) = self.snapshots.iter().rev().find(|s| s.kind == Some(kind)) else {
+            return FaultSet::EMPTY;
+        };
+        let sig = &self.residual_signature;
+        let k = kind.column();
+        let dt = (t_ns - before.t_ns) as f64 * 1e-9;
+        let q_before = [0, 1].map(|i| before.q[i] + before.slope[i] * dt);
+        // θ_k before: weighted least squares of q_before on σ_k.
+        let (mut num, mut den) = (0.0, 0.0);
+        for i in 0..RESIDUALS {
+            let w = 1.0 / before.variance[i].max(1e-300);
+            num += w * sig[i][k] * q_before[i];
+            den += w * sig[i][k] * sig[i][k];
+        }
+        let theta = if den > 0.0 { num / den } else { 0.0 };
+        let change = [0, 1].map(|i| q[i] - sig[i][k] * theta);
+        // The held size is known to its errors and to 2 % of itself (it
+        // moves a little with the operating point).
+        let change_var =
+            [0, 1].map(|i| variance[i] + before.variance[i] + (0.02 * sig[i][k] * theta).powi(2));
+        let mut added = FaultSet::EMPTY;
+        for other in FaultKind::ALL.into_iter().filter(|&j| j != kind) {
+            let j = other.column();
+            let (mut num, mut den) = (0.0, 0.0);
+            for i in 0..RESIDUALS {
+                let w = 1.0 / (change_var[i] + (0.2 * change[i]).powi(2)).max(1e-300);
+                num += w * sig[i][j] * change[i];
+                den += w * sig[i][j] * sig[i][j];
+            }
+            if den <= 0.0 {
+                continue;
+            }
+            let phi = num / den;
+            let fits = (0..RESIDUALS).all(|i| {
+                let residual = change[i] - sig[i][j] * phi;
+                residual.abs() <= 4.0 * change_var[i].sqrt() + 0.2 * change[i].abs()
+            });
+            let large = phi.abs() >= 0.5 * d.min_size[j];
+            if fits && large {
+                added = added.with(other);
+            }
+        }
+        added
     }
 
     /// A residual's flag rose: the sizes it is sensitive to have changed,
