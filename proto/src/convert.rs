@@ -11,6 +11,7 @@ use crate::v1;
 pub fn state_to_wire(state: DiagnosisState) -> v1::DiagnosisState {
     match state {
         DiagnosisState::Healthy => v1::DiagnosisState::Healthy,
+        DiagnosisState::Commissioning => v1::DiagnosisState::Commissioning,
         DiagnosisState::Detected => v1::DiagnosisState::Detected,
         DiagnosisState::Isolated(_) => v1::DiagnosisState::Isolated,
         DiagnosisState::Multiple(_) => v1::DiagnosisState::Multiple,

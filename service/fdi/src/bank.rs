@@ -2,7 +2,8 @@
 //! isolation, three sliding mode observers for identification, one
 //! `step` per sample.
 
-use crate::config::{BankConfig, FixedGain, InputPath, SlidingGain};
+use crate::commissioning::{Baseline, Learner, LearnerDesign};
+use crate::config::{BankConfig, CommissionMode, FixedGain, InputPath, SlidingGain};
 use crate::design::{FaultRef, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
 use crate::discrete::{channel_weights, first_order_hold, phi1, phi2};
 use crate::evidence::{Evidence, EvidenceDesign, MODELS, ModelSignature};
@@ -555,6 +556,7 @@ pub struct BankDesign {
     mechanical_time_ns: i64,
     max_gap_ns: i64,
     warmup_ns: i64,
+    learner: LearnerDesign,
 }
 
 /// The observer bank of one thruster: a shared [`BankDesign`] and this
@@ -600,6 +602,24 @@ pub struct Bank {
     cache_inv_h: f64,
     warm_until_ns: i64,
     estimates: Estimates,
+    /// The design of the datasheet model (the same as `design` until
+    /// commissioned).
+    datasheet: Arc<BankDesign>,
+    /// The commissioning learner, then the drift learner.
+    learner: Option<Box<Learner>>,
+    /// The commissioned baseline.
+    baseline: Option<Box<Baseline>>,
+    /// Learning the baseline; no diagnosis yet.
+    commissioning: bool,
+    /// The state reported before commissioning started, once announced.
+    commissioning_announced: bool,
+    /// Incremented when the baseline is learned or its drift moves.
+    baseline_revision: u32,
+    /// Closed blocks since the drift was last read.
+    drift_blocks: u32,
+    /// Until this sample time (3τ after an input step) no block is learned
+    /// from, ns.
+    learn_quiet_until_ns: i64,
 }
 
 /// The smaller of two slopes when they agree in sign, else 0: a trend is
@@ -791,6 +811,7 @@ impl BankDesign {
             mechanical_time_ns: mechanical_time_ns(&params, det.nominal_input_v),
             max_gap_ns: seconds_to_ns(det.max_gap_s),
             warmup_ns: seconds_to_ns(det.warmup_s),
+            learner: LearnerDesign::new(&params, &config, m17.r_star[1], m18.r_star[0]),
         }))
     }
 
@@ -811,11 +832,21 @@ impl Bank {
         Ok(Self::from_design(BankDesign::new(params, config)?))
     }
 
-    /// A fresh bank on a shared design: no synthesis, no allocation.
+    /// A fresh bank on a shared design: no synthesis; with commissioning
+    /// `auto` it first learns the thruster's baseline ([`crate::commissioning`]).
     pub fn from_design(design: Arc<BankDesign>) -> Self {
+        let commissioning = design.config.commissioning.commission == CommissionMode::Auto;
         let mut evidence = Evidence::default();
         evidence.restart();
         Self {
+            datasheet: design.clone(),
+            learner: commissioning.then(|| Box::new(Learner::new(f64::INFINITY))),
+            baseline: None,
+            commissioning,
+            commissioning_announced: false,
+            baseline_revision: 0,
+            drift_blocks: 0,
+            learn_quiet_until_ns: i64::MIN,
             innovation: [0.0; 3],
             innovation_change: [[0.0; 2]; 3],
             sliding_error: [0.0; 3],
@@ -845,9 +876,138 @@ impl Bank {
         }
     }
 
-    /// The shared design.
+    /// A bank on a baseline learned before (a stored one): it diagnoses
+    /// against the commissioned model at once and follows its drift.
+    pub fn with_baseline(design: Arc<BankDesign>, baseline: Baseline) -> Result<Self, BankError> {
+        let commissioned = BankDesign::new(baseline.commissioned, design.config)?;
+        let mut bank = Self::from_design(design);
+        bank.adopt(commissioned, baseline);
+        Ok(bank)
+    }
+
+    /// Starts commissioning afresh on the datasheet model (an operator's
+    /// request, or a changed model). The next sample reports the change.
+    pub fn recommission(&mut self) {
+        let datasheet = self.datasheet.clone();
+        let revision = self.baseline_revision;
+        *self = Self::from_design(datasheet);
+        self.commissioning = true;
+        self.learner = Some(Box::new(Learner::new(f64::INFINITY)));
+        self.baseline_revision = revision.wrapping_add(1);
+    }
+
+    /// Whether the bank is learning its baseline, and how far (0–1).
+    pub fn commissioning_progress(&self) -> Option<f64> {
+        if !self.commissioning {
+            return None;
+        }
+        Some(
+            self.learner
+                .as_ref()
+                .map_or(0.0, |l| l.progress(&self.datasheet.learner)),
+        )
+    }
+
+    /// The commissioned baseline, with the learned parameters' drift.
+    pub fn baseline(&self) -> Option<&Baseline> {
+        self.baseline.as_deref()
+    }
+
+    /// Changes when the baseline is learned, restarted or its drift moves.
+    pub fn baseline_revision(&self) -> u32 {
+        self.baseline_revision
+    }
+
+    /// The shared design (the commissioned model's once commissioned).
     pub fn design(&self) -> &Arc<BankDesign> {
         &self.design
+    }
+
+    /// The design of the datasheet model.
+    pub fn datasheet_design(&self) -> &Arc<BankDesign> {
+        &self.datasheet
+    }
+
+    /// Diagnoses against `design` (the commissioned model) from the next
+    /// sample on; the noise measured so far is kept.
+    fn adopt(&mut self, design: Arc<BankDesign>, baseline: Baseline) {
+        self.isolator = Isolator::new(&design.syndrome, design.timing);
+        self.design = design;
+        self.prev = None;
+        self.cache_h_ns = 0;
+        self.flags_before = [false; RESIDUALS];
+        self.evidence.restart();
+        self.estimates = Estimates::default();
+        // λ is learned afresh on the commissioned model.
+        self.ramp_fit = [0.0; 2];
+        self.ramp_block = [0.0; 2];
+        let memory = self.design.config.commissioning.drift_memory_s;
+        self.learner = Some(Box::new(Learner::new(memory)));
+        self.baseline = Some(Box::new(baseline));
+        self.commissioning = false;
+        self.baseline_revision = self.baseline_revision.wrapping_add(1);
+    }
+
+    /// Feeds the closed block to the learner: while commissioning, and on
+    /// healthy quiet blocks after (the drift). Returns the end of
+    /// commissioning when it concludes.
+    fn learn(&mut self, t_ns: i64) -> Option<Transition> {
+        let block = self.evidence.block_means(&self.design.evidence);
+        if t_ns <= self.learn_quiet_until_ns {
+            if let Some(learner) = self.learner.as_mut() {
+                learner.break_sequence();
+            }
+            return None;
+        }
+        if self.commissioning {
+            let learner = self.learner.as_mut()?;
+            learner.add(&self.datasheet.learner, block);
+            let baseline = learner.conclude(&self.datasheet.learner, t_ns)?;
+            // A commissioned model the synthesis refuses leaves the datasheet's.
+            let design = BankDesign::new(baseline.commissioned, self.datasheet.config)
+                .unwrap_or_else(|_| self.datasheet.clone());
+            self.adopt(design, baseline);
+            return Some(Transition {
+                from: DiagnosisState::Commissioning,
+                to: DiagnosisState::Healthy,
+                at_ns: t_ns,
+                onset_ns: t_ns,
+                residuals: self.residuals,
+                pattern: [0; RESIDUALS],
+            });
+        }
+        let quiet = !self.isolator.state().is_active()
+            && !self.evidence.flags().iter().any(|&f| f)
+            && self.evidence.surprise() < 4.0;
+        let (Some(learner), Some(baseline)) = (self.learner.as_mut(), self.baseline.as_mut())
+        else {
+            return None;
+        };
+        if !quiet {
+            learner.break_sequence();
+            return None;
+        }
+        learner.add(&self.design.learner, block);
+        self.drift_blocks += 1;
+        if self.drift_blocks >= 1000 {
+            self.drift_blocks = 0;
+            let mut moved = false;
+            for (p, drift) in baseline
+                .parameters
+                .iter_mut()
+                .zip(learner.drift(&self.design.learner))
+            {
+                if let Some((value, se)) = drift {
+                    moved |= (value - p.drift).abs() > se.max(1e-3 * p.datasheet.abs());
+                    p.drift = value;
+                    p.drift_std_error = se;
+                }
+            }
+            if moved {
+                self.baseline_revision = self.baseline_revision.wrapping_add(1);
+            }
+        }
+        None
     }
 
     /// The thruster parameters.
@@ -867,7 +1027,11 @@ impl Bank {
 
     /// Current diagnosis state.
     pub fn state(&self) -> DiagnosisState {
-        self.isolator.state()
+        if self.commissioning {
+            DiagnosisState::Commissioning
+        } else {
+            self.isolator.state()
+        }
     }
 
     /// Latest estimates.
@@ -1014,6 +1178,7 @@ impl Bank {
                 .params
                 .load_torque(sample.omega_rad_s, sample.eta_m_s),
         };
+        let mut closed_block = false;
         let reinitialised = match self.prev {
             // Saturating: sample times an i64 apart (garbage clocks) are a
             // gap like any other, never an overflow.
@@ -1022,6 +1187,7 @@ impl Bank {
                 let closed = self.interval(&prev, &point, h_ns, sample.eta_m_s);
                 self.prev = Some(point);
                 if self.state_is_finite() {
+                    closed_block = closed;
                     if closed {
                         self.raise_trackers();
                         if self.design.input_path == InputPath::Auto {
@@ -1042,19 +1208,35 @@ impl Bank {
                 true
             }
         };
+        let mut transition = None;
+        if self.commissioning && !self.commissioning_announced {
+            self.commissioning_announced = true;
+            transition = Some(Transition {
+                from: self.isolator.state(),
+                to: DiagnosisState::Commissioning,
+                at_ns: sample.t_ns,
+                onset_ns: sample.t_ns,
+                residuals: self.residuals,
+                pattern: [0; RESIDUALS],
+            });
+        }
+        if closed_block && self.learner.is_some() {
+            transition = self.learn(sample.t_ns).or(transition);
+        }
         let learning = !self.evidence.established();
-        let frozen = learning || sample.t_ns < self.warm_until_ns;
-        let transition = self.isolator.update(
+        let frozen = learning || sample.t_ns < self.warm_until_ns || self.commissioning;
+        let isolated = self.isolator.update(
             sample.t_ns,
             self.residuals,
             self.evidence.flags(),
             &self.evidence.sizes(),
             frozen,
         );
+        let transition = transition.or(isolated);
         // After the update: a new state's first sample reports its sizes.
         let (size, error) =
             self.evidence
-                .sizes_at(&self.design.evidence, sample.t_ns, self.isolator.state());
+                .sizes_at(&self.design.evidence, sample.t_ns, self.state());
         self.estimates = Estimates {
             torque_nm: size[0],
             resistance_ohm: size[1],
@@ -1067,7 +1249,7 @@ impl Bank {
             t_ns: sample.t_ns,
             residuals: self.residuals,
             thresholds: self.evidence.thresholds(),
-            state: self.isolator.state(),
+            state: self.state(),
             estimates: self.estimates,
             transition,
             reinitialised,
@@ -1108,6 +1290,10 @@ impl Bank {
     /// Folds the closed block's λ sums into the fit if it was healthy.
     fn close_input_ramp(&mut self) {
         let block = std::mem::take(&mut self.ramp_block);
+        // The datasheet's mismatch would be learned as an input path.
+        if self.commissioning {
+            return;
+        }
         // The noise warm-up counts as healthy, as it does for the noise;
         // afterwards a block that surprises a residual (a fault starting
         // before its test flags) is left out.
@@ -1157,6 +1343,11 @@ impl Bank {
         // with τ = J/(kv + ∂M/∂ω); over intervals not short against τ the
         // load's linear interpolation misses that curvature, so the
         // mechanical model carries no evidence for 2τ.
+        if step {
+            // The learner's block model misses an input step's transients.
+            self.learn_quiet_until_ns =
+                next.t_ns.saturating_add(3 * self.design.mechanical_time_ns);
+        }
         if step && h_ns * 20 > self.design.mechanical_time_ns {
             self.mechanical_quiet_until_ns =
                 next.t_ns.saturating_add(2 * self.design.mechanical_time_ns);
@@ -1179,6 +1370,7 @@ impl Bank {
             return false;
         }
         self.evidence.in_episode = self.isolator.state().is_active();
+        self.evidence.commissioning = self.commissioning;
         self.evidence.isolated = self.isolator.base_kind();
         let d = &*self.design;
         let current = next.y[1];
@@ -1481,6 +1673,7 @@ fn validate_config(c: &BankConfig) -> Result<(), BankError> {
         ("detection.warmup_s", c.detection.warmup_s),
         ("detection.noise_warmup_s", c.detection.noise_warmup_s),
         ("detection.relabel_s", c.detection.relabel_s),
+        ("commissioning.min_window_s", c.commissioning.min_window_s),
     ];
     for (name, v) in non_negative {
         if !(v.is_finite() && v >= 0.0) {
@@ -1508,6 +1701,25 @@ fn validate_config(c: &BankConfig) -> Result<(), BankError> {
                 "observers.{name}.fixed: g = {g} and delta = {delta} must be finite, delta > 0"
             )));
         }
+    }
+    let k = &c.commissioning;
+    for (name, v) in [
+        ("commissioning.resolution", k.resolution),
+        ("commissioning.precision", k.precision),
+        ("commissioning.datasheet_tolerance", k.datasheet_tolerance),
+        ("commissioning.drift_memory_s", k.drift_memory_s),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(BankError::Config(format!(
+                "{name} = {v} must be finite and > 0"
+            )));
+        }
+    }
+    if !(k.max_window_s >= k.min_window_s && k.max_window_s.is_finite()) {
+        return Err(BankError::Config(format!(
+            "commissioning.max_window_s = {} must be finite and >= min_window_s = {}",
+            k.max_window_s, k.min_window_s
+        )));
     }
     if c.detection.hole_factor <= 1.0 {
         return Err(BankError::Config(format!(

@@ -251,6 +251,57 @@ impl Default for Identification {
     }
 }
 
+/// Whether a bank learns its thruster's baseline before diagnosing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CommissionMode {
+    /// Learn the baseline from the thruster's first healthy data, then
+    /// diagnose against it ([`crate::commissioning`]).
+    Auto,
+    /// Diagnose against the datasheet model from the first sample.
+    Off,
+}
+
+/// Commissioning: learning each thruster's own baseline of model (16)
+/// ([`crate::commissioning`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Commissioning {
+    /// `auto` (learn, then diagnose) or `off` (the datasheet as is).
+    pub commission: CommissionMode,
+    /// Least data to learn from, s of sample time.
+    pub min_window_s: f64,
+    /// After this much data, parameters the data do not determine keep
+    /// their datasheet values, s.
+    pub max_window_s: f64,
+    /// The standard error each learned parameter must reach, in units of
+    /// the smallest fault (`detection.min_*`) it could hide.
+    pub resolution: f64,
+    /// Relative standard error a parameter must reach to count as
+    /// determined before `max_window_s`.
+    pub precision: f64,
+    /// A learned parameter this far from its datasheet value (relative) is
+    /// not learned: the deviation is left for the diagnosis to report.
+    pub datasheet_tolerance: f64,
+    /// Memory of the lifetime tracking of the learned parameters after
+    /// commissioning, s.
+    pub drift_memory_s: f64,
+}
+
+impl Default for Commissioning {
+    fn default() -> Self {
+        Self {
+            commission: CommissionMode::Auto,
+            min_window_s: 10.0,
+            max_window_s: 60.0,
+            resolution: 0.2,
+            precision: 0.005,
+            datasheet_tolerance: 0.10,
+            drift_memory_s: 3600.0,
+        }
+    }
+}
+
 /// Limits beyond which a sample is rejected as implausible.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -290,4 +341,16 @@ pub struct BankConfig {
     pub identification: Identification,
     /// Sample plausibility limits.
     pub limits: SampleLimits,
+    /// Learning the thruster's own baseline.
+    pub commissioning: Commissioning,
+}
+
+impl BankConfig {
+    /// This configuration with commissioning off: the datasheet model is
+    /// diagnosed against from the first sample.
+    #[must_use]
+    pub fn datasheet(mut self) -> Self {
+        self.commissioning.commission = CommissionMode::Off;
+        self
+    }
 }

@@ -145,6 +145,9 @@ pub(crate) struct Evidence {
     /// tracked while it lasts or a residual is flagged, and the trackers
     /// rest (restarted, sizes 0) while the thruster is quiet.
     pub in_episode: bool,
+    /// The bank is learning its baseline (set by the bank): the noise is
+    /// measured whatever the flags say.
+    pub commissioning: bool,
     /// Per-sample outputs, computed at the block's close.
     standard_error: PerKind,
     /// ω̃ fused with SO2's g ω̃ (level, slope, standard error).
@@ -156,9 +159,29 @@ pub(crate) struct Evidence {
     surprise: f64,
     detectable: PerKind,
     thresholds: [f64; RESIDUALS],
+    /// The last closed block's means of ω, I, η, its duration (s) and end
+    /// time (ns), for commissioning.
+    last_means: [f64; 3],
+    last_duration_s: f64,
+    last_close_ns: i64,
 }
 
 impl Evidence {
+    /// The last closed block's means for the commissioning learner.
+    pub fn block_means(&self, d: &EvidenceDesign) -> crate::commissioning::BlockMeans {
+        let [r1, r2] = d.residual_model;
+        let [speed, current, eta] = self.last_means;
+        crate::commissioning::BlockMeans {
+            center_ns: self.last_close_ns - (0.5e9 * self.last_duration_s) as i64,
+            innovation: [self.last_innovation[r1], self.last_innovation[r2]],
+            fresh: [self.fresh[r1], self.fresh[r2]],
+            speed,
+            current,
+            eta,
+            duration_s: self.last_duration_s,
+        }
+    }
+
     /// The residual flags.
     #[inline]
     pub fn flags(&self) -> [bool; RESIDUALS] {
@@ -451,7 +474,8 @@ impl Evidence {
         let memory = d.memory_s / t;
         // The noise is kept current while the thruster is quiet only: a
         // fault's own movement would otherwise be learned as noise.
-        let quiet = !self.in_episode && !self.flags().iter().any(|&f| f);
+        // While commissioning the flags only say that the datasheet is off.
+        let quiet = self.commissioning || !self.in_episode && !self.flags().iter().any(|&f| f);
         for ((n, &x), &f) in self.noise.iter_mut().zip(&mean).zip(&fresh) {
             if f && (quiet || warming) {
                 n.push(x, t, memory, warming);
@@ -470,6 +494,9 @@ impl Evidence {
         let speed = block.speed * inv;
         let current = block.current * inv;
         let eta = block.eta * inv;
+        self.last_means = [speed, current, eta];
+        self.last_duration_s = t;
+        self.last_close_ns = t_ns;
         let tracking = self.in_episode || self.flags().iter().any(|&f| f);
         if tracking || self.blocks % 16 == 0 {
             self.sensor_signature = self.sensor_signatures(d, speed, eta);

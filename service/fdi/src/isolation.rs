@@ -163,6 +163,9 @@ impl FaultSet {
 pub enum DiagnosisState {
     /// No residual above its threshold.
     Healthy,
+    /// Learning the thruster's baseline ([`crate::commissioning`]): no
+    /// decision yet.
+    Commissioning,
     /// A residual is above its threshold; the pattern is not yet stable.
     Detected,
     /// A stable pattern equal to the fault's syndrome column.
@@ -181,6 +184,7 @@ impl DiagnosisState {
     pub fn as_str(self) -> &'static str {
         match self {
             DiagnosisState::Healthy => "healthy",
+            DiagnosisState::Commissioning => "commissioning",
             DiagnosisState::Detected => "detected",
             DiagnosisState::Isolated(_) => "isolated",
             DiagnosisState::Multiple(_) => "multiple",

@@ -12,10 +12,13 @@
 //! * [`discrete`]: the sampled-data discretisation of the observers;
 //! * [`sequential`]: the residuals' measured noise and sequential tests;
 //! * [`tracking`]: the fault sizes' Kalman (IMM) trackers;
-//! * [`isolation`]: syndrome-matrix isolation with debounce and evidence;
+//! * [`isolation`]: syndrome-matrix isolation with debounce and evidence,
+//!   and two faults at once;
+//! * [`commissioning`]: each thruster's own baseline of model (16);
 //! * [`bank`]: one thruster's observer bank, one `step` per sample.
 
 pub mod bank;
+pub mod commissioning;
 pub mod config;
 pub mod design;
 pub mod discrete;
@@ -30,6 +33,7 @@ pub mod tracking;
 pub use bank::{
     Bank, BankDesign, BankError, Detectable, Estimates, Output, RejectReason, Sample, SampleError,
 };
-pub use config::BankConfig;
-pub use isolation::{DiagnosisState, FaultKind, Transition};
+pub use commissioning::{Baseline, LearnedParameter, Parameter};
+pub use config::{BankConfig, CommissionMode};
+pub use isolation::{DiagnosisState, FaultKind, FaultSet, Transition};
 pub use model::ThrusterParams;

@@ -1,0 +1,554 @@
+//! Commissioning: each thruster's own baseline of model (16), learned from
+//! its own data by least squares on the innovations of the bank's models.
+//!
+//! # What the data determine
+//!
+//! The bank runs on the datasheet model. If the plant's parameters differ
+//! (Rm + δRm, kw + δkw, J(1 + ε), a load s·M(ω, η), km + δkm), model (17)'s
+//! innovation is the weighted mean over the interval of the forcing the
+//! model misses, so that over a block (bars: block means, a the shaft's
+//! acceleration)
+//!
+//! ```text
+//! q₁₇ = r*₁ · (−δRm Ī − δkw ω̄) / Lm
+//! q₁₈ = r*₀ · (−ε a − (s − 1) M̄/J + δkm Ī/J)
+//! ```
+//!
+//! with r* the models' R* entries. Of model (16) the data determine ratios
+//! only: the electrical equation fixes Rm and kw relative to ku (the
+//! amplifier gain, taken from the datasheet), and the mechanical one J, km
+//! and the load relative to each other. So the learned parameters are
+//!
+//! * **Rm** and **kw** (ku anchors the scale; Lm is not learned: the
+//!   electrical time constant Lm/Rm ≈ 0.4 ms is below the sample interval,
+//!   so Lm İ hardly enters the data);
+//! * **J** and the **load scale** s (all of k₁..k₄ times s: the data cannot
+//!   tell the polynomial's terms apart at the small advance ratios of
+//!   normal running); km follows kw (both are the motor's flux,
+//!   km/kw stays as in the datasheet); kv is not learned (kv ω is ~0.3 % of
+//!   the load at speed, inseparable from it).
+//!
+//! # Excitation
+//!
+//! A parameter is *adequate* when its standard error is at most
+//! `resolution` smallest faults of the kind it could hide (Rm: R̃; kw: the
+//! R̃ with the same effect at the mean operating point; J: the torque
+//! J·a_rms; s: the torque M_rms), and *determined* when, further, its
+//! relative error is at most `precision`. Commissioning concludes after
+//! `min_window_s` once every parameter is determined, or at `max_window_s`
+//! with each group (electrical, mechanical) from its full fit if adequate,
+//! else from a one-parameter fit (Rm with kw held; s with J held) if that
+//! is adequate, else the datasheet's: a steady input determines Rm·I +
+//! kw·ω only, and a steady speed no acceleration.
+//!
+//! # Faults are not learned
+//!
+//! A learned value further than `datasheet_tolerance` from the datasheet is
+//! not used: the commissioned model keeps the datasheet value, so the
+//! diagnosis reports the deviation as the fault it is (Rm as a resistance
+//! fault, the load as a torque), and the baseline reports it too.
+//! After commissioning the same fit, with a memory of `drift_memory_s`,
+//! follows the parameters on healthy data relative to the commissioned
+//! model: their drift over the thruster's life.
+
+use crate::config::{BankConfig, Commissioning as CommissioningConfig};
+use crate::model::ThrusterParams;
+
+/// The learned parameters, in this order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Parameter {
+    /// Armature resistance Rm, Ω.
+    ArmatureResistance,
+    /// Back-EMF coefficient kw, V·s/rad (km follows it).
+    BackEmf,
+    /// Moment of inertia J, kg·m².
+    Inertia,
+    /// Scale s of the load polynomial k₁..k₄, dimensionless (datasheet 1).
+    LoadScale,
+}
+
+impl Parameter {
+    /// All parameters in order.
+    pub const ALL: [Parameter; 4] = [
+        Parameter::ArmatureResistance,
+        Parameter::BackEmf,
+        Parameter::Inertia,
+        Parameter::LoadScale,
+    ];
+
+    /// Stable name with its unit, as on the wire.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Parameter::ArmatureResistance => "rm_ohm",
+            Parameter::BackEmf => "kw_v_s_per_rad",
+            Parameter::Inertia => "j_kg_m2",
+            Parameter::LoadScale => "load_scale",
+        }
+    }
+
+    fn datasheet(self, p: &ThrusterParams) -> f64 {
+        match self {
+            Parameter::ArmatureResistance => p.rm,
+            Parameter::BackEmf => p.kw,
+            Parameter::Inertia => p.j,
+            Parameter::LoadScale => 1.0,
+        }
+    }
+}
+
+/// One learned parameter of a baseline.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LearnedParameter {
+    /// Which parameter.
+    pub parameter: Parameter,
+    /// Its value in the datasheet model.
+    pub datasheet: f64,
+    /// The value the data gave (the datasheet's when not determined).
+    pub learned: f64,
+    /// Standard error of `learned` (infinite when not determined).
+    pub std_error: f64,
+    /// The data determined it (module docs).
+    pub determined: bool,
+    /// Further than the tolerance from the datasheet: not used, the
+    /// diagnosis reports the deviation as a fault.
+    pub beyond_tolerance: bool,
+    /// Drift since commissioning on healthy data, same unit.
+    pub drift: f64,
+    /// Standard error of `drift` (infinite until known).
+    pub drift_std_error: f64,
+}
+
+impl LearnedParameter {
+    /// (learned − datasheet)/datasheet.
+    pub fn deviation(&self) -> f64 {
+        (self.learned - self.datasheet) / self.datasheet
+    }
+
+    /// The value the commissioned model uses.
+    pub fn in_use(&self) -> f64 {
+        if self.determined && !self.beyond_tolerance {
+            self.learned
+        } else {
+            self.datasheet
+        }
+    }
+}
+
+/// A thruster's commissioned baseline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Baseline {
+    /// The model the thruster was announced or configured with.
+    pub datasheet: ThrusterParams,
+    /// The model the diagnosis runs against.
+    pub commissioned: ThrusterParams,
+    /// The learned parameters, in [`Parameter::ALL`] order.
+    pub parameters: [LearnedParameter; 4],
+    /// Sample time at which commissioning concluded, ns.
+    pub commissioned_at_ns: i64,
+    /// Data it was learned from, s.
+    pub window_s: f64,
+}
+
+impl Baseline {
+    /// A baseline of learned values (for a stored baseline); the
+    /// commissioned model follows from them and the datasheet.
+    pub fn from_parameters(
+        datasheet: ThrusterParams,
+        parameters: [LearnedParameter; 4],
+        commissioned_at_ns: i64,
+        window_s: f64,
+    ) -> Self {
+        let mut p = datasheet;
+        let [rm, kw, j, load] = parameters.map(|l| l.in_use());
+        p.rm = rm;
+        p.km = datasheet.km * kw / datasheet.kw;
+        p.kw = kw;
+        p.j = j;
+        p.k = datasheet.k.map(|k| k * load);
+        Self {
+            datasheet,
+            commissioned: p,
+            parameters,
+            commissioned_at_ns,
+            window_s,
+        }
+    }
+}
+
+/// One block's means as the learner needs them.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct BlockMeans {
+    /// Block centre, ns.
+    pub center_ns: i64,
+    /// Innovations of models (17) and (18).
+    pub innovation: [f64; 2],
+    /// Whether each was counted over the block.
+    pub fresh: [bool; 2],
+    pub speed: f64,
+    pub current: f64,
+    pub eta: f64,
+    pub duration_s: f64,
+}
+
+/// Least-squares normal equations of N regressors, with forgetting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Normal<const N: usize> {
+    a: [[f64; N]; N],
+    b: [f64; N],
+    yy: f64,
+    n: f64,
+}
+
+impl<const N: usize> Default for Normal<N> {
+    fn default() -> Self {
+        Self {
+            a: [[0.0; N]; N],
+            b: [0.0; N],
+            yy: 0.0,
+            n: 0.0,
+        }
+    }
+}
+
+impl<const N: usize> Normal<N> {
+    fn add(&mut self, x: [f64; N], y: f64, keep: f64) {
+        for i in 0..N {
+            for j in 0..N {
+                self.a[i][j] = keep * self.a[i][j] + x[i] * x[j];
+            }
+            self.b[i] = keep * self.b[i] + x[i] * y;
+        }
+        self.yy = keep * self.yy + y * y;
+        self.n = keep * self.n + 1.0;
+    }
+}
+
+/// A least-squares fit: coefficients and standard errors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Fit<const P: usize> {
+    theta: [f64; P],
+    se: [f64; P],
+}
+
+/// Solves the 1- or 2-parameter problem on regressors `idx` of `normal`,
+/// the others' coefficients held at `held` (0 unless given).
+fn solve<const N: usize, const P: usize>(
+    normal: &Normal<N>,
+    idx: [usize; P],
+    held: &[(usize, f64)],
+) -> Option<Fit<P>> {
+    // y' = y − Σ c x_h: b' = b − Σ c a[.,h], yy' = yy − 2Σ c b_h + Σ c c' a_hh'.
+    let mut b = [0.0; P];
+    let mut a = [[0.0; P]; P];
+    for (p, &i) in idx.iter().enumerate() {
+        b[p] = normal.b[i] - held.iter().map(|&(h, c)| c * normal.a[i][h]).sum::<f64>();
+        for (q, &j) in idx.iter().enumerate() {
+            a[p][q] = normal.a[i][j];
+        }
+    }
+    let mut yy = normal.yy;
+    for &(h, c) in held {
+        yy -= 2.0 * c * normal.b[h];
+        for &(h2, c2) in held {
+            yy += c * c2 * normal.a[h][h2];
+        }
+    }
+    let inv: [[f64; P]; P] = match P {
+        1 => {
+            let mut m = [[0.0; P]; P];
+            if a[0][0].is_nan() || a[0][0] <= 0.0 {
+                return None;
+            }
+            m[0][0] = 1.0 / a[0][0];
+            m
+        }
+        2 => {
+            let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+            if det.is_nan() || det <= 1e-12 * a[0][0] * a[1][1] {
+                return None;
+            }
+            let mut m = [[0.0; P]; P];
+            m[0][0] = a[1][1] / det;
+            m[1][1] = a[0][0] / det;
+            m[0][1] = -a[0][1] / det;
+            m[1][0] = -a[1][0] / det;
+            m
+        }
+        _ => return None,
+    };
+    let mut theta = [0.0; P];
+    for p in 0..P {
+        theta[p] = (0..P).map(|q| inv[p][q] * b[q]).sum();
+    }
+    let dof = normal.n - P as f64;
+    if dof < 1.0 {
+        return None;
+    }
+    let explained: f64 = (0..P).map(|p| theta[p] * b[p]).sum();
+    let sigma2 = ((yy - explained) / dof).max(0.0);
+    let mut se = [0.0; P];
+    for p in 0..P {
+        se[p] = (sigma2 * inv[p][p]).sqrt();
+    }
+    Some(Fit { theta, se })
+}
+
+/// What the learner needs of the bank's design.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LearnerDesign {
+    pub params: ThrusterParams,
+    pub config: CommissioningConfig,
+    /// r*₁ of model (17) and r*₀ of model (18).
+    pub r17: f64,
+    pub r18: f64,
+    /// The smallest torque and resistance faults, N·m and Ω.
+    pub min_torque_nm: f64,
+    pub min_resistance_ohm: f64,
+}
+
+impl LearnerDesign {
+    pub fn new(params: &ThrusterParams, config: &BankConfig, r17: f64, r18: f64) -> Self {
+        Self {
+            params: *params,
+            config: config.commissioning,
+            r17,
+            r18,
+            min_torque_nm: config.detection.min_torque_nm,
+            min_resistance_ohm: config.detection.min_resistance_ohm,
+        }
+    }
+}
+
+/// Regressors of the electrical fit: δRm, δkw.
+const ELECTRICAL: usize = 2;
+/// Regressors of the mechanical fit: ε, s − 1, δkm.
+const MECHANICAL: usize = 3;
+
+/// The least-squares learner of one bank (module docs): during
+/// commissioning, and afterwards for the drift.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct Learner {
+    electrical: Normal<ELECTRICAL>,
+    mechanical: Normal<MECHANICAL>,
+    /// The last two blocks (the acceleration of the middle one needs the
+    /// next).
+    recent: [Option<BlockMeans>; 2],
+    /// Data learned from, s.
+    pub elapsed_s: f64,
+    /// Sums of a², I, |ω|, M² (for the adequacy scales), and their count.
+    scale_sums: [f64; 4],
+    scale_n: f64,
+    /// Memory of the fit, s (infinite while commissioning).
+    memory_s: f64,
+}
+
+impl Learner {
+    /// A learner that forgets over `memory_s` of data (infinite: never).
+    pub fn new(memory_s: f64) -> Self {
+        Self {
+            memory_s,
+            ..Self::default()
+        }
+    }
+
+    /// Forgets the last blocks: the next block starts a new sequence (a
+    /// block left out).
+    pub fn break_sequence(&mut self) {
+        self.recent = [None; 2];
+    }
+
+    /// Adds one block; blocks must come in time order.
+    pub fn add(&mut self, d: &LearnerDesign, block: BlockMeans) {
+        let [older, middle] = self.recent;
+        self.recent = [middle, Some(block)];
+        let (Some(older), Some(middle)) = (older, middle) else {
+            return;
+        };
+        // Three contiguous blocks: the middle one's acceleration from its
+        // neighbours (whose noise is independent of its own innovation).
+        let span = block.center_ns.saturating_sub(older.center_ns) as f64 * 1e-9;
+        if !(span > 0.0 && span <= 3.0 * middle.duration_s.max(1e-9)) {
+            return;
+        }
+        let a = (block.speed - older.speed) / span;
+        let p = &d.params;
+        let keep = if self.memory_s.is_finite() {
+            (-middle.duration_s / self.memory_s).exp()
+        } else {
+            1.0
+        };
+        let load = p.load_torque(middle.speed, middle.eta);
+        if middle.fresh[0] {
+            let x = [-middle.current / p.lm, -middle.speed / p.lm].map(|x| d.r17 * x);
+            self.electrical.add(x, middle.innovation[0], keep);
+        }
+        if middle.fresh[1] {
+            let x = [-a, -load / p.j, middle.current / p.j].map(|x| d.r18 * x);
+            self.mechanical.add(x, middle.innovation[1], keep);
+        }
+        for (sum, v) in self.scale_sums.iter_mut().zip([
+            a * a,
+            middle.current.abs(),
+            middle.speed.abs(),
+            load * load,
+        ]) {
+            *sum = keep * *sum + v;
+        }
+        self.scale_n = keep * self.scale_n + 1.0;
+        self.elapsed_s += middle.duration_s;
+    }
+
+    /// The four parameters' estimated deviations (δRm, δkw, ε, s − 1) and
+    /// standard errors, from the full fits, and the same from the
+    /// one-parameter fits (δRm with kw held, s − 1 with J held).
+    fn fits(&self, d: &LearnerDesign) -> ([Option<(f64, f64)>; 4], [Option<(f64, f64)>; 4]) {
+        let electrical = solve(&self.electrical, [0, 1], &[]);
+        let kw_shift = electrical.map_or(0.0, |f| f.theta[1]);
+        // km follows kw: δkm = km δkw / kw.
+        let km_shift = d.params.km * kw_shift / d.params.kw;
+        let mechanical = solve(&self.mechanical, [0, 1], &[(2, km_shift)]);
+        let pick = |f: Option<Fit<2>>, i: usize| f.map(|f| (f.theta[i], f.se[i]));
+        let full = [
+            pick(electrical, 0),
+            pick(electrical, 1),
+            pick(mechanical, 0),
+            pick(mechanical, 1),
+        ];
+        let rm_only = solve(&self.electrical, [0], &[]).map(|f| (f.theta[0], f.se[0]));
+        let load_only = solve(&self.mechanical, [1], &[]).map(|f| (f.theta[0], f.se[0]));
+        (full, [rm_only, None, None, load_only])
+    }
+
+    /// The standard error at which each parameter is adequate (module docs),
+    /// in its own unit.
+    fn adequate_se(&self, d: &LearnerDesign) -> [f64; 4] {
+        let n = self.scale_n.max(1.0);
+        let [a2, current, speed, load2] = self.scale_sums.map(|s| s / n);
+        let r = d.config.resolution;
+        let min_r = d.min_resistance_ohm;
+        let min_t = d.min_torque_nm;
+        [
+            r * min_r,
+            r * min_r * current / speed.max(1e-9),
+            // ε and s − 1 are relative: J ε a_rms and (s − 1) M_rms are the
+            // torques they hide.
+            r * min_t / (d.params.j * a2.sqrt()).max(1e-12),
+            r * min_t / load2.sqrt().max(1e-12),
+        ]
+    }
+
+    /// Progress of commissioning in [0, 1].
+    pub fn progress(&self, d: &LearnerDesign) -> f64 {
+        let c = &d.config;
+        if self.elapsed_s >= c.max_window_s {
+            return 1.0;
+        }
+        let (full, _) = self.fits(d);
+        let target = self.targets(d);
+        let data = full
+            .iter()
+            .zip(&target)
+            .map(|(fit, t)| fit.map_or(0.0, |(_, se)| (t / se).powi(2).min(1.0)))
+            .fold(1.0, f64::min);
+        (self.elapsed_s / c.min_window_s.max(1e-9))
+            .min(1.0)
+            .min(data)
+    }
+
+    /// The standard error at which each parameter is determined.
+    fn targets(&self, d: &LearnerDesign) -> [f64; 4] {
+        let adequate = self.adequate_se(d);
+        let mut out = adequate;
+        for (i, (t, a)) in out.iter_mut().zip(adequate).enumerate() {
+            // Rm and kw in their units; ε and s − 1 relative already.
+            let unit = if i < 2 {
+                Parameter::ALL[i].datasheet(&d.params)
+            } else {
+                1.0
+            };
+            *t = a.min(d.config.precision * unit);
+        }
+        out
+    }
+
+    /// The baseline if commissioning concludes now (module docs), at sample
+    /// time `t_ns`.
+    pub fn conclude(&self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
+        let c = &d.config;
+        if self.elapsed_s < c.min_window_s {
+            return None;
+        }
+        let (full, single) = self.fits(d);
+        let targets = self.targets(d);
+        let all_determined = full
+            .iter()
+            .zip(&targets)
+            .all(|(f, t)| f.is_some_and(|(_, se)| se <= *t));
+        let timed_out = self.elapsed_s >= c.max_window_s;
+        if !all_determined && !timed_out {
+            return None;
+        }
+        let adequate = self.adequate_se(d);
+        let ok = |f: Option<(f64, f64)>, i: usize| f.filter(|(_, se)| *se <= adequate[i]);
+        // Each group: its full fit if adequate, else its one-parameter fit.
+        let mut chosen: [Option<(f64, f64)>; 4] = [None; 4];
+        for group in [[0usize, 1], [2, 3]] {
+            if group.iter().all(|&i| ok(full[i], i).is_some()) {
+                for i in group {
+                    chosen[i] = full[i];
+                }
+            } else {
+                for i in group {
+                    chosen[i] = ok(single[i], i);
+                }
+            }
+        }
+        let p = &d.params;
+        let parameters = Parameter::ALL.map(|parameter| {
+            let i = parameter as usize;
+            let datasheet = parameter.datasheet(p);
+            let (learned, std_error, determined) = match chosen[i] {
+                Some((shift, se)) => {
+                    // ε and s − 1 are relative deviations.
+                    let scale = if i >= 2 { datasheet } else { 1.0 };
+                    (datasheet + shift * scale, se * scale, true)
+                }
+                None => (datasheet, f64::INFINITY, false),
+            };
+            let beyond =
+                determined && ((learned - datasheet) / datasheet).abs() > c.datasheet_tolerance;
+            LearnedParameter {
+                parameter,
+                datasheet,
+                learned,
+                std_error,
+                determined,
+                beyond_tolerance: beyond,
+                drift: 0.0,
+                drift_std_error: f64::INFINITY,
+            }
+        });
+        Some(Baseline::from_parameters(
+            *p,
+            parameters,
+            t_ns,
+            self.elapsed_s,
+        ))
+    }
+
+    /// The drift of each parameter relative to the model the learner runs
+    /// on (the commissioned one), in the parameter's unit, with standard
+    /// errors (None until the fit is determined).
+    pub fn drift(&self, d: &LearnerDesign) -> [Option<(f64, f64)>; 4] {
+        let (full, single) = self.fits(d);
+        let p = &d.params;
+        Parameter::ALL.map(|parameter| {
+            let i = parameter as usize;
+            let scale = if i >= 2 { parameter.datasheet(p) } else { 1.0 };
+            full[i]
+                .or(single[i])
+                .filter(|(v, se)| v.is_finite() && se.is_finite())
+                .map(|(v, se)| (v * scale, se * scale))
+        })
+    }
+}
