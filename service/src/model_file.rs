@@ -9,12 +9,13 @@
 //! [detection]           # optional: false-alarm rate, smallest faults, debounce, gaps
 //! [identification]      # optional: the size trackers' time scales
 //! [limits]              # optional: sample plausibility
+//! [commissioning]       # optional: learning the thruster's own baseline
 //! ```
 
 use std::path::Path;
 
 use fleetdiag_fdi::config::{
-    Detection, FaultEnvelope, Identification, ObserverGains, SampleLimits,
+    Commissioning, Detection, FaultEnvelope, Identification, ObserverGains, SampleLimits,
 };
 use fleetdiag_fdi::{BankConfig, ThrusterParams};
 use serde::{Deserialize, Serialize};
@@ -40,6 +41,9 @@ pub struct ModelFile {
     /// Sample plausibility limits.
     #[serde(default)]
     pub limits: SampleLimits,
+    /// Commissioning.
+    #[serde(default)]
+    pub commissioning: Commissioning,
 }
 
 impl Default for ModelFile {
@@ -79,6 +83,7 @@ impl ModelFile {
             detection: bank.detection,
             identification: bank.identification,
             limits: bank.limits,
+            commissioning: bank.commissioning,
         }
     }
 
@@ -90,6 +95,7 @@ impl ModelFile {
             detection: self.detection,
             identification: self.identification,
             limits: self.limits,
+            commissioning: self.commissioning,
         }
     }
 

@@ -25,8 +25,11 @@ fn bench(c: &mut Criterion) {
     }
     let mut group = c.benchmark_group("bank_step");
     for (name, data) in [("fixed_rate_1khz", &fixed), ("jittered_1khz", &jittered)] {
-        let mut warm =
-            Bank::new(fleetdiag_fdi::ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+        let mut warm = Bank::new(
+            fleetdiag_fdi::ThrusterParams::PAPER,
+            BankConfig::default().datasheet(),
+        )
+        .expect("bank");
         warm.step(&data[0]).expect("first sample");
         group.throughput(Throughput::Elements((data.len() - 1) as u64));
         group.bench_function(name, |b| {

@@ -22,7 +22,7 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(120_000.0);
     let only = std::env::args().nth(2).unwrap_or_default();
-    let config = BankConfig::default();
+    let config = BankConfig::default().datasheet();
     if only != "faults" {
         healthy(healthy_samples, config);
     }

@@ -155,5 +155,5 @@ pub fn score_run(
 pub fn reproduce(kind: FaultKind, rate_hz: f64) -> Result<(FaultScore, Trace), BankError> {
     let fault = paper_fault(kind);
     let run = ThrusterRun::paper(vec![fault], rate_hz);
-    score_run(&run, &fault, BankConfig::default())
+    score_run(&run, &fault, BankConfig::default().datasheet())
 }

@@ -1,6 +1,9 @@
 //! Acceptance of the diagnosis core: the paper's Section 5 scenario at
 //! 100 Hz, 1 kHz and 10 kHz, noise-free, and a second thruster with other
 //! parameters, a moving vehicle and sensor noise.
+//!
+//! The plants here are their datasheets, so commissioning is off
+//! (`BankConfig::datasheet`); it has its own tests in `commissioning.rs`.
 
 use fleetdiag_fdi::{Bank, BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::{reproduce, score_run};
@@ -56,7 +59,8 @@ fn paper_scenario_at_10_khz() {
 fn healthy_paper_thruster_raises_nothing_at_any_rate() {
     for rate_hz in [50.0, 100.0, 1000.0, 10_000.0] {
         let run = ThrusterRun::paper(Vec::new(), rate_hz);
-        let mut bank = Bank::new(run.params, BankConfig::default()).expect("bank builds");
+        let mut bank =
+            Bank::new(run.params, BankConfig::default().datasheet()).expect("bank builds");
         let mut events = Vec::new();
         run.simulate(|rec| {
             let out = bank.step(&rec.sample).expect("accepted");
@@ -77,7 +81,7 @@ fn sample_rate_changing_between_samples_keeps_identification() {
     // recomputed whenever h changes, so the estimate stays exact.
     let fault = fleetdiag_sim::scenario::paper_fault(FaultKind::SpeedSensor);
     let run = ThrusterRun::paper(vec![fault], 1000.0);
-    let mut bank = Bank::new(run.params, BankConfig::default()).expect("bank builds");
+    let mut bank = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank builds");
     let mut plant =
         fleetdiag_sim::plant::Plant::at_equilibrium(run.params, run.input_v.at(0.0), 0.0);
     let mut t = 0.0;
@@ -115,7 +119,7 @@ fn sample_rate_changing_between_samples_keeps_identification() {
 
 #[test]
 fn second_thruster_moving_vehicle_light_noise_default_config() {
-    let config = BankConfig::default();
+    let config = BankConfig::default().datasheet();
     let faults = [
         (FaultKind::Torque, FaultShape::Step, 0.1),
         (FaultKind::Resistance, FaultShape::Ramp { rise_s: 1.0 }, 0.2),
@@ -177,7 +181,7 @@ fn second_thruster_moving_vehicle_light_noise_default_config() {
 
 #[test]
 fn paper_gain_for_so1_is_refused_with_theorem_1() {
-    let mut config = BankConfig::default();
+    let mut config = BankConfig::default().datasheet();
     config.envelope.max_resistance_ohm = 0.1;
     config.envelope.max_current_a = Some(171.0);
     config.observers.resistance.fixed = Some(fleetdiag_fdi::config::FixedGain {

@@ -3,6 +3,9 @@
 //! thrusters, 1 kHz and 100 Hz, jitter, dropped and thinned samples,
 //! intermittent faults. Each test is one row of the accuracy table in the
 //! README; the long healthy run (10⁷ samples) is the `telemetry` example.
+//!
+//! The plants here are their datasheets, so commissioning is off
+//! (`BankConfig::datasheet`); it has its own tests in `commissioning.rs`.
 
 use fleetdiag_fdi::{Bank, BankConfig, FaultKind, Sample, ThrusterParams};
 use fleetdiag_sim::paper::{FaultScore, Trace, score_run};
@@ -21,7 +24,7 @@ fn healthy_total(params: ThrusterParams, rate_hz: f64, noise: Noise, runs: u64) 
     let mut total = AlarmCount::default();
     for seed in 0..runs {
         let run = healthy_run(params, rate_hz, 12.0, noise, 500 + seed);
-        total.add(&count_alarms(&run, BankConfig::default()).expect("bank builds"));
+        total.add(&count_alarms(&run, BankConfig::default().datasheet()).expect("bank builds"));
     }
     total
 }
@@ -60,7 +63,7 @@ fn noisy_run(params: ThrusterParams, rate_hz: f64, noise: Noise, fault: FaultSpe
 }
 
 fn score(run: &ThrusterRun, fault: &FaultSpec) -> (FaultScore, Trace) {
-    let (s, trace) = score_run(run, fault, BankConfig::default()).expect("bank builds");
+    let (s, trace) = score_run(run, fault, BankConfig::default().datasheet()).expect("bank builds");
     println!("{s:?}");
     (s, trace)
 }
@@ -217,7 +220,7 @@ fn jitter_drops_and_thinning_diagnose_as_regular_sampling() {
         }
         // Healthy and dynamic: quiet.
         let run = healthy_run(ThrusterParams::PAPER, 1000.0, 12.0, noise, 3);
-        let count = count_alarms(&run, BankConfig::default()).expect("bank builds");
+        let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank builds");
         assert_eq!(count.alarms, 0, "{noise:?}");
     }
 }
@@ -228,8 +231,8 @@ fn jitter_drops_and_thinning_diagnose_as_regular_sampling() {
 #[test]
 fn rejected_samples_leave_holes_the_residuals_do_not_see() {
     let run = healthy_run(ThrusterParams::PAPER, 1000.0, 12.0, Noise::default(), 9);
-    let mut clean = Bank::new(run.params, BankConfig::default()).expect("bank");
-    let mut holed = Bank::new(run.params, BankConfig::default()).expect("bank");
+    let mut clean = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank");
+    let mut holed = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank");
     let mut worst: f64 = 0.0;
     let mut k = 0u64;
     let mut transitions = 0;
@@ -267,7 +270,7 @@ fn standard_errors_cover_the_estimates() {
     for (kind, magnitude) in PAPER_SIZE {
         let fault = step(kind, magnitude);
         let run = noisy_run(ThrusterParams::PAPER, 1000.0, Noise::LIGHT, fault);
-        let mut bank = Bank::new(run.params, BankConfig::default()).expect("bank");
+        let mut bank = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank");
         let (mut inside, mut total) = (0u32, 0u32);
         run.simulate(|rec| {
             let out = bank.step(&rec.sample).expect("accepted");

@@ -1,7 +1,8 @@
 //! Two faults at once (module docs of `fleetdiag_fdi::isolation`), on
 //! realistic telemetry: light sensor noise, 1 kHz, the paper's input, both
 //! thrusters, the default configuration. The second fault starts while the
-//! first is on; the first ends while the second is on.
+//! first is on; the first ends while the second is on. The plants are their
+//! datasheets, so commissioning is off.
 
 use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, ThrusterParams};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun};
@@ -57,7 +58,7 @@ fn score(params: ThrusterParams, first: FaultKind, second: FaultKind) -> PairSco
         duration_s: 13.0,
         ..ThrusterRun::paper(vec![step(first, FIRST), step(second, SECOND)], 1000.0)
     };
-    let mut bank = Bank::new(params, BankConfig::default()).expect("bank builds");
+    let mut bank = Bank::new(params, BankConfig::default().datasheet()).expect("bank builds");
     let mut s = PairScore::default();
     let mut squared = [(0.0, 0.0); 2];
     run.simulate(|rec| {

@@ -58,7 +58,7 @@ fn main() {
             }
         }
     }
-    let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
+    let mut bank = Bank::new(params, BankConfig::default().datasheet()).expect("bank");
     let start = Instant::now();
     let mut done = 0;
     while done < steps {

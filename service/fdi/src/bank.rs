@@ -929,13 +929,16 @@ impl Bank {
     }
 
     /// Diagnoses against `design` (the commissioned model) from the next
-    /// sample on; the noise measured so far is kept.
+    /// sample on, after a new noise warm-up.
     fn adopt(&mut self, design: Arc<BankDesign>, baseline: Baseline) {
         self.isolator = Isolator::new(&design.syndrome, design.timing);
         self.design = design;
         self.prev = None;
         self.cache_h_ns = 0;
         self.flags_before = [false; RESIDUALS];
+        // The noise is measured afresh: the datasheet's mismatch moved the
+        // innovations with the operating point.
+        self.evidence = Evidence::default();
         self.evidence.restart();
         self.estimates = Estimates::default();
         // λ is learned afresh on the commissioned model.

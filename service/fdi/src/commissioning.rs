@@ -30,16 +30,17 @@
 //!
 //! # Excitation
 //!
-//! A parameter is *adequate* when its standard error is at most
+//! A parameter is *determined* when its standard error is at most
 //! `resolution` smallest faults of the kind it could hide (Rm: R̃; kw: the
 //! R̃ with the same effect at the mean operating point; J: the torque
-//! J·a_rms; s: the torque M_rms), and *determined* when, further, its
-//! relative error is at most `precision`. Commissioning concludes after
-//! `min_window_s` once every parameter is determined, or at `max_window_s`
-//! with each group (electrical, mechanical) from its full fit if adequate,
-//! else from a one-parameter fit (Rm with kw held; s with J held) if that
-//! is adequate, else the datasheet's: a steady input determines Rm·I +
-//! kw·ω only, and a steady speed no acceleration.
+//! J·a_rms; s: the torque M_rms) and its relative error at most
+//! `precision`. Commissioning concludes after `min_window_s` once every
+//! parameter is determined, or at `max_window_s` with each group
+//! (electrical, mechanical) from its full fit if both are determined, else
+//! from a one-parameter fit (Rm with kw held; s with J held) if that is,
+//! else the datasheet's: a steady input determines Rm·I + kw·ω only (Rm
+//! then carries kw's share at that point), and a steady speed no
+//! acceleration (J stays the datasheet's).
 //!
 //! # Faults are not learned
 //!
@@ -264,7 +265,8 @@ fn solve<const N: usize, const P: usize>(
         }
         2 => {
             let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
-            if det.is_nan() || det <= 1e-12 * a[0][0] * a[1][1] {
+            // 1 − ρ² of the two regressors: below 10⁻⁹ they are one.
+            if det.is_nan() || det <= 1e-9 * a[0][0] * a[1][1] {
                 return None;
             }
             let mut m = [[0.0; P]; P];
@@ -285,7 +287,12 @@ fn solve<const N: usize, const P: usize>(
         return None;
     }
     let explained: f64 = (0..P).map(|p| theta[p] * b[p]).sum();
-    let sigma2 = ((yy - explained) / dof).max(0.0);
+    let residual = yy - explained;
+    // A negative sum beyond rounding is an ill-conditioned solve.
+    if residual.is_nan() || residual < -1e-9 * yy {
+        return None;
+    }
+    let sigma2 = residual.max(0.0) / dof;
     let mut se = [0.0; P];
     for p in 0..P {
         se[p] = (sigma2 * inv[p][p]).sqrt();
@@ -318,6 +325,9 @@ impl LearnerDesign {
         }
     }
 }
+
+/// Per parameter, an estimate and its standard error (None: no fit).
+type Estimates4 = [Option<(f64, f64)>; 4];
 
 /// Regressors of the electrical fit: δRm, δkw.
 const ELECTRICAL: usize = 2;
@@ -401,7 +411,7 @@ impl Learner {
     /// The four parameters' estimated deviations (δRm, δkw, ε, s − 1) and
     /// standard errors, from the full fits, and the same from the
     /// one-parameter fits (δRm with kw held, s − 1 with J held).
-    fn fits(&self, d: &LearnerDesign) -> ([Option<(f64, f64)>; 4], [Option<(f64, f64)>; 4]) {
+    fn fits(&self, d: &LearnerDesign) -> (Estimates4, Estimates4) {
         let electrical = solve(&self.electrical, [0, 1], &[]);
         let kw_shift = electrical.map_or(0.0, |f| f.theta[1]);
         // km follows kw: δkm = km δkw / kw.
@@ -488,8 +498,7 @@ impl Learner {
         if !all_determined && !timed_out {
             return None;
         }
-        let adequate = self.adequate_se(d);
-        let ok = |f: Option<(f64, f64)>, i: usize| f.filter(|(_, se)| *se <= adequate[i]);
+        let ok = |f: Option<(f64, f64)>, i: usize| f.filter(|(_, se)| *se <= targets[i]);
         // Each group: its full fit if adequate, else its one-parameter fit.
         let mut chosen: [Option<(f64, f64)>; 4] = [None; 4];
         for group in [[0usize, 1], [2, 3]] {

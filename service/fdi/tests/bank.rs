@@ -134,20 +134,23 @@ fn steady_state_step_does_not_allocate() {
 #[test]
 fn a_bank_is_small() {
     // The model-derived part (BankDesign) is shared; a bank is its state:
-    // the observers, and the evidence (noise, tests, trackers), ~1.7 KB.
+    // the observers, and the evidence (noise, tests, trackers, two-fault
+    // snapshots), ~2 KB; the commissioning learner is boxed.
     let size = std::mem::size_of::<Bank>();
     println!("Bank: {size} bytes");
-    assert!(size <= 2048, "Bank is {size} bytes");
+    assert!(size <= 2304, "Bank is {size} bytes");
 }
 
 #[test]
 fn banks_on_a_shared_design_behave_as_banks_of_their_own() {
-    let design = BankDesign::new(ThrusterParams::PAPER, BankConfig::default()).expect("design");
+    let config = BankConfig::default().datasheet();
+    let design = BankDesign::new(ThrusterParams::PAPER, config).expect("design");
     let mut shared = [
         Bank::from_design(design.clone()),
         Bank::from_design(design.clone()),
     ];
-    assert_eq!(std::sync::Arc::strong_count(&design), 3);
+    // Each bank holds the design it runs and its datasheet's.
+    assert_eq!(std::sync::Arc::strong_count(&design), 5);
     let before = allocations();
     let mut fresh = Bank::from_design(design.clone());
     assert_eq!(
@@ -155,7 +158,7 @@ fn banks_on_a_shared_design_behave_as_banks_of_their_own() {
         0,
         "a bank on a design allocates nothing"
     );
-    let mut own = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+    let mut own = Bank::new(ThrusterParams::PAPER, config).expect("bank");
     // Different data into the first shared bank must not leak into the others.
     for s in steady_samples(200, 1_000_000) {
         let disturbed = Sample {
@@ -171,4 +174,100 @@ fn banks_on_a_shared_design_behave_as_banks_of_their_own() {
         assert_eq!(a, b);
         assert_eq!(a, c);
     }
+}
+
+/// A moving input (u = 5 + sin t) on the paper's thruster with its Rm 4 %
+/// above the datasheet, noise-free, 1 kHz: enough to commission on.
+fn moving_samples(plant: ThrusterParams, seconds: f64) -> Vec<Sample> {
+    let h = 1e-3;
+    let (mut w, mut i) = plant.steady_state(5.0, 0.0);
+    let n = (seconds / h) as usize;
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f64 * h;
+        let u = 5.0 + t.sin();
+        out.push(Sample {
+            t_ns: 1_000_000_000 + (k as i64) * 1_000_000,
+            input_v: u,
+            omega_rad_s: w,
+            current_a: i,
+            eta_m_s: 0.0,
+        });
+        // RK4 over the interval in 50 steps, u held.
+        let dt = h / 50.0;
+        for _ in 0..50 {
+            let f = |w: f64, i: f64| plant.derivatives(w, i, u, 0.0, 0.0, 0.0);
+            let (a1, b1) = f(w, i);
+            let (a2, b2) = f(w + 0.5 * dt * a1, i + 0.5 * dt * b1);
+            let (a3, b3) = f(w + 0.5 * dt * a2, i + 0.5 * dt * b2);
+            let (a4, b4) = f(w + dt * a3, i + dt * b3);
+            w += dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+            i += dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
+        }
+    }
+    out
+}
+
+#[test]
+fn commissioning_reports_itself_concludes_once_and_a_stored_baseline_skips_it() {
+    use fleetdiag_fdi::{DiagnosisState, Parameter};
+    let plant = ThrusterParams {
+        rm: ThrusterParams::PAPER.rm * 1.04,
+        ..ThrusterParams::PAPER
+    };
+    let samples = moving_samples(plant, 14.0);
+    let mut b = bank();
+    let first = b.step(&samples[0]).expect("accepted");
+    let t = first
+        .transition
+        .expect("the first sample announces commissioning");
+    assert_eq!(
+        (t.from, t.to),
+        (DiagnosisState::Healthy, DiagnosisState::Commissioning)
+    );
+    assert_eq!(b.state(), DiagnosisState::Commissioning);
+    let mut concluded = Vec::new();
+    let mut progress = 0.0;
+    for s in &samples[1..] {
+        let out = b.step(s).expect("accepted");
+        if let Some(p) = b.commissioning_progress() {
+            assert!(p >= progress - 1e-9 || p > 0.99, "progress went back");
+            progress = p;
+        }
+        if let Some(t) = out.transition {
+            concluded.push((t.from, t.to, s.t_ns));
+        }
+    }
+    assert_eq!(concluded.len(), 1, "{concluded:?}");
+    assert_eq!(
+        (concluded[0].0, concluded[0].1),
+        (DiagnosisState::Commissioning, DiagnosisState::Healthy)
+    );
+    let baseline = b.baseline().expect("a baseline").clone();
+    let rm = baseline.parameters[Parameter::ArmatureResistance as usize];
+    assert!((rm.learned - plant.rm).abs() < 1e-4 * plant.rm, "{rm:?}");
+    assert!((rm.deviation() - 0.04).abs() < 1e-3);
+    assert_eq!(b.params().rm, baseline.commissioned.rm);
+    assert_eq!(b.datasheet_design().params().rm, ThrusterParams::PAPER.rm);
+
+    // A bank restored on the baseline diagnoses at once, on the same model.
+    let design = BankDesign::new(ThrusterParams::PAPER, BankConfig::default()).expect("design");
+    let mut restored = Bank::with_baseline(design, baseline.clone()).expect("restores");
+    assert_eq!(restored.state(), DiagnosisState::Healthy);
+    assert_eq!(restored.params(), b.params());
+    let out = restored.step(&samples[100]).expect("accepted");
+    assert!(out.transition.is_none());
+    assert!(restored.commissioning_progress().is_none());
+
+    // Re-commissioning starts over on the datasheet and says so.
+    let revision = restored.baseline_revision();
+    restored.recommission();
+    assert_ne!(restored.baseline_revision(), revision);
+    assert!(restored.baseline().is_none());
+    assert_eq!(restored.params().rm, ThrusterParams::PAPER.rm);
+    let out = restored.step(&samples[101]).expect("accepted");
+    assert_eq!(
+        out.transition.map(|t| t.to),
+        Some(DiagnosisState::Commissioning)
+    );
 }

@@ -579,7 +579,8 @@ async fn latency(
         run.epoch_ns = EPOCH_NS;
         let id = ThrusterId::new("lat", &format!("f{k}")).expect("id");
         let records: Vec<_> = run.sampler().collect();
-        let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+        let mut bank =
+            Bank::new(ThrusterParams::PAPER, BankConfig::default().datasheet()).expect("bank");
         let mut isolating = usize::MAX;
         for (i, r) in records.iter().enumerate() {
             let out = bank.step(&r.sample).expect("sample");
@@ -735,7 +736,8 @@ fn core_step_ns() -> f64 {
     let samples: Vec<Sample> = run.sampler().map(|r| r.sample).collect();
     let mut best = f64::INFINITY;
     for _ in 0..5 {
-        let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+        let mut bank =
+            Bank::new(ThrusterParams::PAPER, BankConfig::default().datasheet()).expect("bank");
         let start = Instant::now();
         for s in &samples {
             let _ = std::hint::black_box(bank.step(std::hint::black_box(s)));

@@ -1,0 +1,277 @@
+//! Commissioning on realistic telemetry (module docs of
+//! `fleetdiag_fdi::commissioning`): light sensor noise, 1 kHz, the default
+//! configuration, plants that do not match their datasheet, both thrusters,
+//! the paper's input and a dynamic one with steps and vehicle speed.
+
+use fleetdiag_fdi::{
+    Bank, BankConfig, DiagnosisState, FaultKind, LearnedParameter, Parameter, ThrusterParams,
+};
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun};
+use fleetdiag_sim::telemetry::{OTHER_THRUSTER, dynamic_input, dynamic_vehicle_speed};
+
+/// The datasheet with J and Rm 5 % low: the plant is 5 % above it.
+fn five_percent_off(datasheet: ThrusterParams) -> ThrusterParams {
+    ThrusterParams {
+        j: datasheet.j * 1.05,
+        rm: datasheet.rm * 1.05,
+        ..datasheet
+    }
+}
+
+fn run(
+    plant: ThrusterParams,
+    dynamic: bool,
+    faults: Vec<FaultSpec>,
+    duration_s: f64,
+) -> ThrusterRun {
+    let mut run = ThrusterRun {
+        params: plant,
+        noise: Noise::LIGHT,
+        seed: 23,
+        input_v: Signal::paper_input(),
+        duration_s,
+        ..ThrusterRun::paper(faults, 1000.0)
+    };
+    if dynamic {
+        run.input_v = dynamic_input(duration_s, 23);
+        run.eta_m_s = dynamic_vehicle_speed(23);
+    }
+    run
+}
+
+/// What a bank did over a run.
+#[derive(Debug, Default)]
+struct Outcome {
+    commissioned_at_s: Option<f64>,
+    parameters: Vec<LearnedParameter>,
+    /// Transitions out of Healthy after commissioning, before any fault.
+    false_alarms: usize,
+    /// While the fault acts (after its first 0.5 s): samples labelled its
+    /// kind, another kind, and the relative RMS error of its size.
+    right: usize,
+    wrong: usize,
+    rms: f64,
+}
+
+fn diagnose(datasheet: ThrusterParams, run: &ThrusterRun, config: BankConfig) -> Outcome {
+    let mut bank = Bank::new(datasheet, config).expect("bank builds");
+    let mut o = Outcome::default();
+    let fault = run.faults.first().copied();
+    let (mut squared, mut truth_squared) = (0.0, 0.0);
+    run.simulate(|rec| {
+        let Ok(out) = bank.step(&rec.sample) else {
+            return;
+        };
+        if let Some(t) = out.transition {
+            if t.from == DiagnosisState::Commissioning {
+                o.commissioned_at_s = Some(rec.t_s);
+                o.parameters = bank.baseline().expect("baseline").parameters.to_vec();
+            }
+            let before_fault = fault.is_none_or(|f| rec.t_s < f.start_s);
+            let alarm = matches!(t.from, DiagnosisState::Healthy | DiagnosisState::Cleared)
+                && t.to.is_active();
+            if alarm && before_fault && o.commissioned_at_s.is_some() {
+                o.false_alarms += 1;
+            }
+        }
+        let Some(f) = fault else { return };
+        let size = f.value(rec.t_s);
+        if size == 0.0 || rec.t_s < f.start_s + 0.5 {
+            return;
+        }
+        match out.state {
+            DiagnosisState::Isolated(k) if k == f.kind => {
+                o.right += 1;
+                let (estimate, _) = out.estimates.of(k);
+                squared += (estimate - size).powi(2);
+                truth_squared += size * size;
+            }
+            DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_) => o.wrong += 1,
+            _ => {}
+        }
+    });
+    o.rms = if truth_squared > 0.0 {
+        (squared / truth_squared).sqrt()
+    } else {
+        0.0
+    };
+    o
+}
+
+fn learned(o: &Outcome, p: Parameter) -> LearnedParameter {
+    *o.parameters
+        .iter()
+        .find(|l| l.parameter == p)
+        .expect("every parameter is reported")
+}
+
+#[test]
+fn a_plant_off_its_datasheet_is_learned_within_1_percent_and_raises_no_alarm() {
+    for (name, datasheet) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
+        for dynamic in [false, true] {
+            let plant = five_percent_off(datasheet);
+            let o = diagnose(
+                datasheet,
+                &run(plant, dynamic, vec![], 40.0),
+                BankConfig::default(),
+            );
+            println!("{name} dynamic {dynamic}: {o:?}");
+            let at = o.commissioned_at_s.expect("commissioned");
+            assert!(at < 30.0, "{at}");
+            assert_eq!(o.false_alarms, 0, "{name} dynamic {dynamic}");
+            for (p, truth) in [
+                (Parameter::ArmatureResistance, plant.rm),
+                (Parameter::Inertia, plant.j),
+            ] {
+                let l = learned(&o, p);
+                assert!(l.determined && !l.beyond_tolerance, "{l:?}");
+                assert!(
+                    (l.learned - truth).abs() <= 0.01 * truth,
+                    "{name}: {l:?} vs {truth}"
+                );
+                assert!((l.deviation() - 0.05).abs() < 0.01, "{l:?}");
+                assert!(l.std_error < 0.01 * truth, "{l:?}");
+            }
+            // What did not move is learned where it is.
+            for p in [Parameter::BackEmf, Parameter::LoadScale] {
+                assert!(
+                    learned(&o, p).deviation().abs() < 0.01,
+                    "{:?}",
+                    learned(&o, p)
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn faults_on_a_commissioned_baseline_are_isolated_and_sized_against_it() {
+    for (name, datasheet) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
+        for (kind, magnitude) in [
+            (FaultKind::Torque, 0.2),
+            (FaultKind::Resistance, 0.1),
+            (FaultKind::SpeedSensor, 0.2),
+        ] {
+            for dynamic in [false, true] {
+                let fault = FaultSpec {
+                    kind,
+                    shape: FaultShape::Step,
+                    magnitude,
+                    start_s: 32.0,
+                    end_s: Some(38.0),
+                };
+                let plant = five_percent_off(datasheet);
+                let o = diagnose(
+                    datasheet,
+                    &run(plant, dynamic, vec![fault], 40.0),
+                    BankConfig::default(),
+                );
+                println!(
+                    "{name} {kind:?} dynamic {dynamic}: right {} wrong {} rms {:.4}",
+                    o.right, o.wrong, o.rms
+                );
+                assert_eq!(o.false_alarms, 0, "{name} {kind:?}");
+                assert_eq!(o.wrong, 0, "{name} {kind:?}");
+                assert!(o.right > 5000, "{name} {kind:?}: {o:?}");
+                // The other thruster's speed-sensor estimate is 2.0–2.5 % RMS
+                // on its own exact datasheet already (the weaker motor's r₁).
+                let limit = if name == "other" && kind == FaultKind::SpeedSensor {
+                    0.03
+                } else {
+                    0.02
+                };
+                assert!(
+                    o.rms <= limit,
+                    "{name} {kind:?} dynamic {dynamic}: {}",
+                    o.rms
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn without_commissioning_a_resistance_off_its_datasheet_is_a_resistance_fault() {
+    let plant = ThrusterParams {
+        rm: ThrusterParams::PAPER.rm * 1.05,
+        ..ThrusterParams::PAPER
+    };
+    let mut bank =
+        Bank::new(ThrusterParams::PAPER, BankConfig::default().datasheet()).expect("bank");
+    let (mut isolated, mut other, mut sum, mut n) = (0, 0, 0.0, 0.0);
+    run(plant, true, vec![], 20.0).simulate(|rec| {
+        let Ok(out) = bank.step(&rec.sample) else {
+            return;
+        };
+        match out.state {
+            DiagnosisState::Isolated(FaultKind::Resistance) => {
+                isolated += 1;
+                sum += out.estimates.resistance_ohm;
+                n += 1.0;
+            }
+            DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_) => other += 1,
+            _ => {}
+        }
+    });
+    let mean = sum / n;
+    println!("isolated {isolated}, other {other}, mean {mean}");
+    assert_eq!(other, 0);
+    assert!(isolated > 15_000);
+    assert!((mean - 0.0325).abs() <= 0.05 * 0.0325, "{mean}");
+}
+
+#[test]
+fn a_thruster_faulty_from_the_start_is_not_learned_as_normal() {
+    let fault = FaultSpec {
+        kind: FaultKind::Resistance,
+        shape: FaultShape::Step,
+        magnitude: 0.1,
+        start_s: 0.0,
+        end_s: None,
+    };
+    let o = diagnose(
+        ThrusterParams::PAPER,
+        &run(ThrusterParams::PAPER, true, vec![fault], 30.0),
+        BankConfig::default(),
+    );
+    let rm = learned(&o, Parameter::ArmatureResistance);
+    println!("{rm:?} {o:?}");
+    // Reported as the deviation it is, and left to the diagnosis.
+    assert!(
+        rm.beyond_tolerance && (rm.deviation() - 0.1 / 0.65).abs() < 0.01,
+        "{rm:?}"
+    );
+    assert_eq!(rm.in_use(), ThrusterParams::PAPER.rm);
+    assert_eq!(o.wrong, 0);
+    assert!(o.right > 15_000, "{o:?}");
+    assert!(o.rms < 0.02, "{o:?}");
+}
+
+#[test]
+fn a_steady_input_does_not_determine_the_inertia_and_leaves_it_at_the_datasheet() {
+    let mut config = BankConfig::default();
+    config.commissioning.max_window_s = 15.0;
+    let plant = five_percent_off(ThrusterParams::PAPER);
+    let mut steady = run(plant, false, vec![], 25.0);
+    steady.input_v = Signal::constant(5.0);
+    let o = diagnose(ThrusterParams::PAPER, &steady, config);
+    println!("{o:?}");
+    let at = o
+        .commissioned_at_s
+        .expect("commissioned at the window's end");
+    assert!((15.0..17.0).contains(&at), "{at}");
+    let j = learned(&o, Parameter::Inertia);
+    assert!(
+        !j.determined && j.in_use() == ThrusterParams::PAPER.j,
+        "{j:?}"
+    );
+    // Rm·I + kw·ω is all a steady point gives: Rm alone, kw held.
+    let kw = learned(&o, Parameter::BackEmf);
+    assert!(!kw.determined, "{kw:?}");
+    let rm = learned(&o, Parameter::ArmatureResistance);
+    assert!(
+        rm.determined && (rm.learned - plant.rm).abs() < 0.002 * plant.rm,
+        "{rm:?}"
+    );
+    assert_eq!(o.false_alarms, 0);
+}
