@@ -107,6 +107,11 @@ pub fn decode_event(bytes: &[u8]) -> Result<FaultEvent, DecodeError> {
     decode(bytes)
 }
 
+/// Decodes a baseline report.
+pub fn decode_baseline(bytes: &[u8]) -> Result<crate::v1::Baseline, DecodeError> {
+    decode(bytes)
+}
+
 /// Decodes an estimate update.
 pub fn decode_estimate(bytes: &[u8]) -> Result<EstimateUpdate, DecodeError> {
     decode(bytes)

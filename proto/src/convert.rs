@@ -2,7 +2,9 @@
 //! that both the service and the simulator need.
 
 use fleetdiag_fdi::config::FaultEnvelope;
-use fleetdiag_fdi::{DiagnosisState, FaultKind, ThrusterParams};
+use fleetdiag_fdi::{
+    Baseline, DiagnosisState, FaultKind, LearnedParameter, Parameter, ThrusterParams,
+};
 
 use crate::keys::ThrusterId;
 use crate::v1;
@@ -53,22 +55,7 @@ pub fn model_from_wire(
         .parameters
         .as_ref()
         .ok_or_else(|| ModelError("no parameters".into()))?;
-    let k: [f64; 4] =
-        p.k.as_slice()
-            .try_into()
-            .map_err(|_| ModelError(format!("{} load coefficients, expected 4", p.k.len())))?;
-    let params = ThrusterParams {
-        kv: p.kv_nm_s_per_rad,
-        j: p.j_kg_m2,
-        rm: p.rm_ohm,
-        lm: p.lm_h,
-        kw: p.kw_v_s_per_rad,
-        ku: p.ku,
-        km: p.km_nm_per_a,
-        diameter: p.diameter_m,
-        k,
-        rho: p.rho_kg_m3,
-    };
+    let params = params_from_wire(p)?;
     params.validate().map_err(|e| ModelError(e.to_string()))?;
     let envelope = m.envelope.as_ref().map(|e| FaultEnvelope {
         max_torque_nm: e.max_torque_nm,
@@ -80,6 +67,143 @@ pub fn model_from_wire(
     Ok((params, envelope))
 }
 
+/// The wire form of a parameter set.
+pub fn params_to_wire(p: &ThrusterParams) -> v1::ThrusterParameters {
+    v1::ThrusterParameters {
+        kv_nm_s_per_rad: p.kv,
+        j_kg_m2: p.j,
+        rm_ohm: p.rm,
+        lm_h: p.lm,
+        kw_v_s_per_rad: p.kw,
+        ku: p.ku,
+        km_nm_per_a: p.km,
+        diameter_m: p.diameter,
+        k: p.k.to_vec(),
+        rho_kg_m3: p.rho,
+    }
+}
+
+/// A parameter set from its wire form (not validated).
+pub fn params_from_wire(p: &v1::ThrusterParameters) -> Result<ThrusterParams, ModelError> {
+    let k: [f64; 4] =
+        p.k.as_slice()
+            .try_into()
+            .map_err(|_| ModelError(format!("{} load coefficients, expected 4", p.k.len())))?;
+    Ok(ThrusterParams {
+        kv: p.kv_nm_s_per_rad,
+        j: p.j_kg_m2,
+        rm: p.rm_ohm,
+        lm: p.lm_h,
+        kw: p.kw_v_s_per_rad,
+        ku: p.ku,
+        km: p.km_nm_per_a,
+        diameter: p.diameter_m,
+        k,
+        rho: p.rho_kg_m3,
+    })
+}
+
+/// What a bank says of its baseline, for [`baseline_to_wire`].
+#[derive(Debug, Clone, Copy)]
+pub enum BaselineView<'a> {
+    /// Being learned, with its progress 0–1.
+    Commissioning(f64),
+    /// Learned.
+    Commissioned(&'a Baseline),
+    /// Commissioning off.
+    Datasheet,
+}
+
+/// Finite or 0, for the wire.
+fn finite(x: f64) -> f64 {
+    if x.is_finite() { x } else { 0.0 }
+}
+
+/// The Baseline message of a thruster; `datasheet` is the model it was
+/// announced or configured with, `t_ns` the sample time of the report.
+pub fn baseline_to_wire(
+    id: &ThrusterId,
+    instance: &str,
+    datasheet: &ThrusterParams,
+    view: BaselineView<'_>,
+    t_ns: i64,
+) -> v1::Baseline {
+    let mut b = v1::Baseline {
+        vehicle_id: id.vehicle.clone(),
+        thruster_id: id.thruster.clone(),
+        instance_id: instance.to_string(),
+        datasheet: Some(params_to_wire(datasheet)),
+        commissioned: Some(params_to_wire(datasheet)),
+        t_ns,
+        ..Default::default()
+    };
+    match view {
+        BaselineView::Commissioning(progress) => {
+            b.state = v1::BaselineState::Commissioning as i32;
+            b.progress = finite(progress);
+        }
+        BaselineView::Datasheet => {
+            b.state = v1::BaselineState::Datasheet as i32;
+            b.progress = 1.0;
+        }
+        BaselineView::Commissioned(base) => {
+            b.state = v1::BaselineState::Commissioned as i32;
+            b.progress = 1.0;
+            b.commissioned_ns = base.commissioned_at_ns;
+            b.window_s = base.window_s;
+            b.commissioned = Some(params_to_wire(&base.commissioned));
+            b.parameters = base
+                .parameters
+                .iter()
+                .map(|p| v1::LearnedParameter {
+                    name: p.parameter.as_str().to_string(),
+                    datasheet: p.datasheet,
+                    learned: p.learned,
+                    std_error: finite(p.std_error),
+                    determined: p.determined,
+                    deviation: finite(p.deviation()),
+                    beyond_tolerance: p.beyond_tolerance,
+                    in_use: p.in_use(),
+                    drift: finite(p.drift),
+                    drift_std_error: finite(p.drift_std_error),
+                })
+                .collect();
+        }
+    }
+    b
+}
+
+/// A stored baseline back in the core's form, if it is a commissioned one
+/// of the model `datasheet` (a baseline of another model is not used).
+pub fn baseline_from_wire(b: &v1::Baseline, datasheet: &ThrusterParams) -> Option<Baseline> {
+    if b.state != v1::BaselineState::Commissioned as i32 {
+        return None;
+    }
+    let stored = params_from_wire(b.datasheet.as_ref()?).ok()?;
+    if stored != *datasheet {
+        return None;
+    }
+    let mut parameters = Vec::with_capacity(4);
+    for parameter in Parameter::ALL {
+        let w = b.parameters.iter().find(|w| w.name == parameter.as_str())?;
+        let known = |x: f64| if x > 0.0 { x } else { f64::INFINITY };
+        parameters.push(LearnedParameter {
+            parameter,
+            datasheet: w.datasheet,
+            learned: w.learned,
+            std_error: known(w.std_error),
+            determined: w.determined,
+            beyond_tolerance: w.beyond_tolerance,
+            drift: w.drift,
+            drift_std_error: known(w.drift_std_error),
+        });
+    }
+    let parameters: [LearnedParameter; 4] = parameters.try_into().ok()?;
+    let baseline = Baseline::from_parameters(*datasheet, parameters, b.commissioned_ns, b.window_s);
+    baseline.commissioned.validate().ok()?;
+    Some(baseline)
+}
+
 /// The announcement message of a parameter set.
 pub fn model_to_wire(
     id: &ThrusterId,
@@ -89,18 +213,7 @@ pub fn model_to_wire(
     v1::ThrusterModel {
         vehicle_id: id.vehicle.clone(),
         thruster_id: id.thruster.clone(),
-        parameters: Some(v1::ThrusterParameters {
-            kv_nm_s_per_rad: p.kv,
-            j_kg_m2: p.j,
-            rm_ohm: p.rm,
-            lm_h: p.lm,
-            kw_v_s_per_rad: p.kw,
-            ku: p.ku,
-            km_nm_per_a: p.km,
-            diameter_m: p.diameter,
-            k: p.k.to_vec(),
-            rho_kg_m3: p.rho,
-        }),
+        parameters: Some(params_to_wire(p)),
         envelope: envelope.map(|e| v1::FaultEnvelope {
             max_torque_nm: e.max_torque_nm,
             max_resistance_ohm: e.max_resistance_ohm,

@@ -8,6 +8,8 @@
 //! diag/{vehicle}/thruster/{thruster}/estimates       EstimateUpdate     (service → consumers)
 //! diag/{vehicle}/thruster/{thruster}/status          ThrusterStatus     (queryable; final stale status is also put)
 //! diag/{vehicle}/thruster/{thruster}/history         FaultEvent         (queryable: the stored event log, oldest first)
+//! diag/{vehicle}/thruster/{thruster}/baseline        Baseline           (put on each change of the learned baseline)
+//! diag/{vehicle}/thruster/{thruster}/commission      Baseline           (queryable, operators only: re-commission, reply = the restarted baseline)
 //! diag/instances/{instance}                          liveliness token of a service instance
 //! ```
 //!
@@ -28,6 +30,10 @@ pub const ALL_ESTIMATES: &str = "diag/*/thruster/*/estimates";
 pub const ALL_STATUS: &str = "diag/*/thruster/*/status";
 /// Every history key (the service's queryable of the stored event log).
 pub const ALL_HISTORY: &str = "diag/*/thruster/*/history";
+/// Every baseline key.
+pub const ALL_BASELINES: &str = "diag/*/thruster/*/baseline";
+/// Every commission key (the service's queryable of re-commissioning requests).
+pub const ALL_COMMISSION: &str = "diag/*/thruster/*/commission";
 /// Every instance liveliness token.
 pub const ALL_INSTANCES: &str = "diag/instances/*";
 
@@ -62,6 +68,10 @@ pub enum DiagChannel {
     Status,
     /// `…/history`.
     History,
+    /// `…/baseline`.
+    Baseline,
+    /// `…/commission`.
+    Commission,
 }
 
 /// Why a key was refused.
@@ -136,6 +146,16 @@ impl ThrusterId {
     /// `diag/{vehicle}/thruster/{thruster}/history`.
     pub fn history_key(&self) -> String {
         self.key("diag", "history")
+    }
+
+    /// `diag/{vehicle}/thruster/{thruster}/baseline`.
+    pub fn baseline_key(&self) -> String {
+        self.key("diag", "baseline")
+    }
+
+    /// `diag/{vehicle}/thruster/{thruster}/commission`.
+    pub fn commission_key(&self) -> String {
+        self.key("diag", "commission")
     }
 
     /// `{vehicle}/thruster/{thruster}`: the stream part shared by all its keys
@@ -261,6 +281,8 @@ pub fn parse_diag_key(key: &str) -> Result<(ThrusterId, DiagChannel), KeyError> 
         "estimates" => Ok((id, DiagChannel::Estimates)),
         "status" => Ok((id, DiagChannel::Status)),
         "history" => Ok((id, DiagChannel::History)),
+        "baseline" => Ok((id, DiagChannel::Baseline)),
+        "commission" => Ok((id, DiagChannel::Commission)),
         other => Err(KeyError(format!(
             "unknown diag channel {other:?} in {key:?}"
         ))),

@@ -154,6 +154,8 @@ pub struct ServiceConfig {
     pub thrusters: Vec<ThrusterPattern>,
     /// Model file for thrusters no pattern matches; absent: the paper's thruster.
     pub default_model: Option<PathBuf>,
+    /// Commissioning of every model file without a `[commissioning]` of its own.
+    pub commissioning: fleetdiag_fdi::config::Commissioning,
 }
 
 /// The documented default configuration.
@@ -183,6 +185,18 @@ path = ""                     # redb file of the event log and active faults, e.
                               # "" = in memory: history queries for this run only, nothing survives a restart
 retain_events_per_thruster = 10000
 restore_confirm_s = 1.0       # a restored fault is cleared after this much healthy sample time of the new bank
+
+# Each bank first learns its thruster's own baseline (Rm, kw, J, load scale)
+# from its data, then diagnoses against it. A model file's own
+# [commissioning] section wins over this one.
+[commissioning]
+commission = "auto"           # auto | off (diagnose against the datasheet from the first sample)
+min_window_s = 10.0           # least data to learn from, s of sample time
+max_window_s = 60.0           # after this, parameters the data do not determine keep their datasheet values
+resolution = 0.2              # each learned parameter's standard error, in smallest faults it could hide
+precision = 0.005             # relative standard error for a parameter to count as determined
+datasheet_tolerance = 0.1     # a learned value further off its datasheet is not learned: reported as a fault
+drift_memory_s = 3600.0       # memory of the drift tracking after commissioning, s
 
 # Thruster models: an announcement on fleet/{v}/thruster/{t}/model wins, then
 # the first matching pattern, then default_model, then the paper's thruster.
@@ -303,10 +317,13 @@ impl ServiceConfig {
                 s.instance_id
             )));
         }
-        let load = |p: &Path| ModelFile::load(&base_dir.join(p));
+        let commissioning = self.commissioning;
+        let load = |p: &Path| {
+            ModelFile::load(&base_dir.join(p)).map(|m| m.with_default_commissioning(commissioning))
+        };
         let default_model = match &self.default_model {
             Some(p) => load(p)?,
-            None => ModelFile::default(),
+            None => ModelFile::default().with_default_commissioning(commissioning),
         };
         let patterns: Vec<(String, String, ModelFile)> = self
             .thrusters

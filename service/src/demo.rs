@@ -1,8 +1,9 @@
 //! `fleetdiag demo`: the whole product in one process, on loopback, with no
 //! router and no config file. The service listens on a free local port; a
 //! simulated fleet and a consumer connect to it as separate Zenoh sessions;
-//! the paper's faults are injected on some thrusters; fault events are
-//! printed as they arrive and a summary is scored against the injected truth.
+//! every bank first commissions (learns its thruster's baseline), then the
+//! paper's faults are injected on some thrusters; fault events are printed
+//! as they arrive and a summary is scored against the injected truth.
 
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -40,8 +41,8 @@ impl Default for DemoOptions {
             thrusters: 4,
             rate_hz: 1000.0,
             batch: 100,
-            speedup: 4.0,
-            duration_s: 12.0,
+            speedup: 8.0,
+            duration_s: 12.0 + COMMISSIONING_S,
         }
     }
 }
@@ -76,8 +77,17 @@ pub async fn wait_for_instance(session: &zenoh::Session, instance: &str) -> anyh
     anyhow::bail!("service instance {instance} never became visible")
 }
 
+/// Sample time each bank spends learning its thruster's baseline before it
+/// diagnoses (the default `commissioning.min_window_s` and a noise
+/// warm-up, with a margin), s: the paper's faults start this much later.
+pub const COMMISSIONING_S: f64 = 13.0;
+
 fn scenario(opts: &DemoOptions) -> anyhow::Result<Scenario> {
     let mut s = Scenario::paper(opts.vehicles, opts.thrusters);
+    for rule in &mut s.faults {
+        rule.start_s += COMMISSIONING_S;
+        rule.end_s = rule.end_s.map(|end| end + COMMISSIONING_S);
+    }
     // Real-looking telemetry: sensor noise and quantisation, a moving vehicle.
     s.noise = fleetdiag_sim::scenario::Noise::LIGHT;
     s.vehicle_speed = fleetdiag_sim::telemetry::dynamic_vehicle_speed(s.seed);

@@ -85,7 +85,7 @@ enum Command {
         #[arg(long, default_value_t = 4)]
         thrusters: usize,
         /// Simulated time per wall time.
-        #[arg(long, default_value_t = 4.0)]
+        #[arg(long, default_value_t = 8.0)]
         speedup: f64,
     },
     /// Replays a recorded CSV (t,u,omega,current,eta) through the observer bank.

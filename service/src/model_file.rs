@@ -41,14 +41,19 @@ pub struct ModelFile {
     /// Sample plausibility limits.
     #[serde(default)]
     pub limits: SampleLimits,
-    /// Commissioning.
-    #[serde(default)]
-    pub commissioning: Commissioning,
+    /// Commissioning; absent: the service config's `[commissioning]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub commissioning: Option<Commissioning>,
 }
 
 impl Default for ModelFile {
+    /// The paper's thruster with default tuning and no `[commissioning]` of
+    /// its own.
     fn default() -> Self {
-        Self::from_parts(ThrusterParams::PAPER, BankConfig::default())
+        Self {
+            commissioning: None,
+            ..Self::from_parts(ThrusterParams::PAPER, BankConfig::default())
+        }
     }
 }
 
@@ -83,8 +88,15 @@ impl ModelFile {
             detection: bank.detection,
             identification: bank.identification,
             limits: bank.limits,
-            commissioning: bank.commissioning,
+            commissioning: Some(bank.commissioning),
         }
+    }
+
+    /// This model with `commissioning` where it sets none of its own.
+    #[must_use]
+    pub fn with_default_commissioning(mut self, commissioning: Commissioning) -> Self {
+        self.commissioning.get_or_insert(commissioning);
+        self
     }
 
     /// The bank configuration part.
@@ -95,7 +107,7 @@ impl ModelFile {
             detection: self.detection,
             identification: self.identification,
             limits: self.limits,
-            commissioning: self.commissioning,
+            commissioning: self.commissioning.unwrap_or_default(),
         }
     }
 

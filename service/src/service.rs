@@ -31,6 +31,7 @@ use crate::journal::{self, JournalSender};
 use crate::observe::{self, Reason};
 use crate::store::{EventStore, HistoryRange};
 use crate::wire;
+use fleetdiag_proto::convert::BaselineView;
 
 /// Work for a worker, in arrival order. The payload travels undecoded (a
 /// reference-counted buffer, no copy) and is decoded once, by its worker,
@@ -54,6 +55,11 @@ enum Control {
     Status {
         selector: OwnedKeyExpr,
         reply: oneshot::Sender<Vec<v1::ThrusterStatus>>,
+    },
+    /// Re-commission the matching thrusters; replies with their baselines.
+    Recommission {
+        selector: OwnedKeyExpr,
+        reply: oneshot::Sender<Vec<v1::Baseline>>,
     },
 }
 
@@ -79,6 +85,8 @@ struct Entry {
     /// The measurement key as declared to this session (see
     /// [`Worker::manage_declarations`]); dropping it undeclares it.
     route_key: Option<KeyExpr<'static>>,
+    /// The bank's baseline revision and commissioning decile last published.
+    baseline_published: Option<(u32, u32)>,
 }
 
 /// Consecutive whole batches behind the bank's last sample time, or
@@ -105,6 +113,38 @@ impl Entry {
             self.rejected[slot] += count;
         }
         observe::dropped(reason, count, Some(&self.id), detail);
+    }
+
+    /// The bank's baseline as on the wire.
+    fn baseline(&self, instance: &str) -> v1::Baseline {
+        let b = &self.bank;
+        let view = match (b.commissioning_progress(), b.baseline()) {
+            (Some(progress), _) => BaselineView::Commissioning(progress),
+            (None, Some(base)) => BaselineView::Commissioned(base),
+            (None, None) => BaselineView::Datasheet,
+        };
+        let datasheet = b.datasheet_design().params();
+        let t_ns = b.last_sample_ns().unwrap_or(0);
+        fleetdiag_proto::convert::baseline_to_wire(&self.id, instance, datasheet, view, t_ns)
+    }
+
+    /// The baseline to publish after a batch, if it changed: learned or
+    /// restarted, its drift moved, or commissioning gained 10 %.
+    fn baseline_due(&mut self, instance: &str) -> Option<v1::Baseline> {
+        let progress = self.bank.commissioning_progress();
+        let decile = progress.map_or(10, |p| (p * 10.0).floor().clamp(0.0, 9.0) as u32);
+        let now = (self.bank.baseline_revision(), decile);
+        if progress.is_none() && self.bank.baseline().is_none() && self.baseline_published.is_none()
+        {
+            // Commissioning off: nothing to announce.
+            self.baseline_published = Some(now);
+            return None;
+        }
+        if self.baseline_published == Some(now) {
+            return None;
+        }
+        self.baseline_published = Some(now);
+        Some(self.baseline(instance))
     }
 
     fn status(
@@ -152,6 +192,7 @@ impl Entry {
             input_ramp: self.bank.input_ramp(),
             faults: wire::fault_estimates(state, &est),
             candidates: wire::candidates(state),
+            baseline: Some(self.baseline(instance)),
         };
         match restored {
             Some(r) => r.overlay(status),
@@ -230,6 +271,10 @@ struct Worker {
     known_sequences: HashMap<Box<str>, u64>,
     /// Active faults restored from the store, by stream.
     restored: HashMap<Box<str>, Restored>,
+    /// Baselines from the store not yet taken by a bank, by stream.
+    baselines: HashMap<Box<str>, v1::Baseline>,
+    /// The store, for baselines (events go through the journal).
+    store: Arc<EventStore>,
     restore_confirm_ns: i64,
     /// Publish events here, at once (store in memory); otherwise the journal
     /// publishes them once they are committed.
@@ -301,8 +346,24 @@ impl Worker {
         }
     }
 
-    fn control(&self, c: Control) {
+    fn control(&mut self, c: Control) {
         match c {
+            Control::Recommission { selector, reply } => {
+                let mut baselines = Vec::new();
+                for (stream, e) in &mut self.banks {
+                    let key = e.id.commission_key();
+                    if !keyexpr::new(key.as_str()).is_ok_and(|k| selector.intersects(k)) {
+                        continue;
+                    }
+                    e.bank.recommission();
+                    if let Err(err) = self.store.remove_baseline(stream) {
+                        tracing::error!(thruster = %e.id, error = %err, "stored baseline not removed");
+                    }
+                    tracing::info!(thruster = %e.id, "re-commissioning on request");
+                    baselines.push(e.baseline(&self.instance));
+                }
+                let _ = reply.send(baselines);
+            }
             Control::Status { selector, reply } => {
                 let wanted = |id: &ThrusterId| {
                     keyexpr::new(id.status_key().as_str()).is_ok_and(|k| selector.intersects(k))
@@ -342,7 +403,25 @@ impl Worker {
             let id = ThrusterId::new(key.vehicle, key.thruster).ok()?;
             // Designs were synthesised at start (configured models) or at
             // the announcement: a new bank is only fresh state.
-            let bank = Bank::from_design(self.design_for(key.stream, &id));
+            let design = self.design_for(key.stream, &id);
+            // A baseline stored for this very model skips commissioning.
+            let stored = self
+                .baselines
+                .remove(key.stream)
+                .and_then(|b| fleetdiag_proto::convert::baseline_from_wire(&b, design.params()));
+            let bank = match stored {
+                Some(baseline) => match Bank::with_baseline(design.clone(), baseline) {
+                    Ok(bank) => {
+                        tracing::info!(thruster = %id, "bank created on its stored baseline");
+                        bank
+                    }
+                    Err(e) => {
+                        tracing::warn!(thruster = %id, error = %e, "stored baseline refused; commissioning anew");
+                        Bank::from_design(design)
+                    }
+                },
+                None => Bank::from_design(design),
+            };
             self.metrics.active_banks.increment(1.0);
             tracing::info!(thruster = %id, worker = self.index, "bank created");
             // Numbers continue across retirement and, with a store, restarts.
@@ -363,6 +442,7 @@ impl Worker {
                     last_seen: Instant::now(),
                     next_estimate_ns: i64::MIN,
                     route_key: None,
+                    baseline_published: None,
                 }),
             );
         }
@@ -477,6 +557,16 @@ impl Worker {
                 file.thruster = params;
                 if let Some(env) = envelope {
                     file.envelope = env;
+                }
+                // The same model again (gateways re-announce periodically)
+                // changes nothing: the bank, its baseline and its state stay.
+                if let Some(entry) = self.banks.get(key.stream) {
+                    let running = entry.bank.datasheet_design();
+                    if *running.params() == file.thruster && *running.config() == file.bank_config()
+                    {
+                        tracing::debug!(thruster = %id, "model re-announced unchanged");
+                        return;
+                    }
                 }
                 let design = match BankDesign::new(file.thruster, file.bank_config()) {
                     Ok(d) => d,
@@ -634,12 +724,16 @@ impl Worker {
         }
         entry.accepted += accepted;
         entry.events += events.len() as u64;
+        let baseline = entry.baseline_due(&self.instance);
         self.metrics.accepted.increment(accepted);
         self.metrics.batches.increment(1);
+        let id = entry.id.clone();
+        if let Some(b) = baseline {
+            self.publish_baseline(&id, b).await;
+        }
         if events.is_empty() && estimates.is_empty() {
             return;
         }
-        let id = entry.id.clone();
         if !events.is_empty() {
             // In-memory store: publish now, keep for history after. Durable
             // store: the journal commits, then publishes.
@@ -665,6 +759,21 @@ impl Worker {
                 tracing::warn!(thruster = %id, error = %e, "estimate put failed");
             }
         }
+    }
+
+    /// Stores a commissioned baseline (so that it survives a restart) and
+    /// publishes it on the thruster's baseline key.
+    async fn publish_baseline(&self, id: &ThrusterId, b: v1::Baseline) {
+        if b.state == v1::BaselineState::Commissioned as i32
+            && let Err(e) = self.store.put_baseline(&b)
+        {
+            tracing::error!(thruster = %id, error = %e, "baseline not stored");
+        }
+        if b.state == v1::BaselineState::Commissioned as i32 && b.progress >= 1.0 {
+            tracing::info!(thruster = %id, "baseline learned");
+        }
+        self.put_reliable(&id.baseline_key(), codec::encode(&b))
+            .await;
     }
 
     async fn put_reliable(&self, key: &str, payload: Vec<u8>) {
@@ -764,6 +873,47 @@ fn estimate_due(entry: &mut Entry, out: &Output, interval_ns: i64) -> bool {
         return true;
     }
     false
+}
+
+/// The queryable of `diag/*/thruster/*/commission`: an operator's query
+/// re-commissions every matching thruster (the router lets only operators
+/// send it) and is answered with each one's restarted baseline, on its
+/// commission key (the new baseline follows on its baseline key).
+async fn declare_commission(
+    session: &zenoh::Session,
+    control: Arc<Vec<mpsc::Sender<Control>>>,
+) -> zenoh::Result<zenoh::query::Queryable<()>> {
+    let runtime = tokio::runtime::Handle::current();
+    session
+        .declare_queryable(keys::ALL_COMMISSION)
+        .callback(move |query| {
+            let control = control.clone();
+            runtime.spawn(async move {
+                let selector: OwnedKeyExpr = query.key_expr().clone().into_owned().into();
+                let mut baselines = Vec::new();
+                for tx in control.iter() {
+                    let (reply, rx) = oneshot::channel();
+                    let request = Control::Recommission {
+                        selector: selector.clone(),
+                        reply,
+                    };
+                    if tx.send(request).await.is_ok()
+                        && let Ok(mut b) = rx.await
+                    {
+                        baselines.append(&mut b);
+                    }
+                }
+                for b in baselines {
+                    let Ok(id) = ThrusterId::new(&b.vehicle_id, &b.thruster_id) else {
+                        continue;
+                    };
+                    if let Err(e) = query.reply(id.commission_key(), codec::encode(&b)).await {
+                        tracing::warn!(error = %e, "commission reply failed");
+                    }
+                }
+            });
+        })
+        .await
 }
 
 /// The queryable of `diag/*/thruster/*/history`: stored events of every
@@ -968,6 +1118,11 @@ pub async fn run(
     for (stream, last) in store.last_sequences().map_err(|e| anyhow::anyhow!("{e}"))? {
         known_sequences[worker_of(&stream)].insert(stream.into(), last);
     }
+    let mut baselines: Vec<HashMap<Box<str>, v1::Baseline>> =
+        (0..workers).map(|_| HashMap::new()).collect();
+    for (stream, baseline) in store.baselines().map_err(|e| anyhow::anyhow!("{e}"))? {
+        baselines[worker_of(&stream)].insert(stream.into(), baseline);
+    }
     let mut restored: Vec<HashMap<Box<str>, Restored>> =
         (0..workers).map(|_| HashMap::new()).collect();
     let active = store.active().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -995,8 +1150,11 @@ pub async fn run(
     let mut control_tx = Vec::with_capacity(workers);
     let pending_undeclare = Arc::new(PendingUndeclare::default());
     let mut handles = Vec::with_capacity(workers);
-    for (index, (restored, known_sequences)) in
-        restored.into_iter().zip(known_sequences).enumerate()
+    for (index, ((restored, known_sequences), baselines)) in restored
+        .into_iter()
+        .zip(known_sequences)
+        .zip(baselines)
+        .enumerate()
     {
         let (wtx, wrx) = mpsc::channel(settings.queue_capacity);
         let (ctx, crx) = mpsc::channel(64);
@@ -1009,6 +1167,8 @@ pub async fn run(
             announced: HashMap::new(),
             known_sequences,
             restored,
+            baselines,
+            store: store.clone(),
             restore_confirm_ns: (config.config.store.restore_confirm_s * 1e9).round() as i64,
             publish_events: !store.is_durable(),
             journal: journal_tx.clone(),
@@ -1054,10 +1214,11 @@ pub async fn run(
         .map_err(|e| zerr("subscribing to models", e))?;
     let runtime = tokio::runtime::Handle::current();
     let control = Arc::new(control_tx);
+    let status_control = control.clone();
     let queryable = session
         .declare_queryable(keys::ALL_STATUS)
         .callback(move |query| {
-            let control = control.clone();
+            let control = status_control.clone();
             runtime.spawn(async move {
                 let selector = query.key_expr().clone().into_owned();
                 let selector: OwnedKeyExpr = selector.into();
@@ -1088,6 +1249,9 @@ pub async fn run(
         })
         .await
         .map_err(|e| zerr("declaring the status queryable", e))?;
+    let commission = declare_commission(&session, control.clone())
+        .await
+        .map_err(|e| zerr("declaring the commission queryable", e))?;
     let history = declare_history(&session, store.clone())
         .await
         .map_err(|e| zerr("declaring the history queryable", e))?;
@@ -1132,6 +1296,7 @@ pub async fn run(
     }
     let _ = queryable.undeclare().await;
     let _ = history.undeclare().await;
+    let _ = commission.undeclare().await;
     let _ = token.undeclare().await;
     session
         .close()

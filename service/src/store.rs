@@ -10,6 +10,7 @@
 //! events     ({vehicle}/thruster/{thruster}, event_sequence) → FaultEvent bytes
 //! active     {vehicle}/thruster/{thruster} → the last event, while it is DETECTED, ISOLATED or UNISOLABLE
 //! sequences  {vehicle}/thruster/{thruster} → the last event_sequence stored
+//! baselines  {vehicle}/thruster/{thruster} → its commissioned Baseline
 //! ```
 
 use std::path::Path;
@@ -21,6 +22,7 @@ use redb::{Database, ReadableTable, TableDefinition};
 const EVENTS: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("events");
 const ACTIVE: TableDefinition<&str, &[u8]> = TableDefinition::new("active");
 const SEQUENCES: TableDefinition<&str, u64> = TableDefinition::new("sequences");
+const BASELINES: TableDefinition<&str, &[u8]> = TableDefinition::new("baselines");
 
 /// A store operation failed.
 #[derive(Debug, thiserror::Error)]
@@ -126,6 +128,7 @@ impl EventStore {
         tx.open_table(EVENTS).map_err(err)?;
         tx.open_table(ACTIVE).map_err(err)?;
         tx.open_table(SEQUENCES).map_err(err)?;
+        tx.open_table(BASELINES).map_err(err)?;
         tx.commit().map_err(err)?;
         Ok(Self {
             db,
@@ -181,6 +184,43 @@ impl EventStore {
             }
         }
         tx.commit().map_err(err)
+    }
+
+    /// Stores a thruster's commissioned baseline (replacing the one before),
+    /// durable when this returns.
+    pub fn put_baseline(&self, baseline: &v1::Baseline) -> Result<(), StoreError> {
+        let stream = keys::stream_of(&baseline.vehicle_id, &baseline.thruster_id);
+        let tx = self.db.begin_write().map_err(err)?;
+        tx.open_table(BASELINES)
+            .map_err(err)?
+            .insert(stream.as_str(), codec::encode(baseline).as_slice())
+            .map_err(err)?;
+        tx.commit().map_err(err)
+    }
+
+    /// Forgets a thruster's baseline (it is being re-commissioned).
+    pub fn remove_baseline(&self, stream: &str) -> Result<(), StoreError> {
+        let tx = self.db.begin_write().map_err(err)?;
+        tx.open_table(BASELINES)
+            .map_err(err)?
+            .remove(stream)
+            .map_err(err)?;
+        tx.commit().map_err(err)
+    }
+
+    /// Every stored baseline, by stream.
+    pub fn baselines(&self) -> Result<Vec<(String, v1::Baseline)>, StoreError> {
+        let tx = self.db.begin_read().map_err(err)?;
+        let t = tx.open_table(BASELINES).map_err(err)?;
+        let mut out = Vec::new();
+        for row in t.iter().map_err(err)? {
+            let (k, v) = row.map_err(err)?;
+            out.push((
+                k.value().to_string(),
+                codec::decode_baseline(v.value()).map_err(err)?,
+            ));
+        }
+        Ok(out)
     }
 
     /// The last event of every thruster whose fault is active.
@@ -285,6 +325,32 @@ mod tests {
             (active[0].thruster_id.as_str(), active[0].event_sequence),
             ("t0", 2)
         );
+    }
+
+    #[test]
+    fn a_baseline_survives_reopening_is_replaced_and_removed() {
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("events.redb");
+        let baseline = |window_s| v1::Baseline {
+            vehicle_id: "auv-1".into(),
+            thruster_id: "t0".into(),
+            state: v1::BaselineState::Commissioned as i32,
+            window_s,
+            ..Default::default()
+        };
+        {
+            let store = EventStore::open(Some(&path), 100).expect("open");
+            store.put_baseline(&baseline(10.0)).expect("put");
+            store.put_baseline(&baseline(12.0)).expect("replace");
+        }
+        let store = EventStore::open(Some(&path), 100).expect("reopen");
+        let stored = store.baselines().expect("baselines");
+        assert_eq!(
+            stored,
+            vec![("auv-1/thruster/t0".to_string(), baseline(12.0))]
+        );
+        store.remove_baseline("auv-1/thruster/t0").expect("remove");
+        assert!(store.baselines().expect("baselines").is_empty());
     }
 
     #[test]

@@ -31,6 +31,7 @@ fn state_name(s: i32) -> &'static str {
         Ok(DiagnosisState::Isolated) => "isolated",
         Ok(DiagnosisState::Unisolable) => "unisolable",
         Ok(DiagnosisState::Multiple) => "multiple",
+        Ok(DiagnosisState::Commissioning) => "commissioning",
         Ok(DiagnosisState::Cleared) => "cleared",
         _ => "?",
     }

@@ -39,7 +39,12 @@ fn replay_isolates_the_torque_fault_and_writes_one_row_per_sample() {
     let model = dir.path().join("model.toml");
     let printed = fleetdiag(&["print-model"]);
     assert!(printed.status.success());
-    std::fs::write(&model, &printed.stdout).expect("write model");
+    // The recorded plant is the datasheet: no commissioning.
+    let text = format!(
+        "{}\n[commissioning]\ncommission = \"off\"\n",
+        String::from_utf8_lossy(&printed.stdout)
+    );
+    std::fs::write(&model, text).expect("write model");
     let out = fleetdiag(&[
         "replay",
         "--model",

@@ -6,6 +6,8 @@
 //! An event belongs to the fault of its thruster whose window
 //! [start, end + grace) contains it (the latest such fault); an event in no
 //! window, or on a thruster with no injected fault, is a false alarm.
+//! Commissioning's own events (into it, and from it to healthy) are no
+//! fault's and no alarm.
 
 use std::collections::BTreeMap;
 
@@ -193,6 +195,12 @@ fn active(state: i32) -> bool {
     )
 }
 
+/// Whether an event only starts or ends commissioning.
+fn commissioning(e: &v1::FaultEvent) -> bool {
+    let c = DiagnosisState::Commissioning as i32;
+    e.to_state == c || (e.from_state == c && e.to_state == DiagnosisState::Healthy as i32)
+}
+
 /// Scores events and estimates against the ground truths.
 pub fn score(
     truths: &[v1::GroundTruth],
@@ -217,7 +225,7 @@ pub fn score(
         let mine = |v: &str, t: &str| v == vehicle && t == thruster;
         let mut evs: Vec<&v1::FaultEvent> = events
             .iter()
-            .filter(|e| mine(&e.vehicle_id, &e.thruster_id))
+            .filter(|e| mine(&e.vehicle_id, &e.thruster_id) && !commissioning(e))
             .collect();
         evs.sort_by_key(|e| (e.detection_ns, e.event_sequence));
         let window_of = |t: f64| {

@@ -71,7 +71,15 @@ impl Service {
     /// where [`Service::peer`] connects.
     async fn start_with(dir: &Path, zenoh: &str, endpoint: &str, extra: &str) -> Service {
         let endpoint = endpoint.to_string();
-        let text = format!("[zenoh]\n{zenoh}\nmulticast_scouting = false\n\n{extra}\n");
+        // The simulated plants are their datasheets: diagnosis from the first
+        // sample unless a test commissions (`[commissioning]` in `extra`).
+        let commissioning = if extra.contains("[commissioning]") {
+            ""
+        } else {
+            "\n[commissioning]\ncommission = \"off\"\n"
+        };
+        let text =
+            format!("[zenoh]\n{zenoh}\nmulticast_scouting = false\n\n{extra}\n{commissioning}");
         let path = dir.join("fleetdiag.toml");
         std::fs::write(&path, text).expect("write config");
         let loaded = ServiceConfig::load(&path)

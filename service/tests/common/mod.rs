@@ -25,7 +25,13 @@ pub fn metrics_service_config(
         &config,
         format!(
             "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n\n\
-             [service]\ninstance_id = \"{instance_id}\"\nmetrics_addr = \"{metrics_addr}\"\n{extra}"
+             [service]\ninstance_id = \"{instance_id}\"\nmetrics_addr = \"{metrics_addr}\"\n{extra}{}",
+            // The simulated plants are their datasheets: no commissioning.
+            if extra.contains("[commissioning]") {
+                ""
+            } else {
+                "\n[commissioning]\ncommission = \"off\"\n"
+            }
         ),
     )
     .expect("write config");
