@@ -2,7 +2,7 @@
 # Generates a TEST PKI for fleetdiag with openssl: a CA, the router's server
 # certificate, and client certificates whose common name is the Zenoh
 # identity the router's access control matches (cert_common_names):
-#   fleetdiag (the service), consumer, scorer, and one per vehicle.
+#   fleetdiag (the service), consumer, scorer, operator, and one per vehicle.
 #
 #   deploy/pki/gen-test-pki.sh OUT_DIR [VEHICLE ...]     (default vehicles: auv-1 auv-2)
 #
@@ -37,9 +37,9 @@ sign() { # name extfile-lines...
 }
 
 sign router "basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth\nsubjectAltName=$router_names\n"
-for client in fleetdiag consumer scorer "${vehicles[@]}"; do
+for client in fleetdiag consumer scorer operator "${vehicles[@]}"; do
   sign "$client" "basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedKeyUsage=clientAuth\nsubjectAltName=DNS:$client\n"
 done
 rm -f ca.srl
 chmod 600 ./*-key.pem
-echo "test PKI in $out: CA, router, fleetdiag, consumer, scorer, ${vehicles[*]}"
+echo "test PKI in $out: CA, router, fleetdiag, consumer, scorer, operator, ${vehicles[*]}"

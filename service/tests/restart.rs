@@ -109,7 +109,8 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
         format!(
             "[zenoh]\nmode = \"peer\"\nlisten = [\"{service_ep}\"]\nconnect = [\"{consumer_ep}\"]\n\n\
              [service]\ninstance_id = \"restart-1\"\nworkers = 2\n\n\
-             [store]\npath = \"state/events.redb\"\nrestore_confirm_s = 0.5\n"
+             [store]\npath = \"state/events.redb\"\nrestore_confirm_s = 0.5\n\n\
+             [commissioning]\ncommission = \"off\"\n"
         ),
     )
     .expect("write config");

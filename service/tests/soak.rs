@@ -42,10 +42,11 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(60);
-    // Every fault of soak.toml has had an episode by 20 s (the last starts at 10 s).
+    // Every bank commissions for its first ~11 s; every fault of soak.toml
+    // has had an episode by 30 s (the last starts at 20 s).
     assert!(
-        soak_s >= 30,
-        "FLEETDIAG_SOAK_S={soak_s}: a soak needs at least 30 s"
+        soak_s >= 40,
+        "FLEETDIAG_SOAK_S={soak_s}: a soak needs at least 40 s"
     );
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = loopback::endpoint().expect("endpoint");
@@ -53,7 +54,8 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
         dir.path(),
         &endpoint,
         "soak-1",
-        "\n[store]\npath = \"events.redb\"\n",
+        // The product as shipped: every bank commissions first.
+        "\n[store]\npath = \"events.redb\"\n\n[commissioning]\ncommission = \"auto\"\n",
     );
     let service = Process::service(&config);
     let pid = service.pid();

@@ -183,9 +183,19 @@ async fn stop_all(service: RunningService, sessions: impl IntoIterator<Item = ze
     }
 }
 
+/// The shipped config commissions each bank for its first 10 s of sample
+/// time: the paper's fault starts this much later.
+const AFTER_COMMISSIONING_S: f64 = 12.0;
+
 fn vehicle_run(vehicle: &str, thruster: &str, kind: Option<FaultKind>) -> SimThruster {
-    let mut run = ThrusterRun::paper(kind.map(paper_fault).into_iter().collect(), 1000.0);
-    run.duration_s = 6.0;
+    let faults = kind.map(|k| {
+        let mut f = paper_fault(k);
+        f.start_s += AFTER_COMMISSIONING_S;
+        f.end_s = f.end_s.map(|e| e + AFTER_COMMISSIONING_S);
+        f
+    });
+    let mut run = ThrusterRun::paper(faults.into_iter().collect(), 1000.0);
+    run.duration_s = 6.0 + AFTER_COMMISSIONING_S;
     run.epoch_ns = 1_800_000_000_000_000_000;
     SimThruster {
         id: ThrusterId::new(vehicle, thruster).expect("id"),
@@ -314,7 +324,30 @@ async fn access_control_holds(quic: bool) {
     assert!(log.contains(isolated[0]), "{log:?}");
     assert!(d.path("state/events.redb").exists());
 
-    // 4. A wrong password is refused at connect.
+    // 4. Only an operator re-commissions: the consumer's query is refused by
+    // the router (no reply), the operator's is answered.
+    let commission = own.id.commission_key();
+    let refused = consumer.get(commission.clone()).await.expect("query sent");
+    assert!(
+        tokio::time::timeout(Duration::from_secs(2), refused.recv_async())
+            .await
+            .map_or(true, |r| r.is_err() || r.is_ok_and(|r| r.result().is_err())),
+        "a consumer re-commissioned a thruster"
+    );
+    let st = wait_status(&consumer, &own.id, sent.samples).await;
+    let baseline = st[0].baseline.as_ref().expect("baseline in the status");
+    assert_eq!(baseline.state, v1::BaselineState::Commissioned as i32);
+    let operator = d.client("operator-client.json5").await;
+    let answered = operator.get(commission).await.expect("query sent");
+    let reply = tokio::time::timeout(TIMEOUT, answered.recv_async())
+        .await
+        .expect("answered in time")
+        .expect("a reply");
+    let restarted = codec::decode_baseline(&reply.result().expect("ok").payload().to_bytes())
+        .expect("a baseline");
+    assert_eq!(restarted.state, v1::BaselineState::Commissioning as i32);
+
+    // 5. A wrong password is refused at connect.
     let mut wrong = d.client_config("vehicle-auv-1-client.json5");
     wrong
         .insert_json5("transport/auth/usrpwd/password", "\"not-the-password\"")
@@ -322,7 +355,7 @@ async fn access_control_holds(quic: bool) {
     assert!(d.refused(wrong).await, "wrong password accepted");
 
     if quic {
-        // 5. A certificate from another CA is refused.
+        // 6. A certificate from another CA is refused.
         let mut other = d.client_config("vehicle-auv-1-client.json5");
         let p = |f: &str| format!("\"{}\"", d.path(&format!("other-ca/{f}")).display());
         other
@@ -340,7 +373,7 @@ async fn access_control_holds(quic: bool) {
         );
     }
 
-    stop_all(service, [consumer, watcher, auv1, auv2, router]).await;
+    stop_all(service, [consumer, watcher, auv1, auv2, operator, router]).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -1,0 +1,170 @@
+//! Commissioning over the wire: a thruster off its datasheet is commissioned
+//! (events, `Baseline` on its key, the status), a restarted service resumes
+//! on the stored baseline without commissioning again, and an operator's
+//! query on the commission key starts it over.
+
+use std::time::Duration;
+
+use fleetdiag_proto::codec;
+use fleetdiag_proto::keys::{self, ThrusterId};
+use fleetdiag_proto::v1;
+use fleetdiag_sim::publish::{SimThruster, publish_fleet};
+use fleetdiag_sim::scenario::{Noise, ThrusterRun};
+use fleetdiag_tests::{
+    Collected, Service, TIMEOUT, collect, logs_from_env, snapshot, wait_accepted,
+};
+
+const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
+
+/// The paper's thruster with its Rm 5 % above the datasheet the service
+/// knows, light noise, `seconds` from `offset_s` on.
+fn off_datasheet(id: &ThrusterId, offset_s: f64, seconds: f64) -> SimThruster {
+    let mut run = ThrusterRun::paper(vec![], 1000.0);
+    run.params.rm *= 1.05;
+    run.noise = Noise::LIGHT;
+    run.seed = 3;
+    run.duration_s = seconds;
+    run.epoch_ns = EPOCH_NS + (offset_s * 1e9) as i64;
+    SimThruster {
+        id: id.clone(),
+        run,
+    }
+}
+
+const CONFIG: &str = "[service]\ninstance_id = \"e2e-commission\"\nworkers = 1\n\n\
+                      [store]\npath = \"events.redb\"\n\n[commissioning]\ncommission = \"auto\"\n";
+
+/// Waits until a collected baseline satisfies `done`.
+async fn wait_baseline(
+    baselines: &Collected<v1::Baseline>,
+    done: impl Fn(&v1::Baseline) -> bool,
+) -> v1::Baseline {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    loop {
+        if let Some(b) = snapshot(baselines).into_iter().find(|b| done(b)) {
+            return b;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "no such baseline: {:?}",
+            snapshot(baselines).last()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+fn commissioned(b: &v1::Baseline) -> bool {
+    b.state == v1::BaselineState::Commissioned as i32
+}
+
+fn learned_rm(b: &v1::Baseline) -> &v1::LearnedParameter {
+    b.parameters
+        .iter()
+        .find(|p| p.name == "rm_ohm")
+        .expect("rm is reported")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_on_request() {
+    logs_from_env();
+    let dir = tempfile::tempdir().expect("dir");
+    let id = ThrusterId::new("auv-1", "t0").expect("id");
+    let plant_rm = fleetdiag_fdi::ThrusterParams::PAPER.rm * 1.05;
+
+    // 1. Commissioning on 14 s of data.
+    let service = Service::start(dir.path(), CONFIG).await;
+    let consumer = service.peer().await;
+    let (_b, baselines) = collect(&consumer, keys::ALL_BASELINES, codec::decode_baseline).await;
+    let (_e, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
+    let sim = service.peer().await;
+    let report = tokio::time::timeout(
+        TIMEOUT,
+        publish_fleet(&sim, &[off_datasheet(&id, 0.0, 14.0)], 100, None),
+    )
+    .await
+    .expect("published");
+    wait_accepted(&consumer, keys::ALL_STATUS, report.samples).await;
+    let learned = wait_baseline(&baselines, commissioned).await;
+    let rm = learned_rm(&learned);
+    assert!(rm.determined && !rm.beyond_tolerance, "{rm:?}");
+    assert!((rm.learned - plant_rm).abs() < 0.01 * plant_rm, "{rm:?}");
+    assert!((rm.deviation - 0.05).abs() < 0.01, "{rm:?}");
+    assert_eq!(rm.in_use, rm.learned);
+    assert!(
+        learned
+            .commissioned
+            .as_ref()
+            .is_some_and(|m| m.rm_ohm == rm.learned)
+    );
+    // Progress was reported on the way.
+    assert!(snapshot(&baselines).iter().any(|b| {
+        b.state == v1::BaselineState::Commissioning as i32 && b.progress > 0.0 && b.progress < 1.0
+    }));
+    let statuses = fleetdiag::watch::query_status(&consumer, &id.status_key())
+        .await
+        .expect("status");
+    let status = statuses.first().expect("a status");
+    assert_eq!(status.state, v1::DiagnosisState::Healthy as i32);
+    assert!(status.baseline.as_ref().is_some_and(commissioned));
+    // The events: into commissioning, out of it, and nothing else.
+    let states: Vec<(i32, i32)> = snapshot(&events)
+        .iter()
+        .map(|e| (e.from_state, e.to_state))
+        .collect();
+    use v1::DiagnosisState::{Commissioning, Healthy};
+    assert_eq!(
+        states,
+        vec![
+            (Healthy as i32, Commissioning as i32),
+            (Commissioning as i32, Healthy as i32)
+        ]
+    );
+    drop(sim);
+    drop(consumer);
+    service.stop().await;
+
+    // 2. A restart resumes on the stored baseline: no commissioning.
+    let service = Service::start(dir.path(), CONFIG).await;
+    let consumer = service.peer().await;
+    let (_e, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
+    let sim = service.peer().await;
+    let report = tokio::time::timeout(
+        TIMEOUT,
+        publish_fleet(&sim, &[off_datasheet(&id, 20.0, 3.0)], 100, None),
+    )
+    .await
+    .expect("published");
+    let statuses = wait_accepted(&consumer, &id.status_key(), report.samples).await;
+    let status = statuses.first().expect("a status");
+    assert_eq!(status.state, v1::DiagnosisState::Healthy as i32);
+    let restored = status.baseline.as_ref().expect("baseline");
+    assert!(commissioned(restored), "{restored:?}");
+    assert_eq!(learned_rm(restored).learned, rm.learned);
+    assert!(snapshot(&events).is_empty(), "{:?}", snapshot(&events));
+
+    // 3. An operator's query starts commissioning over.
+    let replies = consumer.get(id.commission_key()).await.expect("query sent");
+    let reply = tokio::time::timeout(TIMEOUT, replies.recv_async())
+        .await
+        .expect("answered in time")
+        .expect("a reply");
+    let restarted = codec::decode_baseline(&reply.result().expect("ok").payload().to_bytes())
+        .expect("a baseline");
+    assert_eq!(restarted.state, v1::BaselineState::Commissioning as i32);
+    assert_eq!(restarted.progress, 0.0);
+    let report2 = tokio::time::timeout(
+        TIMEOUT,
+        publish_fleet(&sim, &[off_datasheet(&id, 30.0, 1.0)], 100, None),
+    )
+    .await
+    .expect("published");
+    let statuses = wait_accepted(
+        &consumer,
+        &id.status_key(),
+        report.samples + report2.samples,
+    )
+    .await;
+    let status = statuses.first().expect("a status");
+    assert_eq!(status.state, v1::DiagnosisState::Commissioning as i32);
+    service.stop().await;
+}
