@@ -165,6 +165,11 @@ async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_o
     )
     .await;
     let status = statuses.first().expect("a status");
+    assert_eq!(
+        status.samples_accepted,
+        report.samples + report2.samples,
+        "{status:?}"
+    );
     assert_eq!(status.state, v1::DiagnosisState::Commissioning as i32);
     service.stop().await;
 }

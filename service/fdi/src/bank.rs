@@ -611,8 +611,10 @@ pub struct Bank {
     baseline: Option<Box<Baseline>>,
     /// Learning the baseline; no diagnosis yet.
     commissioning: bool,
-    /// The state reported before commissioning started, once announced.
+    /// Commissioning's start has been reported (an event from
+    /// `state_before_commissioning`).
     commissioning_announced: bool,
+    state_before_commissioning: DiagnosisState,
     /// Incremented when the baseline is learned or its drift moves.
     baseline_revision: u32,
     /// Closed blocks since the drift was last read.
@@ -620,6 +622,9 @@ pub struct Bank {
     /// Until this sample time (3τ after an input step) no block is learned
     /// from, ns.
     learn_quiet_until_ns: i64,
+    /// The next sample re-initialises the observers (a new design); the
+    /// last sample is kept for the time checks.
+    reinit_pending: bool,
 }
 
 /// The smaller of two slopes when they agree in sign, else 0: a trend is
@@ -844,9 +849,11 @@ impl Bank {
             baseline: None,
             commissioning,
             commissioning_announced: false,
+            state_before_commissioning: DiagnosisState::Healthy,
             baseline_revision: 0,
             drift_blocks: 0,
             learn_quiet_until_ns: i64::MIN,
+            reinit_pending: false,
             innovation: [0.0; 3],
             innovation_change: [[0.0; 2]; 3],
             sliding_error: [0.0; 3],
@@ -890,7 +897,12 @@ impl Bank {
     pub fn recommission(&mut self) {
         let datasheet = self.datasheet.clone();
         let revision = self.baseline_revision;
+        let prev = self.prev;
+        let before = self.state();
         *self = Self::from_design(datasheet);
+        self.prev = prev;
+        self.state_before_commissioning = before;
+        self.reinit_pending = true;
         self.commissioning = true;
         self.learner = Some(Box::new(Learner::new(f64::INFINITY)));
         self.baseline_revision = revision.wrapping_add(1);
@@ -933,7 +945,7 @@ impl Bank {
     fn adopt(&mut self, design: Arc<BankDesign>, baseline: Baseline) {
         self.isolator = Isolator::new(&design.syndrome, design.timing);
         self.design = design;
-        self.prev = None;
+        self.reinit_pending = true;
         self.cache_h_ns = 0;
         self.flags_before = [false; RESIDUALS];
         // The noise is measured afresh: the datasheet's mismatch moved the
@@ -1160,6 +1172,7 @@ impl Bank {
 
     fn reinitialise(&mut self, point: Point) {
         self.prev = Some(point);
+        self.reinit_pending = false;
         self.residuals = [0.0; RESIDUALS];
         self.sliding_error = [0.0; 3];
         self.innovation = [0.0; 3];
@@ -1185,7 +1198,10 @@ impl Bank {
         let reinitialised = match self.prev {
             // Saturating: sample times an i64 apart (garbage clocks) are a
             // gap like any other, never an overflow.
-            Some(prev) if sample.t_ns.saturating_sub(prev.t_ns) <= self.design.max_gap_ns => {
+            Some(prev)
+                if !self.reinit_pending
+                    && sample.t_ns.saturating_sub(prev.t_ns) <= self.design.max_gap_ns =>
+            {
                 let h_ns = sample.t_ns - prev.t_ns;
                 let closed = self.interval(&prev, &point, h_ns, sample.eta_m_s);
                 self.prev = Some(point);
@@ -1215,7 +1231,7 @@ impl Bank {
         if self.commissioning && !self.commissioning_announced {
             self.commissioning_announced = true;
             transition = Some(Transition {
-                from: self.isolator.state(),
+                from: self.state_before_commissioning,
                 to: DiagnosisState::Commissioning,
                 at_ns: sample.t_ns,
                 onset_ns: sample.t_ns,
