@@ -173,3 +173,71 @@ async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_o
     assert_eq!(status.state, v1::DiagnosisState::Commissioning as i32);
     service.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unchanged_model_announced_again_keeps_the_baseline_and_a_changed_one_commissions_anew()
+{
+    logs_from_env();
+    let dir = tempfile::tempdir().expect("dir");
+    let id = ThrusterId::new("auv-2", "t0").expect("id");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"e2e-announce\"\nworkers = 1\n\n[commissioning]\ncommission = \"auto\"\n",
+    )
+    .await;
+    let session = service.peer().await;
+    let (_b, baselines) = collect(&session, keys::ALL_BASELINES, codec::decode_baseline).await;
+    let (_e, events) = collect(&session, keys::ALL_EVENTS, codec::decode_event).await;
+    let datasheet = fleetdiag_fdi::ThrusterParams::PAPER;
+    let announce = |params: fleetdiag_fdi::ThrusterParams| {
+        let session = session.clone();
+        let id = id.clone();
+        async move {
+            let model = fleetdiag::wire::model_to_wire(&id, &params, None);
+            session
+                .put(id.model_key(), codec::encode(&model))
+                .await
+                .expect("put model");
+        }
+    };
+    announce(datasheet).await;
+    let mut sent = publish_fleet(&session, &[off_datasheet(&id, 0.0, 14.0)], 100, None)
+        .await
+        .samples;
+    wait_accepted(&session, &id.status_key(), sent).await;
+    wait_baseline(&baselines, commissioned).await;
+
+    // The same model again (gateways re-announce it periodically).
+    announce(datasheet).await;
+    sent += publish_fleet(&session, &[off_datasheet(&id, 20.0, 1.0)], 100, None)
+        .await
+        .samples;
+    let statuses = wait_accepted(&session, &id.status_key(), sent).await;
+    let status = statuses.first().expect("status");
+    assert_eq!(status.samples_accepted, sent, "the bank was replaced");
+    assert!(status.baseline.as_ref().is_some_and(commissioned));
+    let into_commissioning = |events: &[v1::FaultEvent]| {
+        events
+            .iter()
+            .filter(|e| e.to_state == v1::DiagnosisState::Commissioning as i32)
+            .count()
+    };
+    assert_eq!(into_commissioning(&snapshot(&events)), 1);
+
+    // Another model: a new bank, which commissions on it.
+    let changed = fleetdiag_fdi::ThrusterParams {
+        rm: datasheet.rm * 1.02,
+        ..datasheet
+    };
+    announce(changed).await;
+    let more = publish_fleet(&session, &[off_datasheet(&id, 30.0, 1.0)], 100, None)
+        .await
+        .samples;
+    let statuses = wait_accepted(&session, &id.status_key(), more).await;
+    let status = statuses.first().expect("status");
+    assert_eq!(status.state, v1::DiagnosisState::Commissioning as i32);
+    let b = status.baseline.as_ref().expect("baseline");
+    assert_eq!(b.datasheet.as_ref().map(|d| d.rm_ohm), Some(changed.rm));
+    assert_eq!(into_commissioning(&snapshot(&events)), 2);
+    service.stop().await;
+}
