@@ -151,6 +151,7 @@ pub fn baseline_to_wire(
             b.progress = 1.0;
             b.commissioned_ns = base.commissioned_at_ns;
             b.window_s = base.window_s;
+            b.ended_by_change = base.ended_by_change;
             b.commissioned = Some(params_to_wire(&base.commissioned));
             b.parameters = base
                 .parameters
@@ -199,7 +200,9 @@ pub fn baseline_from_wire(b: &v1::Baseline, datasheet: &ThrusterParams) -> Optio
         });
     }
     let parameters: [LearnedParameter; 4] = parameters.try_into().ok()?;
-    let baseline = Baseline::from_parameters(*datasheet, parameters, b.commissioned_ns, b.window_s);
+    let mut baseline =
+        Baseline::from_parameters(*datasheet, parameters, b.commissioned_ns, b.window_s);
+    baseline.ended_by_change = b.ended_by_change;
     baseline.commissioned.validate().ok()?;
     Some(baseline)
 }

@@ -275,3 +275,59 @@ fn a_steady_input_does_not_determine_the_inertia_and_leaves_it_at_the_datasheet(
     );
     assert_eq!(o.false_alarms, 0);
 }
+
+#[test]
+fn a_fault_starting_while_commissioning_ends_it_and_is_diagnosed_not_learned() {
+    for (kind, shape, magnitude) in [
+        (FaultKind::Torque, FaultShape::Step, 0.2),
+        (FaultKind::SpeedSensor, FaultShape::Step, 0.2),
+        (
+            FaultKind::Resistance,
+            FaultShape::SmoothStep { rise_s: 5.0 },
+            0.1,
+        ),
+    ] {
+        let fault = FaultSpec {
+            kind,
+            shape,
+            magnitude,
+            start_s: 5.0,
+            end_s: Some(14.0),
+        };
+        let plant = five_percent_off(ThrusterParams::PAPER);
+        let run = run(plant, true, vec![fault], 15.0);
+        let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+        let (mut ended, mut wrong, mut right_after_s) = (None, 0, None);
+        run.simulate(|rec| {
+            let Ok(out) = bank.step(&rec.sample) else {
+                return;
+            };
+            if out
+                .transition
+                .is_some_and(|t| t.from == DiagnosisState::Commissioning)
+            {
+                ended = bank
+                    .baseline()
+                    .map(|b| (rec.t_s, b.ended_by_change, b.parameters));
+            }
+            match out.state {
+                DiagnosisState::Isolated(k) if k == kind => {
+                    right_after_s.get_or_insert(rec.t_s - fault.start_s);
+                }
+                DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_) => wrong += 1,
+                _ => {}
+            }
+        });
+        let (at_s, by_change, parameters) = ended.expect("commissioning ended");
+        println!("{kind:?}: ended at {at_s:.3} s, isolated after {right_after_s:?} s");
+        assert!(by_change && (5.0..5.5).contains(&at_s), "{kind:?}: {at_s}");
+        assert_eq!(wrong, 0, "{kind:?}");
+        assert!(
+            right_after_s.is_some_and(|s| s < 2.5),
+            "{kind:?}: {right_after_s:?}"
+        );
+        // What was learned before the fault is the plant's.
+        let rm = parameters[Parameter::ArmatureResistance as usize];
+        assert!((rm.learned - plant.rm).abs() < 0.01 * plant.rm, "{rm:?}");
+    }
+}

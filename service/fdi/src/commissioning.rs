@@ -44,6 +44,11 @@
 //!
 //! # Faults are not learned
 //!
+//! While commissioning, each block's observations are first predicted by
+//! the fit so far: a two-sided CUSUM of the standardised prediction errors
+//! (after 2 s of data; reference 1σ, threshold 25σ) detects a change, such
+//! as a fault starting, and commissioning then concludes at once on the
+//! data before it (`ended_by_change`), so that the diagnosis sees the fault.
 //! A learned value further than `datasheet_tolerance` from the datasheet is
 //! not used: the commissioned model keeps the datasheet value, so the
 //! diagnosis reports the deviation as the fault it is (Rm as a resistance
@@ -148,6 +153,9 @@ pub struct Baseline {
     pub commissioned_at_ns: i64,
     /// Data it was learned from, s.
     pub window_s: f64,
+    /// Commissioning ended early at a change in the data (a fault
+    /// starting): the baseline is what the data before it determined.
+    pub ended_by_change: bool,
 }
 
 impl Baseline {
@@ -172,6 +180,7 @@ impl Baseline {
             parameters,
             commissioned_at_ns,
             window_s,
+            ended_by_change: false,
         }
     }
 }
@@ -229,6 +238,24 @@ impl<const N: usize> Normal<N> {
 struct Fit<const P: usize> {
     theta: [f64; P],
     se: [f64; P],
+    /// (XᵀX)⁻¹ of the fitted regressors and the residual variance.
+    inv: [[f64; P]; P],
+    sigma2: f64,
+}
+
+impl<const P: usize> Fit<P> {
+    /// The prediction of a new observation with regressors `x` (the fitted
+    /// ones) and its variance σ²(1 + xᵀ(XᵀX)⁻¹x).
+    fn predict(&self, x: [f64; P]) -> (f64, f64) {
+        let mut quadratic = 0.0;
+        for p in 0..P {
+            for q in 0..P {
+                quadratic += x[p] * self.inv[p][q] * x[q];
+            }
+        }
+        let value = (0..P).map(|p| self.theta[p] * x[p]).sum();
+        (value, self.sigma2 * (1.0 + quadratic))
+    }
 }
 
 /// Solves the 1- or 2-parameter problem on regressors `idx` of `normal`,
@@ -297,7 +324,12 @@ fn solve<const N: usize, const P: usize>(
     for p in 0..P {
         se[p] = (sigma2 * inv[p][p]).sqrt();
     }
-    Some(Fit { theta, se })
+    Some(Fit {
+        theta,
+        se,
+        inv,
+        sigma2,
+    })
 }
 
 /// What the learner needs of the bank's design.
@@ -350,6 +382,66 @@ pub(crate) struct Learner {
     scale_n: f64,
     /// Memory of the fit, s (infinite while commissioning).
     memory_s: f64,
+    /// Two-sided CUSUMs of each group's standardised prediction error
+    /// (electrical, mechanical) while commissioning (module docs).
+    change: [[f64; 2]; 2],
+    /// A change was detected: the data since are not the healthy baseline.
+    pub changed: bool,
+}
+
+/// Blocks of data before the prediction errors are tested (the fit must
+/// have settled).
+const CHANGE_AFTER_BLOCKS: f64 = 200.0;
+/// Reference and threshold of the change CUSUM, in standard deviations of
+/// a prediction error: a shift of 3σ is found in ~12 blocks; with white
+/// errors a false alarm is rarer than e^(−2kh) ≈ 10⁻²¹ per block.
+const CHANGE_DRIFT: f64 = 1.0;
+const CHANGE_THRESHOLD: f64 = 25.0;
+
+impl Learner {
+    /// Tests one block's observation against the group's fit so far
+    /// (before it joins the fit); returns whether the group changed.
+    fn test_change(&mut self, group: usize, z: Option<f64>) -> bool {
+        let Some(z) = z.filter(|z| z.is_finite()) else {
+            return false;
+        };
+        let [up, down] = &mut self.change[group];
+        *up = (*up + z - CHANGE_DRIFT).max(0.0);
+        *down = (*down - z - CHANGE_DRIFT).max(0.0);
+        *up > CHANGE_THRESHOLD || *down > CHANGE_THRESHOLD
+    }
+
+    /// The standardised prediction errors of a block's electrical and
+    /// mechanical observations under the fits so far (None: not tested).
+    fn prediction_errors(
+        &self,
+        d: &LearnerDesign,
+        electrical: Option<([f64; 2], f64)>,
+        mechanical: Option<([f64; 3], f64)>,
+    ) -> [Option<f64>; 2] {
+        if self.memory_s.is_finite() {
+            return [None; 2];
+        }
+        let z = |(value, variance): (f64, f64), y: f64| {
+            (variance > 0.0).then(|| (y - value) / variance.sqrt())
+        };
+        let e = electrical
+            .filter(|_| self.electrical.n >= CHANGE_AFTER_BLOCKS)
+            .and_then(|(x, y)| {
+                let fit = solve(&self.electrical, [0, 1], &[])?;
+                z(fit.predict(x), y)
+            });
+        let m = mechanical
+            .filter(|_| self.mechanical.n >= CHANGE_AFTER_BLOCKS)
+            .and_then(|(x, y)| {
+                let kw = solve(&self.electrical, [0, 1], &[]).map_or(0.0, |f| f.theta[1]);
+                let km = d.params.km * kw / d.params.kw;
+                let fit = solve(&self.mechanical, [0, 1], &[(2, km)])?;
+                let (value, variance) = fit.predict([x[0], x[1]]);
+                z((value + km * x[2], variance), y)
+            });
+        [e, m]
+    }
 }
 
 impl Learner {
@@ -388,13 +480,26 @@ impl Learner {
             1.0
         };
         let load = p.load_torque(middle.speed, middle.eta);
-        if middle.fresh[0] {
+        let electrical = middle.fresh[0].then(|| {
             let x = [-middle.current / p.lm, -middle.speed / p.lm].map(|x| d.r17 * x);
-            self.electrical.add(x, middle.innovation[0], keep);
-        }
-        if middle.fresh[1] {
+            (x, middle.innovation[0])
+        });
+        let mechanical = middle.fresh[1].then(|| {
             let x = [-a, -load / p.j, middle.current / p.j].map(|x| d.r18 * x);
-            self.mechanical.add(x, middle.innovation[1], keep);
+            (x, middle.innovation[1])
+        });
+        let [ze, zm] = self.prediction_errors(d, electrical, mechanical);
+        if self.test_change(0, ze) | self.test_change(1, zm) {
+            // A fault starting now is not learned: this block and what
+            // follows stay out of the fit.
+            self.changed = true;
+            return;
+        }
+        if let Some((x, y)) = electrical {
+            self.electrical.add(x, y, keep);
+        }
+        if let Some((x, y)) = mechanical {
+            self.mechanical.add(x, y, keep);
         }
         for (sum, v) in self.scale_sums.iter_mut().zip([
             a * a,
@@ -483,20 +588,24 @@ impl Learner {
 
     /// The baseline if commissioning concludes now (module docs), at sample
     /// time `t_ns`.
+    /// After a change ([`Self::changed`]) it concludes at once, on the data
+    /// before it.
     pub fn conclude(&self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
         let c = &d.config;
-        if self.elapsed_s < c.min_window_s {
-            return None;
-        }
         let (full, single) = self.fits(d);
         let targets = self.targets(d);
-        let all_determined = full
-            .iter()
-            .zip(&targets)
-            .all(|(f, t)| f.is_some_and(|(_, se)| se <= *t));
-        let timed_out = self.elapsed_s >= c.max_window_s;
-        if !all_determined && !timed_out {
-            return None;
+        if !self.changed {
+            if self.elapsed_s < c.min_window_s {
+                return None;
+            }
+            let all_determined = full
+                .iter()
+                .zip(&targets)
+                .all(|(f, t)| f.is_some_and(|(_, se)| se <= *t));
+            let timed_out = self.elapsed_s >= c.max_window_s;
+            if !all_determined && !timed_out {
+                return None;
+            }
         }
         let ok = |f: Option<(f64, f64)>, i: usize| f.filter(|(_, se)| *se <= targets[i]);
         // Each group: its full fit if adequate, else its one-parameter fit.
@@ -537,12 +646,9 @@ impl Learner {
                 drift_std_error: f64::INFINITY,
             }
         });
-        Some(Baseline::from_parameters(
-            *p,
-            parameters,
-            t_ns,
-            self.elapsed_s,
-        ))
+        let mut baseline = Baseline::from_parameters(*p, parameters, t_ns, self.elapsed_s);
+        baseline.ended_by_change = self.changed;
+        Some(baseline)
     }
 
     /// The drift of each parameter relative to the model the learner runs
