@@ -32,8 +32,8 @@
 //!
 //! A parameter is *determined* when its standard error is at most
 //! `resolution` smallest faults of the kind it could hide (Rm: R̃; kw: the
-//! R̃ with the same effect at the mean operating point; J: the torque
-//! J·a_rms; s: the torque M_rms) and its relative error at most
+//! R̃ with the same effect at the mean operating point, and the torque
+//! km/kw·δkw·I its km carries; J: the torque J·a_rms; s: the torque M_rms) and its relative error at most
 //! `precision`. Commissioning concludes after `min_window_s` once every
 //! parameter is determined, or at `max_window_s` with each group
 //! (electrical, mechanical) from its full fit if both are determined, else
@@ -46,7 +46,7 @@
 //!
 //! While commissioning, each block's observations are first predicted by
 //! the fit so far: a two-sided CUSUM of the standardised prediction errors
-//! (after 2 s of data; reference 1σ, threshold 25σ) detects a change, such
+//! (after 1 s of data; reference 1σ, threshold 25σ) detects a change, such
 //! as a fault starting, and commissioning then concludes at once on the
 //! data before it (`ended_by_change`), so that the diagnosis sees the fault.
 //! A learned value further than `datasheet_tolerance` from the datasheet is
@@ -391,7 +391,7 @@ pub(crate) struct Learner {
 
 /// Blocks of data before the prediction errors are tested (the fit must
 /// have settled).
-const CHANGE_AFTER_BLOCKS: f64 = 200.0;
+const CHANGE_AFTER_BLOCKS: f64 = 100.0;
 /// Reference and threshold of the change CUSUM, in standard deviations of
 /// a prediction error: a shift of 3σ is found in ~12 blocks; with white
 /// errors a false alarm is rarer than e^(−2kh) ≈ 10⁻²¹ per block.
@@ -542,9 +542,13 @@ impl Learner {
         let r = d.config.resolution;
         let min_r = d.min_resistance_ohm;
         let min_t = d.min_torque_nm;
+        let p = &d.params;
         [
             r * min_r,
-            r * min_r * current / speed.max(1e-9),
+            // kw moves km with it: its error is a resistance-like one on
+            // (17) and a torque km/kw·δkw·I on (18).
+            (r * min_r * current / speed.max(1e-9))
+                .min(r * min_t * p.kw / (p.km * current).max(1e-12)),
             // ε and s − 1 are relative: J ε a_rms and (s − 1) M_rms are the
             // torques they hide.
             r * min_t / (d.params.j * a2.sqrt()).max(1e-12),
