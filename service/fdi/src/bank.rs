@@ -913,11 +913,7 @@ impl Bank {
         if !self.commissioning {
             return None;
         }
-        Some(
-            self.learner
-                .as_ref()
-                .map_or(0.0, |l| l.progress(&self.datasheet.learner)),
-        )
+        Some(self.learner.as_ref().map_or(0.0, |l| l.progress()))
     }
 
     /// The commissioned baseline, with the learned parameters' drift.
@@ -977,7 +973,7 @@ impl Bank {
         if self.commissioning {
             let learner = self.learner.as_mut()?;
             learner.add(&self.datasheet.learner, block);
-            let baseline = learner.conclude(&self.datasheet.learner, t_ns)?;
+            let baseline = learner.check(&self.datasheet.learner, t_ns)?;
             // A commissioned model the synthesis refuses leaves the datasheet's.
             let design = BankDesign::new(baseline.commissioned, self.datasheet.config)
                 .unwrap_or_else(|_| self.datasheet.clone());

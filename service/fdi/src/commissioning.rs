@@ -387,7 +387,14 @@ pub(crate) struct Learner {
     change: [[f64; 2]; 2],
     /// A change was detected: the data since are not the healthy baseline.
     pub changed: bool,
+    /// Progress at the last check, and blocks added since.
+    progress: f64,
+    unchecked_blocks: u32,
 }
+
+/// Blocks between two checks of whether commissioning concludes (each
+/// check solves the fits): 100 ms at the default block.
+const CHECK_EVERY_BLOCKS: u32 = 10;
 
 /// Blocks of data before the prediction errors are tested (the fit must
 /// have settled).
@@ -556,8 +563,25 @@ impl Learner {
         ]
     }
 
+    /// Progress of commissioning in [0, 1] at the last check.
+    pub fn progress(&self) -> f64 {
+        self.progress
+    }
+
+    /// Every [`CHECK_EVERY_BLOCKS`] blocks (and at once after a change):
+    /// the progress, and the baseline if commissioning concludes now.
+    pub fn check(&mut self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
+        self.unchecked_blocks += 1;
+        if self.unchecked_blocks < CHECK_EVERY_BLOCKS && !self.changed {
+            return None;
+        }
+        self.unchecked_blocks = 0;
+        self.progress = self.measure_progress(d);
+        self.conclude(d, t_ns)
+    }
+
     /// Progress of commissioning in [0, 1].
-    pub fn progress(&self, d: &LearnerDesign) -> f64 {
+    fn measure_progress(&self, d: &LearnerDesign) -> f64 {
         let c = &d.config;
         if self.elapsed_s >= c.max_window_s {
             return 1.0;
@@ -594,7 +618,7 @@ impl Learner {
     /// time `t_ns`.
     /// After a change ([`Self::changed`]) it concludes at once, on the data
     /// before it.
-    pub fn conclude(&self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
+    fn conclude(&self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
         let c = &d.config;
         let (full, single) = self.fits(d);
         let targets = self.targets(d);
