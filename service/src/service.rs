@@ -875,40 +875,39 @@ fn estimate_due(entry: &mut Entry, out: &Output, interval_ns: i64) -> bool {
     false
 }
 
-/// The queryable of `diag/*/thruster/*/commission`: an operator's query
-/// re-commissions every matching thruster (the router lets only operators
-/// send it) and is answered with each one's restarted baseline, on its
-/// commission key (the new baseline follows on its baseline key).
-async fn declare_commission(
+/// One reply of a queryable: its key and encoded message.
+type Reply = (String, Vec<u8>);
+
+/// A queryable answered by every worker: each query's key expression goes
+/// to all of them as `request`, and each answer is replied on the key (with
+/// the payload) that `reply` gives it.
+async fn declare_fan_out<T: Send + 'static>(
     session: &zenoh::Session,
+    key_expr: &'static str,
     control: Arc<Vec<mpsc::Sender<Control>>>,
+    request: fn(OwnedKeyExpr, oneshot::Sender<Vec<T>>) -> Control,
+    reply: fn(&T) -> Option<Reply>,
 ) -> zenoh::Result<zenoh::query::Queryable<()>> {
     let runtime = tokio::runtime::Handle::current();
     session
-        .declare_queryable(keys::ALL_COMMISSION)
+        .declare_queryable(key_expr)
         .callback(move |query| {
             let control = control.clone();
             runtime.spawn(async move {
                 let selector: OwnedKeyExpr = query.key_expr().clone().into_owned().into();
-                let mut baselines = Vec::new();
+                let mut answers = Vec::new();
                 for tx in control.iter() {
-                    let (reply, rx) = oneshot::channel();
-                    let request = Control::Recommission {
-                        selector: selector.clone(),
-                        reply,
-                    };
-                    if tx.send(request).await.is_ok()
-                        && let Ok(mut b) = rx.await
+                    let (tx_reply, rx) = oneshot::channel();
+                    if tx.send(request(selector.clone(), tx_reply)).await.is_ok()
+                        && let Ok(mut part) = rx.await
                     {
-                        baselines.append(&mut b);
+                        answers.append(&mut part);
                     }
                 }
-                for b in baselines {
-                    let Ok(id) = ThrusterId::new(&b.vehicle_id, &b.thruster_id) else {
-                        continue;
-                    };
-                    if let Err(e) = query.reply(id.commission_key(), codec::encode(&b)).await {
-                        tracing::warn!(error = %e, "commission reply failed");
+                let replies: Vec<Reply> = answers.iter().filter_map(reply).collect();
+                for (key, payload) in replies {
+                    if let Err(e) = query.reply(key, payload).await {
+                        tracing::warn!(key_expr, error = %e, "reply failed");
                     }
                 }
             });
@@ -1212,46 +1211,34 @@ pub async fn run(
         .callback(move |sample| r.ingest(sample.key_expr(), sample.payload(), Instant::now()))
         .await
         .map_err(|e| zerr("subscribing to models", e))?;
-    let runtime = tokio::runtime::Handle::current();
     let control = Arc::new(control_tx);
-    let status_control = control.clone();
-    let queryable = session
-        .declare_queryable(keys::ALL_STATUS)
-        .callback(move |query| {
-            let control = status_control.clone();
-            runtime.spawn(async move {
-                let selector = query.key_expr().clone().into_owned();
-                let selector: OwnedKeyExpr = selector.into();
-                let mut statuses = Vec::new();
-                for tx in control.iter() {
-                    let (reply, rx) = oneshot::channel();
-                    if tx
-                        .send(Control::Status {
-                            selector: selector.clone(),
-                            reply,
-                        })
-                        .await
-                        .is_ok()
-                        && let Ok(mut s) = rx.await
-                    {
-                        statuses.append(&mut s);
-                    }
-                }
-                for s in statuses {
-                    let Ok(id) = ThrusterId::new(&s.vehicle_id, &s.thruster_id) else {
-                        continue;
-                    };
-                    if let Err(e) = query.reply(id.status_key(), codec::encode(&s)).await {
-                        tracing::warn!(error = %e, "status reply failed");
-                    }
-                }
-            });
-        })
-        .await
-        .map_err(|e| zerr("declaring the status queryable", e))?;
-    let commission = declare_commission(&session, control.clone())
-        .await
-        .map_err(|e| zerr("declaring the commission queryable", e))?;
+    let queryable = declare_fan_out(
+        &session,
+        keys::ALL_STATUS,
+        control.clone(),
+        |selector, reply| Control::Status { selector, reply },
+        |s: &v1::ThrusterStatus| {
+            let id = ThrusterId::new(&s.vehicle_id, &s.thruster_id).ok()?;
+            Some((id.status_key(), codec::encode(s)))
+        },
+    )
+    .await
+    .map_err(|e| zerr("declaring the status queryable", e))?;
+    // An operator's query re-commissions every matching thruster (the
+    // router lets only operators send it); each replies with its restarted
+    // baseline on its commission key (the new one follows on its baseline key).
+    let commission = declare_fan_out(
+        &session,
+        keys::ALL_COMMISSION,
+        control.clone(),
+        |selector, reply| Control::Recommission { selector, reply },
+        |b: &v1::Baseline| {
+            let id = ThrusterId::new(&b.vehicle_id, &b.thruster_id).ok()?;
+            Some((id.commission_key(), codec::encode(b)))
+        },
+    )
+    .await
+    .map_err(|e| zerr("declaring the commission queryable", e))?;
     let history = declare_history(&session, store.clone())
         .await
         .map_err(|e| zerr("declaring the history queryable", e))?;

@@ -202,3 +202,20 @@ pub async fn wait_accepted(
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
+
+/// Sends a query on a thruster's commission key from `session` and returns
+/// the restarted baseline it is answered with (None: no answer within
+/// `within`, as when the router refuses the query).
+pub async fn recommission(
+    session: &zenoh::Session,
+    commission_key: &str,
+    within: Duration,
+) -> Option<v1::Baseline> {
+    let replies = session.get(commission_key).await.expect("query sent");
+    let reply = tokio::time::timeout(within, replies.recv_async())
+        .await
+        .ok()?
+        .ok()?;
+    let sample = reply.result().ok()?;
+    Some(codec::decode_baseline(&sample.payload().to_bytes()).expect("a baseline"))
+}

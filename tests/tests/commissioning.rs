@@ -11,7 +11,7 @@ use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{Noise, ThrusterRun};
 use fleetdiag_tests::{
-    Collected, Service, TIMEOUT, collect, logs_from_env, snapshot, wait_accepted,
+    Collected, Service, TIMEOUT, collect, logs_from_env, recommission, snapshot, wait_accepted,
 };
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
@@ -143,13 +143,9 @@ async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_o
     assert!(snapshot(&events).is_empty(), "{:?}", snapshot(&events));
 
     // 3. An operator's query starts commissioning over.
-    let replies = consumer.get(id.commission_key()).await.expect("query sent");
-    let reply = tokio::time::timeout(TIMEOUT, replies.recv_async())
+    let restarted = recommission(&consumer, &id.commission_key(), TIMEOUT)
         .await
-        .expect("answered in time")
-        .expect("a reply");
-    let restarted = codec::decode_baseline(&reply.result().expect("ok").payload().to_bytes())
-        .expect("a baseline");
+        .expect("answered");
     assert_eq!(restarted.state, v1::BaselineState::Commissioning as i32);
     assert_eq!(restarted.progress, 0.0);
     let report2 = tokio::time::timeout(

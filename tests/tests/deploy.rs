@@ -16,7 +16,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
-use fleetdiag_tests::{TIMEOUT, collect, free_port, logs_from_env, snapshot};
+use fleetdiag_tests::{TIMEOUT, collect, free_port, logs_from_env, recommission, snapshot};
 use tokio::sync::oneshot;
 
 fn repo() -> PathBuf {
@@ -327,24 +327,19 @@ async fn access_control_holds(quic: bool) {
     // 4. Only an operator re-commissions: the consumer's query is refused by
     // the router (no reply), the operator's is answered.
     let commission = own.id.commission_key();
-    let refused = consumer.get(commission.clone()).await.expect("query sent");
     assert!(
-        tokio::time::timeout(Duration::from_secs(2), refused.recv_async())
+        recommission(&consumer, &commission, Duration::from_secs(2))
             .await
-            .map_or(true, |r| r.is_err() || r.is_ok_and(|r| r.result().is_err())),
+            .is_none(),
         "a consumer re-commissioned a thruster"
     );
     let st = wait_status(&consumer, &own.id, sent.samples).await;
     let baseline = st[0].baseline.as_ref().expect("baseline in the status");
     assert_eq!(baseline.state, v1::BaselineState::Commissioned as i32);
     let operator = d.client("operator-client.json5").await;
-    let answered = operator.get(commission).await.expect("query sent");
-    let reply = tokio::time::timeout(TIMEOUT, answered.recv_async())
+    let restarted = recommission(&operator, &commission, TIMEOUT)
         .await
-        .expect("answered in time")
-        .expect("a reply");
-    let restarted = codec::decode_baseline(&reply.result().expect("ok").payload().to_bytes())
-        .expect("a baseline");
+        .expect("the operator's query is answered");
     assert_eq!(restarted.state, v1::BaselineState::Commissioning as i32);
 
     // 5. A wrong password is refused at connect.
