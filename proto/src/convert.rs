@@ -114,8 +114,8 @@ pub enum BaselineView<'a> {
     Datasheet,
 }
 
-/// Finite or 0, for the wire.
-fn finite(x: f64) -> f64 {
+/// Finite or 0, for the wire: no NaN or infinity reaches a message.
+pub fn finite(x: f64) -> f64 {
     if x.is_finite() { x } else { 0.0 }
 }
 

@@ -31,7 +31,7 @@ use crate::journal::{self, JournalSender};
 use crate::observe::{self, Reason};
 use crate::store::{EventStore, HistoryRange};
 use crate::wire;
-use fleetdiag_proto::convert::BaselineView;
+use fleetdiag_proto::convert::{BaselineView, finite};
 
 /// Work for a worker, in arrival order. The payload travels undecoded (a
 /// reference-counted buffer, no copy) and is decoded once, by its worker,
@@ -155,7 +155,6 @@ impl Entry {
     ) -> v1::ThrusterStatus {
         let state = self.bank.state();
         let est = self.bank.estimates();
-        let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
         let detectable = self.bank.detectable().unwrap_or_default();
         let status = v1::ThrusterStatus {
             vehicle_id: self.id.vehicle.clone(),
@@ -351,8 +350,7 @@ impl Worker {
             Control::Recommission { selector, reply } => {
                 let mut baselines = Vec::new();
                 for (stream, e) in &mut self.banks {
-                    let key = e.id.commission_key();
-                    if !keyexpr::new(key.as_str()).is_ok_and(|k| selector.intersects(k)) {
+                    if !selects(&selector, &e.id.commission_key()) {
                         continue;
                     }
                     e.bank.recommission();
@@ -365,9 +363,7 @@ impl Worker {
                 let _ = reply.send(baselines);
             }
             Control::Status { selector, reply } => {
-                let wanted = |id: &ThrusterId| {
-                    keyexpr::new(id.status_key().as_str()).is_ok_and(|k| selector.intersects(k))
-                };
+                let wanted = |id: &ThrusterId| selects(&selector, &id.status_key());
                 let mut statuses: Vec<v1::ThrusterStatus> = self
                     .banks
                     .iter()
@@ -727,12 +723,12 @@ impl Worker {
         let baseline = entry.baseline_due(&self.instance);
         self.metrics.accepted.increment(accepted);
         self.metrics.batches.increment(1);
+        if baseline.is_none() && events.is_empty() && estimates.is_empty() {
+            return;
+        }
         let id = entry.id.clone();
         if let Some(b) = baseline {
             self.publish_baseline(&id, b).await;
-        }
-        if events.is_empty() && estimates.is_empty() {
-            return;
         }
         if !events.is_empty() {
             // In-memory store: publish now, keep for history after. Durable
@@ -873,6 +869,11 @@ fn estimate_due(entry: &mut Entry, out: &Output, interval_ns: i64) -> bool {
         return true;
     }
     false
+}
+
+/// Whether a query's key expression covers `key`.
+fn selects(selector: &OwnedKeyExpr, key: &str) -> bool {
+    keyexpr::new(key).is_ok_and(|k| selector.intersects(k))
 }
 
 /// One reply of a queryable: its key and encoded message.

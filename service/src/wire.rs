@@ -4,6 +4,7 @@ use fleetdiag_fdi::{DiagnosisState, Estimates, Output, Sample, Transition};
 use fleetdiag_proto::keys::ThrusterId;
 use fleetdiag_proto::v1;
 
+use fleetdiag_proto::convert::finite;
 pub use fleetdiag_proto::convert::{
     ModelError, kind_from_wire, kind_to_wire, model_from_wire, model_to_wire, state_to_wire,
 };
@@ -35,11 +36,6 @@ pub fn samples_into(b: &v1::MeasurementBatch, out: &mut Vec<Sample>) {
                 },
             ),
     );
-}
-
-/// Replaces a non-finite number by 0 so that no NaN reaches a message.
-fn finite(x: f64) -> f64 {
-    if x.is_finite() { x } else { 0.0 }
 }
 
 /// The identified faults of a state: one when isolated, two when multiple.

@@ -611,10 +611,9 @@ pub struct Bank {
     baseline: Option<Box<Baseline>>,
     /// Learning the baseline; no diagnosis yet.
     commissioning: bool,
-    /// Commissioning's start has been reported (an event from
-    /// `state_before_commissioning`).
-    commissioning_announced: bool,
-    state_before_commissioning: DiagnosisState,
+    /// Commissioning started and the next sample reports it: the state
+    /// it leaves.
+    announce_from: Option<DiagnosisState>,
     /// Incremented when the baseline is learned or its drift moves.
     baseline_revision: u32,
     /// Closed blocks since the drift was last read.
@@ -848,8 +847,7 @@ impl Bank {
             learner: commissioning.then(|| Box::new(Learner::new(f64::INFINITY))),
             baseline: None,
             commissioning,
-            commissioning_announced: false,
-            state_before_commissioning: DiagnosisState::Healthy,
+            announce_from: commissioning.then_some(DiagnosisState::Healthy),
             baseline_revision: 0,
             drift_blocks: 0,
             learn_quiet_until_ns: i64::MIN,
@@ -901,7 +899,7 @@ impl Bank {
         let before = self.state();
         *self = Self::from_design(datasheet);
         self.prev = prev;
-        self.state_before_commissioning = before;
+        self.announce_from = Some(before);
         self.reinit_pending = true;
         self.commissioning = true;
         self.learner = Some(Box::new(Learner::new(f64::INFINITY)));
@@ -956,6 +954,7 @@ impl Bank {
         self.learner = Some(Box::new(Learner::new(memory)));
         self.baseline = Some(Box::new(baseline));
         self.commissioning = false;
+        self.announce_from = None;
         self.baseline_revision = self.baseline_revision.wrapping_add(1);
     }
 
@@ -1074,12 +1073,6 @@ impl Bank {
                 speed_bias_rad_s,
             }
         })
-    }
-
-    /// What the identified sizes say for the isolation logic after the
-    /// last block ([`crate::isolation::SizeEvidence`]).
-    pub fn size_evidence(&self) -> crate::isolation::SizeEvidence {
-        self.evidence.sizes()
     }
 
     /// λ of the input path in use: the fraction of the next sample's input
@@ -1224,10 +1217,9 @@ impl Bank {
             }
         };
         let mut transition = None;
-        if self.commissioning && !self.commissioning_announced {
-            self.commissioning_announced = true;
+        if let Some(from) = self.announce_from.take() {
             transition = Some(Transition {
-                from: self.state_before_commissioning,
+                from,
                 to: DiagnosisState::Commissioning,
                 at_ns: sample.t_ns,
                 onset_ns: sample.t_ns,

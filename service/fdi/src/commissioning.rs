@@ -576,21 +576,22 @@ impl Learner {
             return None;
         }
         self.unchecked_blocks = 0;
-        self.progress = self.measure_progress(d);
-        self.conclude(d, t_ns)
+        let (full, single) = self.fits(d);
+        let targets = self.targets(d);
+        self.progress = self.measure_progress(d, &full, &targets);
+        self.conclude(d, t_ns, &full, &single, &targets)
     }
 
-    /// Progress of commissioning in [0, 1].
-    fn measure_progress(&self, d: &LearnerDesign) -> f64 {
+    /// Progress of commissioning in [0, 1], from the full fits and the
+    /// parameters' target standard errors.
+    fn measure_progress(&self, d: &LearnerDesign, full: &Estimates4, target: &[f64; 4]) -> f64 {
         let c = &d.config;
         if self.elapsed_s >= c.max_window_s {
             return 1.0;
         }
-        let (full, _) = self.fits(d);
-        let target = self.targets(d);
         let data = full
             .iter()
-            .zip(&target)
+            .zip(target)
             .map(|(fit, t)| fit.map_or(0.0, |(_, se)| (t / se).powi(2).min(1.0)))
             .fold(1.0, f64::min);
         (self.elapsed_s / c.min_window_s.max(1e-9))
@@ -615,20 +616,25 @@ impl Learner {
     }
 
     /// The baseline if commissioning concludes now (module docs), at sample
-    /// time `t_ns`.
+    /// time `t_ns`, from the full and one-parameter fits and the targets.
     /// After a change ([`Self::changed`]) it concludes at once, on the data
     /// before it.
-    fn conclude(&self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
+    fn conclude(
+        &self,
+        d: &LearnerDesign,
+        t_ns: i64,
+        full: &Estimates4,
+        single: &Estimates4,
+        targets: &[f64; 4],
+    ) -> Option<Baseline> {
         let c = &d.config;
-        let (full, single) = self.fits(d);
-        let targets = self.targets(d);
         if !self.changed {
             if self.elapsed_s < c.min_window_s {
                 return None;
             }
             let all_determined = full
                 .iter()
-                .zip(&targets)
+                .zip(targets)
                 .all(|(f, t)| f.is_some_and(|(_, se)| se <= *t));
             let timed_out = self.elapsed_s >= c.max_window_s;
             if !all_determined && !timed_out {

@@ -122,8 +122,8 @@ pub(crate) struct Evidence {
     /// Sample time of the first block of the noise warm-up.
     warmup_from_ns: Option<i64>,
     established: bool,
-    credible: [bool; 3],
-    /// What the sizes say for the isolation logic (credible is above).
+    /// What the sizes say for the isolation logic: each kind's credibility
+    /// alone (module docs) and the two-fault evidence.
     sizes: SizeEvidence,
     /// The isolated single kind (set by the bank), whose snapshots the
     /// two-fault logic compares against.
@@ -193,10 +193,7 @@ impl Evidence {
     /// are credible alone (module docs), and the two-fault evidence.
     #[inline]
     pub fn sizes(&self) -> SizeEvidence {
-        SizeEvidence {
-            credible: self.credible,
-            ..self.sizes
-        }
+        self.sizes
     }
 
     /// The largest |block mean| of the residuals in the last block, in
@@ -385,7 +382,6 @@ impl Evidence {
         self.level = [0.0; 3];
         self.slope = [0.0; 3];
         self.variance = [f64::INFINITY; 3];
-        self.credible = [false; 3];
         self.sizes = SizeEvidence::default();
         self.snapshots = [Snapshot::default(); 2];
     }
@@ -626,7 +622,7 @@ impl Evidence {
         let predicted = g * self.level[speed];
         let explains = (self.level[torque] - predicted).abs()
             <= 4.0 * (se[torque].powi(2) + (g * se[speed]).powi(2)).sqrt() + 0.2 * predicted.abs();
-        self.credible = [0, 1, 2].map(|k| {
+        self.sizes.credible = [0, 1, 2].map(|k| {
             let size = self.level[k].abs();
             let large = size.is_finite()
                 && se[k].is_finite()
@@ -719,7 +715,7 @@ impl Evidence {
             set
         });
         self.sizes = SizeEvidence {
-            credible: self.credible,
+            credible: self.sizes.credible,
             misfit,
             added,
             pair_significant,
@@ -799,7 +795,7 @@ impl Evidence {
             if sensitive {
                 self.trackers[k].restart();
                 self.variance[k] = f64::INFINITY;
-                self.credible[k] = false;
+                self.sizes.credible[k] = false;
             }
         }
     }
