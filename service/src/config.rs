@@ -232,6 +232,9 @@ pub enum ConfigError {
     /// A value is out of range.
     #[error("invalid config: {0}")]
     Value(String),
+    /// The `[zenoh]` section does not make a zenoh config.
+    #[error("invalid config: [zenoh]")]
+    Zenoh(#[from] crate::link::LinkError),
 }
 
 /// `*` glob matching on ids.
@@ -388,39 +391,23 @@ impl LoadedConfig {
         }
     }
 
-    /// The zenoh configuration.
+    /// The zenoh configuration: [`crate::link::Link`] of the `[zenoh]`
+    /// section, and its receive buffer.
     pub fn zenoh_config(&self) -> Result<zenoh::Config, ConfigError> {
         let z = &self.config.zenoh;
-        let bad = |e: zenoh::Error| ConfigError::Value(format!("zenoh: {e}"));
-        let mut c = match &z.config_file {
-            Some(p) => zenoh::Config::from_file(p).map_err(bad)?,
-            None => zenoh::Config::default(),
+        let link = crate::link::Link {
+            mode: z.mode.clone(),
+            connect: z.connect.clone(),
+            listen: z.listen.clone(),
+            config_file: z.config_file.clone(),
+            multicast_scouting: z.multicast_scouting,
         };
-        let json = |v: &Vec<String>| serde_json_list(v);
-        c.insert_json5("mode", &format!("{:?}", z.mode))
-            .map_err(bad)?;
-        if !z.connect.is_empty() {
-            c.insert_json5("connect/endpoints", &json(&z.connect))
-                .map_err(bad)?;
-        }
-        if !z.listen.is_empty() {
-            c.insert_json5("listen/endpoints", &json(&z.listen))
-                .map_err(bad)?;
-        }
-        c.insert_json5(
-            "scouting/multicast/enabled",
-            if z.multicast_scouting {
-                "true"
-            } else {
-                "false"
-            },
-        )
-        .map_err(bad)?;
-        c.insert_json5(
+        let mut c = link.zenoh_config()?;
+        crate::link::set(
+            &mut c,
             "transport/link/rx/buffer_size",
             &z.rx_buffer_bytes.max(1).to_string(),
-        )
-        .map_err(bad)?;
+        )?;
         refuse_tls_endpoints(&c)?;
         Ok(c)
     }
@@ -458,11 +445,6 @@ fn refuse_tls_endpoints(c: &zenoh::Config) -> Result<(), ConfigError> {
          \"Why QUIC, on one stream\")",
         found.join(", ")
     )))
-}
-
-fn serde_json_list(items: &[String]) -> String {
-    let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
-    format!("[{}]", quoted.join(","))
 }
 
 #[cfg(test)]

@@ -1,14 +1,14 @@
 //! fleetdiag: the fleet thruster diagnosis service. The pure diagnosis core
 //! is the `fleetdiag-fdi` crate (re-exported as [`fdi`]); this crate is the
-//! shell around it: configuration, the Zenoh service, the consumer, the
-//! demo, model files and the offline replay.
+//! shell around it: configuration, the Zenoh service, the consumer, model files
+//! and the offline replay. The demo is `fleetdiag-sim demo`.
 
 pub use fleetdiag_fdi as fdi;
 pub use fleetdiag_proto as proto;
 
 pub mod config;
-pub mod demo;
 pub mod journal;
+pub mod link;
 pub mod model_file;
 pub mod observe;
 pub mod replay;

@@ -75,19 +75,6 @@ enum Command {
         #[arg(long)]
         zenoh_config: Option<PathBuf>,
     },
-    /// The whole product in one process on loopback: simulated fleet with the
-    /// paper's faults, the service, and a scored summary.
-    Demo {
-        /// Vehicles.
-        #[arg(long, default_value_t = 3)]
-        vehicles: usize,
-        /// Thrusters per vehicle.
-        #[arg(long, default_value_t = 4)]
-        thrusters: usize,
-        /// Simulated time per wall time.
-        #[arg(long, default_value_t = 8.0)]
-        speedup: f64,
-    },
     /// Replays a recorded CSV (t,u,omega,current,eta) through the observer bank.
     Replay {
         /// Thruster model file ([thruster] section, optional tuning). Default: the paper's thruster.
@@ -212,44 +199,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             init_logging();
             runtime()?.block_on(async {
-                let e = |e: zenoh::Error| anyhow::anyhow!("{e}");
-                let mut c = match &zenoh_config {
-                    Some(p) => zenoh::Config::from_file(p).map_err(e)?,
-                    None => zenoh::Config::default(),
+                let link = fleetdiag::link::Link {
+                    config_file: zenoh_config,
+                    ..fleetdiag::link::Link::connecting(&mode, &connect)
                 };
-                c.insert_json5("mode", &format!("{mode:?}")).map_err(e)?;
-                let list: Vec<String> = connect.iter().map(|s| format!("{s:?}")).collect();
-                c.insert_json5("connect/endpoints", &format!("[{}]", list.join(",")))
-                    .map_err(e)?;
-                c.insert_json5("scouting/multicast/enabled", "false")
-                    .map_err(e)?;
-                let session = zenoh::open(c).await.map_err(e)?;
+                let session = link.open().await?;
                 let mut out = std::io::stdout();
                 fleetdiag::watch::watch(&session, &key, shutdown_signal(), &mut out).await?;
-                session.close().await.map_err(e)?;
-                Ok(())
-            })
-        }
-        Command::Demo {
-            vehicles,
-            thrusters,
-            speedup,
-        } => {
-            let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,zenoh=error"));
-            let _ = tracing_subscriber::fmt()
-                .with_env_filter(filter)
-                .with_writer(std::io::stderr)
-                .try_init();
-            runtime()?.block_on(async {
-                let opts = fleetdiag::demo::DemoOptions {
-                    vehicles,
-                    thrusters,
-                    speedup,
-                    ..Default::default()
-                };
-                let report = fleetdiag::demo::run(opts).await?;
-                print!("{}", fleetdiag::demo::summary(&report));
+                session
+                    .close()
+                    .await
+                    .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
                 Ok(())
             })
         }

@@ -8,6 +8,75 @@ use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1::{self, DiagnosisState, FaultKind};
 
+/// What went wrong while following the service.
+#[derive(Debug, thiserror::Error)]
+pub enum WatchError {
+    /// A query could not be sent.
+    #[error("query {selector}")]
+    Query {
+        /// The selector.
+        selector: String,
+        /// Zenoh's reason.
+        #[source]
+        source: zenoh::Error,
+    },
+    /// The service (or the router) answered a query with an error.
+    #[error("query {selector} refused: {reason}")]
+    Refused {
+        /// The selector.
+        selector: String,
+        /// The error reply's text.
+        reason: String,
+    },
+    /// A subscription could not be declared.
+    #[error("subscribing to {key}")]
+    Subscribe {
+        /// The key expression.
+        key: String,
+        /// Zenoh's reason.
+        #[source]
+        source: zenoh::Error,
+    },
+    /// A reply is not a valid message.
+    #[error("undecodable reply")]
+    Decode(#[from] codec::DecodeError),
+    /// An event or status names an invalid thruster.
+    #[error("invalid thruster id in a reply")]
+    Key(#[from] keys::KeyError),
+    /// The service's liveliness token did not appear in time.
+    #[error("service instance {instance} never became visible")]
+    NotVisible {
+        /// The instance id.
+        instance: String,
+    },
+    /// Writing the table failed.
+    #[error("writing the event table")]
+    Output(#[from] std::io::Error),
+}
+
+/// Waits until the liveliness token of service instance `instance` is
+/// visible from `session`, up to `within`.
+pub async fn wait_for_instance(
+    session: &zenoh::Session,
+    instance: &str,
+    within: std::time::Duration,
+) -> Result<(), WatchError> {
+    let key = keys::instance_key(instance)?;
+    let deadline = std::time::Instant::now() + within;
+    while std::time::Instant::now() < deadline {
+        if let Ok(replies) = session.liveliness().get(&key).await
+            && let Ok(reply) = replies.recv_async().await
+            && reply.result().is_ok()
+        {
+            return Ok(());
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    Err(WatchError::NotVisible {
+        instance: instance.to_string(),
+    })
+}
+
 /// Header of the event table.
 pub const HEADER: &str = "sample time (UTC)  vehicle        thruster   seq   transition              fault          magnitude        r1 (A)     r2 (rad/s)";
 
@@ -119,12 +188,15 @@ pub fn rejected(status: &v1::ThrusterStatus, reason: &str) -> u64 {
 pub async fn query_status(
     session: &zenoh::Session,
     selector: &str,
-) -> anyhow::Result<Vec<v1::ThrusterStatus>> {
+) -> Result<Vec<v1::ThrusterStatus>, WatchError> {
     let replies = session
         .get(selector)
         .timeout(std::time::Duration::from_secs(5))
         .await
-        .map_err(|e| anyhow::anyhow!("status query: {e}"))?;
+        .map_err(|source| WatchError::Query {
+            selector: selector.to_string(),
+            source,
+        })?;
     let mut out = Vec::new();
     while let Ok(reply) = replies.recv_async().await {
         if let Ok(sample) = reply.result()
@@ -147,25 +219,25 @@ pub async fn query_status(
 pub async fn query_history(
     session: &zenoh::Session,
     selector: &str,
-) -> anyhow::Result<Vec<v1::FaultEvent>> {
+) -> Result<Vec<v1::FaultEvent>, WatchError> {
     let replies = session
         .get(selector)
         .consolidation(zenoh::query::ConsolidationMode::None)
         .timeout(std::time::Duration::from_secs(10))
         .await
-        .map_err(|e| anyhow::anyhow!("history query {selector}: {e}"))?;
+        .map_err(|source| WatchError::Query {
+            selector: selector.to_string(),
+            source,
+        })?;
     let mut out = Vec::new();
     while let Ok(reply) = replies.recv_async().await {
         match reply.result() {
-            Ok(sample) => out.push(
-                codec::decode_event(&sample.payload().to_bytes())
-                    .map_err(|e| anyhow::anyhow!("history reply: {e}"))?,
-            ),
+            Ok(sample) => out.push(codec::decode_event(&sample.payload().to_bytes())?),
             Err(e) => {
-                return Err(anyhow::anyhow!(
-                    "history query {selector} refused: {}",
-                    String::from_utf8_lossy(&e.payload().to_bytes())
-                ));
+                return Err(WatchError::Refused {
+                    selector: selector.to_string(),
+                    reason: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
+                });
             }
         }
     }
@@ -230,7 +302,7 @@ impl EventFollower {
         id: &ThrusterId,
         after: u64,
         before: u64,
-    ) -> anyhow::Result<Vec<v1::FaultEvent>> {
+    ) -> Result<Vec<v1::FaultEvent>, WatchError> {
         let selector = format!("{}?after_seq={after}", id.history_key());
         let mut events = Vec::new();
         // An event published a moment ago may not be stored yet (with an
@@ -263,7 +335,7 @@ impl EventFollower {
         &mut self,
         session: &zenoh::Session,
         event: v1::FaultEvent,
-    ) -> anyhow::Result<Vec<(v1::FaultEvent, Delivery)>> {
+    ) -> Result<Vec<(v1::FaultEvent, Delivery)>, WatchError> {
         let key = cursor_key(&event.instance_id, &event.vehicle_id, &event.thruster_id);
         let seq = event.event_sequence;
         let mut out = Vec::new();
@@ -296,7 +368,7 @@ impl EventFollower {
         &mut self,
         session: &zenoh::Session,
         statuses: &[v1::ThrusterStatus],
-    ) -> anyhow::Result<Vec<v1::FaultEvent>> {
+    ) -> Result<Vec<v1::FaultEvent>, WatchError> {
         let mut out = Vec::new();
         for s in statuses {
             let key = cursor_key(&s.instance_id, &s.vehicle_id, &s.thruster_id);
@@ -331,19 +403,26 @@ pub async fn follow(
     session: &zenoh::Session,
     key: &str,
     stop: impl std::future::Future<Output = ()>,
-    mut on_status: impl FnMut(&[v1::ThrusterStatus]) -> anyhow::Result<()>,
-    mut on_event: impl FnMut(&v1::FaultEvent, Delivery) -> anyhow::Result<()>,
-) -> anyhow::Result<EventFollower> {
-    let subscriber = session
-        .declare_subscriber(key)
-        .await
-        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+    mut on_status: impl FnMut(&[v1::ThrusterStatus]) -> Result<(), WatchError>,
+    mut on_event: impl FnMut(&v1::FaultEvent, Delivery) -> Result<(), WatchError>,
+) -> Result<EventFollower, WatchError> {
+    let subscriber =
+        session
+            .declare_subscriber(key)
+            .await
+            .map_err(|source| WatchError::Subscribe {
+                key: key.to_string(),
+                source,
+            })?;
     let instances = session
         .liveliness()
         .declare_subscriber(keys::ALL_INSTANCES)
         .history(true)
         .await
-        .map_err(|e| anyhow::anyhow!("watching instances: {e}"))?;
+        .map_err(|source| WatchError::Subscribe {
+            key: keys::ALL_INSTANCES.to_string(),
+            source,
+        })?;
     let mut follower = EventFollower::default();
     let statuses = query_status(session, keys::ALL_STATUS).await?;
     follower.resync(session, &statuses).await?;
@@ -384,9 +463,9 @@ pub async fn watch(
     key: &str,
     stop: impl std::future::Future<Output = ()>,
     out: &mut (dyn Write + Send),
-) -> anyhow::Result<()> {
+) -> Result<(), WatchError> {
     let out = std::sync::Mutex::new(out);
-    let print = |line: &str| -> anyhow::Result<()> {
+    let print = |line: &str| -> Result<(), WatchError> {
         let mut o = out.lock().unwrap_or_else(|p| p.into_inner());
         writeln!(o, "{line}")?;
         o.flush()?;

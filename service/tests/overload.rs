@@ -12,13 +12,12 @@ use fleetdiag::proto::codec;
 use fleetdiag::proto::keys::{self, ThrusterId};
 use fleetdiag::proto::v1;
 use fleetdiag_fdi::{FaultKind, ThrusterParams};
-use fleetdiag_sim::loopback;
 use fleetdiag_sim::publish::batch;
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
+use fleetdiag_testkit::loopback;
 use zenoh::qos::CongestionControl;
 
-mod common;
-use common::{Process, metric, metrics_service_config, rss_bytes, visible};
+use fleetdiag_testkit::process::{Process, metric, metrics_service_config, rss_bytes, visible};
 
 const THRUSTERS: usize = 100;
 /// Samples per batch in the overload (the largest batch the schema allows).
@@ -102,7 +101,7 @@ async fn overload(realtime_priority: u8) {
         "overload-1",
         &format!("workers = 1\nqueue_capacity = 256\nrealtime_priority = {realtime_priority}\n"),
     );
-    let service = Process::service(&config);
+    let service = Process::service(env!("CARGO_BIN_EXE_fleetdiag"), &config);
     let pid = service.pid();
     let open = |c| async move { zenoh::open(c).await.expect("open") };
     let publisher = open(loopback::config("peer", None, Some(&endpoint)).expect("config")).await;

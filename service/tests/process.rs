@@ -8,12 +8,11 @@ use std::time::{Duration, Instant};
 use fleetdiag::proto::codec;
 use fleetdiag::proto::keys::{self, ThrusterId};
 use fleetdiag_fdi::FaultKind;
-use fleetdiag_sim::loopback;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
+use fleetdiag_testkit::loopback;
 
-mod common;
-use common::{http_get, metric_in, metrics_service_config, visible};
+use fleetdiag_testkit::process::{http_get, metric_in, metrics_service_config, visible};
 
 fn free_port() -> u16 {
     loopback::free_port().expect("free port")
@@ -170,7 +169,11 @@ const RT_PRIORITY: u32 = 7;
 
 /// `fleetdiag run` with `realtime_priority = 7`, started through `wrapper`
 /// (a command and its arguments, or nothing).
-fn realtime_service(dir: &std::path::Path, endpoint: &str, wrapper: &[String]) -> common::Process {
+fn realtime_service(
+    dir: &std::path::Path,
+    endpoint: &str,
+    wrapper: &[String],
+) -> fleetdiag_testkit::process::Process {
     let (config, _) = metrics_service_config(
         dir,
         endpoint,
@@ -190,7 +193,7 @@ fn realtime_service(dir: &std::path::Path, endpoint: &str, wrapper: &[String]) -
         .args(["run", "--config", config.to_str().expect("utf-8")])
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
-    common::Process::spawn(&mut command, "fleetdiag run")
+    fleetdiag_testkit::process::Process::spawn(&mut command, "fleetdiag run")
 }
 
 /// Whether `wrapper` runs `true` successfully here.
@@ -207,7 +210,10 @@ fn wrapper_works(wrapper: &[String]) -> bool {
 /// Once it answers, its runtime, its zenoh session and the link to this
 /// test's peer (zenoh's rx/tx threads) all exist: every one of them must be
 /// under `SCHED_FIFO` 7.
-async fn assert_every_thread_fifo(mut service: common::Process, endpoint: &str) {
+async fn assert_every_thread_fifo(
+    mut service: fleetdiag_testkit::process::Process,
+    endpoint: &str,
+) {
     let session = peer(endpoint).await;
     visible(&session, "proc-rt").await;
     let threads = thread_scheduling(service.pid());
@@ -231,7 +237,7 @@ async fn assert_every_thread_fifo(mut service: common::Process, endpoint: &str) 
 }
 
 /// It exits at once, non-zero, saying what to change.
-fn assert_refused(mut service: common::Process) {
+fn assert_refused(mut service: fleetdiag_testkit::process::Process) {
     let status = service.wait(Duration::from_secs(20));
     let mut stderr = String::new();
     service
@@ -304,30 +310,6 @@ async fn realtime_priority_follows_the_rtprio_limit_without_the_capability() {
     }
     let service = realtime_service(dir.path(), &endpoint, &enough);
     assert_every_thread_fifo(service, &endpoint).await;
-}
-
-#[test]
-fn demo_runs_the_whole_product_and_exits_zero() {
-    let out = Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
-        .args(["demo"])
-        .output()
-        .expect("demo runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(
-        stdout.contains(
-            "12 thrusters, 3 faults: detected 100%, isolated correctly 100%, 0 false alarms"
-        ),
-        "{stdout}"
-    );
-    assert!(
-        stdout.contains("detected → isolated     torque"),
-        "{stdout}"
-    );
 }
 
 #[test]

@@ -12,12 +12,11 @@ use fleetdiag::proto::keys::{self, ThrusterId};
 use fleetdiag::proto::v1;
 use fleetdiag::store::is_active;
 use fleetdiag_fdi::FaultKind;
-use fleetdiag_sim::loopback;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, ThrusterRun};
+use fleetdiag_testkit::loopback;
 
-mod common;
-use common::{Process, visible};
+use fleetdiag_testkit::process::{Process, visible};
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const THRUSTERS: usize = 40;
@@ -120,7 +119,7 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
     let consumer = open("peer", Some(&consumer_ep), None).await;
     let (_ev, received) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
     let (_st, statuses) = collect(&consumer, keys::ALL_STATUS, codec::decode_status).await;
-    let mut child = Process::service(&config);
+    let mut child = Process::service(env!("CARGO_BIN_EXE_fleetdiag"), &config);
     visible(&consumer, "restart-1").await;
 
     // A burst: 40 thrusters × 30 s at 1 kHz, unpaced.
@@ -150,7 +149,7 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
 
     // Restart on the same store.
     let status_puts_before = len(&statuses);
-    let mut child = Process::service(&config);
+    let mut child = Process::service(env!("CARGO_BIN_EXE_fleetdiag"), &config);
     visible(&consumer, "restart-1").await;
     let stored = history(&consumer, keys::ALL_HISTORY).await;
 

@@ -16,10 +16,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use fleetdiag_sim::loopback;
+use fleetdiag_testkit::loopback;
 
-mod common;
-use common::{Process, metric, metrics_service_config, rss_bytes};
+use fleetdiag_testkit::process::{Process, metric, metrics_service_config, rss_bytes};
 
 /// Bound on the service's RSS growth over the run after its first quarter.
 const RSS_GROWTH_BOUND: u64 = 8 * 1024 * 1024;
@@ -57,7 +56,7 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
         // The product as shipped: every bank commissions first.
         "\n[store]\npath = \"events.redb\"\n\n[commissioning]\ncommission = \"auto\"\n",
     );
-    let service = Process::service(&config);
+    let service = Process::service(env!("CARGO_BIN_EXE_fleetdiag"), &config);
     let pid = service.pid();
     let link = ["--mode", "peer", "--connect", endpoint.as_str()];
     let report = dir.path().join("score.json");

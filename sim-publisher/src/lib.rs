@@ -1,9 +1,10 @@
 //! fleetdiag-sim: the simulated thruster fleet. The plant model (16) with
-//! injected faults, fault scenarios, and the paper's reproduction.
+//! injected faults, fault scenarios, the paper's reproduction, and the
+//! demo (the service driven by a simulated fleet on loopback).
 
+pub mod demo;
 pub mod figures;
 pub mod fleet;
-pub mod loopback;
 pub mod paper;
 pub mod plant;
 pub mod publish;

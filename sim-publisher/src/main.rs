@@ -9,6 +9,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::codec;
+use fleetdiag_sim::demo;
 use fleetdiag_sim::figures::{table, write_figures};
 use fleetdiag_sim::fleet::Scenario;
 use fleetdiag_sim::paper::reproduce;
@@ -62,132 +63,148 @@ struct Link {
 
 impl Link {
     async fn open(&self) -> anyhow::Result<zenoh::Session> {
-        let e = |e: zenoh::Error| anyhow::anyhow!("{e}");
-        let mut c = match &self.zenoh_config {
-            Some(p) => zenoh::Config::from_file(p).map_err(e)?,
-            None => zenoh::Config::default(),
+        let link = fleetdiag::link::Link {
+            config_file: self.zenoh_config.clone(),
+            ..fleetdiag::link::Link::connecting(&self.mode, &self.connect)
         };
-        c.insert_json5("mode", &format!("{:?}", self.mode))
-            .map_err(e)?;
-        let list: Vec<String> = self.connect.iter().map(|s| format!("{s:?}")).collect();
-        c.insert_json5("connect/endpoints", &format!("[{}]", list.join(",")))
-            .map_err(e)?;
-        c.insert_json5("scouting/multicast/enabled", "false")
-            .map_err(e)?;
-        zenoh::open(c)
-            .await
-            .map_err(|err| anyhow::anyhow!("opening zenoh: {err}"))
+        Ok(link.open().await?)
     }
 }
 
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Publishes a simulated fleet (soak tests, demos).
-    Run {
-        /// `paper` (the paper's faults on three thrusters) or a scenario TOML file.
-        #[arg(long, default_value = "paper")]
-        scenario: String,
-        /// Vehicles (overrides the scenario).
-        #[arg(long)]
-        vehicles: Option<usize>,
-        /// Thrusters per vehicle (overrides the scenario).
-        #[arg(long)]
-        thrusters: Option<usize>,
-        /// Sample rate, Hz (overrides the scenario).
-        #[arg(long)]
-        rate_hz: Option<f64>,
-        /// Samples per batch (overrides the scenario).
-        #[arg(long)]
-        batch: Option<usize>,
-        /// Simulated duration, e.g. 90s, 10m, 1h (overrides the scenario).
-        #[arg(long)]
-        duration: Option<String>,
-        /// Seed (overrides the scenario).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Time of the first sample: `now`, or ns since the epoch (default: the scenario's).
-        #[arg(long)]
-        epoch: Option<String>,
-        /// Publish as fast as the transport takes it instead of in real time.
-        #[arg(long)]
-        max_rate: bool,
-        /// Simulated seconds per wall second (default 1: real time).
-        #[arg(long, default_value_t = 1.0)]
-        speedup: f64,
-        #[command(flatten)]
-        link: Link,
-    },
+    Run(RunArgs),
     /// Scores the service's events and estimates against the ground truth,
     /// live or from a recording; exits non-zero when a gate is missed.
-    Score {
-        /// Listen this long (live), e.g. 30s, 10m.
-        #[arg(long, default_value = "30s")]
-        duration: String,
-        /// Score a recording saved with --save instead of listening.
-        #[arg(long)]
-        input: Option<PathBuf>,
-        /// Save what was observed (protobuf `Recording`).
-        #[arg(long)]
-        save: Option<PathBuf>,
-        /// Write the report as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// Gate: minimum fraction of faults detected.
-        #[arg(long)]
-        min_detection: Option<f64>,
-        /// Gate: minimum fraction of faults isolated as their kind.
-        #[arg(long)]
-        min_isolation: Option<f64>,
-        /// Gate: maximum number of false alarms.
-        #[arg(long)]
-        max_false_alarms: Option<usize>,
-        /// Gate: maximum identification error after settling, % of amplitude.
-        #[arg(long)]
-        max_error_pct: Option<f64>,
-        /// Gate: maximum detection delay, s.
-        #[arg(long)]
-        max_delay_s: Option<f64>,
-        #[command(flatten)]
-        link: Link,
-    },
+    Score(ScoreArgs),
     /// Measures how many samples per second the simulation generates
     /// (plant, noise and encoding; no transport).
-    GenBench {
-        /// Thrusters.
-        #[arg(long, default_value_t = 1000)]
-        thrusters: usize,
-        /// Simulated seconds.
-        #[arg(long, default_value_t = 2.0)]
-        duration_s: f64,
-        /// Sample rate, Hz.
-        #[arg(long, default_value_t = 1000.0)]
-        rate_hz: f64,
-        /// Threads (0: one per core).
-        #[arg(long, default_value_t = 0)]
-        threads: usize,
-    },
+    GenBench(GenBenchArgs),
     /// Reproduces Section 5 of the paper: each fault at 100 Hz, 1 kHz and
     /// 10 kHz; prints the table of errors and delays and writes Figures 2–7.
-    Paper {
-        /// Directory for the SVG figures and table.md.
-        #[arg(long, default_value = "figures")]
-        out: PathBuf,
-        /// Rate whose runs are drawn, Hz.
-        #[arg(long, default_value_t = 1000.0)]
-        figure_rate_hz: f64,
-    },
+    Paper(PaperArgs),
     /// Writes the paper's scenario as a replay CSV (t,u,omega,current,eta).
-    PaperCsv {
-        /// Which fault to inject.
-        #[arg(long, value_enum, default_value_t = Fault::Torque)]
-        fault: Fault,
-        /// Sample rate, Hz.
-        #[arg(long, default_value_t = 1000.0)]
-        rate_hz: f64,
-        /// Output file; standard output when absent.
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
+    PaperCsv(PaperCsvArgs),
+    /// The whole product in one process on loopback: simulated fleet with the
+    /// paper's faults, the service, and a scored summary.
+    Demo(DemoArgs),
+}
+
+/// Publishes a simulated fleet (soak tests, demos).
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// `paper` (the paper's faults on three thrusters) or a scenario TOML file.
+    #[arg(long, default_value = "paper")]
+    scenario: String,
+    /// Vehicles (overrides the scenario).
+    #[arg(long)]
+    vehicles: Option<usize>,
+    /// Thrusters per vehicle (overrides the scenario).
+    #[arg(long)]
+    thrusters: Option<usize>,
+    /// Sample rate, Hz (overrides the scenario).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Samples per batch (overrides the scenario).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Simulated duration, e.g. 90s, 10m, 1h (overrides the scenario).
+    #[arg(long)]
+    duration: Option<String>,
+    /// Seed (overrides the scenario).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Time of the first sample: `now`, or ns since the epoch (default: the scenario's).
+    #[arg(long)]
+    epoch: Option<String>,
+    /// Publish as fast as the transport takes it instead of in real time.
+    #[arg(long)]
+    max_rate: bool,
+    /// Simulated seconds per wall second (default 1: real time).
+    #[arg(long, default_value_t = 1.0)]
+    speedup: f64,
+    #[command(flatten)]
+    link: Link,
+}
+
+/// Scores the service's events and estimates against the ground truth,
+/// live or from a recording; exits non-zero when a gate is missed.
+#[derive(Debug, clap::Args)]
+struct ScoreArgs {
+    /// Listen this long (live), e.g. 30s, 10m.
+    #[arg(long, default_value = "30s")]
+    duration: String,
+    /// Score a recording saved with --save instead of listening.
+    #[arg(long)]
+    input: Option<PathBuf>,
+    /// Save what was observed (protobuf `Recording`).
+    #[arg(long)]
+    save: Option<PathBuf>,
+    /// Write the report as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Gate: minimum fraction of faults detected.
+    #[arg(long)]
+    min_detection: Option<f64>,
+    /// Gate: minimum fraction of faults isolated as their kind.
+    #[arg(long)]
+    min_isolation: Option<f64>,
+    /// Gate: maximum number of false alarms.
+    #[arg(long)]
+    max_false_alarms: Option<usize>,
+    /// Gate: maximum identification error after settling, % of amplitude.
+    #[arg(long)]
+    max_error_pct: Option<f64>,
+    /// Gate: maximum detection delay, s.
+    #[arg(long)]
+    max_delay_s: Option<f64>,
+    #[command(flatten)]
+    link: Link,
+}
+
+/// Measures how many samples per second the simulation generates
+/// (plant, noise and encoding; no transport).
+#[derive(Debug, clap::Args)]
+struct GenBenchArgs {
+    /// Thrusters.
+    #[arg(long, default_value_t = 1000)]
+    thrusters: usize,
+    /// Simulated seconds.
+    #[arg(long, default_value_t = 2.0)]
+    duration_s: f64,
+    /// Sample rate, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// Threads (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+/// Reproduces Section 5 of the paper: each fault at 100 Hz, 1 kHz and
+/// 10 kHz; prints the table of errors and delays and writes Figures 2–7.
+#[derive(Debug, clap::Args)]
+struct PaperArgs {
+    /// Directory for the SVG figures and table.md.
+    #[arg(long, default_value = "figures")]
+    out: PathBuf,
+    /// Rate whose runs are drawn, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    figure_rate_hz: f64,
+}
+
+/// Writes the paper's scenario as a replay CSV (t,u,omega,current,eta).
+#[derive(Debug, clap::Args)]
+struct PaperCsvArgs {
+    /// Which fault to inject.
+    #[arg(long, value_enum, default_value_t = Fault::Torque)]
+    fault: Fault,
+    /// Sample rate, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// Output file; standard output when absent.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 /// Parses `90`, `90s`, `10m`, `1h`, `1.5h` into seconds.
@@ -238,58 +255,59 @@ fn init_logging() {
         .try_init();
 }
 
-#[allow(clippy::too_many_arguments)]
-fn run_command(
-    scenario: String,
-    vehicles: Option<usize>,
-    thrusters: Option<usize>,
-    rate_hz: Option<f64>,
-    batch: Option<usize>,
-    duration: Option<String>,
-    seed: Option<u64>,
-    epoch: Option<String>,
-    max_rate: bool,
-    speedup: f64,
-    link: Link,
-) -> anyhow::Result<()> {
-    init_logging();
-    let mut s = load_scenario(&scenario)?;
-    if let Some(v) = vehicles {
-        s.fleet.vehicles = v;
-    }
-    if let Some(t) = thrusters {
-        s.fleet.thrusters = t;
-    }
-    if let Some(r) = rate_hz {
-        s.rate_hz = r;
-    }
-    if let Some(b) = batch {
-        s.batch = b;
-    }
-    if let Some(d) = duration {
-        s.duration_s = parse_duration(&d)?;
-    }
-    if let Some(seed) = seed {
-        s.seed = seed;
-    }
-    match epoch.as_deref() {
-        None => {}
-        Some("now") => {
-            s.epoch_ns = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)?
-                .as_nanos() as i64
+impl RunArgs {
+    fn run(self) -> anyhow::Result<()> {
+        let RunArgs {
+            scenario,
+            vehicles,
+            thrusters,
+            rate_hz,
+            batch,
+            duration,
+            seed,
+            epoch,
+            max_rate,
+            speedup,
+            link,
+        } = self;
+        init_logging();
+        let mut s = load_scenario(&scenario)?;
+        if let Some(v) = vehicles {
+            s.fleet.vehicles = v;
         }
-        Some(ns) => s.epoch_ns = ns.parse().with_context(|| format!("epoch {ns:?}"))?,
-    }
-    s.validate().map_err(anyhow::Error::msg)?;
-    let fleet = s.thrusters()?;
-    let pacing = if max_rate {
-        Pacing::MaxRate
-    } else {
-        Pacing::Speedup(speedup)
-    };
-    let total_samples = fleet.len() as f64 * (s.duration_s * s.rate_hz + 1.0);
-    runtime()?.block_on(async {
+        if let Some(t) = thrusters {
+            s.fleet.thrusters = t;
+        }
+        if let Some(r) = rate_hz {
+            s.rate_hz = r;
+        }
+        if let Some(b) = batch {
+            s.batch = b;
+        }
+        if let Some(d) = duration {
+            s.duration_s = parse_duration(&d)?;
+        }
+        if let Some(seed) = seed {
+            s.seed = seed;
+        }
+        match epoch.as_deref() {
+            None => {}
+            Some("now") => {
+                s.epoch_ns = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)?
+                    .as_nanos() as i64
+            }
+            Some(ns) => s.epoch_ns = ns.parse().with_context(|| format!("epoch {ns:?}"))?,
+        }
+        s.validate().map_err(anyhow::Error::msg)?;
+        let fleet = s.thrusters()?;
+        let pacing = if max_rate {
+            Pacing::MaxRate
+        } else {
+            Pacing::Speedup(speedup)
+        };
+        let total_samples = fleet.len() as f64 * (s.duration_s * s.rate_hz + 1.0);
+        runtime()?.block_on(async {
         let session = link.open().await?;
         tracing::info!(
             thrusters = fleet.len(),
@@ -331,79 +349,12 @@ fn run_command(
         session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(())
     })
+    }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn score_command(
-    duration: String,
-    input: Option<PathBuf>,
-    save: Option<PathBuf>,
-    json: Option<PathBuf>,
-    gate: Gate,
-    link: Link,
-) -> anyhow::Result<()> {
-    let recording = match input {
-        Some(path) => codec::decode_recording(
-            &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
-        )
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
-        None => {
-            init_logging();
-            let listen = Duration::from_secs_f64(parse_duration(&duration)?);
-            runtime()?.block_on(async {
-                let session = link.open().await?;
-                let recorder = score::Recorder::start(&session, |_| {})
-                    .await
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
-                tokio::time::sleep(listen).await;
-                let out = recorder.snapshot();
-                session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
-                anyhow::Ok(out)
-            })?
-        }
-    };
-    if let Some(path) = save {
-        std::fs::write(&path, codec::encode(&recording))
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    let report = score::score(
-        &recording.truths,
-        &recording.events,
-        &recording.estimates,
-        ScoringRules::default(),
-    );
-    print!("{}", score::table(&report));
-    if let Some(path) = json {
-        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    let violations = gate.violations(&report);
-    for v in &violations {
-        eprintln!("gate missed: {v}");
-    }
-    anyhow::ensure!(violations.is_empty(), "{} gate(s) missed", violations.len());
-    Ok(())
-}
-
-fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {
-        Command::Run {
-            scenario,
-            vehicles,
-            thrusters,
-            rate_hz,
-            batch,
-            duration,
-            seed,
-            epoch,
-            max_rate,
-            speedup,
-            link,
-        } => run_command(
-            scenario, vehicles, thrusters, rate_hz, batch, duration, seed, epoch, max_rate,
-            speedup, link,
-        ),
-        Command::Score {
+impl ScoreArgs {
+    fn run(self) -> anyhow::Result<()> {
+        let ScoreArgs {
             duration,
             input,
             save,
@@ -414,116 +365,210 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             max_error_pct,
             max_delay_s,
             link,
-        } => score_command(
-            duration,
-            input,
-            save,
-            json,
-            Gate {
-                min_detection,
-                min_isolation,
-                max_false_alarms,
-                max_error_pct,
-                max_delay_s,
-            },
-            link,
-        ),
-        Command::GenBench {
+        } = self;
+        let gate = Gate {
+            min_detection,
+            min_isolation,
+            max_false_alarms,
+            max_error_pct,
+            max_delay_s,
+        };
+        let recording = match input {
+            Some(path) => codec::decode_recording(
+                &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
+            )
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+            None => {
+                init_logging();
+                let listen = Duration::from_secs_f64(parse_duration(&duration)?);
+                runtime()?.block_on(async {
+                    let session = link.open().await?;
+                    let recorder = score::Recorder::start(&session, |_| {})
+                        .await
+                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    tokio::time::sleep(listen).await;
+                    let out = recorder.snapshot();
+                    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+                    anyhow::Ok(out)
+                })?
+            }
+        };
+        if let Some(path) = save {
+            std::fs::write(&path, codec::encode(&recording))
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        let report = score::score(
+            &recording.truths,
+            &recording.events,
+            &recording.estimates,
+            ScoringRules::default(),
+        );
+        print!("{}", score::table(&report));
+        if let Some(path) = json {
+            std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        let violations = gate.violations(&report);
+        for v in &violations {
+            eprintln!("gate missed: {v}");
+        }
+        anyhow::ensure!(violations.is_empty(), "{} gate(s) missed", violations.len());
+        Ok(())
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Run(args) => args.run(),
+        Command::Score(args) => args.run(),
+        Command::GenBench(args) => args.run(),
+        Command::Paper(args) => args.run(),
+        Command::PaperCsv(args) => args.run(),
+        Command::Demo(args) => args.run(),
+    }
+}
+
+impl GenBenchArgs {
+    fn run(self) -> anyhow::Result<()> {
+        let GenBenchArgs {
             thrusters,
             duration_s,
             rate_hz,
             threads,
-        } => {
-            let mut s = Scenario::paper(1, thrusters.max(1));
-            s.fleet.thrusters = thrusters.max(1);
-            s.duration_s = duration_s;
-            s.rate_hz = rate_hz;
-            s.noise.current_a = 0.01;
-            let fleet = s.thrusters()?;
-            let mut generator = Generator::new(&fleet, s.batch, threads);
-            let start = Instant::now();
-            let mut samples = 0u64;
-            let mut bytes = 0u64;
-            loop {
-                let block = generator.next_block();
-                if block.is_empty() {
-                    break;
-                }
-                samples += block.iter().map(|e| e.samples as u64).sum::<u64>();
-                bytes += block.iter().map(|e| e.payload.len() as u64).sum::<u64>();
+        } = self;
+        let mut s = Scenario::paper(1, thrusters.max(1));
+        s.fleet.thrusters = thrusters.max(1);
+        s.duration_s = duration_s;
+        s.rate_hz = rate_hz;
+        s.noise.current_a = 0.01;
+        let fleet = s.thrusters()?;
+        let mut generator = Generator::new(&fleet, s.batch, threads);
+        let start = Instant::now();
+        let mut samples = 0u64;
+        let mut bytes = 0u64;
+        loop {
+            let block = generator.next_block();
+            if block.is_empty() {
+                break;
             }
-            let secs = start.elapsed().as_secs_f64();
-            println!(
-                "generated {samples} samples ({thrusters} thrusters × {duration_s} s at {rate_hz} Hz, RK4 ≤ 20 µs, encoded) in {secs:.2} s: {:.0} samples/s, {:.1} MB/s of payload, {:?}",
-                samples as f64 / secs,
-                bytes as f64 / secs / 1e6,
-                generator
-            );
-            Ok(())
+            samples += block.iter().map(|e| e.samples as u64).sum::<u64>();
+            bytes += block.iter().map(|e| e.payload.len() as u64).sum::<u64>();
         }
-        Command::Paper {
+        let secs = start.elapsed().as_secs_f64();
+        println!(
+            "generated {samples} samples ({thrusters} thrusters × {duration_s} s at {rate_hz} Hz, RK4 ≤ 20 µs, encoded) in {secs:.2} s: {:.0} samples/s, {:.1} MB/s of payload, {:?}",
+            samples as f64 / secs,
+            bytes as f64 / secs / 1e6,
+            generator
+        );
+        Ok(())
+    }
+}
+
+impl PaperArgs {
+    fn run(self) -> anyhow::Result<()> {
+        let PaperArgs {
             out,
             figure_rate_hz,
-        } => {
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let mut scores = Vec::new();
-            let mut rates = vec![100.0, 1000.0, 10_000.0];
-            if !rates.contains(&figure_rate_hz) {
-                rates.push(figure_rate_hz);
-            }
-            for rate in rates {
-                for kind in FaultKind::ALL {
-                    let (score, trace) = reproduce(kind, rate)?;
-                    if rate == figure_rate_hz {
-                        for path in
-                            write_figures(&out, kind, rate, &trace).map_err(anyhow::Error::msg)?
-                        {
-                            eprintln!("wrote {path}");
-                        }
-                    }
-                    scores.push(score);
-                }
-            }
-            let text = table(&scores);
-            std::fs::write(out.join("table.md"), &text)?;
-            println!(
-                "Paper scenario (Section 5), noise-free; errors after {} s of settling, % of amplitude:\n",
-                fleetdiag_sim::paper::SETTLING_S
-            );
-            print!("{text}");
-            let all_ok = scores
-                .iter()
-                .all(|s| s.correctly_isolated() && s.early_events == 0);
-            anyhow::ensure!(all_ok, "a fault was missed, misisolated or declared early");
-            Ok(())
+        } = self;
+        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        let mut scores = Vec::new();
+        let mut rates = vec![100.0, 1000.0, 10_000.0];
+        if !rates.contains(&figure_rate_hz) {
+            rates.push(figure_rate_hz);
         }
-        Command::PaperCsv {
+        for rate in rates {
+            for kind in FaultKind::ALL {
+                let (score, trace) = reproduce(kind, rate)?;
+                if rate == figure_rate_hz {
+                    for path in
+                        write_figures(&out, kind, rate, &trace).map_err(anyhow::Error::msg)?
+                    {
+                        eprintln!("wrote {path}");
+                    }
+                }
+                scores.push(score);
+            }
+        }
+        let text = table(&scores);
+        std::fs::write(out.join("table.md"), &text)?;
+        println!(
+            "Paper scenario (Section 5), noise-free; errors after {} s of settling, % of amplitude:\n",
+            fleetdiag_sim::paper::SETTLING_S
+        );
+        print!("{text}");
+        let all_ok = scores
+            .iter()
+            .all(|s| s.correctly_isolated() && s.early_events == 0);
+        anyhow::ensure!(all_ok, "a fault was missed, misisolated or declared early");
+        Ok(())
+    }
+}
+
+impl PaperCsvArgs {
+    fn run(self) -> anyhow::Result<()> {
+        let PaperCsvArgs {
             fault,
             rate_hz,
             out,
-        } => {
-            let faults = fault.kind().map(paper_fault).into_iter().collect();
-            let run = ThrusterRun::paper(faults, rate_hz);
-            let mut writer: Box<dyn Write> = match &out {
-                Some(p) => Box::new(std::io::BufWriter::new(std::fs::File::create(p)?)),
-                None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+        } = self;
+        let faults = fault.kind().map(paper_fault).into_iter().collect();
+        let run = ThrusterRun::paper(faults, rate_hz);
+        let mut writer: Box<dyn Write> = match &out {
+            Some(p) => Box::new(std::io::BufWriter::new(std::fs::File::create(p)?)),
+            None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+        };
+        writeln!(writer, "t,u,omega,current,eta")?;
+        let mut result = Ok(());
+        run.simulate(|r| {
+            if result.is_ok() {
+                let s = &r.sample;
+                result = writeln!(
+                    writer,
+                    "{},{},{},{},{}",
+                    r.t_s, s.input_v, s.omega_rad_s, s.current_a, s.eta_m_s
+                );
+            }
+        });
+        result?;
+        writer.flush()?;
+        Ok(())
+    }
+}
+
+/// Runs the demo.
+#[derive(Debug, clap::Args)]
+struct DemoArgs {
+    /// Vehicles.
+    #[arg(long, default_value_t = 3)]
+    vehicles: usize,
+    /// Thrusters per vehicle.
+    #[arg(long, default_value_t = 4)]
+    thrusters: usize,
+    /// Simulated time per wall time.
+    #[arg(long, default_value_t = 8.0)]
+    speedup: f64,
+}
+
+impl DemoArgs {
+    fn run(self) -> anyhow::Result<()> {
+        let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+            .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,zenoh=error"));
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_writer(std::io::stderr)
+            .try_init();
+        runtime()?.block_on(async {
+            let opts = demo::DemoOptions {
+                vehicles: self.vehicles,
+                thrusters: self.thrusters,
+                speedup: self.speedup,
+                ..Default::default()
             };
-            writeln!(writer, "t,u,omega,current,eta")?;
-            let mut result = Ok(());
-            run.simulate(|r| {
-                if result.is_ok() {
-                    let s = &r.sample;
-                    result = writeln!(
-                        writer,
-                        "{},{},{},{},{}",
-                        r.t_s, s.input_v, s.omega_rad_s, s.current_a, s.eta_m_s
-                    );
-                }
-            });
-            result?;
-            writer.flush()?;
+            let report = demo::run(opts).await?;
+            print!("{}", demo::summary(&report));
             Ok(())
-        }
+        })
     }
 }
 

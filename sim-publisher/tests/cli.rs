@@ -9,7 +9,7 @@ use fleetdiag_proto::codec;
 use fleetdiag_proto::keys;
 use fleetdiag_proto::v1;
 use fleetdiag_sim::fleet::{Scenario, ground_truth};
-use fleetdiag_sim::loopback;
+use fleetdiag_testkit::loopback;
 
 fn endpoint() -> String {
     loopback::endpoint().expect("free port")
@@ -256,4 +256,28 @@ async fn run_survives_a_router_restart_and_counts_what_it_could_not_deliver() {
         "delivered {b} + {a}, unmatched {unmatched}: {stdout}"
     );
     r2.close().await.expect("close");
+}
+
+#[test]
+fn demo_runs_the_whole_product_and_exits_zero() {
+    let out = Command::new(env!("CARGO_BIN_EXE_fleetdiag-sim"))
+        .args(["demo"])
+        .output()
+        .expect("demo runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains(
+            "12 thrusters, 3 faults: detected 100%, isolated correctly 100%, 0 false alarms"
+        ),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("detected → isolated     torque"),
+        "{stdout}"
+    );
 }

@@ -10,7 +10,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{Noise, ThrusterRun};
-use fleetdiag_tests::{
+use fleetdiag_testkit::{
     Collected, Service, TIMEOUT, collect, logs_from_env, recommission, snapshot, wait_accepted,
 };
 

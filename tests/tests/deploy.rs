@@ -16,7 +16,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
-use fleetdiag_tests::{TIMEOUT, collect, free_port, logs_from_env, recommission, snapshot};
+use fleetdiag_testkit::{TIMEOUT, collect, free_port, logs_from_env, recommission, snapshot};
 use tokio::sync::oneshot;
 
 fn repo() -> PathBuf {
@@ -26,7 +26,9 @@ fn repo() -> PathBuf {
 /// The service's stop signal and its task.
 type RunningService = (
     oneshot::Sender<()>,
-    tokio::task::JoinHandle<anyhow::Result<fleetdiag::service::RunReport>>,
+    tokio::task::JoinHandle<
+        Result<fleetdiag::service::RunReport, fleetdiag::service::ServiceError>,
+    >,
 );
 
 /// The deploy tree instantiated in a temporary directory.
@@ -40,7 +42,7 @@ impl Deploy {
     fn new(quic: bool) -> Deploy {
         let dir = tempfile::tempdir().expect("dir");
         let port = if quic {
-            fleetdiag_sim::loopback::free_udp_port().expect("free UDP port")
+            fleetdiag_testkit::loopback::free_udp_port().expect("free UDP port")
         } else {
             free_port()
         };

@@ -14,7 +14,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::ThrusterRun;
-use fleetdiag_tests::{Service, collect, snapshot, wait_accepted};
+use fleetdiag_testkit::{Service, collect, snapshot, wait_accepted};
 use proptest::prelude::*;
 use proptest::strategy::ValueTree;
 use proptest::test_runner::TestRunner;

@@ -12,7 +12,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, ThrusterRun};
-use fleetdiag_tests::{Service, TIMEOUT, router};
+use fleetdiag_testkit::{Service, TIMEOUT, router};
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 
@@ -27,11 +27,11 @@ fn thruster(name: &str, faults: Vec<FaultSpec>, duration_s: f64) -> SimThruster 
 }
 
 fn endpoint() -> String {
-    fleetdiag_sim::loopback::endpoint().expect("endpoint")
+    fleetdiag_testkit::loopback::endpoint().expect("endpoint")
 }
 
 async fn client(endpoint: &str) -> zenoh::Session {
-    let c = fleetdiag_sim::loopback::config("client", None, Some(endpoint)).expect("config");
+    let c = fleetdiag_testkit::loopback::config("client", None, Some(endpoint)).expect("config");
     zenoh::open(c).await.expect("client opens")
 }
 
@@ -159,13 +159,9 @@ async fn a_consumer_cut_off_by_a_router_restart_recovers_every_missed_event() {
     let router_ep = endpoint();
     let r1 = router(&router_ep, Some(&service.endpoint)).await;
     let consumer = client(&router_ep).await;
-    tokio::time::timeout(
-        TIMEOUT,
-        fleetdiag::demo::wait_for_instance(&consumer, &service.instance),
-    )
-    .await
-    .expect("in time")
-    .expect("visible through the router");
+    fleetdiag::watch::wait_for_instance(&consumer, &service.instance, TIMEOUT)
+        .await
+        .expect("visible through the router");
 
     let delivered: Arc<Mutex<Vec<(v1::FaultEvent, Delivery)>>> = Arc::default();
     let d = delivered.clone();

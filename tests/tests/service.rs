@@ -8,7 +8,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, batch, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Record, ThrusterRun, paper_fault};
-use fleetdiag_tests::{
+use fleetdiag_testkit::{
     Collected, Service, TIMEOUT, collect, logs_from_env, snapshot, wait_accepted,
 };
 

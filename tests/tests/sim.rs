@@ -5,7 +5,7 @@ use fleetdiag_proto::keys;
 use fleetdiag_sim::fleet::Scenario;
 use fleetdiag_sim::publish::{Pacing, publish_fleet_with};
 use fleetdiag_sim::score::{Gate, ScoringRules, score, table};
-use fleetdiag_tests::{Service, TIMEOUT, collect, snapshot, wait_accepted};
+use fleetdiag_testkit::{Service, TIMEOUT, collect, snapshot, wait_accepted};
 
 async fn run_and_score(scenario: &Scenario, instance: &str) -> fleetdiag_sim::score::ScoreReport {
     let dir = tempfile::tempdir().expect("dir");

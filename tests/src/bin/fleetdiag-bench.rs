@@ -49,11 +49,13 @@ const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const PERIOD_NS: i64 = 1_000_000;
 
 fn free_port() -> u16 {
-    fleetdiag_tests::free_port()
+    fleetdiag::link::free_port().expect("free port")
 }
 
 fn zconfig(listen: Option<&str>, connect: Option<&str>) -> zenoh::Config {
-    fleetdiag_sim::loopback::config("peer", listen, connect).expect("config")
+    fleetdiag::link::Link::loopback("peer", listen, connect)
+        .zenoh_config()
+        .expect("config")
 }
 
 fn rss_bytes() -> u64 {

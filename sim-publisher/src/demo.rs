@@ -1,4 +1,4 @@
-//! `fleetdiag demo`: the whole product in one process, on loopback, with no
+//! `fleetdiag-sim demo`: the whole product in one process, on loopback, with no
 //! router and no config file. The service listens on a free local port; a
 //! simulated fleet and a consumer connect to it as separate Zenoh sessions;
 //! every bank first commissions (learns its thruster's baseline), then the
@@ -7,15 +7,51 @@
 
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
+use fleetdiag::config::{ConfigError, LoadedConfig, ServiceConfig};
+use fleetdiag::link::{Link, LinkError};
+use fleetdiag::service::ServiceError;
+use fleetdiag::watch::{self, WatchError};
 use fleetdiag_proto::keys;
-use fleetdiag_sim::fleet::Scenario;
-use fleetdiag_sim::loopback;
-use fleetdiag_sim::publish::publish_fleet;
-use fleetdiag_sim::score::{ScoreReport, ScoringRules};
 use tokio::sync::oneshot;
 
-use crate::config::{LoadedConfig, ServiceConfig};
-use crate::watch;
+use crate::fleet::Scenario;
+use crate::publish::publish_fleet;
+use crate::score::{ScoreReport, ScoringRules};
+
+/// Why the demo stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// A Zenoh session of the demo.
+    #[error("demo session")]
+    Link(#[from] LinkError),
+    /// The service's config.
+    #[error("demo service config")]
+    Config(#[from] ConfigError),
+    /// The service stopped with an error.
+    #[error("demo service")]
+    Service(#[from] ServiceError),
+    /// The service task panicked or was cancelled.
+    #[error("demo service task")]
+    Join(#[from] tokio::task::JoinError),
+    /// The service never said it was ready.
+    #[error("the demo service stopped before it was ready")]
+    NotReady,
+    /// The consumer's queries or subscriptions.
+    #[error("demo consumer")]
+    Watch(#[from] WatchError),
+    /// The simulated fleet's ids.
+    #[error("demo fleet")]
+    Key(#[from] keys::KeyError),
+    /// The scenario is invalid.
+    #[error("demo scenario: {0}")]
+    Scenario(String),
+    /// The recorder could not subscribe, or a session did not close.
+    #[error("demo transport")]
+    Zenoh(#[source] zenoh::Error),
+    /// The clock is before 1970.
+    #[error("system clock")]
+    Clock(#[from] std::time::SystemTimeError),
+}
 
 /// Options of the demo.
 #[derive(Debug, Clone)]
@@ -58,50 +94,32 @@ pub struct DemoReport {
     pub samples_accepted: u64,
 }
 
-fn peer_config(connect: &str) -> anyhow::Result<zenoh::Config> {
-    loopback::config("peer", None, Some(connect)).map_err(|e| anyhow::anyhow!("{e}"))
-}
-
-/// Waits until the service's liveliness token is visible from `session`.
-pub async fn wait_for_instance(session: &zenoh::Session, instance: &str) -> anyhow::Result<()> {
-    let key = keys::instance_key(instance)?;
-    for _ in 0..100 {
-        if let Ok(replies) = session.liveliness().get(&key).await
-            && let Ok(reply) = replies.recv_async().await
-            && reply.result().is_ok()
-        {
-            return Ok(());
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    anyhow::bail!("service instance {instance} never became visible")
-}
-
 /// Sample time each bank spends learning its thruster's baseline before it
 /// diagnoses (the default `commissioning.min_window_s` and a noise
 /// warm-up, with a margin), s: the paper's faults start this much later.
 pub const COMMISSIONING_S: f64 = 13.0;
 
-fn scenario(opts: &DemoOptions) -> anyhow::Result<Scenario> {
+fn scenario(opts: &DemoOptions) -> Result<Scenario, DemoError> {
     let mut s = Scenario::paper(opts.vehicles, opts.thrusters);
     for rule in &mut s.faults {
         rule.start_s += COMMISSIONING_S;
         rule.end_s = rule.end_s.map(|end| end + COMMISSIONING_S);
     }
     // Real-looking telemetry: sensor noise and quantisation, a moving vehicle.
-    s.noise = fleetdiag_sim::scenario::Noise::LIGHT;
-    s.vehicle_speed = fleetdiag_sim::telemetry::dynamic_vehicle_speed(s.seed);
+    s.noise = crate::scenario::Noise::LIGHT;
+    s.vehicle_speed = crate::telemetry::dynamic_vehicle_speed(s.seed);
     s.rate_hz = opts.rate_hz;
     s.batch = opts.batch;
     s.duration_s = opts.duration_s;
     s.epoch_ns = SystemTime::now().duration_since(UNIX_EPOCH)?.as_nanos() as i64;
-    s.validate().map_err(anyhow::Error::msg)?;
+    s.validate().map_err(DemoError::Scenario)?;
     Ok(s)
 }
 
 /// Runs the demo, printing events as they arrive to stdout.
-pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
-    let endpoint = loopback::endpoint()?;
+pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
+    let endpoint = fleetdiag::link::loopback_endpoint().map_err(LinkError::Port)?;
+    let peer = Link::loopback("peer", None, Some(&endpoint));
     let mut config = ServiceConfig::default();
     config.zenoh.listen = vec![endpoint.clone()];
     config.service.instance_id = "demo".into();
@@ -109,31 +127,28 @@ pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
     let loaded: LoadedConfig = config.resolve(std::path::Path::new("."))?;
     let (stop_tx, stop_rx) = oneshot::channel::<()>();
     let (ready_tx, ready_rx) = oneshot::channel();
-    let service = tokio::spawn(crate::service::run(
+    let service = tokio::spawn(fleetdiag::service::run(
         loaded,
         async {
             let _ = stop_rx.await;
         },
         Some(ready_tx),
     ));
-    let instance = ready_rx.await?;
+    let instance = ready_rx.await.map_err(|_| DemoError::NotReady)?;
 
-    let consumer = zenoh::open(peer_config(&endpoint)?)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let consumer = peer.open().await?;
     let recorder =
-        fleetdiag_sim::score::Recorder::start(&consumer, |e| println!("{}", watch::event_row(e)))
+        crate::score::Recorder::start(&consumer, |e| println!("{}", watch::event_row(e)))
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .map_err(DemoError::Zenoh)?;
 
-    let sim = zenoh::open(peer_config(&endpoint)?)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    wait_for_instance(&sim, &instance).await?;
-    wait_for_instance(&consumer, &instance).await?;
+    let sim = peer.open().await?;
+    let visible = Duration::from_secs(5);
+    watch::wait_for_instance(&sim, &instance, visible).await?;
+    watch::wait_for_instance(&consumer, &instance, visible).await?;
     let thrusters = scenario(&opts)?.thrusters()?;
     println!(
-        "fleetdiag demo: {} vehicles × {} thrusters at {} Hz over Zenoh on {endpoint}; {} s of simulated time at {}× real time\n",
+        "fleetdiag-sim demo: {} vehicles × {} thrusters at {} Hz over Zenoh on {endpoint}; {} s of simulated time at {}× real time\n",
         opts.vehicles, opts.thrusters, opts.rate_hz, opts.duration_s, opts.speedup
     );
     println!("{}", watch::HEADER);
@@ -152,11 +167,11 @@ pub async fn run(opts: DemoOptions) -> anyhow::Result<DemoReport> {
     tokio::time::sleep(Duration::from_millis(300)).await;
     let _ = stop_tx.send(());
     service.await??;
-    sim.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    consumer.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    sim.close().await.map_err(DemoError::Zenoh)?;
+    consumer.close().await.map_err(DemoError::Zenoh)?;
 
     let rec = recorder.snapshot();
-    let score = fleetdiag_sim::score::score(
+    let score = crate::score::score(
         &rec.truths,
         &rec.events,
         &rec.estimates,
@@ -175,6 +190,6 @@ pub fn summary(report: &DemoReport) -> String {
         "\nsummary: {} samples sent, {} accepted\n{}",
         report.samples_sent,
         report.samples_accepted,
-        fleetdiag_sim::score::table(&report.score)
+        crate::score::table(&report.score)
     )
 }

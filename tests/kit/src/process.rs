@@ -1,8 +1,8 @@
-//! Shared by the process tests: a child process killed when dropped (a
+//! The service as a process: a child process killed when dropped (a
 //! failing test leaves none behind), the service's config file, the service
 //! binary started on it, its RSS, and its Prometheus metrics over HTTP.
 
-#![allow(dead_code)] // each test binary uses its own subset
+pub use crate::visible;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -18,7 +18,7 @@ pub fn metrics_service_config(
     instance_id: &str,
     extra: &str,
 ) -> (PathBuf, String) {
-    let port = fleetdiag_sim::loopback::free_port().expect("free port");
+    let port = crate::free_port();
     let metrics_addr = format!("127.0.0.1:{port}");
     let config = dir.join("fleetdiag.toml");
     std::fs::write(
@@ -26,12 +26,7 @@ pub fn metrics_service_config(
         format!(
             "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n\n\
              [service]\ninstance_id = \"{instance_id}\"\nmetrics_addr = \"{metrics_addr}\"\n{extra}{}",
-            // The simulated plants are their datasheets: no commissioning.
-            if extra.contains("[commissioning]") {
-                ""
-            } else {
-                "\n[commissioning]\ncommission = \"off\"\n"
-            }
+            crate::commissioning_off_unless(extra)
         ),
     )
     .expect("write config");
@@ -48,10 +43,11 @@ pub struct Process {
 }
 
 impl Process {
-    /// `fleetdiag run --config <config>`, logging warnings to the test's stderr.
-    pub fn service(config: &Path) -> Self {
+    /// `<service_bin> run --config <config>` (pass
+    /// `env!("CARGO_BIN_EXE_fleetdiag")`), logging warnings to the test's stderr.
+    pub fn service(service_bin: &str, config: &Path) -> Self {
         Self::spawn(
-            Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
+            Command::new(service_bin)
                 .args(["run", "--config", config.to_str().expect("utf-8")])
                 .env("RUST_LOG", "warn")
                 .stdout(Stdio::null())
@@ -81,18 +77,9 @@ impl Process {
 
     /// Waits for it to exit within `bound`.
     pub fn wait(&mut self, bound: Duration) -> std::process::ExitStatus {
-        let end = std::time::Instant::now() + bound;
-        loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                return status;
-            }
-            assert!(
-                std::time::Instant::now() < end,
-                "{} did not finish in {bound:?}",
-                self.what
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        let child = &mut self.child;
+        crate::poll_until(bound, || child.try_wait().expect("wait"))
+            .unwrap_or_else(|| panic!("{} did not finish in {bound:?}", self.what))
     }
 }
 
@@ -148,16 +135,4 @@ pub fn metric(addr: &str, name: &str) -> f64 {
     } else {
         metric_in(&text, name)
     }
-}
-
-/// Waits up to 20 s until `session` sees the liveliness token of the
-/// service instance `instance`.
-pub async fn visible(session: &zenoh::Session, instance: &str) {
-    tokio::time::timeout(
-        Duration::from_secs(20),
-        fleetdiag::demo::wait_for_instance(session, instance),
-    )
-    .await
-    .expect("in time")
-    .expect("service visible");
 }

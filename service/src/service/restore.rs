@@ -1,0 +1,88 @@
+//! Active faults restored from the store of a previous run: shown in the
+//! status until this run's bank confirms or clears them.
+
+use std::collections::HashMap;
+
+use fleetdiag_fdi::Output;
+use fleetdiag_proto::v1;
+
+use super::entry::Entry;
+use crate::wire;
+
+/// An active fault carried over from the store of a previous run, not yet
+/// confirmed or cleared by this run's samples.
+#[derive(Debug)]
+pub(super) struct Restored {
+    /// The last stored event (its state is active).
+    pub(super) event: v1::FaultEvent,
+    /// Sample time of this run's first sample of the thruster, ns.
+    pub(super) first_sample_ns: Option<i64>,
+}
+
+impl Restored {
+    /// A status showing the restored fault instead of the (healthy) new bank.
+    pub(super) fn overlay(&self, mut s: v1::ThrusterStatus) -> v1::ThrusterStatus {
+        let e = &self.event;
+        s.state = e.to_state;
+        s.kind = e.kind;
+        s.torque_nm = 0.0;
+        s.resistance_ohm = 0.0;
+        s.speed_bias_rad_s = 0.0;
+        match v1::FaultKind::try_from(e.kind) {
+            Ok(v1::FaultKind::Torque) => s.torque_nm = e.magnitude,
+            Ok(v1::FaultKind::Resistance) => s.resistance_ohm = e.magnitude,
+            Ok(v1::FaultKind::SpeedSensor) => s.speed_bias_rad_s = e.magnitude,
+            _ => {}
+        }
+        s.restored = true;
+        s.last_event_sequence = s.last_event_sequence.max(e.event_sequence);
+        s
+    }
+
+    /// The status of a restored thruster no sample has reached yet.
+    pub(super) fn status(&self, instance: &str) -> v1::ThrusterStatus {
+        self.overlay(v1::ThrusterStatus {
+            vehicle_id: self.event.vehicle_id.clone(),
+            thruster_id: self.event.thruster_id.clone(),
+            last_sample_ns: self.event.detection_ns,
+            instance_id: instance.to_string(),
+            ..Default::default()
+        })
+    }
+}
+
+/// Resolves a restored fault against the new bank: the bank's own events
+/// supersede it; a bank healthy for `confirm_ns` of sample time since its
+/// first sample clears it with an event (restored state → CLEARED).
+pub(super) fn settle_restored(
+    restored: &mut HashMap<Box<str>, Restored>,
+    stream: &str,
+    entry: &mut Entry,
+    out: &Output,
+    events: &mut Vec<v1::FaultEvent>,
+    confirm_ns: i64,
+    instance: &str,
+) {
+    let Some(r) = restored.get_mut(stream) else {
+        return;
+    };
+    if !events.is_empty() {
+        restored.remove(stream);
+        return;
+    }
+    let first = *r.first_sample_ns.get_or_insert(out.t_ns);
+    if out.state == fleetdiag_fdi::DiagnosisState::Healthy
+        && out.t_ns.saturating_sub(first) >= confirm_ns
+    {
+        entry.event_sequence += 1;
+        events.push(wire::restored_cleared_event(
+            &entry.id,
+            entry.event_sequence,
+            &r.event,
+            out,
+            instance,
+        ));
+        tracing::info!(thruster = %entry.id, "restored fault cleared by the new bank");
+        restored.remove(stream);
+    }
+}

@@ -1,0 +1,351 @@
+//! Start and shutdown: the session, the store's carry-over, the workers,
+//! the subscriptions, the queryables and the liveliness token.
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::hash::BuildHasher;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use fleetdiag_proto::codec;
+use fleetdiag_proto::keys::{self, ThrusterId};
+use fleetdiag_proto::v1;
+use tokio::sync::{mpsc, oneshot};
+
+use super::events::{CommitThenPublish, EventPath, PublishThenKeep};
+use super::ingest::{PendingUndeclare, Router};
+use super::messages::{Control, Work};
+use super::queryables::{declare_fan_out, declare_history};
+use super::restore::Restored;
+use super::worker::{Worker, WorkerMetrics};
+use crate::config::{ConfigError, LoadedConfig};
+use crate::journal;
+use crate::store::{EventStore, StoreError};
+
+/// What a finished service run reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunReport {
+    /// The instance id used.
+    pub instance_id: String,
+    /// Whether every worker drained within the shutdown bound.
+    pub drained: bool,
+}
+
+/// Why the service could not start or stop cleanly.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The configuration does not make a zenoh config.
+    #[error("service config")]
+    Config(#[from] ConfigError),
+    /// The zenoh session did not open.
+    #[error("opening the zenoh session")]
+    Open(#[source] zenoh::Error),
+    /// The event store could not be opened or read.
+    #[error("event store")]
+    Store(#[from] StoreError),
+    /// A subscription, queryable or token was refused.
+    #[error("declaring {what}")]
+    Declare {
+        /// What was declared.
+        what: &'static str,
+        /// Zenoh's reason.
+        #[source]
+        source: zenoh::Error,
+    },
+    /// The instance id is not a valid key chunk.
+    #[error("instance id")]
+    Key(#[from] keys::KeyError),
+    /// The session did not close.
+    #[error("closing the zenoh session")]
+    Close(#[source] zenoh::Error),
+}
+
+fn declaring(what: &'static str) -> impl FnOnce(zenoh::Error) -> ServiceError {
+    move |source| ServiceError::Declare { what, source }
+}
+
+/// What the store carries over from a previous run, split by worker.
+struct CarryOver {
+    known_sequences: Vec<HashMap<Box<str>, u64>>,
+    baselines: Vec<HashMap<Box<str>, v1::Baseline>>,
+    restored: Vec<HashMap<Box<str>, Restored>>,
+}
+
+impl CarryOver {
+    /// Read once at start, so that a new bank never waits for the store.
+    fn read(
+        store: &EventStore,
+        workers: usize,
+        worker_of: impl Fn(&str) -> usize,
+    ) -> Result<Self, StoreError> {
+        fn per_worker<V>(workers: usize) -> Vec<HashMap<Box<str>, V>> {
+            (0..workers).map(|_| HashMap::new()).collect()
+        }
+        let mut c = Self {
+            known_sequences: per_worker(workers),
+            baselines: per_worker(workers),
+            restored: per_worker(workers),
+        };
+        for (stream, last) in store.last_sequences()? {
+            c.known_sequences[worker_of(&stream)].insert(stream.into(), last);
+        }
+        for (stream, baseline) in store.baselines()? {
+            c.baselines[worker_of(&stream)].insert(stream.into(), baseline);
+        }
+        let active = store.active()?;
+        if !active.is_empty() {
+            tracing::info!(
+                faults = active.len(),
+                "active faults restored from the store"
+            );
+        }
+        for event in active {
+            let Ok(id) = ThrusterId::new(&event.vehicle_id, &event.thruster_id) else {
+                continue;
+            };
+            let stream = id.stream();
+            c.restored[worker_of(&stream)].insert(
+                stream.into(),
+                Restored {
+                    event,
+                    first_sample_ns: None,
+                },
+            );
+        }
+        Ok(c)
+    }
+}
+
+/// The running workers.
+struct Workers {
+    handles: Vec<tokio::task::JoinHandle<()>>,
+    router: Router,
+    control: Arc<Vec<mpsc::Sender<Control>>>,
+    journal: tokio::task::JoinHandle<()>,
+}
+
+fn spawn_workers(
+    config: &Arc<LoadedConfig>,
+    session: &zenoh::Session,
+    store: &Arc<EventStore>,
+    instance: &str,
+) -> Result<Workers, StoreError> {
+    let settings = &config.config.service;
+    let workers = config.workers();
+    let hasher = std::collections::hash_map::RandomState::new();
+    let carry = CarryOver::read(store, workers, |stream| {
+        (hasher.hash_one(stream) % workers as u64) as usize
+    })?;
+    let (journal_tx, journal) = journal::start(store.clone(), session.clone(), 1024);
+    let events: Arc<dyn EventPath> = if store.is_durable() {
+        Arc::new(CommitThenPublish {
+            journal: journal_tx,
+        })
+    } else {
+        Arc::new(PublishThenKeep {
+            session: session.clone(),
+            journal: journal_tx,
+        })
+    };
+    let pending_undeclare = Arc::new(PendingUndeclare::default());
+    let (mut work_tx, mut control_tx, mut handles) = (Vec::new(), Vec::new(), Vec::new());
+    let per_worker = carry
+        .restored
+        .into_iter()
+        .zip(carry.known_sequences)
+        .zip(carry.baselines);
+    for (index, ((restored, known_sequences), baselines)) in per_worker.enumerate() {
+        let (wtx, wrx) = mpsc::channel(settings.queue_capacity);
+        let (ctx, crx) = mpsc::channel(64);
+        let worker = Worker {
+            index,
+            session: session.clone(),
+            config: config.clone(),
+            instance: instance.to_string(),
+            banks: HashMap::new(),
+            announced: HashMap::new(),
+            known_sequences,
+            restored,
+            baselines,
+            store: store.clone(),
+            restore_confirm_ns: (config.config.store.restore_confirm_s * 1e9).round() as i64,
+            events: events.clone(),
+            scratch: v1::MeasurementBatch::default(),
+            samples: Vec::new(),
+            metrics: WorkerMetrics::register(index),
+            declaration_share: config.config.zenoh.declared_streams.div_ceil(workers),
+            declared: 0,
+            pending_undeclare: pending_undeclare.clone(),
+            streams_at_last_tick: 0,
+            estimate_interval_ns: (1e9 / settings.estimate_rate_hz).round() as i64,
+            idle_timeout: Duration::from_secs_f64(settings.idle_timeout_s),
+        };
+        handles.push(tokio::spawn(worker.run(wrx, crx)));
+        work_tx.push(wtx);
+        control_tx.push(ctx);
+    }
+    Ok(Workers {
+        handles,
+        router: Router {
+            work: Arc::new(work_tx),
+            hasher,
+            pending_undeclare,
+        },
+        control: Arc::new(control_tx),
+        journal,
+    })
+}
+
+/// Everything the service declared on the session, undeclared at shutdown.
+struct Declared {
+    measurements: zenoh::pubsub::Subscriber<()>,
+    models: zenoh::pubsub::Subscriber<()>,
+    status: zenoh::query::Queryable<()>,
+    commission: zenoh::query::Queryable<()>,
+    history: zenoh::query::Queryable<()>,
+    token: zenoh::liveliness::LivelinessToken,
+}
+
+async fn declare(
+    session: &zenoh::Session,
+    workers: &Workers,
+    store: &Arc<EventStore>,
+    instance: &str,
+) -> Result<Declared, ServiceError> {
+    let subscribe = |key: &'static str| {
+        let r = workers.router.clone();
+        session
+            .declare_subscriber(key)
+            .callback(move |sample| r.ingest(sample.key_expr(), sample.payload(), Instant::now()))
+    };
+    let measurements = subscribe(keys::ALL_MEASUREMENTS)
+        .await
+        .map_err(declaring("the measurement subscriber"))?;
+    let models = subscribe(keys::ALL_MODELS)
+        .await
+        .map_err(declaring("the model subscriber"))?;
+    let status = declare_fan_out(
+        session,
+        keys::ALL_STATUS,
+        workers.control.clone(),
+        |selector, reply| Control::Status { selector, reply },
+        |s: &v1::ThrusterStatus| {
+            let id = ThrusterId::new(&s.vehicle_id, &s.thruster_id).ok()?;
+            Some((id.status_key(), codec::encode(s)))
+        },
+    )
+    .await
+    .map_err(declaring("the status queryable"))?;
+    // An operator's query re-commissions every matching thruster (the
+    // router lets only operators send it); each replies with its restarted
+    // baseline on its commission key (the new one follows on its baseline key).
+    let commission = declare_fan_out(
+        session,
+        keys::ALL_COMMISSION,
+        workers.control.clone(),
+        |selector, reply| Control::Recommission { selector, reply },
+        |b: &v1::Baseline| {
+            let id = ThrusterId::new(&b.vehicle_id, &b.thruster_id).ok()?;
+            Some((id.commission_key(), codec::encode(b)))
+        },
+    )
+    .await
+    .map_err(declaring("the commission queryable"))?;
+    let history = declare_history(session, store.clone())
+        .await
+        .map_err(declaring("the history queryable"))?;
+    let token = session
+        .liveliness()
+        .declare_token(keys::instance_key(instance)?)
+        .await
+        .map_err(declaring("the liveliness token"))?;
+    Ok(Declared {
+        measurements,
+        models,
+        status,
+        commission,
+        history,
+        token,
+    })
+}
+
+/// Runs the service until `shutdown` resolves, then stops subscribing,
+/// drains the queues, publishes final (stale) statuses and closes the
+/// session, within `shutdown_timeout_s`. `ready` is told the instance id
+/// once the subscriptions are declared.
+pub async fn run(
+    config: LoadedConfig,
+    shutdown: impl Future<Output = ()>,
+    ready: Option<oneshot::Sender<String>>,
+) -> Result<RunReport, ServiceError> {
+    let instance = config.instance_id();
+    let priority = config.config.service.realtime_priority;
+    if priority > 0 && crate::scheduling::current() != Some(priority) {
+        // Only the process's first thread can give it to all the others.
+        tracing::warn!(
+            priority,
+            "realtime_priority is not in effect: call fleetdiag::scheduling::apply before the runtime starts (fleetdiag run does)"
+        );
+    }
+    let session = zenoh::open(config.zenoh_config()?)
+        .await
+        .map_err(ServiceError::Open)?;
+    let store = Arc::new(EventStore::open(
+        config.store_path.as_deref(),
+        config.config.store.retain_events_per_thruster,
+    )?);
+    let config = Arc::new(config);
+    let workers = spawn_workers(&config, &session, &store, &instance)?;
+    let declared = declare(&session, &workers, &store, &instance).await?;
+    tracing::info!(instance, workers = config.workers(), "fleetdiag running");
+    if let Some(ready) = ready {
+        let _ = ready.send(instance.clone());
+    }
+
+    shutdown.await;
+    let bound = Duration::from_secs_f64(config.config.service.shutdown_timeout_s);
+    let drained = stop(workers, declared, bound).await;
+    session.close().await.map_err(ServiceError::Close)?;
+    Ok(RunReport {
+        instance_id: instance,
+        drained,
+    })
+}
+
+/// Unsubscribes, drains every worker and the journal within `bound`, and
+/// undeclares the rest; whether everything drained in time.
+async fn stop(workers: Workers, declared: Declared, bound: Duration) -> bool {
+    tracing::info!("shutting down: unsubscribing, draining queues");
+    let _ = declared.measurements.undeclare().await;
+    let _ = declared.models.undeclare().await;
+    let drain = async {
+        let mut waits = Vec::new();
+        for tx in workers.router.work.iter() {
+            let (done, rx) = oneshot::channel();
+            if tx.send(Work::Shutdown { done }).await.is_ok() {
+                waits.push(rx);
+            }
+        }
+        for rx in waits {
+            let _ = rx.await;
+        }
+    };
+    let started = Instant::now();
+    let mut drained = tokio::time::timeout(bound, drain).await.is_ok();
+    for h in workers.handles {
+        h.abort();
+    }
+    // The workers are gone, and with them the journal's senders: it ends
+    // once every queued event is committed and published.
+    drop(workers.router);
+    let left = bound.saturating_sub(started.elapsed());
+    drained &= tokio::time::timeout(left, workers.journal).await.is_ok();
+    if !drained {
+        tracing::warn!("shutdown bound reached before every queue drained");
+    }
+    let _ = declared.status.undeclare().await;
+    let _ = declared.history.undeclare().await;
+    let _ = declared.commission.undeclare().await;
+    let _ = declared.token.undeclare().await;
+    drained
+}

@@ -1,0 +1,486 @@
+//! A worker: owns the banks of its streams (no shared lock), steps them,
+//! and publishes what they say.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use fleetdiag_fdi::{Bank, BankDesign, Output};
+use fleetdiag_proto::codec;
+use fleetdiag_proto::keys::{self, FleetChannel, FleetKey, ThrusterId};
+use fleetdiag_proto::v1;
+use tokio::sync::mpsc;
+use zenoh::bytes::ZBytes;
+use zenoh::qos::CongestionControl;
+
+use super::entry::{Entry, estimate_due};
+use super::events::EventPath;
+use super::ingest::PendingUndeclare;
+use super::messages::{Control, Work};
+use super::queryables::selects;
+use super::restore::{Restored, settle_restored};
+use crate::config::LoadedConfig;
+use crate::observe::{self, Reason};
+use crate::store::EventStore;
+use crate::wire;
+
+/// Metric handles, registered once per worker.
+pub(super) struct WorkerMetrics {
+    accepted: metrics::Counter,
+    batches: metrics::Counter,
+    latency: metrics::Histogram,
+    queue_depth: metrics::Gauge,
+    active_banks: metrics::Gauge,
+    pub(super) declared_streams: metrics::Gauge,
+}
+
+impl WorkerMetrics {
+    /// The handles of worker `index`.
+    pub(super) fn register(index: usize) -> Self {
+        Self {
+            accepted: metrics::counter!("fleetdiag_samples_accepted_total"),
+            batches: metrics::counter!("fleetdiag_batches_total"),
+            latency: metrics::histogram!("fleetdiag_batch_latency_seconds"),
+            queue_depth: metrics::gauge!("fleetdiag_queue_depth", "worker" => index.to_string()),
+            active_banks: metrics::gauge!("fleetdiag_active_banks"),
+            declared_streams: metrics::gauge!("fleetdiag_declared_streams"),
+        }
+    }
+}
+
+/// Steps an admitted batch's samples through the entry's bank: its events
+/// (numbered), the estimate updates due, and the samples accepted.
+fn step_samples(
+    entry: &mut Entry,
+    samples: &[fleetdiag_fdi::Sample],
+    keep_last: bool,
+    estimate_interval_ns: i64,
+    instance: &str,
+) -> Stepped {
+    let mut stepped = Stepped::default();
+    for sample in samples {
+        let result = entry.bank.step(sample);
+        match &result {
+            Ok(out) => {
+                stepped.accepted += 1;
+                // Looked at where the step left it: copying it right after
+                // the step's narrower stores stalls (store forwarding).
+                if keep_last {
+                    stepped.last_output = Some(*out);
+                }
+                if let Some(tr) = &out.transition {
+                    entry.event_sequence += 1;
+                    stepped.events.push(wire::fault_event(
+                        &entry.id,
+                        entry.event_sequence,
+                        tr,
+                        out,
+                        instance,
+                    ));
+                }
+                if estimate_due(entry, out, estimate_interval_ns) {
+                    stepped
+                        .estimates
+                        .push(wire::estimate_update(&entry.id, out, instance));
+                }
+            }
+            Err(e) => entry.reject(Reason::from_sample(e.reason()), 1, e),
+        }
+    }
+    stepped
+}
+
+/// What stepping one batch produced.
+#[derive(Debug, Default)]
+struct Stepped {
+    accepted: u64,
+    events: Vec<v1::FaultEvent>,
+    estimates: Vec<v1::EstimateUpdate>,
+    /// The last output, kept only while a restored fault waits for it.
+    last_output: Option<Output>,
+}
+
+pub(super) struct Worker {
+    pub(super) index: usize,
+    pub(super) session: zenoh::Session,
+    pub(super) config: Arc<LoadedConfig>,
+    pub(super) instance: String,
+    /// Banks by stream (`{vehicle}/thruster/{thruster}`), looked up from the
+    /// key without allocating.
+    /// Entries are boxed: a map grown to 2ⁿ slots keeps its spare slots
+    /// at a pointer's size instead of an entry's (0.2–0.3 KB less RSS per
+    /// bank, measured at 10,000 banks).
+    pub(super) banks: HashMap<Box<str>, Box<Entry>>,
+    /// Designs of announced models, by stream.
+    pub(super) announced: HashMap<Box<str>, Arc<BankDesign>>,
+    /// The last event sequence number of every stream without a bank
+    /// (retired, or known from the store at start): it continues from there.
+    pub(super) known_sequences: HashMap<Box<str>, u64>,
+    /// Active faults restored from the store, by stream.
+    pub(super) restored: HashMap<Box<str>, Restored>,
+    /// Baselines from the store not yet taken by a bank, by stream.
+    pub(super) baselines: HashMap<Box<str>, v1::Baseline>,
+    /// The store, for baselines (events go through the journal).
+    pub(super) store: Arc<EventStore>,
+    pub(super) restore_confirm_ns: i64,
+    /// Where fault events go (the store mode's order of commit and publish).
+    pub(super) events: Arc<dyn EventPath>,
+    /// Reused decode buffer.
+    pub(super) scratch: v1::MeasurementBatch,
+    /// The scratch batch as samples, for the step loop (`wire::samples_into`).
+    pub(super) samples: Vec<fleetdiag_fdi::Sample>,
+    pub(super) estimate_interval_ns: i64,
+    pub(super) idle_timeout: Duration,
+    /// This worker's share of `zenoh.declared_streams`: it declares the
+    /// keys of its streams while it has at most this many.
+    pub(super) declaration_share: usize,
+    /// Entries whose `route_key` is set.
+    pub(super) declared: usize,
+    /// Where keys go to be undeclared while their streams run.
+    pub(super) pending_undeclare: Arc<PendingUndeclare>,
+    /// Streams at the previous tick.
+    pub(super) streams_at_last_tick: usize,
+    pub(super) metrics: WorkerMetrics,
+}
+
+impl Worker {
+    pub(super) async fn run(
+        mut self,
+        mut work: mpsc::Receiver<Work>,
+        mut control: mpsc::Receiver<Control>,
+    ) {
+        // A restarted instance says at once what was active when it stopped.
+        let restored: Vec<v1::ThrusterStatus> = self
+            .restored
+            .values()
+            .map(|r| r.status(&self.instance))
+            .collect();
+        for status in restored {
+            if let Ok(id) = ThrusterId::new(&status.vehicle_id, &status.thruster_id) {
+                self.put_reliable(&id.status_key(), codec::encode(&status))
+                    .await;
+            }
+        }
+        let mut tick = tokio::time::interval(Duration::from_millis(250));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tokio::select! {
+                biased;
+                Some(c) = control.recv() => self.control(c),
+                item = work.recv() => match item {
+                    Some(Work::Shutdown { done }) => {
+                        self.retire_all().await;
+                        let _ = done.send(());
+                        return;
+                    }
+                    Some(Work::Payload { key, payload, received }) => {
+                        // Sampled here: the tick below only runs when the
+                        // queue is empty, so it would always read 0.
+                        self.metrics
+                            .queue_depth
+                            .set((work.max_capacity() - work.capacity()) as f64);
+                        self.payload(key.as_str(), &payload).await;
+                        self.metrics.latency.record(received.elapsed().as_secs_f64());
+                    }
+                    None => return,
+                },
+                _ = tick.tick() => {
+                    self.retire_idle().await;
+                    self.manage_declarations();
+                    self.metrics
+                        .queue_depth
+                        .set((work.max_capacity() - work.capacity()) as f64);
+                }
+            }
+        }
+    }
+
+    fn control(&mut self, c: Control) {
+        match c {
+            Control::Recommission { selector, reply } => {
+                let mut baselines = Vec::new();
+                for (stream, e) in &mut self.banks {
+                    if !selects(&selector, &e.id.commission_key()) {
+                        continue;
+                    }
+                    e.bank.recommission();
+                    if let Err(err) = self.store.remove_baseline(stream) {
+                        tracing::error!(thruster = %e.id, error = %err, "stored baseline not removed");
+                    }
+                    tracing::info!(thruster = %e.id, "re-commissioning on request");
+                    baselines.push(e.baseline(&self.instance));
+                }
+                let _ = reply.send(baselines);
+            }
+            Control::Status { selector, reply } => {
+                let wanted = |id: &ThrusterId| selects(&selector, &id.status_key());
+                let mut statuses: Vec<v1::ThrusterStatus> = self
+                    .banks
+                    .iter()
+                    .filter(|(_, e)| wanted(&e.id))
+                    .map(|(stream, e)| e.status(false, &self.instance, self.restored.get(stream)))
+                    .collect();
+                for (stream, r) in &self.restored {
+                    if self.banks.contains_key(stream) {
+                        continue;
+                    }
+                    if let Ok(id) = ThrusterId::new(&r.event.vehicle_id, &r.event.thruster_id)
+                        && wanted(&id)
+                    {
+                        statuses.push(r.status(&self.instance));
+                    }
+                }
+                let _ = reply.send(statuses);
+            }
+        }
+    }
+
+    /// The design for a stream: its announcement's, else the configured one.
+    fn design_for(&self, stream: &str, id: &ThrusterId) -> Arc<BankDesign> {
+        match self.announced.get(stream) {
+            Some(design) => design.clone(),
+            None => self.config.design_for(&id.vehicle, &id.thruster).clone(),
+        }
+    }
+
+    /// The entry of a stream, created on first sight.
+    fn entry(&mut self, key: &FleetKey<'_>) -> Option<&mut Entry> {
+        if !self.banks.contains_key(key.stream) {
+            let id = ThrusterId::new(key.vehicle, key.thruster).ok()?;
+            // Designs were synthesised at start (configured models) or at
+            // the announcement: a new bank is only fresh state.
+            let design = self.design_for(key.stream, &id);
+            // A baseline stored for this very model skips commissioning.
+            let stored = self
+                .baselines
+                .remove(key.stream)
+                .and_then(|b| fleetdiag_proto::convert::baseline_from_wire(&b, design.params()));
+            let bank = match stored {
+                Some(baseline) => match Bank::with_baseline(design.clone(), baseline) {
+                    Ok(bank) => {
+                        tracing::info!(thruster = %id, "bank created on its stored baseline");
+                        bank
+                    }
+                    Err(e) => {
+                        tracing::warn!(thruster = %id, error = %e, "stored baseline refused; commissioning anew");
+                        Bank::from_design(design)
+                    }
+                },
+                None => Bank::from_design(design),
+            };
+            self.metrics.active_banks.increment(1.0);
+            tracing::info!(thruster = %id, worker = self.index, "bank created");
+            // Numbers continue across retirement and, with a store, restarts.
+            let event_sequence = self.known_sequences.remove(key.stream).unwrap_or(0);
+            self.banks.insert(
+                key.stream.into(),
+                Box::new(Entry::new(id, bank, event_sequence)),
+            );
+        }
+        self.banks.get_mut(key.stream).map(|e| &mut **e)
+    }
+
+    async fn payload(&mut self, key: &str, payload: &ZBytes) {
+        let Ok(fleet_key) = keys::split_fleet_key(key) else {
+            return; // checked by the router already
+        };
+        let bytes = payload.to_bytes();
+        match fleet_key.channel {
+            FleetChannel::Measurements => {
+                let mut batch = std::mem::take(&mut self.scratch);
+                match codec::decode_batch_into(&bytes, &mut batch) {
+                    Ok(()) => self.batch(&fleet_key, &batch).await,
+                    Err(e) => {
+                        if let Some(entry) = self.entry(&fleet_key) {
+                            entry.reject(Reason::from_decode(&e), 1, &e);
+                        }
+                    }
+                }
+                self.scratch = batch;
+            }
+            FleetChannel::Model => self.model(&fleet_key, &bytes),
+            FleetChannel::Truth => {}
+        }
+    }
+
+    fn model(&mut self, key: &FleetKey<'_>, bytes: &[u8]) {
+        let Ok(id) = ThrusterId::new(key.vehicle, key.thruster) else {
+            return;
+        };
+        let parsed = codec::decode_model(bytes)
+            .map_err(|e| e.to_string())
+            .and_then(|m| wire::model_from_wire(&m).map_err(|e| e.to_string()));
+        match parsed {
+            Ok((params, envelope)) => {
+                let mut file = *self.config.model_for(&id.vehicle, &id.thruster);
+                file.thruster = params;
+                if let Some(env) = envelope {
+                    file.envelope = env;
+                }
+                // The same model again (gateways re-announce periodically)
+                // changes nothing: the bank, its baseline and its state stay.
+                if let Some(entry) = self.banks.get(key.stream) {
+                    let running = entry.bank.datasheet_design();
+                    if *running.params() == file.thruster && *running.config() == file.bank_config()
+                    {
+                        tracing::debug!(thruster = %id, "model re-announced unchanged");
+                        return;
+                    }
+                }
+                let design = match BankDesign::new(file.thruster, file.bank_config()) {
+                    Ok(d) => d,
+                    Err(e) => {
+                        observe::dropped(Reason::BadModel, 1, Some(&id), &e);
+                        return;
+                    }
+                };
+                tracing::info!(thruster = %id, "model announced");
+                self.announced.insert(key.stream.into(), design);
+                // The next batch builds the bank on the announced model.
+                if let Some(old) = self.banks.remove(key.stream) {
+                    self.metrics.active_banks.decrement(1.0);
+                    self.known_sequences
+                        .insert(key.stream.into(), old.event_sequence);
+                }
+            }
+            Err(e) => {
+                if let Some(entry) = self.entry(key) {
+                    entry.reject(Reason::BadModel, 1, &e);
+                }
+            }
+        }
+    }
+
+    async fn batch(&mut self, key: &FleetKey<'_>, batch: &v1::MeasurementBatch) {
+        if self.entry(key).is_none() {
+            return;
+        }
+        // Borrow only the map, so that the instance id and metrics stay usable.
+        let Some(entry) = self.banks.get_mut(key.stream) else {
+            return;
+        };
+        entry.last_seen = Instant::now();
+        // The key is authoritative (the router's ACL is on keys).
+        if (!batch.vehicle_id.is_empty() && batch.vehicle_id != entry.id.vehicle)
+            || (!batch.thruster_id.is_empty() && batch.thruster_id != entry.id.thruster)
+        {
+            entry.reject(
+                Reason::IdMismatch,
+                1,
+                &format_args!("payload says {}/{}", batch.vehicle_id, batch.thruster_id),
+            );
+            return;
+        }
+        if !entry.admit(batch) {
+            return;
+        }
+        wire::samples_into(batch, &mut self.samples);
+        let keep_last = self.restored.contains_key(key.stream);
+        let mut stepped = step_samples(
+            entry,
+            &self.samples,
+            keep_last,
+            self.estimate_interval_ns,
+            &self.instance,
+        );
+        if let Some(out) = &stepped.last_output {
+            settle_restored(
+                &mut self.restored,
+                key.stream,
+                entry,
+                out,
+                &mut stepped.events,
+                self.restore_confirm_ns,
+                &self.instance,
+            );
+        }
+        entry.accepted += stepped.accepted;
+        entry.events += stepped.events.len() as u64;
+        let baseline = entry.baseline_due(&self.instance);
+        self.metrics.accepted.increment(stepped.accepted);
+        self.metrics.batches.increment(1);
+        if baseline.is_none() && stepped.events.is_empty() && stepped.estimates.is_empty() {
+            return;
+        }
+        let id = entry.id.clone();
+        if let Some(b) = baseline {
+            self.publish_baseline(&id, b).await;
+        }
+        if !stepped.events.is_empty() {
+            self.events.emit(&id, stepped.events).await;
+        }
+        for est in &stepped.estimates {
+            if let Err(e) = self
+                .session
+                .put(id.estimates_key(), codec::encode(est))
+                .await
+            {
+                tracing::warn!(thruster = %id, error = %e, "estimate put failed");
+            }
+        }
+    }
+
+    /// Stores a commissioned baseline (so that it survives a restart) and
+    /// publishes it on the thruster's baseline key.
+    async fn publish_baseline(&self, id: &ThrusterId, b: v1::Baseline) {
+        if b.state == v1::BaselineState::Commissioned as i32
+            && let Err(e) = self.store.put_baseline(&b)
+        {
+            tracing::error!(thruster = %id, error = %e, "baseline not stored");
+        }
+        if b.state == v1::BaselineState::Commissioned as i32 && b.progress >= 1.0 {
+            tracing::info!(thruster = %id, "baseline learned");
+        }
+        self.put_reliable(&id.baseline_key(), codec::encode(&b))
+            .await;
+    }
+
+    async fn put_reliable(&self, key: &str, payload: Vec<u8>) {
+        if let Err(e) = self
+            .session
+            .put(key, payload)
+            .congestion_control(CongestionControl::Block)
+            .await
+        {
+            tracing::error!(key, error = %e, "put failed");
+        }
+    }
+
+    async fn retire(&mut self, stream: Box<str>) {
+        if let Some(entry) = self.banks.remove(&stream) {
+            self.metrics.active_banks.decrement(1.0);
+            if entry.route_key.is_some() {
+                // Undeclared when the entry is dropped, below.
+                self.declared -= 1;
+                self.metrics.declared_streams.decrement(1.0);
+            }
+            // Idle for `idle_timeout`: no batch of it is in flight, so its
+            // key can be undeclared here.
+            drop(self.pending_undeclare.take(&stream));
+            let status = entry.status(true, &self.instance, self.restored.get(&stream));
+            tracing::info!(thruster = %entry.id, accepted = entry.accepted, "bank retired");
+            self.known_sequences.insert(stream, entry.event_sequence);
+            self.put_reliable(&entry.id.status_key(), codec::encode(&status))
+                .await;
+        }
+    }
+
+    async fn retire_idle(&mut self) {
+        let idle: Vec<Box<str>> = self
+            .banks
+            .iter()
+            .filter(|(_, e)| e.last_seen.elapsed() >= self.idle_timeout)
+            .map(|(k, _)| k.clone())
+            .collect();
+        for k in idle {
+            self.retire(k).await;
+        }
+    }
+
+    async fn retire_all(&mut self) {
+        let all: Vec<Box<str>> = self.banks.keys().cloned().collect();
+        for k in all {
+            self.retire(k).await;
+        }
+    }
+}
