@@ -1,7 +1,7 @@
 //! Conversions between the diagnosis core's types and the wire messages
 //! that both the service and the simulator need.
 
-use fleetdiag_fdi::config::FaultEnvelope;
+use fleetdiag_fdi::FaultEnvelope;
 use fleetdiag_fdi::{
     Baseline, DiagnosisState, FaultKind, LearnedParameter, Parameter, ThrusterParams,
 };

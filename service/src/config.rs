@@ -155,7 +155,7 @@ pub struct ServiceConfig {
     /// Model file for thrusters no pattern matches; absent: the paper's thruster.
     pub default_model: Option<PathBuf>,
     /// Commissioning of every model file without a `[commissioning]` of its own.
-    pub commissioning: fleetdiag_fdi::config::Commissioning,
+    pub commissioning: fleetdiag_fdi::Commissioning,
 }
 
 /// The documented default configuration.

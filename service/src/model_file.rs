@@ -14,10 +14,10 @@
 
 use std::path::Path;
 
-use fleetdiag_fdi::config::{
+use fleetdiag_fdi::{BankConfig, ThrusterParams};
+use fleetdiag_fdi::{
     Commissioning, Detection, FaultEnvelope, Identification, ObserverGains, SampleLimits,
 };
-use fleetdiag_fdi::{BankConfig, ThrusterParams};
 use serde::{Deserialize, Serialize};
 
 /// The contents of a model file.

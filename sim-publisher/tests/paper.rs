@@ -184,7 +184,7 @@ fn paper_gain_for_so1_is_refused_with_theorem_1() {
     let mut config = BankConfig::default().datasheet();
     config.envelope.max_resistance_ohm = 0.1;
     config.envelope.max_current_a = Some(171.0);
-    config.observers.resistance.fixed = Some(fleetdiag_fdi::config::FixedGain {
+    config.observers.resistance.fixed = Some(fleetdiag_fdi::FixedGain {
         g: 5000.0,
         delta: 1.0,
     });
@@ -195,7 +195,7 @@ fn paper_gain_for_so1_is_refused_with_theorem_1() {
         "{msg}"
     );
     // A gain above the bound is accepted.
-    config.observers.resistance.fixed = Some(fleetdiag_fdi::config::FixedGain {
+    config.observers.resistance.fixed = Some(fleetdiag_fdi::FixedGain {
         g: 1e5,
         delta: 100.0,
     });

@@ -2,6 +2,7 @@
 //! Every field has a default derived from the thruster model; a TOML file
 //! only names what it changes. Units are SI and spelled in the field names.
 
+use crate::bank::BankError;
 use serde::{Deserialize, Serialize};
 
 use crate::model::ThrusterParams;
@@ -353,4 +354,148 @@ impl BankConfig {
         self.commissioning.commission = CommissionMode::Off;
         self
     }
+}
+
+/// Refuses a configuration that no bank can run.
+pub(crate) fn validate_config(c: &BankConfig) -> Result<(), BankError> {
+    let positive = [
+        (
+            "observers.diagnostic_gain_per_s",
+            c.observers.diagnostic_gain_per_s,
+        ),
+        ("observers.gain_margin", c.observers.gain_margin),
+        (
+            "observers.torque.bandwidth_per_s",
+            c.observers.torque.bandwidth_per_s,
+        ),
+        (
+            "observers.resistance.bandwidth_per_s",
+            c.observers.resistance.bandwidth_per_s,
+        ),
+        (
+            "observers.speed_bias.bandwidth_per_s",
+            c.observers.speed_bias.bandwidth_per_s,
+        ),
+        ("observers.min_current_a", c.observers.min_current_a),
+        ("envelope.max_torque_nm", c.envelope.max_torque_nm),
+        ("envelope.max_resistance_ohm", c.envelope.max_resistance_ohm),
+        (
+            "envelope.max_speed_bias_rad_s",
+            c.envelope.max_speed_bias_rad_s,
+        ),
+        ("envelope.max_input_v", c.envelope.max_input_v),
+        ("detection.max_gap_s", c.detection.max_gap_s),
+        (
+            "detection.false_alarms_per_hour",
+            c.detection.false_alarms_per_hour,
+        ),
+        ("detection.block_s", c.detection.block_s),
+        ("detection.noise_memory_s", c.detection.noise_memory_s),
+        (
+            "detection.detectable_within_s",
+            c.detection.detectable_within_s,
+        ),
+        ("detection.hole_factor", c.detection.hole_factor),
+        (
+            "identification.level_drift_time_s",
+            c.identification.level_drift_time_s,
+        ),
+        (
+            "identification.agility_per_s",
+            c.identification.agility_per_s,
+        ),
+        (
+            "identification.steady_time_s",
+            c.identification.steady_time_s,
+        ),
+        (
+            "identification.moving_time_s",
+            c.identification.moving_time_s,
+        ),
+        (
+            "identification.restart_sigma",
+            c.identification.restart_sigma,
+        ),
+        ("detection.min_torque_nm", c.detection.min_torque_nm),
+        (
+            "detection.min_resistance_ohm",
+            c.detection.min_resistance_ohm,
+        ),
+        (
+            "detection.min_speed_bias_rad_s",
+            c.detection.min_speed_bias_rad_s,
+        ),
+    ];
+    for (name, v) in positive {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(BankError::Config(format!(
+                "{name} = {v} must be finite and > 0"
+            )));
+        }
+    }
+    let non_negative = [
+        (
+            "observers.feedback_gain_per_s",
+            c.observers.feedback_gain_per_s,
+        ),
+        ("detection.debounce_s", c.detection.debounce_s),
+        ("detection.clear_after_s", c.detection.clear_after_s),
+        ("detection.warmup_s", c.detection.warmup_s),
+        ("detection.noise_warmup_s", c.detection.noise_warmup_s),
+        ("detection.relabel_s", c.detection.relabel_s),
+        ("commissioning.min_window_s", c.commissioning.min_window_s),
+    ];
+    for (name, v) in non_negative {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(BankError::Config(format!(
+                "{name} = {v} must be finite and >= 0"
+            )));
+        }
+    }
+    if let Some(i) = c.envelope.max_current_a
+        && !(i.is_finite() && i > 0.0)
+    {
+        return Err(BankError::Config(format!(
+            "envelope.max_current_a = {i} must be > 0"
+        )));
+    }
+    for (name, g) in [
+        ("torque", c.observers.torque.fixed),
+        ("resistance", c.observers.resistance.fixed),
+        ("speed_bias", c.observers.speed_bias.fixed),
+    ] {
+        if let Some(FixedGain { g, delta }) = g
+            && !(g.is_finite() && delta.is_finite() && delta > 0.0)
+        {
+            return Err(BankError::Config(format!(
+                "observers.{name}.fixed: g = {g} and delta = {delta} must be finite, delta > 0"
+            )));
+        }
+    }
+    let k = &c.commissioning;
+    for (name, v) in [
+        ("commissioning.resolution", k.resolution),
+        ("commissioning.precision", k.precision),
+        ("commissioning.datasheet_tolerance", k.datasheet_tolerance),
+        ("commissioning.drift_memory_s", k.drift_memory_s),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(BankError::Config(format!(
+                "{name} = {v} must be finite and > 0"
+            )));
+        }
+    }
+    if !(k.max_window_s >= k.min_window_s && k.max_window_s.is_finite()) {
+        return Err(BankError::Config(format!(
+            "commissioning.max_window_s = {} must be finite and >= min_window_s = {}",
+            k.max_window_s, k.min_window_s
+        )));
+    }
+    if c.detection.hole_factor <= 1.0 {
+        return Err(BankError::Config(format!(
+            "detection.hole_factor = {} must be > 1",
+            c.detection.hole_factor
+        )));
+    }
+    Ok(())
 }

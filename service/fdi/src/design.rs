@@ -472,8 +472,11 @@ impl SyndromeMatrix {
         out
     }
 
-    /// The fault whose column equals the residual pattern, if exactly one does.
-    pub fn isolate(&self, pattern: &[u8]) -> Option<usize> {
+    /// The fault whose column equals the residual pattern, if exactly one
+    /// does (the bank isolates in [`crate::isolation`]; this is the
+    /// definition its tests check S against).
+    #[cfg(test)]
+    fn isolate(&self, pattern: &[u8]) -> Option<usize> {
         let mut found = None;
         for j in 0..self.faults() {
             if self.rows.iter().zip(pattern).all(|(r, &p)| r[j] == p) {

@@ -180,6 +180,8 @@ pub fn first_order_hold(k: f64, h: f64) -> (f64, f64) {
 /// c = e₀ − hq. The left side is odd and strictly increasing in e, so the
 /// root is unique and has the sign of c; for c ≥ 0 it is the positive root of
 /// `a e² + (aδ + b − c) e − cδ = 0`, taken in the cancellation-free form.
+// The reference the bank's factored step is tested against (bank/tests.rs).
+#[cfg_attr(not(test), allow(dead_code))]
 #[inline]
 pub fn implicit_injection_step(e0: f64, q: f64, h: f64, gain: f64, delta: f64, k: f64) -> f64 {
     let a = 1.0 + h * k;
@@ -198,6 +200,7 @@ pub fn implicit_injection_step(e0: f64, q: f64, h: f64, gain: f64, delta: f64, k
 
 /// The equivalent output injection (10) less the linear feedback, v_eq − K e:
 /// at the sliding equilibrium it equals q.
+#[cfg_attr(not(test), allow(dead_code))]
 #[inline]
 pub fn equivalent_injection(e: f64, gain: f64, delta: f64, k: f64) -> f64 {
     -gain * e / (e.abs() + delta) - k * e

@@ -280,6 +280,7 @@ pub struct SizeEvidence {
 
 impl SizeEvidence {
     /// Evidence that says only which kinds are credible.
+    #[cfg(test)]
     pub fn credible(credible: [bool; 3]) -> Self {
         Self {
             credible,

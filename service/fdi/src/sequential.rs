@@ -202,11 +202,6 @@ impl Cusum {
         }
     }
 
-    /// The threshold h in standard deviations.
-    pub fn threshold(&self) -> f64 {
-        self.threshold
-    }
-
     /// Restarts the statistics and lowers the flag.
     pub fn reset(&mut self) {
         self.up = 0.0;
@@ -326,7 +321,7 @@ mod tests {
             delay += 1;
             assert!(delay < 200, "not detected");
         }
-        let expected = (c.threshold() + OVERSHOOT) / (shift - k);
+        let expected = (c.threshold + OVERSHOOT) / (shift - k);
         assert!(
             f64::from(delay) < 2.0 * expected,
             "{delay} against {expected}"

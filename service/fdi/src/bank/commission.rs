@@ -1,0 +1,99 @@
+//! The bank's side of commissioning: learning its baseline from the
+//! innovations, and adopting it.
+
+use crate::commissioning::{Baseline, Learner};
+use crate::evidence::Evidence;
+use crate::isolation::{DiagnosisState, Isolator, RESIDUALS, Transition};
+use std::sync::Arc;
+
+use super::Bank;
+use super::synthesis::*;
+use super::types::*;
+
+impl Bank {
+    /// Diagnoses against `design` (the commissioned model) from the next
+    /// sample on, after a new noise warm-up.
+    pub(super) fn adopt(&mut self, design: Arc<BankDesign>, baseline: Baseline) {
+        self.isolator = Isolator::new(&design.syndrome, design.timing);
+        self.design = design;
+        self.reinit_pending = true;
+        self.cache_h_ns = 0;
+        self.flags_before = [false; RESIDUALS];
+        // The noise is measured afresh: the datasheet's mismatch moved the
+        // innovations with the operating point.
+        self.evidence = Evidence::default();
+        self.evidence.restart();
+        self.estimates = Estimates::default();
+        // λ is learned afresh on the commissioned model.
+        self.ramp_fit = [0.0; 2];
+        self.ramp_block = [0.0; 2];
+        let memory = self.design.config.commissioning.drift_memory_s;
+        self.learner = Some(Box::new(Learner::new(memory)));
+        self.baseline = Some(Box::new(baseline));
+        self.commissioning = false;
+        self.announce_from = None;
+        self.baseline_revision = self.baseline_revision.wrapping_add(1);
+    }
+
+    /// Feeds the closed block to the learner: while commissioning, and on
+    /// healthy quiet blocks after (the drift). Returns the end of
+    /// commissioning when it concludes.
+    pub(super) fn learn(&mut self, t_ns: i64) -> Option<Transition> {
+        let block = self.evidence.block_means(&self.design.evidence);
+        if t_ns <= self.learn_quiet_until_ns {
+            if let Some(learner) = self.learner.as_mut() {
+                learner.break_sequence();
+            }
+            return None;
+        }
+        if self.commissioning {
+            let learner = self.learner.as_mut()?;
+            learner.add(&self.datasheet.learner, block);
+            let baseline = learner.check(&self.datasheet.learner, t_ns)?;
+            // A commissioned model the synthesis refuses leaves the datasheet's.
+            let design = BankDesign::new(baseline.commissioned, self.datasheet.config)
+                .unwrap_or_else(|_| self.datasheet.clone());
+            self.adopt(design, baseline);
+            return Some(Transition {
+                from: DiagnosisState::Commissioning,
+                to: DiagnosisState::Healthy,
+                at_ns: t_ns,
+                onset_ns: t_ns,
+                residuals: self.residuals,
+                pattern: [0; RESIDUALS],
+            });
+        }
+        let quiet = !self.isolator.state().is_active()
+            && !self.evidence.flags().iter().any(|&f| f)
+            && self.evidence.surprise() < 4.0;
+        let (Some(learner), Some(baseline)) = (self.learner.as_mut(), self.baseline.as_mut())
+        else {
+            return None;
+        };
+        if !quiet {
+            learner.break_sequence();
+            return None;
+        }
+        learner.add(&self.design.learner, block);
+        self.drift_blocks += 1;
+        if self.drift_blocks >= 1000 {
+            self.drift_blocks = 0;
+            let mut moved = false;
+            for (p, drift) in baseline
+                .parameters
+                .iter_mut()
+                .zip(learner.drift(&self.design.learner))
+            {
+                if let Some((value, se)) = drift {
+                    moved |= (value - p.drift).abs() > se.max(1e-3 * p.datasheet.abs());
+                    p.drift = value;
+                    p.drift_std_error = se;
+                }
+            }
+            if moved {
+                self.baseline_revision = self.baseline_revision.wrapping_add(1);
+            }
+        }
+        None
+    }
+}

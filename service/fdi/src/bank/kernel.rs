@@ -1,0 +1,231 @@
+//! The numerical kernel of one sample interval: the scalar reduced models
+//! (17), (18) and SO3's, their innovations over an interval (module docs of
+//! [`crate::discrete`]), and the reference drifts of the residual tests.
+
+use crate::config::BankConfig;
+use crate::design::ReducedModel;
+use crate::discrete::{channel_weights, phi1, phi2};
+use crate::isolation::RESIDUALS;
+use crate::model::ThrusterParams;
+
+use super::synthesis::*;
+
+/// Runtime form of a one-dimensional reduced model for the two-channel
+/// thruster: z = R*y, z' = αz + (J* − αR*)y + G*u + C*Ψ + q.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct ScalarModel {
+    pub(super) r_star: [f64; 2],
+    pub(super) alpha: f64,
+    pub(super) j_perp: [f64; 2],
+    pub(super) g_star: f64,
+    pub(super) c_star: f64,
+}
+
+impl ScalarModel {
+    pub(super) fn from_design(m: &ReducedModel) -> Self {
+        let r = [m.r_star[0], m.r_star[1]];
+        let norm2 = r[0] * r[0] + r[1] * r[1];
+        let alpha = (m.j_star[0] * r[0] + m.j_star[1] * r[1]) / norm2;
+        Self {
+            r_star: r,
+            alpha,
+            j_perp: [m.j_star[0] - alpha * r[0], m.j_star[1] - alpha * r[1]],
+            g_star: m.g_star[0],
+            c_star: m.c_star.first().copied().unwrap_or(0.0),
+        }
+    }
+
+    /// The innovation rate q over one interval in the form the module docs
+    /// of [`crate::discrete`] derive it; `drift[j]` is the known drift c₁ of
+    /// channel j's forcing over the interval. The step uses the same linear
+    /// form expanded once per interval ([`Self::innovation_row`]); this one
+    /// is its reference in the tests.
+    #[cfg(test)]
+    pub(super) fn innovation(
+        &self,
+        c: &IntervalCoefficients,
+        prev: &Point,
+        next: &Point,
+        drift: &[f64; 2],
+    ) -> f64 {
+        let z0 = self.r_star[0] * prev.y[0] + self.r_star[1] * prev.y[1];
+        let z1 = self.r_star[0] * next.y[0] + self.r_star[1] * next.y[1];
+        let beta0 = self.j_perp[0] * prev.y[0]
+            + self.j_perp[1] * prev.y[1]
+            + self.g_star * prev.u
+            + self.c_star * prev.psi;
+        let paths = self.j_perp[0]
+            * (c.w_delta[0] * (next.y[0] - prev.y[0]) + c.w_drift[0] * drift[0])
+            + self.j_perp[1] * (c.w_delta[1] * (next.y[1] - prev.y[1]) + c.w_drift[1] * drift[1]);
+        let ramp = self.c_star * (next.psi - prev.psi) * c.gamma_ramp;
+        (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp) * c.inv_gamma
+    }
+}
+
+/// The innovation q of a model is linear in the interval's end points, so
+/// its formula (module docs of [`crate::discrete`]) is expanded once per
+/// interval length into one coefficient per term of [`innovation_terms`]:
+/// the step then takes a dot product instead of the nested form, ~55 fewer
+/// instructions a sample for the three models. Rounding differs from the
+/// nested form's: by at most 4·10⁻¹² in residuals that reach 7·10⁻⁴ over
+/// the paper's torque scenario (no state decision changed).
+impl ScalarModel {
+    pub(super) fn innovation_row(
+        &self,
+        c: &IntervalCoefficients,
+        input: &[f64; 2],
+    ) -> [f64; INNOVATION_TERMS] {
+        let [r0, r1] = self.r_star;
+        let [j0, j1] = self.j_perp;
+        let g = c.gamma;
+        let psi_ramp = self.c_star * c.gamma_ramp;
+        // Γ q = z(h) − e^{αh} z(0) − Γ β(0) − Σ_j J⊥_j (W_Δ,j Δy_j + W_c,j c₁,j) − C* Γ₁ ΔΨ
+        let row = [
+            r0 - j0 * c.w_delta[0],
+            r1 - j1 * c.w_delta[1],
+            -c.decay * r0 - g * j0 + j0 * c.w_delta[0],
+            -c.decay * r1 - g * j1 + j1 * c.w_delta[1],
+            -g * self.g_star,
+            -g * self.c_star + psi_ramp,
+            -psi_ramp,
+            -j0 * c.w_drift[0],
+            -j1 * c.w_drift[1],
+            // u ramping by λΔu over the interval: G* Γ₁ in the model's own
+            // integral and G_j in each channel's forcing drift.
+            -(self.g_star * c.gamma_ramp
+                + j0 * c.w_drift[0] * input[0]
+                + j1 * c.w_drift[1] * input[1]),
+        ];
+        row.map(|coefficient| coefficient * c.inv_gamma)
+    }
+}
+
+/// Terms of the innovation's linear form, in this order: y(h) (2), y(0)
+/// (2), u(0), Ψ(0), Ψ(h), the channels' drifts c₁ (2), and λΔu, the part
+/// of the next sample's input change applied over the interval
+/// ([`InputPath`]).
+pub(super) const INNOVATION_TERMS: usize = 10;
+
+/// Index of λΔu in [`innovation_terms`].
+pub(super) const RAMP_TERM: usize = 9;
+
+/// The terms of [`ScalarModel::innovation_row`] for one interval.
+#[inline]
+pub(super) fn innovation_terms(
+    prev: &Point,
+    next: &Point,
+    drift: &[f64; 2],
+    ramp: f64,
+) -> [f64; INNOVATION_TERMS] {
+    [
+        next.y[0], next.y[1], prev.y[0], prev.y[1], prev.u, prev.psi, next.psi, drift[0], drift[1],
+        ramp,
+    ]
+}
+
+/// Interval constants of one model for one sample interval h.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct IntervalCoefficients {
+    pub(super) decay: f64,
+    pub(super) gamma: f64,
+    pub(super) inv_gamma: f64,
+    pub(super) gamma_ramp: f64,
+    /// [`channel_weights`] of both channels.
+    pub(super) w_delta: [f64; 2],
+    pub(super) w_drift: [f64; 2],
+}
+
+/// The interval constants of model `m` for an interval of `h` s; `f` is
+/// the F of (1) whose diagonal sets the channels' inter-sample paths.
+pub(super) fn interval_coefficients(
+    m: &ScalarModel,
+    f: &[[f64; 2]; 2],
+    h: f64,
+) -> IntervalCoefficients {
+    let x = m.alpha * h;
+    let w0 = channel_weights(m.alpha, f[0][0], h);
+    let w1 = channel_weights(m.alpha, f[1][1], h);
+    IntervalCoefficients {
+        decay: x.exp(),
+        gamma: h * phi1(x),
+        inv_gamma: 1.0 / (h * phi1(x)),
+        gamma_ramp: h * phi2(x),
+        w_delta: [w0.0, w1.0],
+        w_drift: [w0.1, w1.1],
+    }
+}
+
+/// What the bank keeps of the previous sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Point {
+    pub(super) t_ns: i64,
+    pub(super) y: [f64; 2],
+    pub(super) u: f64,
+    pub(super) psi: f64,
+}
+
+/// Index of the models: r₁ model (17), r₂ model (18), and the model of SO3.
+pub(super) const MODEL_R1: usize = 0;
+pub(super) const MODEL_R2: usize = 1;
+pub(super) const MODEL_SO3: usize = 2;
+
+/// Index of the sliding mode observers (and of the estimates they give):
+/// SO2 identifies the torque M̃, SO1 the resistance R̃, SO3 the speed error ω̃.
+pub(super) const SO2_TORQUE: usize = 0;
+pub(super) const SO1_RESISTANCE: usize = 1;
+pub(super) const SO3_SPEED: usize = 2;
+
+/// The smaller of two slopes when they agree in sign, else 0: a trend is
+/// only extrapolated where it is smooth, never across a step or noise.
+#[inline]
+pub(super) fn minmod(a: f64, b: f64) -> f64 {
+    if a * b <= 0.0 {
+        0.0
+    } else if a.abs() < b.abs() {
+        a
+    } else {
+        b
+    }
+}
+
+/// Half the innovation of the smallest fault each residual must see, at
+/// the nominal operating point (steady state at the nominal input): the
+/// reference drift of each residual's CUSUM ([`crate::sequential`]).
+pub(super) fn reference_drifts(
+    params: &ThrusterParams,
+    config: &BankConfig,
+    models: &[ScalarModel; 3],
+) -> [f64; RESIDUALS] {
+    let det = &config.detection;
+    let (omega0, current0) = params.steady_state(det.nominal_input_v, 0.0);
+    let mut out = [f64::INFINITY; RESIDUALS];
+    for (i, m) in models.iter().take(RESIDUALS).enumerate() {
+        // q of each fault at its minimum size: actuator faults enter as R*D d.
+        let d1 = -det.min_torque_nm / params.j;
+        let d2 = -det.min_resistance_ohm * current0 / params.lm;
+        let torque = m.r_star[0] * d1;
+        let resistance = m.r_star[1] * d2;
+        // A sensor error ω̃ shifts y₁: q = −J*D_s ω̃ − C*(Ψ(ω+ω̃) − Ψ(ω)).
+        let w = det.min_speed_bias_rad_s;
+        let j_ds = m.alpha * m.r_star[0] + m.j_perp[0];
+        let sensor = -j_ds * w
+            - m.c_star * (params.load_torque(omega0 + w, 0.0) - params.load_torque(omega0, 0.0));
+        for q in [torque, resistance, sensor] {
+            if q.abs() > 1e-12 {
+                out[i] = out[i].min(0.5 * q.abs());
+            }
+        }
+    }
+    out
+}
+
+/// The shaft's time constant J/(kv + ∂M/∂ω) at the nominal operating
+/// point, ns (capped at 1 s).
+pub(super) fn mechanical_time_ns(params: &ThrusterParams, input_v: f64) -> i64 {
+    let (omega, _) = params.steady_state(input_v, 0.0);
+    let step = 1e-3 * (1.0 + omega.abs());
+    let slope = (params.load_torque(omega + step, 0.0) - params.load_torque(omega - step, 0.0))
+        / (2.0 * step);
+    let tau = params.j / (params.kv + slope).max(1e-12);
+    seconds_to_ns(tau.min(1.0))
+}

@@ -1,0 +1,412 @@
+//! [`Bank::step`]: one sample through validation, the observers' interval,
+//! the residual tests, isolation and identification.
+
+use crate::config::InputPath;
+use crate::discrete::first_order_hold;
+use crate::evidence::MODELS;
+use crate::isolation::{DiagnosisState, RESIDUALS, Transition};
+
+use super::Bank;
+use super::kernel::*;
+use super::types::*;
+
+impl Bank {
+    pub(super) fn validate(&self, s: &Sample) -> Result<(), SampleError> {
+        let lim = &self.design.config.limits;
+        let fields = [
+            ("input_v", s.input_v, lim.max_input_v),
+            ("omega_rad_s", s.omega_rad_s, lim.max_speed_rad_s),
+            ("current_a", s.current_a, lim.max_current_a),
+            ("eta_m_s", s.eta_m_s, lim.max_vehicle_speed_m_s),
+        ];
+        // The common case in one branch: every field finite and in range
+        // (NaN fails `<=`, and an infinite limit still needs `is_finite`).
+        let fine = fields.iter().fold(true, |fine, &(_, value, limit)| {
+            fine & (value.abs() <= limit) & value.is_finite()
+        });
+        if fine {
+            return self.validate_time(s);
+        }
+        for (field, value, limit) in fields {
+            if !value.is_finite() {
+                return Err(SampleError::NonFinite { field });
+            }
+            if value.abs() > limit {
+                return Err(SampleError::OutOfRange { field, value });
+            }
+        }
+        self.validate_time(s)
+    }
+
+    #[inline]
+    pub(super) fn validate_time(&self, s: &Sample) -> Result<(), SampleError> {
+        if let Some(prev) = self.prev {
+            if s.t_ns == prev.t_ns {
+                return Err(SampleError::DuplicateTime { t_ns: s.t_ns });
+            }
+            if s.t_ns < prev.t_ns {
+                return Err(SampleError::TimeWentBackwards {
+                    t_ns: s.t_ns,
+                    last_ns: prev.t_ns,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    pub(super) fn coefficients(&mut self, h_ns: i64) -> f64 {
+        let h = h_ns as f64 * 1e-9;
+        if h_ns != self.cache_h_ns {
+            let d = &*self.design;
+            for (lane, m) in d.models.iter().enumerate() {
+                let row = m.innovation_row(&interval_coefficients(m, &d.f, h), &d.g_input);
+                for (term, coefficient) in self.cache_innovation.iter_mut().zip(row) {
+                    term[lane] = coefficient;
+                }
+            }
+            let k = d.config.observers.feedback_gain_per_s;
+            for (cached, so) in self.cache_sliding.iter_mut().zip(&d.sliding) {
+                *cached = so.interval(h, k);
+            }
+            self.cache_two_a = 2.0 * (1.0 + h * k);
+            self.cache_diag = first_order_hold(d.config.observers.diagnostic_gain_per_s, h);
+            self.cache_inv_h = 1.0 / h;
+            self.cache_h_ns = h_ns;
+        }
+        h
+    }
+
+    pub(super) fn reinitialise(&mut self, point: Point) {
+        self.prev = Some(point);
+        self.reinit_pending = false;
+        self.residuals = [0.0; RESIDUALS];
+        self.sliding_error = [0.0; 3];
+        self.innovation = [0.0; 3];
+        self.innovation_change = [[0.0; 2]; 3];
+        self.warm_until_ns = point.t_ns.saturating_add(self.design.warmup_ns);
+        self.evidence.restart();
+        self.estimates = Estimates::default();
+    }
+
+    /// Processes one sample. A rejected sample leaves the bank untouched.
+    pub fn step(&mut self, sample: &Sample) -> Result<Output, SampleError> {
+        self.validate(sample)?;
+        let point = Point {
+            t_ns: sample.t_ns,
+            y: [sample.omega_rad_s, sample.current_a],
+            u: sample.input_v,
+            psi: self
+                .design
+                .params
+                .load_torque(sample.omega_rad_s, sample.eta_m_s),
+        };
+        let mut closed_block = false;
+        let reinitialised = match self.prev {
+            // Saturating: sample times an i64 apart (garbage clocks) are a
+            // gap like any other, never an overflow.
+            Some(prev)
+                if !self.reinit_pending
+                    && sample.t_ns.saturating_sub(prev.t_ns) <= self.design.max_gap_ns =>
+            {
+                let h_ns = sample.t_ns - prev.t_ns;
+                let closed = self.interval(&prev, &point, h_ns, sample.eta_m_s);
+                self.prev = Some(point);
+                if self.state_is_finite() {
+                    closed_block = closed;
+                    if closed {
+                        self.raise_trackers();
+                        if self.design.input_path == InputPath::Auto {
+                            self.close_input_ramp();
+                        }
+                    }
+                    false
+                } else {
+                    // Last line of defence: an interval that produced a
+                    // non-finite number (no input known to do so remains)
+                    // restarts the observers here instead of poisoning them.
+                    self.reinitialise(point);
+                    true
+                }
+            }
+            _ => {
+                self.reinitialise(point);
+                true
+            }
+        };
+        let mut transition = None;
+        if let Some(from) = self.announce_from.take() {
+            transition = Some(Transition {
+                from,
+                to: DiagnosisState::Commissioning,
+                at_ns: sample.t_ns,
+                onset_ns: sample.t_ns,
+                residuals: self.residuals,
+                pattern: [0; RESIDUALS],
+            });
+        }
+        if closed_block && self.learner.is_some() {
+            transition = self.learn(sample.t_ns).or(transition);
+        }
+        let learning = !self.evidence.established();
+        let frozen = learning || sample.t_ns < self.warm_until_ns || self.commissioning;
+        let isolated = self.isolator.update(
+            sample.t_ns,
+            self.residuals,
+            self.evidence.flags(),
+            &self.evidence.sizes(),
+            frozen,
+        );
+        let transition = transition.or(isolated);
+        // After the update: a new state's first sample reports its sizes.
+        let (size, error) =
+            self.evidence
+                .sizes_at(&self.design.evidence, sample.t_ns, self.state());
+        self.estimates = Estimates {
+            torque_nm: size[SO2_TORQUE],
+            resistance_ohm: size[SO1_RESISTANCE],
+            speed_bias_rad_s: size[SO3_SPEED],
+            torque_std_nm: error[SO2_TORQUE],
+            resistance_std_ohm: error[SO1_RESISTANCE],
+            speed_bias_std_rad_s: error[SO3_SPEED],
+        };
+        Ok(Output {
+            t_ns: sample.t_ns,
+            residuals: self.residuals,
+            thresholds: self.evidence.thresholds(),
+            state: self.state(),
+            estimates: self.estimates,
+            transition,
+            reinitialised,
+            learning,
+        })
+    }
+
+    /// A residual's flag that rose at the block just closed, outside a
+    /// fault episode, starts a new one: the trackers of the sizes it is
+    /// sensitive to restart, so that they average only the fault's data.
+    pub(super) fn raise_trackers(&mut self) {
+        let flags = self.evidence.flags();
+        let in_episode = self.isolator.state().is_active();
+        for (i, (&now, was)) in flags.iter().zip(&mut self.flags_before).enumerate() {
+            if now && !*was && !in_episode {
+                self.evidence.residual_raised(&self.design.evidence, i);
+            }
+            *was = now;
+        }
+    }
+
+    /// One interval's evidence on λ ([`InputPath::Auto`]): model (17)'s
+    /// innovation is q(λ) = q(0) + a λ Δu, with a the ramp coefficient, and a
+    /// healthy thruster has q(0) + a λ Δu = noise, so λ is the least-squares
+    /// fit of −q(0) on x = a Δu. The sums of a block join the fit only if
+    /// the block closed with no residual flagged (so the block in which a
+    /// fault starts is left out); the fit forgets over about 10³ blocks and
+    /// is used once its standard error s is below 0.05. A fit within 3s of
+    /// 0 is taken as 0 (a held input, the common case, stays exactly held:
+    /// noise in λ would otherwise show at every input step).
+    #[inline]
+    pub(super) fn learn_input_ramp(&mut self, q: f64, x: f64) {
+        let q0 = q - self.input_ramp * x;
+        self.ramp_block[0] -= x * q0;
+        self.ramp_block[1] += x * x;
+    }
+
+    /// Folds the closed block's λ sums into the fit if it was healthy.
+    pub(super) fn close_input_ramp(&mut self) {
+        let block = std::mem::take(&mut self.ramp_block);
+        // The datasheet's mismatch would be learned as an input path.
+        if self.commissioning {
+            return;
+        }
+        // The noise warm-up counts as healthy, as it does for the noise;
+        // afterwards a block that surprises a residual (a fault starting
+        // before its test flags) is left out.
+        let healthy = !self.isolator.state().is_active()
+            && !self.evidence.flags().iter().any(|&f| f)
+            && self.evidence.surprise() < 4.0;
+        if !healthy {
+            return;
+        }
+        const FORGET: f64 = 1.0 - 1e-3;
+        for (fit, b) in self.ramp_fit.iter_mut().zip(block) {
+            *fit = FORGET * *fit + b;
+        }
+        let [sxy, sxx] = self.ramp_fit;
+        let noise = self
+            .evidence
+            .per_sample_variance(MODEL_R1, self.typical_h_ns);
+        if sxx > 0.0 && noise / sxx < 0.05 * 0.05 {
+            let fit = sxy / sxx;
+            let error = (noise / sxx).sqrt();
+            self.input_ramp = if fit < 3.0 * error { 0.0 } else { fit.min(1.0) };
+        }
+    }
+
+    /// Whether every observer state and output is a finite number.
+    #[inline]
+    pub(super) fn state_is_finite(&self) -> bool {
+        // One test: a NaN or an infinity anywhere makes the sum non-finite.
+        let sum = self.residuals[0]
+            + self.residuals[1]
+            + self.sliding_error[0]
+            + self.sliding_error[1]
+            + self.sliding_error[2];
+        sum.is_finite()
+    }
+
+    /// One interval: the observers, then the evidence. Returns whether an
+    /// evidence block closed.
+    #[inline]
+    pub(super) fn interval(&mut self, prev: &Point, next: &Point, h_ns: i64, eta: f64) -> bool {
+        // An input step between samples of a stream that is not held
+        // (λ > 0) happened at an unknown instant: its interval is a hole too.
+        let du = next.u - prev.u;
+        let step = du * du > 25.0 * self.input_change_ms + 1e-12;
+        let jump = self.input_ramp > 0.0 && step;
+        // After an input step the shaft's speed curves towards its new value
+        // with τ = J/(kv + ∂M/∂ω); over intervals not short against τ the
+        // load's linear interpolation misses that curvature, so the
+        // mechanical model carries no evidence for 2τ.
+        if step {
+            // The learner's block model misses an input step's transients.
+            self.learn_quiet_until_ns =
+                next.t_ns.saturating_add(3 * self.design.mechanical_time_ns);
+        }
+        if step && h_ns * 20 > self.design.mechanical_time_ns {
+            self.mechanical_quiet_until_ns =
+                next.t_ns.saturating_add(2 * self.design.mechanical_time_ns);
+        }
+        let mechanical_counted = next.t_ns > self.mechanical_quiet_until_ns;
+        self.input_change_ms += (du * du - self.input_change_ms) / 256.0;
+        let hole = jump
+            || self.typical_h_ns > 0
+                && (h_ns as f64) > self.design.hole_factor * self.typical_h_ns as f64;
+        if !hole {
+            // The typical interval follows the stream slowly (1/16 per sample).
+            self.typical_h_ns = if self.typical_h_ns == 0 {
+                h_ns
+            } else {
+                self.typical_h_ns + ((h_ns - self.typical_h_ns) >> 4)
+            };
+        }
+        let (q, injected) = self.advance(prev, next, h_ns, hole);
+        if hole {
+            return false;
+        }
+        self.evidence.in_episode = self.isolator.state().is_active();
+        self.evidence.commissioning = self.commissioning;
+        self.evidence.isolated = self.isolator.base_kind();
+        let d = &*self.design;
+        let current = next.y[1];
+        let [torque, resistance, speed] = d.estimate_scale;
+        let size = [
+            torque * injected[SO2_TORQUE],
+            if current.abs() >= d.config.observers.min_current_a {
+                resistance * injected[SO1_RESISTANCE] / current
+            } else {
+                f64::NAN
+            },
+            speed * injected[SO3_SPEED],
+        ];
+        let counted = d.mechanical.map(|m| !m || mechanical_counted);
+        self.evidence.add(
+            &d.evidence,
+            next.t_ns,
+            h_ns,
+            &q,
+            &size,
+            next.y,
+            eta,
+            self.typical_h_ns,
+            counted,
+        )
+    }
+
+    /// One interval of every observer; returns the models' innovations and
+    /// the sliding mode observers' v_eq − Ke. A hole's interval (samples
+    /// missing) is given the last block's mean innovations instead of its
+    /// own, which the unknown inputs in between would falsify.
+    #[inline]
+    pub(super) fn advance(
+        &mut self,
+        prev: &Point,
+        next: &Point,
+        h_ns: i64,
+        hole: bool,
+    ) -> ([f64; MODELS], [f64; 3]) {
+        let h = self.coefficients(h_ns);
+        let inv_h = self.cache_inv_h;
+        let d = &*self.design;
+        // Each channel's known forcing drift: slower channels' changes
+        // through F, and its own SO's identified trend (module docs of
+        // `discrete`).
+        let mut drift = [0.0; 2];
+        for (j, dj) in drift.iter_mut().enumerate() {
+            if let Some(f_ji) = d.cross_drift[j] {
+                let i = 1 - j;
+                *dj = f_ji * (next.y[i] - prev.y[i]);
+            }
+            *dj += d.c_psi[j] * (next.psi - prev.psi);
+            if let Some(m) = d.channel_model[j] {
+                let [last, before] = self.innovation_change[m];
+                *dj += minmod(last, before);
+            }
+        }
+        let du = next.u - prev.u;
+        let terms = innovation_terms(prev, next, &drift, self.input_ramp * du);
+        let mut lanes = [0.0; 3];
+        for (coefficients, x) in self.cache_innovation.iter().zip(terms) {
+            for (lane, c) in lanes.iter_mut().zip(coefficients) {
+                *lane += c * x;
+            }
+        }
+        let mut q = [
+            lanes[MODEL_R1],
+            lanes[MODEL_R2],
+            if d.sliding[SO3_SPEED].model == MODEL_SO3 {
+                lanes[MODEL_SO3]
+            } else {
+                0.0
+            },
+        ];
+        if hole {
+            q = self.evidence.last_innovation;
+            self.innovation_change = [[0.0; 2]; 3];
+        }
+        let learn_ramp = !hole && d.input_path == InputPath::Auto;
+        // Diagnostic observers (19): r' = −K_D r + q, exact for held q.
+        let (decay, gain) = self.cache_diag;
+        for (r, &qi) in self.residuals.iter_mut().zip(&q) {
+            *r = decay * *r + gain * qi;
+        }
+        let min_i = d.config.observers.min_current_a;
+        let current = next.y[1];
+        // SO1's gain follows |I|, floored (module docs of the gain law).
+        let gain_current = current.abs().max(min_i);
+        let mut injected = [0.0; 3];
+        for (((out, so), interval), error) in injected
+            .iter_mut()
+            .zip(&d.sliding)
+            .zip(&self.cache_sliding)
+            .zip(&mut self.sliding_error)
+        {
+            *out = interval.step(error, q[so.model], h, inv_h, self.cache_two_a, gain_current);
+        }
+        if !hole {
+            for ((last, change), &value) in self
+                .innovation
+                .iter_mut()
+                .zip(&mut self.innovation_change)
+                .zip(&q)
+            {
+                *change = [value - *last, change[0]];
+                *last = value;
+            }
+        }
+        if learn_ramp {
+            let ramp_coefficient = self.cache_innovation[RAMP_TERM][MODEL_R1];
+            self.learn_input_ramp(q[MODEL_R1], ramp_coefficient * du);
+        }
+        (q, injected)
+    }
+}

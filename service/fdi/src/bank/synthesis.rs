@@ -1,0 +1,306 @@
+//! [`BankDesign`]: everything about a bank that follows from the model and
+//! the configuration, synthesised once per model (Sections 2–4).
+
+use crate::commissioning::LearnerDesign;
+use crate::config::{BankConfig, FixedGain, InputPath, SlidingGain};
+use crate::design::{FaultRef, RANK_TOLERANCE, SyndromeMatrix};
+use crate::evidence::{EvidenceDesign, ModelSignature};
+use crate::isolation::{IsolationTiming, RESIDUALS};
+use crate::model::ThrusterParams;
+use crate::tracking::TrackerTuning;
+use std::sync::Arc;
+
+use super::kernel::*;
+use super::sliding::*;
+use super::types::*;
+
+/// Everything about a bank that follows from the thruster's model and the
+/// configuration alone: the synthesised reduced models (17), (18) and SO3's,
+/// the gain laws checked against Theorems 1–2, the syndrome and the initial
+/// thresholds. Built once per model and shared (an [`Arc`]) by every bank of
+/// that model, so that a new thruster costs no synthesis and each bank keeps
+/// only its own state.
+#[derive(Debug)]
+pub struct BankDesign {
+    pub(super) params: ThrusterParams,
+    pub(super) config: BankConfig,
+    pub(super) models: [ScalarModel; 3],
+    /// F and C of (1) for the inter-sample paths of the channels (u is held,
+    /// so G adds no drift).
+    pub(super) f: [[f64; 2]; 2],
+    /// G of (1): the input's entry in each channel.
+    pub(super) g_input: [f64; 2],
+    pub(super) input_path: InputPath,
+    /// `F[j][i]` when channel j's drift carries the other channel i's change
+    /// (only when i is the slower channel, module docs of `discrete`).
+    pub(super) cross_drift: [Option<f64>; 2],
+    pub(super) c_psi: [f64; 2],
+    /// The model whose output is channel j, if any: the trend of its
+    /// innovation is the trend of the channel's unexplained forcing.
+    pub(super) channel_model: [Option<usize>; 2],
+    /// SO2 (torque), SO1 (resistance), SO3 (speed bias).
+    pub(super) sliding: [SlidingObserver; 3],
+    /// From v_eq − Ke to the physical estimate: −J/D*₁ (torque),
+    /// −Lm/D*₂ (resistance, before dividing by I), −1/(J*D_s) (speed bias).
+    pub(super) estimate_scale: [f64; 3],
+    pub(super) syndrome: SyndromeMatrix,
+    pub(super) evidence: EvidenceDesign,
+    pub(super) timing: IsolationTiming,
+    pub(super) hole_factor: f64,
+    /// Which models are mechanical: not driven by u (G* = 0) but by the load.
+    pub(super) mechanical: [bool; 3],
+    /// The shaft's time constant J/(kv + ∂M/∂ω) at the nominal point, ns.
+    pub(super) mechanical_time_ns: i64,
+    pub(super) max_gap_ns: i64,
+    pub(super) warmup_ns: i64,
+    pub(super) learner: LearnerDesign,
+}
+
+pub(super) fn seconds_to_ns(s: f64) -> i64 {
+    (s * 1e9).round() as i64
+}
+
+impl BankDesign {
+    /// Synthesises the reduced models (17), (18) and SO3's model from the
+    /// thruster's matrices, checks the gains against the envelope and
+    /// derives the thresholds.
+    pub fn new(params: ThrusterParams, config: BankConfig) -> Result<Arc<Self>, BankError> {
+        params.validate().map_err(BankError::Params)?;
+        crate::config::validate_config(&config)?;
+        let system = params.linear_system();
+        let design = |decoupled: &[FaultRef], sensor| {
+            system
+                .reduced_model(decoupled, sensor, RANK_TOLERANCE)
+                .map_err(BankError::Design)
+        };
+        // One residual per actuator fault, insensitive to it (Section 5).
+        let m17 = design(&[FaultRef::Actuator(0)], None)?;
+        let m18 = design(&[FaultRef::Actuator(1)], None)?;
+        // SO3 needs R* D_s = 0 (Section 3.2).
+        let m_sensor = design(&[], Some(0))?;
+        let syndrome = SyndromeMatrix::from_models(&[m17.clone(), m18.clone()]);
+        if let Some(&(a, b)) = syndrome.indistinguishable().first() {
+            return Err(BankError::Config(format!(
+                "the residual bank cannot tell fault {a} from fault {b}: S = {:?}",
+                syndrome.rows
+            )));
+        }
+        let models = [
+            ScalarModel::from_design(&m17),
+            ScalarModel::from_design(&m18),
+            ScalarModel::from_design(&m_sensor),
+        ];
+        let sensor_model = if m_sensor.r_star == m17.r_star {
+            MODEL_R1
+        } else {
+            2
+        };
+
+        let env = config.envelope;
+        let gains = config.observers;
+        let i_max = env.current_limit_a(&params);
+        // |D* d| bounds over the envelope: d₁ = −M̃/J, d₂ = −R̃I/Lm, d_s = ω̃.
+        let d_torque = m18.d_star[0];
+        let d_resistance = m17.d_star[1];
+        let jd_s = m_sensor.j_star_d_s[0];
+        let law = |which: &str,
+                   cfg: &SlidingGain,
+                   d_star: f64,
+                   bound: f64,
+                   bound_text: String,
+                   per_ampere_scale: Option<f64>|
+         -> Result<GainLaw, BankError> {
+            match cfg.fixed {
+                Some(FixedGain { g, delta }) => {
+                    if g.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater) {
+                        return Err(BankError::Gain(format!(
+                            "{which}: g = {g} cannot hold {bound_text}: Theorem {} needs g > {bound:.6}",
+                            if which.starts_with("SO3") { 2 } else { 1 }
+                        )));
+                    }
+                    Ok(GainLaw::Fixed {
+                        gain: g * d_star.abs(),
+                        delta,
+                    })
+                }
+                None => Ok(match per_ampere_scale {
+                    Some(per_a) => GainLaw::Adaptive {
+                        scale: gains.gain_margin * d_star.abs() * per_a,
+                        per_ampere: true,
+                        time_constant_s: 1.0 / cfg.bandwidth_per_s,
+                    },
+                    None => GainLaw::Adaptive {
+                        scale: gains.gain_margin * d_star.abs() * bound,
+                        per_ampere: false,
+                        time_constant_s: 1.0 / cfg.bandwidth_per_s,
+                    },
+                }),
+            }
+        };
+        let torque_bound = env.max_torque_nm / params.j;
+        let resistance_bound = env.max_resistance_ohm * i_max / params.lm;
+        let sliding = [
+            SlidingObserver {
+                model: MODEL_R2,
+                law: law(
+                    "SO2 (torque, eq. 22)",
+                    &gains.torque,
+                    d_torque,
+                    torque_bound,
+                    format!(
+                        "M~ = {} N·m: |d1| = M~/J = {torque_bound:.6}",
+                        env.max_torque_nm
+                    ),
+                    None,
+                )?,
+            },
+            SlidingObserver {
+                model: MODEL_R1,
+                law: law(
+                    "SO1 (resistance, eq. 20)",
+                    &gains.resistance,
+                    d_resistance,
+                    resistance_bound,
+                    format!(
+                        "R~ = {} Ω at I = {i_max:.1} A: |d2| = R~·I/Lm = {resistance_bound:.6}",
+                        env.max_resistance_ohm
+                    ),
+                    Some(env.max_resistance_ohm / params.lm),
+                )?,
+            },
+            SlidingObserver {
+                model: sensor_model,
+                law: law(
+                    "SO3 (speed sensor, eq. 24)",
+                    &gains.speed_bias,
+                    jd_s,
+                    env.max_speed_bias_rad_s,
+                    format!("ω~ = {} rad/s", env.max_speed_bias_rad_s),
+                    None,
+                )?,
+            },
+        ];
+
+        let reference = reference_drifts(&params, &config, &models);
+        let det = config.detection;
+        let timing = IsolationTiming {
+            debounce_ns: seconds_to_ns(det.debounce_s),
+            clear_after_ns: seconds_to_ns(det.clear_after_s),
+            relabel_ns: seconds_to_ns(det.relabel_s),
+        };
+        let f = &system.f;
+        let channel_model = [0, 1].map(|j| {
+            models
+                .iter()
+                .position(|m| m.r_star[j] == 1.0 && m.r_star[1 - j] == 0.0)
+        });
+        let cross_drift = [0usize, 1].map(|j| {
+            let i = 1 - j;
+            (f[(i, i)].abs() < f[(j, j)].abs()).then_some(f[(j, i)])
+        });
+        let c = &system.nonlinear[0].c;
+        let estimate_scale = [-params.j / d_torque, -params.lm / d_resistance, -1.0 / jd_s];
+        let evidence = evidence_design(
+            &params,
+            &config,
+            &models,
+            [sliding[0].model, sliding[1].model, sliding[2].model],
+            reference,
+            estimate_scale,
+        );
+        Ok(Arc::new(Self {
+            params,
+            config,
+            models,
+            f: [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]],
+            g_input: [system.g[(0, 0)], system.g[(1, 0)]],
+            input_path: config.observers.input_path,
+            cross_drift,
+            c_psi: [c[0], c[1]],
+            channel_model,
+            sliding,
+            estimate_scale,
+            syndrome,
+            evidence,
+            timing,
+            hole_factor: det.hole_factor,
+            // Zero at the synthesis' rounding level is a structural zero.
+            mechanical: models.map(|m| {
+                let input = system.g[(0, 0)].abs() + system.g[(1, 0)].abs();
+                m.g_star.abs() <= 1e-9 * input && m.c_star.abs() > 0.0
+            }),
+            mechanical_time_ns: mechanical_time_ns(&params, det.nominal_input_v),
+            max_gap_ns: seconds_to_ns(det.max_gap_s),
+            warmup_ns: seconds_to_ns(det.warmup_s),
+            learner: LearnerDesign::new(&params, &config, m17.r_star[1], m18.r_star[0]),
+        }))
+    }
+
+    /// The thruster parameters.
+    pub fn params(&self) -> &ThrusterParams {
+        &self.params
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &BankConfig {
+        &self.config
+    }
+}
+
+/// The evidence's constants: the models' sensor signatures, the reference
+/// drifts, and the trackers' tuning from `identification` and the smallest
+/// faults (module docs of [`crate::tracking`]).
+pub(super) fn evidence_design(
+    params: &ThrusterParams,
+    config: &BankConfig,
+    models: &[ScalarModel; 3],
+    kind_model: [usize; 3],
+    reference: [f64; RESIDUALS],
+    estimate_scale: [f64; 3],
+) -> EvidenceDesign {
+    let det = &config.detection;
+    let id = &config.identification;
+    let min_size = [
+        det.min_torque_nm,
+        det.min_resistance_ohm,
+        det.min_speed_bias_rad_s,
+    ];
+    let gains = &config.observers;
+    let bandwidth = [
+        gains.torque.bandwidth_per_s,
+        gains.resistance.bandwidth_per_s,
+        gains.speed_bias.bandwidth_per_s,
+    ];
+    let tuning = [0, 1, 2].map(|k| {
+        let min = min_size[k];
+        TrackerTuning {
+            level_rate: min * min / id.level_drift_time_s,
+            acceleration_rate: min * min * id.agility_per_s.powi(3),
+            to_trend_per_s: 1.0 / id.steady_time_s,
+            to_level_per_s: 1.0 / id.moving_time_s,
+            restart_sigma: id.restart_sigma,
+            lag_s: 1.0 / bandwidth[k],
+        }
+    });
+    EvidenceDesign {
+        params: *params,
+        block_ns: seconds_to_ns(det.block_s),
+        residual_model: [MODEL_R1, MODEL_R2],
+        kind_model,
+        signatures: models.map(|m| ModelSignature {
+            // An entry at rounding level of the synthesis is a structural zero.
+            r_star: m.r_star.map(|x| if x.abs() < 1e-9 { 0.0 } else { x }),
+            j_ds: m.alpha * m.r_star[0] + m.j_perp[0],
+            c_star: m.c_star,
+        }),
+        reference,
+        min_size,
+        estimate_scale,
+        tuning,
+        false_alarms_per_hour: det.false_alarms_per_hour,
+        diagnostic_gain_per_s: config.observers.diagnostic_gain_per_s,
+        warmup_ns: seconds_to_ns(det.noise_warmup_s),
+        memory_s: det.noise_memory_s,
+        detectable_within_s: det.detectable_within_s,
+    }
+}

@@ -1,0 +1,117 @@
+//! The factored per-interval forms against their nested originals.
+
+use super::kernel::*;
+use super::*;
+use crate::discrete::implicit_injection_step;
+
+/// The sliding mode step factored per interval gives the implicit step
+/// of `discrete` for every gain law of the paper's design, over errors,
+/// innovations and currents from sliding (|c| ≪ δ) to reaching (|c| ≫ δ)
+/// and interval lengths from 0.1 to 20 ms, the error held within 4δ
+/// (out of sliding).
+#[test]
+fn factored_sliding_step_matches_the_implicit_step() {
+    let design = BankDesign::new(ThrusterParams::PAPER, BankConfig::default()).expect("design");
+    let k = design.config.observers.feedback_gain_per_s;
+    let mut compared = 0;
+    let mut held = 0;
+    for so in &design.sliding {
+        for h in [1e-4, 1e-3, 1e-2, 2e-2] {
+            let interval = so.interval(h, k);
+            for gain_current in [0.5, 20.0, 193.0, 1500.0] {
+                let (gain, delta) = so.gain_and_width(gain_current);
+                for e0 in [-3.0, -1e-3, 0.0, 2e-7, 0.4, 50.0] {
+                    for q in [-1e4, -2.5, 0.0, 1e-5, 7.0, 3e3] {
+                        let implicit = implicit_injection_step(e0, q, h, gain, delta, k);
+                        let reference = implicit.abs().min(4.0 * delta).copysign(implicit);
+                        held += usize::from(reference != implicit);
+                        let mut error = e0;
+                        let out = interval.step(
+                            &mut error,
+                            q,
+                            h,
+                            1.0 / h,
+                            2.0 * (1.0 + h * k),
+                            gain_current,
+                        );
+                        let tolerance =
+                            1e-12 * (e0.abs() + h * q.abs()).max(1e-300) + 1e-15 * delta;
+                        assert!(
+                            (error - reference).abs() <= tolerance,
+                            "h {h} I {gain_current} e0 {e0} q {q}: {error} against {reference}"
+                        );
+                        assert!(
+                            (out - (q + (error - e0) / h)).abs()
+                                <= 1e-9 * (1.0 + q.abs() + (error - e0).abs() / h)
+                        );
+                        compared += 1;
+                    }
+                }
+            }
+        }
+    }
+    assert_eq!(compared, 3 * 4 * 4 * 6 * 6);
+    assert!(held > 0 && held < compared / 2, "{held}");
+}
+
+/// The expanded form the step uses gives the nested form's innovation
+/// (module docs of `discrete`) for every model, interval length and
+/// kind of interval: steady, a voltage step, a ramp with drifts, and
+/// the paper's operating point at ten times its speed. The bound is
+/// relative to the size of the terms that cancel in q, which is where
+/// the two forms round differently.
+#[test]
+fn expanded_innovation_matches_the_nested_form() {
+    let design = BankDesign::new(ThrusterParams::PAPER, BankConfig::default()).expect("design");
+    let params = ThrusterParams::PAPER;
+    let (omega, current) = params.steady_state(5.0, 0.0);
+    let point = |t_ns: i64, y0: f64, y1: f64, u: f64, eta: f64| Point {
+        t_ns,
+        y: [y0, y1],
+        u,
+        psi: params.load_torque(y0, eta),
+    };
+    let cases = [
+        (
+            point(0, omega, current, 5.0, 0.0),
+            [0.0, 0.0],
+            (1.0, 1.0, 5.0, 0.0),
+        ),
+        (
+            point(0, omega, current, 5.0, 0.0),
+            [0.0, 0.0],
+            (1.0, 1.4, 7.5, 0.0),
+        ),
+        (
+            point(0, omega, current, 5.0, 0.3),
+            [0.7, -40.0],
+            (1.02, 0.95, 5.0, 0.35),
+        ),
+        (
+            point(0, 10.0 * omega, 3.0 * current, 24.0, -1.0),
+            [-3.0, 900.0],
+            (0.99, 1.1, 24.0, -1.1),
+        ),
+    ];
+    let mut compared = 0;
+    for h_ns in [100_000_i64, 1_000_000, 10_000_000, 20_000_000] {
+        let h = h_ns as f64 * 1e-9;
+        for (prev, drift, (ky0, ky1, u1, eta1)) in cases {
+            let next = point(h_ns, prev.y[0] * ky0, prev.y[1] * ky1, u1, eta1);
+            let terms = innovation_terms(&prev, &next, &drift, 0.0);
+            for m in &design.models {
+                let c = interval_coefficients(m, &design.f, h);
+                let nested = m.innovation(&c, &prev, &next, &drift);
+                let row = m.innovation_row(&c, &design.g_input);
+                let expanded: f64 = row.iter().zip(terms).map(|(a, x)| a * x).sum();
+                let size: f64 = row.iter().zip(terms).map(|(a, x)| (a * x).abs()).sum();
+                assert!(
+                    (expanded - nested).abs() <= 1e-13 * size,
+                    "h {h_ns} ns: expanded {expanded} nested {nested} (terms of size {size})"
+                );
+                compared += 1;
+            }
+        }
+    }
+    assert_eq!(compared, 4 * 4 * 3);
+}
