@@ -226,3 +226,24 @@ pub fn model_to_wire(
         }),
     }
 }
+
+/// Whether a wire state is an active fault (detected, isolated, multiple
+/// or unisolable).
+pub fn is_active_state(state: i32) -> bool {
+    matches!(
+        v1::DiagnosisState::try_from(state),
+        Ok(v1::DiagnosisState::Detected
+            | v1::DiagnosisState::Isolated
+            | v1::DiagnosisState::Multiple
+            | v1::DiagnosisState::Unisolable)
+    )
+}
+
+/// The estimate of one fault kind in an estimate update, in its unit.
+pub fn estimate_of(e: &v1::EstimateUpdate, kind: FaultKind) -> f64 {
+    match kind {
+        FaultKind::Torque => e.torque_nm,
+        FaultKind::Resistance => e.resistance_ohm,
+        FaultKind::SpeedSensor => e.speed_bias_rad_s,
+    }
+}

@@ -74,17 +74,36 @@ pub enum DiagChannel {
     Commission,
 }
 
-/// Why a key was refused.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct KeyError(pub String);
-
-impl std::fmt::Display for KeyError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "bad key: {}", self.0)
-    }
+/// Why a key or id was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum KeyError {
+    /// An id is not 1–64 of `[A-Za-z0-9_.-]`.
+    #[error("id {id:?} is not 1–64 of [A-Za-z0-9_.-]")]
+    BadId {
+        /// The id.
+        id: String,
+    },
+    /// A key does not have the expected shape.
+    #[error("{key:?} is not {expected}")]
+    Shape {
+        /// The key.
+        key: String,
+        /// The shape it should have.
+        expected: &'static str,
+    },
+    /// A key's last chunk names no channel.
+    #[error("unknown channel {channel:?} in {key:?}")]
+    UnknownChannel {
+        /// The key.
+        key: String,
+        /// Its last chunk.
+        channel: String,
+    },
 }
 
-impl std::error::Error for KeyError {}
+fn bad_id(id: &str) -> KeyError {
+    KeyError::BadId { id: id.to_string() }
+}
 
 /// Whether `id` is a valid vehicle, thruster or instance id.
 pub fn valid_id(id: &str) -> bool {
@@ -100,7 +119,7 @@ impl ThrusterId {
     pub fn new(vehicle: &str, thruster: &str) -> Result<Self, KeyError> {
         for id in [vehicle, thruster] {
             if !valid_id(id) {
-                return Err(KeyError(format!("id {id:?} is not 1–64 of [A-Za-z0-9_.-]")));
+                return Err(bad_id(id));
             }
         }
         Ok(Self {
@@ -166,11 +185,13 @@ impl ThrusterId {
 
     /// The id of a stream `{vehicle}/thruster/{thruster}`.
     pub fn from_stream(stream: &str) -> Result<Self, KeyError> {
-        let (vehicle, thruster) = stream.split_once("/thruster/").ok_or_else(|| {
-            KeyError(format!(
-                "{stream:?} is not {{vehicle}}/thruster/{{thruster}}"
-            ))
-        })?;
+        let (vehicle, thruster) =
+            stream
+                .split_once("/thruster/")
+                .ok_or_else(|| KeyError::Shape {
+                    key: stream.to_string(),
+                    expected: "{vehicle}/thruster/{thruster}",
+                })?;
         Self::new(vehicle, thruster)
     }
 }
@@ -187,7 +208,8 @@ impl std::fmt::Display for ThrusterId {
     }
 }
 
-fn parse(key: &str, root: &str) -> Result<(ThrusterId, String), KeyError> {
+fn parse_diag(key: &str) -> Result<(ThrusterId, String), KeyError> {
+    let root = "diag";
     let mut parts = key.split('/');
     let (Some(r), Some(vehicle), Some("thruster"), Some(thruster), Some(leaf), None) = (
         parts.next(),
@@ -197,12 +219,16 @@ fn parse(key: &str, root: &str) -> Result<(ThrusterId, String), KeyError> {
         parts.next(),
         parts.next(),
     ) else {
-        return Err(KeyError(format!(
-            "{key:?} is not {root}/{{vehicle}}/thruster/{{thruster}}/…"
-        )));
+        return Err(KeyError::Shape {
+            key: key.to_string(),
+            expected: "diag/{vehicle}/thruster/{thruster}/{channel}",
+        });
     };
     if r != root {
-        return Err(KeyError(format!("{key:?} is not under {root}/")));
+        return Err(KeyError::Shape {
+            key: key.to_string(),
+            expected: "diag/{vehicle}/thruster/{thruster}/{channel}",
+        });
     }
     Ok((ThrusterId::new(vehicle, thruster)?, leaf.to_string()))
 }
@@ -234,10 +260,9 @@ pub struct FleetKey<'a> {
 
 /// Splits and checks a `fleet/{vehicle}/thruster/{thruster}/{channel}` key.
 pub fn split_fleet_key(key: &str) -> Result<FleetKey<'_>, KeyError> {
-    let bad = || {
-        KeyError(format!(
-            "{key:?} is not fleet/{{vehicle}}/thruster/{{thruster}}/…"
-        ))
+    let bad = || KeyError::Shape {
+        key: key.to_string(),
+        expected: "fleet/{vehicle}/thruster/{thruster}/{channel}",
     };
     let rest = key.strip_prefix("fleet/").ok_or_else(bad)?;
     let (stream, leaf) = rest.rsplit_once('/').ok_or_else(bad)?;
@@ -250,9 +275,7 @@ pub fn split_fleet_key(key: &str) -> Result<FleetKey<'_>, KeyError> {
         .ok_or_else(bad)?;
     for id in [vehicle, thruster] {
         if !valid_id(id) {
-            return Err(KeyError(format!(
-                "id {id:?} in {key:?} is not 1–64 of [A-Za-z0-9_.-]"
-            )));
+            return Err(bad_id(id));
         }
     }
     let channel = match leaf {
@@ -260,9 +283,10 @@ pub fn split_fleet_key(key: &str) -> Result<FleetKey<'_>, KeyError> {
         "model" => FleetChannel::Model,
         "truth" => FleetChannel::Truth,
         other => {
-            return Err(KeyError(format!(
-                "unknown fleet channel {other:?} in {key:?}"
-            )));
+            return Err(KeyError::UnknownChannel {
+                key: key.to_string(),
+                channel: other.to_string(),
+            });
         }
     };
     Ok(FleetKey {
@@ -275,7 +299,7 @@ pub fn split_fleet_key(key: &str) -> Result<FleetKey<'_>, KeyError> {
 
 /// Parses a `diag/…/thruster/…` key.
 pub fn parse_diag_key(key: &str) -> Result<(ThrusterId, DiagChannel), KeyError> {
-    let (id, leaf) = parse(key, "diag")?;
+    let (id, leaf) = parse_diag(key)?;
     match leaf.as_str() {
         "events" => Ok((id, DiagChannel::Events)),
         "estimates" => Ok((id, DiagChannel::Estimates)),
@@ -283,20 +307,35 @@ pub fn parse_diag_key(key: &str) -> Result<(ThrusterId, DiagChannel), KeyError> 
         "history" => Ok((id, DiagChannel::History)),
         "baseline" => Ok((id, DiagChannel::Baseline)),
         "commission" => Ok((id, DiagChannel::Commission)),
-        other => Err(KeyError(format!(
-            "unknown diag channel {other:?} in {key:?}"
-        ))),
+        other => Err(KeyError::UnknownChannel {
+            key: key.to_string(),
+            channel: other.to_string(),
+        }),
     }
 }
 
 /// `diag/instances/{instance}`.
 pub fn instance_key(instance: &str) -> Result<String, KeyError> {
     if !valid_id(instance) {
-        return Err(KeyError(format!(
-            "instance id {instance:?} is not 1–64 of [A-Za-z0-9_.-]"
-        )));
+        return Err(bad_id(instance));
     }
     Ok(format!("diag/instances/{instance}"))
+}
+
+/// `*` glob matching on ids.
+pub fn glob_match(pattern: &str, text: &str) -> bool {
+    match pattern.split_once('*') {
+        None => pattern == text,
+        Some((head, rest)) => {
+            let Some(tail) = text.strip_prefix(head) else {
+                return false;
+            };
+            if rest.is_empty() {
+                return true;
+            }
+            (0..=tail.len()).any(|i| tail.is_char_boundary(i) && glob_match(rest, &tail[i..]))
+        }
+    }
 }
 
 #[cfg(test)]

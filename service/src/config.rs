@@ -237,22 +237,6 @@ pub enum ConfigError {
     Zenoh(#[from] crate::link::LinkError),
 }
 
-/// `*` glob matching on ids.
-pub fn glob_match(pattern: &str, text: &str) -> bool {
-    match pattern.split_once('*') {
-        None => pattern == text,
-        Some((head, rest)) => {
-            let Some(tail) = text.strip_prefix(head) else {
-                return false;
-            };
-            if rest.is_empty() {
-                return true;
-            }
-            (0..=tail.len()).any(|i| tail.is_char_boundary(i) && glob_match(rest, &tail[i..]))
-        }
-    }
-}
-
 /// The configuration with its model files loaded.
 #[derive(Debug, Clone)]
 pub struct LoadedConfig {
@@ -357,9 +341,10 @@ impl ServiceConfig {
 impl LoadedConfig {
     /// The first `[[thrusters]]` pattern matching a thruster, if any.
     fn pattern_for(&self, vehicle: &str, thruster: &str) -> Option<usize> {
-        self.patterns
-            .iter()
-            .position(|(v, t, _)| glob_match(v, vehicle) && glob_match(t, thruster))
+        self.patterns.iter().position(|(v, t, _)| {
+            fleetdiag_proto::keys::glob_match(v, vehicle)
+                && fleetdiag_proto::keys::glob_match(t, thruster)
+        })
     }
 
     /// The model configured for a thruster (announcements aside).
@@ -503,11 +488,11 @@ mod tests {
 
     #[test]
     fn globs() {
-        assert!(glob_match("auv-*", "auv-7"));
-        assert!(glob_match("*", "anything"));
-        assert!(glob_match("a*c*e", "abcde"));
-        assert!(!glob_match("auv-*", "rov-1"));
-        assert!(!glob_match("t1", "t10"));
+        assert!(fleetdiag_proto::keys::glob_match("auv-*", "auv-7"));
+        assert!(fleetdiag_proto::keys::glob_match("*", "anything"));
+        assert!(fleetdiag_proto::keys::glob_match("a*c*e", "abcde"));
+        assert!(!fleetdiag_proto::keys::glob_match("auv-*", "rov-1"));
+        assert!(!fleetdiag_proto::keys::glob_match("t1", "t10"));
     }
 
     #[test]

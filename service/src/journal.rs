@@ -66,7 +66,7 @@ fn run(store: &EventStore, session: &zenoh::Session, mut rx: mpsc::Receiver<Vec<
             // Safety data goes out even when it cannot be kept: publishing
             // unstored beats withholding. Counted and logged.
             store_errors.increment(1);
-            tracing::error!(error = %e, events = group.len(), "events not stored; publishing anyway");
+            tracing::error!(error = %crate::observe::Chain(&e), events = group.len(), "events not stored; publishing anyway");
         }
         commits.record(started.elapsed().as_secs_f64());
         if store.is_durable() {

@@ -5,6 +5,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use fleetdiag_fdi::RejectReason;
 use fleetdiag_proto::keys::ThrusterId;
 
 /// Minimum time between two log lines of the same reason.
@@ -62,10 +63,10 @@ impl Reason {
     /// Stable snake-case name.
     pub fn as_str(self) -> &'static str {
         match self {
-            Reason::NonFinite => "non_finite",
-            Reason::OutOfRange => "out_of_range",
-            Reason::DuplicateTime => "duplicate_time",
-            Reason::TimeWentBackwards => "time_went_backwards",
+            Reason::NonFinite => RejectReason::NonFinite.as_str(),
+            Reason::OutOfRange => RejectReason::OutOfRange.as_str(),
+            Reason::DuplicateTime => RejectReason::DuplicateTime.as_str(),
+            Reason::TimeWentBackwards => RejectReason::TimeWentBackwards.as_str(),
             Reason::Undecodable => "undecodable",
             Reason::RaggedColumns => "ragged_columns",
             Reason::BatchSize => "batch_size",
@@ -84,12 +85,12 @@ impl Reason {
     }
 
     /// From a core rejection.
-    pub fn from_sample(r: fleetdiag_fdi::RejectReason) -> Self {
+    pub fn from_sample(r: RejectReason) -> Self {
         match r {
-            fleetdiag_fdi::RejectReason::NonFinite => Reason::NonFinite,
-            fleetdiag_fdi::RejectReason::OutOfRange => Reason::OutOfRange,
-            fleetdiag_fdi::RejectReason::DuplicateTime => Reason::DuplicateTime,
-            fleetdiag_fdi::RejectReason::TimeWentBackwards => Reason::TimeWentBackwards,
+            RejectReason::NonFinite => Reason::NonFinite,
+            RejectReason::OutOfRange => Reason::OutOfRange,
+            RejectReason::DuplicateTime => Reason::DuplicateTime,
+            RejectReason::TimeWentBackwards => Reason::TimeWentBackwards,
         }
     }
 
@@ -136,5 +137,23 @@ pub fn dropped(
         }
     } else {
         entry.1 += count;
+    }
+}
+
+/// An error with its chain of sources, `outer: inner: …`, for logs and
+/// error replies (typed errors keep their cause as a source, not in their
+/// own message).
+#[derive(Debug, Clone, Copy)]
+pub struct Chain<'a>(pub &'a (dyn std::error::Error + 'static));
+
+impl std::fmt::Display for Chain<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)?;
+        let mut source = self.0.source();
+        while let Some(e) = source {
+            write!(f, ": {e}")?;
+            source = e.source();
+        }
+        Ok(())
     }
 }

@@ -115,7 +115,7 @@ pub fn replay(
         }
         summary.samples += 1;
         let sample = Sample {
-            t_ns: (t * 1e9).round() as i64,
+            t_ns: fleetdiag_fdi::seconds_to_ns(t),
             input_v: u,
             omega_rad_s: omega,
             current_a: current,

@@ -15,7 +15,8 @@
 
 use std::path::Path;
 
-use fleetdiag_proto::v1::{self, DiagnosisState};
+use fleetdiag_proto::convert::is_active_state;
+use fleetdiag_proto::v1;
 use fleetdiag_proto::{codec, keys};
 use redb::{Database, ReadableTable, TableDefinition};
 
@@ -26,22 +27,33 @@ const BASELINES: TableDefinition<&str, &[u8]> = TableDefinition::new("baselines"
 
 /// A store operation failed.
 #[derive(Debug, thiserror::Error)]
-#[error("event store: {0}")]
-pub struct StoreError(String);
-
-fn err(e: impl std::fmt::Display) -> StoreError {
-    StoreError(e.to_string())
+pub enum StoreError {
+    /// The store file's directory could not be created.
+    #[error("creating the event store's directory {path}")]
+    CreateDir {
+        /// The directory.
+        path: std::path::PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The store file could not be opened or created.
+    #[error("opening the event store {path}")]
+    Open {
+        /// The file.
+        path: std::path::PathBuf,
+        /// redb's reason.
+        source: redb::DatabaseError,
+    },
+    /// A transaction, table or commit failed.
+    #[error("event store")]
+    Database(#[from] redb::Error),
+    /// A stored record does not decode.
+    #[error("event store: a stored record does not decode")]
+    Decode(#[from] codec::DecodeError),
 }
 
-/// Whether a wire state is an active fault.
-pub fn is_active(state: i32) -> bool {
-    matches!(
-        DiagnosisState::try_from(state),
-        Ok(DiagnosisState::Detected
-            | DiagnosisState::Isolated
-            | DiagnosisState::Multiple
-            | DiagnosisState::Unisolable)
-    )
+fn failed(e: impl Into<redb::Error>) -> StoreError {
+    StoreError::Database(e.into())
 }
 
 /// Which stored events a history query wants. All bounds inclusive.
@@ -109,27 +121,32 @@ impl EventStore {
         let db = match path {
             Some(p) => {
                 if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-                    std::fs::create_dir_all(dir)
-                        .map_err(|e| err(format!("creating {}: {e}", dir.display())))?;
+                    std::fs::create_dir_all(dir).map_err(|source| StoreError::CreateDir {
+                        path: dir.to_path_buf(),
+                        source,
+                    })?;
                 }
                 // redb's page cache defaults to 1 GiB; the log is small and
                 // read rarely, so keep the service's memory bound tight.
                 Database::builder()
                     .set_cache_size(16 << 20)
                     .create(p)
-                    .map_err(|e| err(format!("opening {}: {e}", p.display())))?
+                    .map_err(|source| StoreError::Open {
+                        path: p.to_path_buf(),
+                        source,
+                    })?
             }
             None => Database::builder()
                 .create_with_backend(redb::backends::InMemoryBackend::new())
-                .map_err(err)?,
+                .map_err(failed)?,
         };
         // Create the tables, so that readers never meet a missing one.
-        let tx = db.begin_write().map_err(err)?;
-        tx.open_table(EVENTS).map_err(err)?;
-        tx.open_table(ACTIVE).map_err(err)?;
-        tx.open_table(SEQUENCES).map_err(err)?;
-        tx.open_table(BASELINES).map_err(err)?;
-        tx.commit().map_err(err)?;
+        let tx = db.begin_write().map_err(failed)?;
+        tx.open_table(EVENTS).map_err(failed)?;
+        tx.open_table(ACTIVE).map_err(failed)?;
+        tx.open_table(SEQUENCES).map_err(failed)?;
+        tx.open_table(BASELINES).map_err(failed)?;
+        tx.commit().map_err(failed)?;
         Ok(Self {
             db,
             retain_per_thruster: retain_per_thruster.max(1),
@@ -149,88 +166,85 @@ impl EventStore {
         if events.is_empty() {
             return Ok(());
         }
-        let tx = self.db.begin_write().map_err(err)?;
+        let tx = self.db.begin_write().map_err(failed)?;
         {
-            let mut log = tx.open_table(EVENTS).map_err(err)?;
-            let mut active = tx.open_table(ACTIVE).map_err(err)?;
-            let mut sequences = tx.open_table(SEQUENCES).map_err(err)?;
+            let mut log = tx.open_table(EVENTS).map_err(failed)?;
+            let mut active = tx.open_table(ACTIVE).map_err(failed)?;
+            let mut sequences = tx.open_table(SEQUENCES).map_err(failed)?;
             for e in events {
                 let stream = keys::stream_of(&e.vehicle_id, &e.thruster_id);
                 let bytes = codec::encode(e);
                 log.insert((stream.as_str(), e.event_sequence), bytes.as_slice())
-                    .map_err(err)?;
-                if is_active(e.to_state) {
+                    .map_err(failed)?;
+                if is_active_state(e.to_state) {
                     active
                         .insert(stream.as_str(), bytes.as_slice())
-                        .map_err(err)?;
+                        .map_err(failed)?;
                 } else {
-                    active.remove(stream.as_str()).map_err(err)?;
+                    active.remove(stream.as_str()).map_err(failed)?;
                 }
                 let last = sequences
                     .get(stream.as_str())
-                    .map_err(err)?
+                    .map_err(failed)?
                     .map_or(0, |g| g.value());
                 sequences
                     .insert(stream.as_str(), last.max(e.event_sequence))
-                    .map_err(err)?;
+                    .map_err(failed)?;
                 if e.event_sequence > self.retain_per_thruster {
                     let oldest_kept = e.event_sequence - self.retain_per_thruster + 1;
                     log.retain_in(
                         (stream.as_str(), 0u64)..(stream.as_str(), oldest_kept),
                         |_, _| false,
                     )
-                    .map_err(err)?;
+                    .map_err(failed)?;
                 }
             }
         }
-        tx.commit().map_err(err)
+        tx.commit().map_err(failed)
     }
 
     /// Stores a thruster's commissioned baseline (replacing the one before),
     /// durable when this returns.
     pub fn put_baseline(&self, baseline: &v1::Baseline) -> Result<(), StoreError> {
         let stream = keys::stream_of(&baseline.vehicle_id, &baseline.thruster_id);
-        let tx = self.db.begin_write().map_err(err)?;
+        let tx = self.db.begin_write().map_err(failed)?;
         tx.open_table(BASELINES)
-            .map_err(err)?
+            .map_err(failed)?
             .insert(stream.as_str(), codec::encode(baseline).as_slice())
-            .map_err(err)?;
-        tx.commit().map_err(err)
+            .map_err(failed)?;
+        tx.commit().map_err(failed)
     }
 
     /// Forgets a thruster's baseline (it is being re-commissioned).
     pub fn remove_baseline(&self, stream: &str) -> Result<(), StoreError> {
-        let tx = self.db.begin_write().map_err(err)?;
+        let tx = self.db.begin_write().map_err(failed)?;
         tx.open_table(BASELINES)
-            .map_err(err)?
+            .map_err(failed)?
             .remove(stream)
-            .map_err(err)?;
-        tx.commit().map_err(err)
+            .map_err(failed)?;
+        tx.commit().map_err(failed)
     }
 
     /// Every stored baseline, by stream.
     pub fn baselines(&self) -> Result<Vec<(String, v1::Baseline)>, StoreError> {
-        let tx = self.db.begin_read().map_err(err)?;
-        let t = tx.open_table(BASELINES).map_err(err)?;
+        let tx = self.db.begin_read().map_err(failed)?;
+        let t = tx.open_table(BASELINES).map_err(failed)?;
         let mut out = Vec::new();
-        for row in t.iter().map_err(err)? {
-            let (k, v) = row.map_err(err)?;
-            out.push((
-                k.value().to_string(),
-                codec::decode_baseline(v.value()).map_err(err)?,
-            ));
+        for row in t.iter().map_err(failed)? {
+            let (k, v) = row.map_err(failed)?;
+            out.push((k.value().to_string(), codec::decode_baseline(v.value())?));
         }
         Ok(out)
     }
 
     /// The last event of every thruster whose fault is active.
     pub fn active(&self) -> Result<Vec<v1::FaultEvent>, StoreError> {
-        let tx = self.db.begin_read().map_err(err)?;
-        let t = tx.open_table(ACTIVE).map_err(err)?;
+        let tx = self.db.begin_read().map_err(failed)?;
+        let t = tx.open_table(ACTIVE).map_err(failed)?;
         let mut out = Vec::new();
-        for row in t.iter().map_err(err)? {
-            let (_, v) = row.map_err(err)?;
-            out.push(codec::decode_event(v.value()).map_err(err)?);
+        for row in t.iter().map_err(failed)? {
+            let (_, v) = row.map_err(failed)?;
+            out.push(codec::decode_event(v.value())?);
         }
         Ok(out)
     }
@@ -238,11 +252,11 @@ impl EventStore {
     /// Every stream (`{vehicle}/thruster/{thruster}`) with stored events,
     /// with its last event sequence number, in stream order.
     pub fn last_sequences(&self) -> Result<Vec<(String, u64)>, StoreError> {
-        let tx = self.db.begin_read().map_err(err)?;
-        let t = tx.open_table(SEQUENCES).map_err(err)?;
+        let tx = self.db.begin_read().map_err(failed)?;
+        let t = tx.open_table(SEQUENCES).map_err(failed)?;
         let mut out = Vec::new();
-        for row in t.iter().map_err(err)? {
-            let (k, v) = row.map_err(err)?;
+        for row in t.iter().map_err(failed)? {
+            let (k, v) = row.map_err(failed)?;
             out.push((k.value().to_string(), v.value()));
         }
         Ok(out)
@@ -254,21 +268,21 @@ impl EventStore {
         stream: &str,
         range: &HistoryRange,
     ) -> Result<Vec<v1::FaultEvent>, StoreError> {
-        let tx = self.db.begin_read().map_err(err)?;
-        let t = tx.open_table(EVENTS).map_err(err)?;
+        let tx = self.db.begin_read().map_err(failed)?;
+        let t = tx.open_table(EVENTS).map_err(failed)?;
         let mut out = Vec::new();
         if range.after_sequence == u64::MAX {
             return Ok(out);
         }
         for row in t
             .range((stream, range.after_sequence + 1)..=(stream, u64::MAX))
-            .map_err(err)?
+            .map_err(failed)?
         {
             if out.len() >= range.limit {
                 break;
             }
-            let (_, v) = row.map_err(err)?;
-            let e = codec::decode_event(v.value()).map_err(err)?;
+            let (_, v) = row.map_err(failed)?;
+            let e = codec::decode_event(v.value())?;
             // No early exit on time: a vehicle clock may be reset between runs.
             if (range.from_ns..=range.to_ns).contains(&e.detection_ns) {
                 out.push(e);
@@ -281,6 +295,7 @@ impl EventStore {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fleetdiag_proto::v1::DiagnosisState;
 
     fn event(thruster: &str, seq: u64, to: DiagnosisState, t_ns: i64) -> v1::FaultEvent {
         v1::FaultEvent {

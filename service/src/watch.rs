@@ -478,7 +478,7 @@ pub async fn watch(
         |statuses| {
             let active: Vec<_> = statuses
                 .iter()
-                .filter(|s| crate::store::is_active(s.state))
+                .filter(|s| fleetdiag_proto::convert::is_active_state(s.state))
                 .collect();
             print(&format!(
                 "{} thrusters known, {} with an active fault",

@@ -138,7 +138,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
 
     let consumer = peer.open().await?;
     let recorder =
-        crate::score::Recorder::start(&consumer, |e| println!("{}", watch::event_row(e)))
+        crate::record::Recorder::start(&consumer, |e| println!("{}", watch::event_row(e)))
             .await
             .map_err(DemoError::Zenoh)?;
 
@@ -190,6 +190,6 @@ pub fn summary(report: &DemoReport) -> String {
         "\nsummary: {} samples sent, {} accepted\n{}",
         report.samples_sent,
         report.samples_accepted,
-        crate::score::table(&report.score)
+        crate::score_table::table(&report.score)
     )
 }

@@ -4,14 +4,13 @@
 
 use fleetdiag_fdi::{FaultKind, ThrusterParams};
 use fleetdiag_proto::keys::{KeyError, ThrusterId};
-use fleetdiag_proto::v1;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::publish::SimThruster;
 use crate::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
+use crate::truth::SimThruster;
 
 /// 2026-01-01T00:00:00Z, ns: the default time of the first sample, so that
 /// the same seed gives the same bytes.
@@ -207,17 +206,6 @@ impl Default for Scenario {
     }
 }
 
-/// `*` glob matching.
-pub fn glob(pattern: &str, text: &str) -> bool {
-    match pattern.split_once('*') {
-        None => pattern == text,
-        Some((head, rest)) => text.strip_prefix(head).is_some_and(|tail| {
-            rest.is_empty()
-                || (0..=tail.len()).any(|i| tail.is_char_boundary(i) && glob(rest, &tail[i..]))
-        }),
-    }
-}
-
 /// splitmix64: a per-thruster seed from the scenario seed and an index.
 fn derive_seed(seed: u64, index: u64) -> u64 {
     let mut z = seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15);
@@ -311,7 +299,10 @@ impl Scenario {
                 let faults = self
                     .faults
                     .iter()
-                    .filter(|r| glob(&r.vehicle, &id.vehicle) && glob(&r.thruster, &id.thruster))
+                    .filter(|r| {
+                        fleetdiag_proto::keys::glob_match(&r.vehicle, &id.vehicle)
+                            && fleetdiag_proto::keys::glob_match(&r.thruster, &id.thruster)
+                    })
                     .filter_map(|r| r.spec().ok())
                     .collect();
                 let run = ThrusterRun {
@@ -338,92 +329,10 @@ impl Scenario {
     }
 }
 
-fn shape_to_wire(s: &FaultShape) -> (v1::FaultShape, f64, f64, f64, f64) {
-    match *s {
-        FaultShape::Step => (v1::FaultShape::Step, 0.0, 0.0, 0.0, 0.0),
-        FaultShape::Ramp { rise_s } => (v1::FaultShape::Ramp, rise_s, 0.0, 0.0, 0.0),
-        FaultShape::SmoothStep { rise_s } => (v1::FaultShape::SmoothStep, rise_s, 0.0, 0.0, 0.0),
-        FaultShape::Sine { period_s } => (v1::FaultShape::Sine, 0.0, period_s, 0.0, 0.0),
-        FaultShape::Intermittent { on_s, off_s } => {
-            (v1::FaultShape::Intermittent, 0.0, 0.0, on_s, off_s)
-        }
-    }
-}
-
-/// The model announcement of one simulated thruster.
-pub fn model_announcement(t: &SimThruster) -> v1::ThrusterModel {
-    fleetdiag_proto::convert::model_to_wire(&t.id, &t.run.params, None)
-}
-
-fn seconds_ns(s: f64) -> i64 {
-    (s * 1e9).round() as i64
-}
-
-/// The ground truth message of one simulated thruster.
-pub fn ground_truth(t: &SimThruster) -> v1::GroundTruth {
-    let epoch = t.run.epoch_ns;
-    v1::GroundTruth {
-        vehicle_id: t.id.vehicle.clone(),
-        thruster_id: t.id.thruster.clone(),
-        faults: t
-            .run
-            .faults
-            .iter()
-            .map(|f| {
-                let (shape, rise_s, period_s, on_s, off_s) = shape_to_wire(&f.shape);
-                v1::InjectedFault {
-                    kind: fleetdiag_proto::convert::kind_to_wire(Some(f.kind)) as i32,
-                    shape: shape as i32,
-                    magnitude: f.magnitude,
-                    start_ns: epoch + seconds_ns(f.start_s),
-                    end_ns: f.end_s.map_or(0, |e| epoch + seconds_ns(e)),
-                    rise_s,
-                    period_s,
-                    on_s,
-                    off_s,
-                }
-            })
-            .collect(),
-        run_start_ns: epoch,
-        run_end_ns: epoch + seconds_ns(t.run.duration_s),
-    }
-}
-
-/// The faults of a ground truth message, in seconds from its run start.
-pub fn faults_from_truth(g: &v1::GroundTruth) -> Vec<FaultSpec> {
-    let to_s = |ns: i64| (ns - g.run_start_ns) as f64 * 1e-9;
-    g.faults
-        .iter()
-        .filter_map(|f| {
-            let kind =
-                fleetdiag_proto::convert::kind_from_wire(v1::FaultKind::try_from(f.kind).ok()?)?;
-            let shape = match v1::FaultShape::try_from(f.shape).ok()? {
-                v1::FaultShape::Step => FaultShape::Step,
-                v1::FaultShape::Ramp => FaultShape::Ramp { rise_s: f.rise_s },
-                v1::FaultShape::SmoothStep => FaultShape::SmoothStep { rise_s: f.rise_s },
-                v1::FaultShape::Sine => FaultShape::Sine {
-                    period_s: f.period_s,
-                },
-                v1::FaultShape::Intermittent => FaultShape::Intermittent {
-                    on_s: f.on_s,
-                    off_s: f.off_s,
-                },
-                v1::FaultShape::Unspecified => return None,
-            };
-            Some(FaultSpec {
-                kind,
-                shape,
-                magnitude: f.magnitude,
-                start_s: to_s(f.start_ns),
-                end_s: (f.end_ns != 0).then(|| to_s(f.end_ns)),
-            })
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::truth::{faults_from_truth, ground_truth};
 
     #[test]
     fn the_example_scenario_file_parses_and_matches_its_patterns() {
@@ -440,11 +349,13 @@ mod tests {
         assert!(!faulty.is_empty());
         // Every rule matched at least one thruster.
         for r in &s.faults {
-            assert!(
-                fleet
-                    .iter()
-                    .any(|t| glob(&r.vehicle, &t.id.vehicle) && glob(&r.thruster, &t.id.thruster))
-            );
+            assert!(fleet.iter().any(|t| fleetdiag_proto::keys::glob_match(
+                &r.vehicle,
+                &t.id.vehicle
+            ) && fleetdiag_proto::keys::glob_match(
+                &r.thruster,
+                &t.id.thruster
+            )));
         }
     }
 

@@ -383,7 +383,7 @@ impl ScoreArgs {
                 let listen = Duration::from_secs_f64(parse_duration(&duration)?);
                 runtime()?.block_on(async {
                     let session = link.open().await?;
-                    let recorder = score::Recorder::start(&session, |_| {})
+                    let recorder = fleetdiag_sim::record::Recorder::start(&session, |_| {})
                         .await
                         .map_err(|e| anyhow::anyhow!("{e}"))?;
                     tokio::time::sleep(listen).await;
@@ -403,7 +403,7 @@ impl ScoreArgs {
             &recording.estimates,
             ScoringRules::default(),
         );
-        print!("{}", score::table(&report));
+        print!("{}", fleetdiag_sim::score_table::table(&report));
         if let Some(path) = json {
             std::fs::write(&path, serde_json::to_string_pretty(&report)?)
                 .with_context(|| format!("writing {}", path.display()))?;

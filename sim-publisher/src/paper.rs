@@ -2,9 +2,20 @@
 //! fault at a time, diagnosed by the core's [`Bank`], scored against the
 //! injected truth.
 
-use fleetdiag_fdi::{Bank, BankConfig, BankError, DiagnosisState, FaultKind};
+use fleetdiag_fdi::{Bank, BankConfig, BankError, DiagnosisState, FaultKind, SampleError};
 
 use crate::scenario::{FaultSpec, ThrusterRun, paper_fault};
+
+/// Why a paper run did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum PaperError {
+    /// The bank could not be built.
+    #[error("building the bank")]
+    Bank(#[from] BankError),
+    /// The bank refused a simulated sample (a simulator bug).
+    #[error("a simulated sample was rejected")]
+    Rejected(#[from] SampleError),
+}
 
 /// Settling time after each onset or end before errors are scored, s.
 pub const SETTLING_S: f64 = 0.5;
@@ -54,17 +65,12 @@ impl FaultScore {
     }
 }
 
-/// The estimate of `kind` in an output.
-pub fn estimate_of(kind: FaultKind, e: &fleetdiag_fdi::Estimates) -> f64 {
-    e.of(kind).0
-}
-
 /// Runs one scenario through a fresh bank and scores the fault `scored`.
 pub fn score_run(
     run: &ThrusterRun,
     scored: &FaultSpec,
     config: BankConfig,
-) -> Result<(FaultScore, Trace), BankError> {
+) -> Result<(FaultScore, Trace), PaperError> {
     let mut bank = Bank::new(run.params, config)?;
     let mut trace = Trace::default();
     let mut isolated_as = Vec::new();
@@ -95,7 +101,7 @@ pub fn score_run(
             FaultKind::Resistance => rec.truth.resistance_ohm,
             FaultKind::SpeedSensor => rec.truth.speed_bias_rad_s,
         };
-        let est = estimate_of(scored.kind, &out.estimates);
+        let est = out.estimates.of(scored.kind).0;
         if let Some(tr) = out.transition {
             if rec.t_s < scored.start_s {
                 early_events += 1;
@@ -125,7 +131,7 @@ pub fn score_run(
         trace.states.push(out.state);
     });
     if let Some(e) = failure {
-        return Err(BankError::Config(format!("simulated sample rejected: {e}")));
+        return Err(e.into());
     }
     let amplitude = scored.amplitude();
     let cleared_after_end = match end {
@@ -152,7 +158,7 @@ pub fn score_run(
 }
 
 /// The paper's scenario for one fault at one rate, with the default bank.
-pub fn reproduce(kind: FaultKind, rate_hz: f64) -> Result<(FaultScore, Trace), BankError> {
+pub fn reproduce(kind: FaultKind, rate_hz: f64) -> Result<(FaultScore, Trace), PaperError> {
     let fault = paper_fault(kind);
     let run = ThrusterRun::paper(vec![fault], rate_hz);
     score_run(&run, &fault, BankConfig::default().datasheet())

@@ -12,16 +12,8 @@ use fleetdiag_proto::keys::ThrusterId;
 use fleetdiag_proto::v1::MeasurementBatch;
 use zenoh::qos::CongestionControl;
 
-use crate::scenario::{Record, Sampler, ThrusterRun};
-
-/// One simulated thruster of a fleet.
-#[derive(Debug, Clone)]
-pub struct SimThruster {
-    /// Its identity.
-    pub id: ThrusterId,
-    /// What it does.
-    pub run: ThrusterRun,
-}
+use crate::scenario::{Record, Sampler};
+pub use crate::truth::SimThruster;
 
 /// Packs consecutive records of one thruster into a batch.
 pub fn batch(id: &ThrusterId, sequence: u64, records: &[Record]) -> MeasurementBatch {
@@ -219,12 +211,12 @@ pub async fn publish_fleet_with(
         let session = session.clone();
         async move {
             for t in fleet {
-                let truth = codec::encode(&crate::fleet::ground_truth(t));
+                let truth = codec::encode(&crate::truth::ground_truth(t));
                 if let Err(e) = session.put(t.id.truth_key(), truth).await {
                     tracing::warn!(thruster = %t.id, error = %e, "truth put failed");
                 }
                 if announce_models {
-                    let model = codec::encode(&crate::fleet::model_announcement(t));
+                    let model = codec::encode(&crate::truth::model_announcement(t));
                     if let Err(e) = session.put(t.id.model_key(), model).await {
                         tracing::warn!(thruster = %t.id, error = %e, "model put failed");
                     }

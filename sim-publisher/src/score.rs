@@ -12,12 +12,12 @@
 use std::collections::BTreeMap;
 
 use fleetdiag_fdi::FaultKind;
-use fleetdiag_proto::convert::kind_from_wire;
+use fleetdiag_proto::convert::{estimate_of, is_active_state, kind_from_wire};
 use fleetdiag_proto::v1::{self, DiagnosisState};
 use serde::Serialize;
 
-use crate::fleet::faults_from_truth;
 use crate::scenario::{FaultShape, FaultSpec};
+use crate::truth::faults_from_truth;
 
 /// How the scorer judges.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -177,24 +177,6 @@ fn last_edge(f: &FaultSpec, t_s: f64) -> f64 {
     }
 }
 
-fn estimate_of(e: &v1::EstimateUpdate, kind: FaultKind) -> f64 {
-    match kind {
-        FaultKind::Torque => e.torque_nm,
-        FaultKind::Resistance => e.resistance_ohm,
-        FaultKind::SpeedSensor => e.speed_bias_rad_s,
-    }
-}
-
-fn active(state: i32) -> bool {
-    matches!(
-        DiagnosisState::try_from(state),
-        Ok(DiagnosisState::Detected
-            | DiagnosisState::Isolated
-            | DiagnosisState::Multiple
-            | DiagnosisState::Unisolable)
-    )
-}
-
 /// Whether an event only starts or ends commissioning.
 fn commissioning(e: &v1::FaultEvent) -> bool {
     let c = DiagnosisState::Commissioning as i32;
@@ -259,7 +241,7 @@ pub fn score(
         for (f, evs) in faults.iter().zip(&per_fault) {
             let detection_delay_s = evs
                 .iter()
-                .find(|e| active(e.to_state))
+                .find(|e| is_active_state(e.to_state))
                 .map(|e| to_s(e.detection_ns) - f.start_s);
             let isolated: Vec<FaultKind> = evs
                 .iter()
@@ -334,140 +316,11 @@ pub fn score(
     report
 }
 
-/// The report as a table.
-pub fn table(r: &ScoreReport) -> String {
-    use std::fmt::Write as _;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "{:<16} {:<13} {:>8} {:>8} {:>10}  {:<13} {:>11} {:>11}",
-        "thruster", "fault", "start s", "end s", "delay s", "isolated as", "max err %", "RMS err %"
-    );
-    for f in &r.faults {
-        let opt = |x: Option<f64>, p: usize| x.map_or("-".to_string(), |v| format!("{v:.p$}"));
-        let _ = writeln!(
-            s,
-            "{:<16} {:<13} {:>8.2} {:>8} {:>10}  {:<13} {:>11} {:>11}{}",
-            f.thruster,
-            f.kind.as_str(),
-            f.start_s,
-            opt(f.end_s, 2),
-            f.detection_delay_s
-                .map_or("MISSED".to_string(), |d| format!("{d:.3}")),
-            f.isolated_as.map_or("-", |k| k.as_str()),
-            opt(f.max_error_pct, 2),
-            opt(f.rms_error_pct, 2),
-            if f.isolated_correctly { "" } else { "  ✗" }
-        );
-    }
-    let _ = writeln!(
-        s,
-        "{} thrusters, {} faults: detected {:.0}%, isolated correctly {:.0}%, {} false alarms, worst identification error {}",
-        r.thrusters,
-        r.faults.len(),
-        100.0 * r.detection_rate,
-        100.0 * r.isolation_rate,
-        r.false_alarms.len(),
-        r.worst_error_pct.map_or("-".into(), |e| format!("{e:.2}%"))
-    );
-    for fa in &r.false_alarms {
-        let _ = writeln!(
-            s,
-            "  false alarm: {} at {:.3} s → {}",
-            fa.thruster, fa.t_s, fa.to_state
-        );
-    }
-    s
-}
-
-/// Live recording of everything a scorer needs: every ground truth, fault
-/// event and estimate update, as they arrive.
-pub struct Recorder {
-    recording: std::sync::Arc<std::sync::Mutex<v1::Recording>>,
-    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
-}
-
-impl std::fmt::Debug for Recorder {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Recorder").finish_non_exhaustive()
-    }
-}
-
-impl Recorder {
-    /// Subscribes to truths, events and estimates; `on_event` sees each event
-    /// as it arrives (e.g. to print it).
-    pub async fn start(
-        session: &zenoh::Session,
-        on_event: impl Fn(&v1::FaultEvent) + Send + Sync + 'static,
-    ) -> zenoh::Result<Recorder> {
-        use fleetdiag_proto::{codec, keys};
-        type Shared = std::sync::Arc<std::sync::Mutex<v1::Recording>>;
-        let recording: Shared = Default::default();
-        async fn subscribe<T: Send + 'static>(
-            session: &zenoh::Session,
-            key: &'static str,
-            recording: &Shared,
-            decode: fn(&[u8]) -> Result<T, fleetdiag_proto::codec::DecodeError>,
-            store: impl Fn(&mut v1::Recording, T) + Send + Sync + 'static,
-        ) -> zenoh::Result<zenoh::pubsub::Subscriber<()>> {
-            let r = recording.clone();
-            session
-                .declare_subscriber(key)
-                .callback(move |s| {
-                    if let Ok(m) = decode(&s.payload().to_bytes()) {
-                        store(&mut r.lock().unwrap_or_else(|p| p.into_inner()), m);
-                    }
-                })
-                .await
-        }
-        let subscribers = vec![
-            subscribe(
-                session,
-                keys::ALL_TRUTH,
-                &recording,
-                codec::decode_truth,
-                |r, t| r.truths.push(t),
-            )
-            .await?,
-            subscribe(
-                session,
-                keys::ALL_EVENTS,
-                &recording,
-                codec::decode_event,
-                move |r, e| {
-                    on_event(&e);
-                    r.events.push(e);
-                },
-            )
-            .await?,
-            subscribe(
-                session,
-                keys::ALL_ESTIMATES,
-                &recording,
-                codec::decode_estimate,
-                |r, e| r.estimates.push(e),
-            )
-            .await?,
-        ];
-        Ok(Recorder {
-            recording,
-            _subscribers: subscribers,
-        })
-    }
-
-    /// What has been recorded so far.
-    pub fn snapshot(&self) -> v1::Recording {
-        self.recording
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fleet::{Scenario, ground_truth};
+    use crate::fleet::Scenario;
+    use crate::truth::ground_truth;
 
     fn event(
         v: &str,

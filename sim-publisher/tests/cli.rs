@@ -8,7 +8,8 @@ use std::time::Duration;
 use fleetdiag_proto::codec;
 use fleetdiag_proto::keys;
 use fleetdiag_proto::v1;
-use fleetdiag_sim::fleet::{Scenario, ground_truth};
+use fleetdiag_sim::fleet::Scenario;
+use fleetdiag_sim::truth::ground_truth;
 use fleetdiag_testkit::loopback;
 
 fn endpoint() -> String {

@@ -4,7 +4,8 @@ use fleetdiag_proto::codec;
 use fleetdiag_proto::keys;
 use fleetdiag_sim::fleet::Scenario;
 use fleetdiag_sim::publish::{Pacing, publish_fleet_with};
-use fleetdiag_sim::score::{Gate, ScoringRules, score, table};
+use fleetdiag_sim::score::{Gate, ScoringRules, score};
+use fleetdiag_sim::score_table::table;
 use fleetdiag_testkit::{Service, TIMEOUT, collect, snapshot, wait_accepted};
 
 async fn run_and_score(scenario: &Scenario, instance: &str) -> fleetdiag_sim::score::ScoreReport {

@@ -9,7 +9,7 @@
 
 use std::io::BufRead;
 
-use fleetdiag_fdi::{Bank, BankConfig, CommissionMode, Sample, ThrusterParams};
+use fleetdiag_fdi::{Bank, BankConfig, CommissionMode, Sample, ThrusterParams, seconds_to_ns};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = std::env::args()
@@ -35,7 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             return Err(format!("{path}:{}: expected 5 columns", n + 1).into());
         };
         let sample = Sample {
-            t_ns: (t * 1e9).round() as i64,
+            t_ns: seconds_to_ns(t),
             input_v: u,
             omega_rad_s: omega,
             current_a: current,

@@ -428,9 +428,11 @@ pub(crate) fn validate_config(c: &BankConfig) -> Result<(), BankError> {
     ];
     for (name, v) in positive {
         if !(v.is_finite() && v > 0.0) {
-            return Err(BankError::Config(format!(
-                "{name} = {v} must be finite and > 0"
-            )));
+            return Err(BankError::Config {
+                key: name,
+                value: v,
+                must: "finite and > 0",
+            });
         }
     }
     let non_negative = [
@@ -447,29 +449,55 @@ pub(crate) fn validate_config(c: &BankConfig) -> Result<(), BankError> {
     ];
     for (name, v) in non_negative {
         if !(v.is_finite() && v >= 0.0) {
-            return Err(BankError::Config(format!(
-                "{name} = {v} must be finite and >= 0"
-            )));
+            return Err(BankError::Config {
+                key: name,
+                value: v,
+                must: "finite and >= 0",
+            });
         }
     }
     if let Some(i) = c.envelope.max_current_a
         && !(i.is_finite() && i > 0.0)
     {
-        return Err(BankError::Config(format!(
-            "envelope.max_current_a = {i} must be > 0"
-        )));
+        return Err(BankError::Config {
+            key: "envelope.max_current_a",
+            value: i,
+            must: "finite and > 0",
+        });
     }
-    for (name, g) in [
-        ("torque", c.observers.torque.fixed),
-        ("resistance", c.observers.resistance.fixed),
-        ("speed_bias", c.observers.speed_bias.fixed),
+    for (gain_key, delta_key, fixed) in [
+        (
+            "observers.torque.fixed.g",
+            "observers.torque.fixed.delta",
+            c.observers.torque.fixed,
+        ),
+        (
+            "observers.resistance.fixed.g",
+            "observers.resistance.fixed.delta",
+            c.observers.resistance.fixed,
+        ),
+        (
+            "observers.speed_bias.fixed.g",
+            "observers.speed_bias.fixed.delta",
+            c.observers.speed_bias.fixed,
+        ),
     ] {
-        if let Some(FixedGain { g, delta }) = g
-            && !(g.is_finite() && delta.is_finite() && delta > 0.0)
-        {
-            return Err(BankError::Config(format!(
-                "observers.{name}.fixed: g = {g} and delta = {delta} must be finite, delta > 0"
-            )));
+        let Some(FixedGain { g, delta }) = fixed else {
+            continue;
+        };
+        if !g.is_finite() {
+            return Err(BankError::Config {
+                key: gain_key,
+                value: g,
+                must: "finite",
+            });
+        }
+        if !(delta.is_finite() && delta > 0.0) {
+            return Err(BankError::Config {
+                key: delta_key,
+                value: delta,
+                must: "finite and > 0",
+            });
         }
     }
     let k = &c.commissioning;
@@ -480,22 +508,26 @@ pub(crate) fn validate_config(c: &BankConfig) -> Result<(), BankError> {
         ("commissioning.drift_memory_s", k.drift_memory_s),
     ] {
         if !(v.is_finite() && v > 0.0) {
-            return Err(BankError::Config(format!(
-                "{name} = {v} must be finite and > 0"
-            )));
+            return Err(BankError::Config {
+                key: name,
+                value: v,
+                must: "finite and > 0",
+            });
         }
     }
     if !(k.max_window_s >= k.min_window_s && k.max_window_s.is_finite()) {
-        return Err(BankError::Config(format!(
-            "commissioning.max_window_s = {} must be finite and >= min_window_s = {}",
-            k.max_window_s, k.min_window_s
-        )));
+        return Err(BankError::Config {
+            key: "commissioning.max_window_s",
+            value: k.max_window_s,
+            must: "finite and >= commissioning.min_window_s",
+        });
     }
     if c.detection.hole_factor <= 1.0 {
-        return Err(BankError::Config(format!(
-            "detection.hole_factor = {} must be > 1",
-            c.detection.hole_factor
-        )));
+        return Err(BankError::Config {
+            key: "detection.hole_factor",
+            value: c.detection.hole_factor,
+            must: "> 1",
+        });
     }
     Ok(())
 }

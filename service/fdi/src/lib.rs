@@ -20,7 +20,10 @@
 //! propeller). The bank says so, and how large it is:
 //!
 //! ```
-//! use fleetdiag_fdi::{Bank, BankConfig, CommissionMode, DiagnosisState, FaultKind, Sample, ThrusterParams};
+//! use fleetdiag_fdi::{
+//!     Bank, BankConfig, CommissionMode, DiagnosisState, FaultKind, Sample, ThrusterParams,
+//!     seconds_to_ns,
+//! };
 //!
 //! let params = ThrusterParams::PAPER;
 //! let mut config = BankConfig::default();
@@ -36,7 +39,7 @@
 //!     let input_v = 6.0 + (0.5 * t).sin();
 //!     let torque_nm = if t >= 3.0 { 0.2 } else { 0.0 };
 //!     let sample = Sample {
-//!         t_ns: (t * 1e9).round() as i64,
+//!         t_ns: seconds_to_ns(t),
 //!         input_v,
 //!         omega_rad_s: omega,
 //!         current_a: current,
@@ -71,7 +74,7 @@
 mod bank;
 mod commissioning;
 mod config;
-mod design;
+pub mod design;
 mod discrete;
 mod evidence;
 mod isolation;
@@ -91,4 +94,4 @@ pub use config::{
 };
 pub use design::SyndromeMatrix;
 pub use isolation::{DiagnosisState, FaultKind, FaultSet, Transition};
-pub use model::{InvalidParams, ThrusterParams};
+pub use model::{InvalidParams, ThrusterParams, seconds_to_ns};

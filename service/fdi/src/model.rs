@@ -226,6 +226,12 @@ impl ThrusterParams {
     }
 }
 
+/// A time in seconds as the samples' unit, ns (rounded to the nearest).
+#[inline]
+pub fn seconds_to_ns(seconds: f64) -> i64 {
+    (seconds * 1e9).round() as i64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

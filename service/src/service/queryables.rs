@@ -111,7 +111,8 @@ fn answer_history(store: &EventStore, query: &zenoh::query::Query) {
         Ok(())
     });
     if let Err(e) = result {
-        tracing::error!(error = %e, "history query failed");
-        let _ = query.reply_err(e.to_string()).wait();
+        let why = crate::observe::Chain(&e).to_string();
+        tracing::error!(error = %why, "history query failed");
+        let _ = query.reply_err(why).wait();
     }
 }

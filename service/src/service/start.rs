@@ -168,7 +168,7 @@ fn spawn_workers(
             restored,
             baselines,
             store: store.clone(),
-            restore_confirm_ns: (config.config.store.restore_confirm_s * 1e9).round() as i64,
+            restore_confirm_ns: fleetdiag_fdi::seconds_to_ns(config.config.store.restore_confirm_s),
             events: events.clone(),
             scratch: v1::MeasurementBatch::default(),
             samples: Vec::new(),

@@ -20,7 +20,7 @@ use super::messages::{Control, Work};
 use super::queryables::selects;
 use super::restore::{Restored, settle_restored};
 use crate::config::LoadedConfig;
-use crate::observe::{self, Reason};
+use crate::observe::{self, Chain, Reason};
 use crate::store::EventStore;
 use crate::wire;
 
@@ -205,7 +205,7 @@ impl Worker {
                     }
                     e.bank.recommission();
                     if let Err(err) = self.store.remove_baseline(stream) {
-                        tracing::error!(thruster = %e.id, error = %err, "stored baseline not removed");
+                        tracing::error!(thruster = %e.id, error = %Chain(&err), "stored baseline not removed");
                     }
                     tracing::info!(thruster = %e.id, "re-commissioning on request");
                     baselines.push(e.baseline(&self.instance));
@@ -262,7 +262,7 @@ impl Worker {
                         bank
                     }
                     Err(e) => {
-                        tracing::warn!(thruster = %id, error = %e, "stored baseline refused; commissioning anew");
+                        tracing::warn!(thruster = %id, error = %Chain(&e), "stored baseline refused; commissioning anew");
                         Bank::from_design(design)
                     }
                 },
@@ -426,7 +426,7 @@ impl Worker {
         if b.state == v1::BaselineState::Commissioned as i32
             && let Err(e) = self.store.put_baseline(&b)
         {
-            tracing::error!(thruster = %id, error = %e, "baseline not stored");
+            tracing::error!(thruster = %id, error = %Chain(&e), "baseline not stored");
         }
         if b.state == v1::BaselineState::Commissioned as i32 && b.progress >= 1.0 {
             tracing::info!(thruster = %id, "baseline learned");

@@ -6,9 +6,7 @@ use crate::config::BankConfig;
 use crate::design::ReducedModel;
 use crate::discrete::{channel_weights, phi1, phi2};
 use crate::isolation::RESIDUALS;
-use crate::model::ThrusterParams;
-
-use super::synthesis::*;
+use crate::model::{ThrusterParams, seconds_to_ns};
 
 /// Runtime form of a one-dimensional reduced model for the two-channel
 /// thruster: z = R*y, z' = αz + (J* − αR*)y + G*u + C*Ψ + q.

@@ -6,7 +6,7 @@ use crate::config::{BankConfig, FixedGain, InputPath, SlidingGain};
 use crate::design::{FaultRef, RANK_TOLERANCE, SyndromeMatrix};
 use crate::evidence::{EvidenceDesign, ModelSignature};
 use crate::isolation::{IsolationTiming, RESIDUALS};
-use crate::model::ThrusterParams;
+use crate::model::{ThrusterParams, seconds_to_ns};
 use crate::tracking::TrackerTuning;
 use std::sync::Arc;
 
@@ -56,10 +56,6 @@ pub struct BankDesign {
     pub(super) learner: LearnerDesign,
 }
 
-pub(super) fn seconds_to_ns(s: f64) -> i64 {
-    (s * 1e9).round() as i64
-}
-
 impl BankDesign {
     /// Synthesises the reduced models (17), (18) and SO3's model from the
     /// thruster's matrices, checks the gains against the envelope and
@@ -80,10 +76,10 @@ impl BankDesign {
         let m_sensor = design(&[], Some(0))?;
         let syndrome = SyndromeMatrix::from_models(&[m17.clone(), m18.clone()]);
         if let Some(&(a, b)) = syndrome.indistinguishable().first() {
-            return Err(BankError::Config(format!(
-                "the residual bank cannot tell fault {a} from fault {b}: S = {:?}",
-                syndrome.rows
-            )));
+            return Err(BankError::Indistinguishable {
+                first: a,
+                second: b,
+            });
         }
         let models = [
             ScalarModel::from_design(&m17),
@@ -93,7 +89,7 @@ impl BankDesign {
         let sensor_model = if m_sensor.r_star == m17.r_star {
             MODEL_R1
         } else {
-            2
+            MODEL_SO3
         };
 
         let env = config.envelope;
@@ -103,7 +99,7 @@ impl BankDesign {
         let d_torque = m18.d_star[0];
         let d_resistance = m17.d_star[1];
         let jd_s = m_sensor.j_star_d_s[0];
-        let law = |which: &str,
+        let law = |which: &'static str,
                    cfg: &SlidingGain,
                    d_star: f64,
                    bound: f64,
@@ -113,10 +109,13 @@ impl BankDesign {
             match cfg.fixed {
                 Some(FixedGain { g, delta }) => {
                     if g.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater) {
-                        return Err(BankError::Gain(format!(
-                            "{which}: g = {g} cannot hold {bound_text}: Theorem {} needs g > {bound:.6}",
-                            if which.starts_with("SO3") { 2 } else { 1 }
-                        )));
+                        return Err(BankError::Gain {
+                            observer: which,
+                            gain: g,
+                            required: bound,
+                            theorem: if which.starts_with("SO3") { 2 } else { 1 },
+                            holds: bound_text,
+                        });
                     }
                     Ok(GainLaw::Fixed {
                         gain: g * d_star.abs(),

@@ -114,23 +114,75 @@ pub enum BankError {
     /// The reduced-order design failed.
     Design(crate::design::DesignError),
     /// A fixed gain violates Theorem 1 or 2 over the envelope.
-    Gain(String),
+    Gain {
+        /// The observer, e.g. `SO2 (torque)`.
+        observer: &'static str,
+        /// The configured gain g.
+        gain: f64,
+        /// The least gain the theorem allows over the envelope.
+        required: f64,
+        /// Theorem 1 (SO1, SO2) or 2 (SO3).
+        theorem: u8,
+        /// The fault bound the gain must hold, in words.
+        holds: String,
+    },
     /// A configuration value is out of its domain.
-    Config(String),
+    Config {
+        /// The key, e.g. `detection.debounce_s`.
+        key: &'static str,
+        /// Its value.
+        value: f64,
+        /// What it must be, e.g. `finite and > 0`.
+        must: &'static str,
+    },
+    /// The residual bank cannot tell two faults apart (two equal columns of S).
+    Indistinguishable {
+        /// One fault's column.
+        first: usize,
+        /// The other's.
+        second: usize,
+    },
 }
 
 impl std::fmt::Display for BankError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            BankError::Params(e) => e.fmt(f),
-            BankError::Design(e) => write!(f, "reduced-order design: {e}"),
-            BankError::Gain(s) => write!(f, "sliding mode gain refused: {s}"),
-            BankError::Config(s) => write!(f, "invalid bank configuration: {s}"),
+            BankError::Params(_) => write!(f, "thruster parameters refused"),
+            BankError::Design(_) => write!(f, "reduced-order design failed"),
+            BankError::Gain {
+                observer,
+                gain,
+                required,
+                theorem,
+                holds,
+            } => write!(
+                f,
+                "sliding mode gain refused: {observer}: g = {gain} cannot hold {holds}: \
+                 Theorem {theorem} needs g > {required:.6}"
+            ),
+            BankError::Config { key, value, must } => {
+                write!(
+                    f,
+                    "invalid bank configuration: {key} = {value} must be {must}"
+                )
+            }
+            BankError::Indistinguishable { first, second } => write!(
+                f,
+                "the residual bank cannot tell fault {first} from fault {second}"
+            ),
         }
     }
 }
 
-impl std::error::Error for BankError {}
+impl std::error::Error for BankError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            BankError::Params(e) => Some(e),
+            BankError::Design(e) => Some(e),
+            _ => None,
+        }
+    }
+}
 
 /// The identified fault sizes, each from its own sliding mode observer
 /// through its tracker ([`crate::tracking`]), with their standard errors.
