@@ -58,7 +58,9 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
         id: ThrusterId::new("auv-9", "aft").expect("id"),
         run,
     };
-    let report = publish_fleet(&session, std::slice::from_ref(&th), 100, None).await;
+    let report = publish_fleet(&session, std::slice::from_ref(&th), 100, None)
+        .await
+        .expect("published");
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         let st = fleetdiag::watch::query_status(&session, &th.id.status_key())

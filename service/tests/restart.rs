@@ -126,7 +126,9 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
     let publisher = open("peer", None, Some(&service_ep)).await;
     let burst = fleet(true, EPOCH_NS, 30.0);
     let task = tokio::spawn(async move {
-        publish_fleet(&publisher, &burst, 100, None).await;
+        publish_fleet(&publisher, &burst, 100, None)
+            .await
+            .expect("published");
         publisher
     });
     let deadline = Instant::now() + Duration::from_secs(30);
@@ -223,7 +225,8 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
         100,
         None,
     )
-    .await;
+    .await
+    .expect("published");
     let deadline = Instant::now() + Duration::from_secs(20);
     while len(&received) < before_resume + active.len() {
         assert!(Instant::now() < deadline, "restored faults not cleared");

@@ -48,6 +48,9 @@ pub enum DemoError {
     /// The recorder could not subscribe, or a session did not close.
     #[error("demo transport")]
     Zenoh(#[source] zenoh::Error),
+    /// The simulated fleet's generator failed.
+    #[error("demo fleet")]
+    Generator(#[from] crate::publish::GeneratorPanicked),
     /// The clock is before 1970.
     #[error("system clock")]
     Clock(#[from] std::time::SystemTimeError),
@@ -152,7 +155,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
         opts.vehicles, opts.thrusters, opts.rate_hz, opts.duration_s, opts.speedup
     );
     println!("{}", watch::HEADER);
-    let report = publish_fleet(&sim, &thrusters, opts.batch, Some(opts.speedup)).await;
+    let report = publish_fleet(&sim, &thrusters, opts.batch, Some(opts.speedup)).await?;
 
     // Wait until the service has taken every sample.
     let mut accepted = 0;

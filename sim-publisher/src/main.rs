@@ -333,7 +333,7 @@ impl RunArgs {
                 last_log = Instant::now();
             }
         })
-        .await;
+        .await?;
         if let Some(b) = bar {
             b.finish_and_clear();
         }
@@ -447,7 +447,7 @@ impl GenBenchArgs {
         let mut samples = 0u64;
         let mut bytes = 0u64;
         loop {
-            let block = generator.next_block();
+            let block = generator.next_block()?;
             if block.is_empty() {
                 break;
             }

@@ -90,10 +90,11 @@ impl Generator {
 
     /// The next batch of every thruster that still has samples, in fleet
     /// order; empty when the run is over.
-    pub fn next_block(&mut self) -> Vec<Encoded> {
+    pub fn next_block(&mut self) -> Result<Vec<Encoded>, GeneratorPanicked> {
         let batch = self.batch;
         let chunk = self.streams.len().div_ceil(self.threads).max(1);
         let mut parts: Vec<Vec<Encoded>> = Vec::new();
+        let mut panicked = None;
         std::thread::scope(|scope| {
             let handles: Vec<_> = self
                 .streams
@@ -123,10 +124,36 @@ impl Generator {
                 })
                 .collect();
             for h in handles {
-                parts.push(h.join().unwrap_or_default());
+                match h.join() {
+                    Ok(part) => parts.push(part),
+                    Err(payload) => panicked = Some(GeneratorPanicked::from_payload(&*payload)),
+                }
             }
         });
-        parts.into_iter().flatten().collect()
+        match panicked {
+            Some(e) => Err(e),
+            None => Ok(parts.into_iter().flatten().collect()),
+        }
+    }
+}
+
+/// A generator thread panicked (a bug in the plant or the encoder): the
+/// block is lost, so the run stops instead of silently missing data.
+#[derive(Debug, thiserror::Error)]
+#[error("a generator thread panicked: {message}")]
+pub struct GeneratorPanicked {
+    /// The panic's message.
+    pub message: String,
+}
+
+impl GeneratorPanicked {
+    fn from_payload(payload: &(dyn std::any::Any + Send)) -> Self {
+        let message = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "(no message)".to_string());
+        Self { message }
     }
 }
 
@@ -195,7 +222,7 @@ pub async fn publish_fleet_with(
     pacing: Pacing,
     announce_models: bool,
     mut progress: impl FnMut(&PublishReport),
-) -> PublishReport {
+) -> Result<PublishReport, GeneratorPanicked> {
     let mut report = PublishReport::default();
     let mut publishers = Vec::with_capacity(fleet.len());
     for t in fleet {
@@ -239,7 +266,7 @@ pub async fn publish_fleet_with(
     let mut last_progress = Instant::now();
     let mut last_truth = Instant::now();
     loop {
-        let block = generator.next_block();
+        let block = generator.next_block()?;
         if block.is_empty() {
             break;
         }
@@ -290,7 +317,7 @@ pub async fn publish_fleet_with(
     // at the start (a run can be shorter than the republishing period).
     announce(session).await;
     report.elapsed_s = start.elapsed().as_secs_f64();
-    report
+    Ok(report)
 }
 
 /// [`publish_fleet_with`] without model announcements or progress;
@@ -300,7 +327,7 @@ pub async fn publish_fleet(
     fleet: &[SimThruster],
     batch_size: usize,
     speedup: Option<f64>,
-) -> PublishReport {
+) -> Result<PublishReport, GeneratorPanicked> {
     let pacing = speedup.map_or(Pacing::MaxRate, Pacing::Speedup);
     publish_fleet_with(session, fleet, batch_size, pacing, false, |_| {}).await
 }
@@ -314,7 +341,7 @@ mod tests {
         let mut g = Generator::new(fleet, 100, threads);
         let mut out = Vec::new();
         loop {
-            let block = g.next_block();
+            let block = g.next_block().expect("no panic");
             if block.is_empty() {
                 return out;
             }

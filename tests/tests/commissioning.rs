@@ -82,6 +82,7 @@ async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_o
         publish_fleet(&sim, &[off_datasheet(&id, 0.0, 14.0)], 100, None),
     )
     .await
+    .expect("in time")
     .expect("published");
     wait_accepted(&consumer, keys::ALL_STATUS, report.samples).await;
     let learned = wait_baseline(&baselines, commissioned).await;
@@ -133,6 +134,7 @@ async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_o
         publish_fleet(&sim, &[off_datasheet(&id, 20.0, 3.0)], 100, None),
     )
     .await
+    .expect("in time")
     .expect("published");
     let statuses = wait_accepted(&consumer, &id.status_key(), report.samples).await;
     let status = statuses.first().expect("a status");
@@ -153,6 +155,7 @@ async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_o
         publish_fleet(&sim, &[off_datasheet(&id, 30.0, 1.0)], 100, None),
     )
     .await
+    .expect("in time")
     .expect("published");
     let statuses = wait_accepted(
         &consumer,
@@ -199,6 +202,7 @@ async fn an_unchanged_model_announced_again_keeps_the_baseline_and_a_changed_one
     announce(datasheet).await;
     let mut sent = publish_fleet(&session, &[off_datasheet(&id, 0.0, 14.0)], 100, None)
         .await
+        .expect("published")
         .samples;
     wait_accepted(&session, &id.status_key(), sent).await;
     wait_baseline(&baselines, commissioned).await;
@@ -207,6 +211,7 @@ async fn an_unchanged_model_announced_again_keeps_the_baseline_and_a_changed_one
     announce(datasheet).await;
     sent += publish_fleet(&session, &[off_datasheet(&id, 20.0, 1.0)], 100, None)
         .await
+        .expect("published")
         .samples;
     let statuses = wait_accepted(&session, &id.status_key(), sent).await;
     let status = statuses.first().expect("status");
@@ -228,6 +233,7 @@ async fn an_unchanged_model_announced_again_keeps_the_baseline_and_a_changed_one
     announce(changed).await;
     let more = publish_fleet(&session, &[off_datasheet(&id, 30.0, 1.0)], 100, None)
         .await
+        .expect("published")
         .samples;
     let statuses = wait_accepted(&session, &id.status_key(), more).await;
     let status = statuses.first().expect("status");

@@ -260,7 +260,9 @@ async fn access_control_holds(quic: bool) {
     wait_subscribed(&auv1, &own.id.measurements_key()).await;
     // Paced like a vehicle (30× real time): this test is about who may
     // publish what; bursts are `bursts_through_the_shipped_router_lose_nothing`.
-    let sent = publish_fleet(&auv1, std::slice::from_ref(&own), 100, Some(30.0)).await;
+    let sent = publish_fleet(&auv1, std::slice::from_ref(&own), 100, Some(30.0))
+        .await
+        .expect("published");
     let st = wait_status(&consumer, &own.id, sent.samples).await;
     assert_eq!(st.len(), 1, "status of auv-1/t0 through the router");
     assert_eq!(st[0].samples_accepted, sent.samples, "{sent:?} {st:?}");
@@ -269,8 +271,12 @@ async fn access_control_holds(quic: bool) {
     let auv2 = d.client("vehicle-auv-2-client.json5").await;
     let forged_data = vehicle_run("auv-1", "t9", Some(FaultKind::Resistance));
     let control = vehicle_run("auv-2", "t0", None);
-    publish_fleet(&auv2, std::slice::from_ref(&forged_data), 100, Some(30.0)).await;
-    let control_sent = publish_fleet(&auv2, std::slice::from_ref(&control), 100, Some(30.0)).await;
+    publish_fleet(&auv2, std::slice::from_ref(&forged_data), 100, Some(30.0))
+        .await
+        .expect("published");
+    let control_sent = publish_fleet(&auv2, std::slice::from_ref(&control), 100, Some(30.0))
+        .await
+        .expect("published");
     let st = wait_status(&consumer, &control.id, control_sent.samples).await;
     assert_eq!(
         st.first().map(|s| s.samples_accepted),
@@ -403,7 +409,9 @@ async fn bursts_through_the_shipped_router_lose_nothing() {
     for burst in 0..10 {
         let run = vehicle_run("auv-1", &format!("t{burst}"), None);
         wait_subscribed(&auv1, &run.id.measurements_key()).await;
-        let sent = publish_fleet(&auv1, std::slice::from_ref(&run), 100, None).await;
+        let sent = publish_fleet(&auv1, std::slice::from_ref(&run), 100, None)
+            .await
+            .expect("published");
         assert_eq!(
             (sent.failed, sent.unmatched),
             (0, 0),

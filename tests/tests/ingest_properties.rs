@@ -227,7 +227,9 @@ async fn arbitrary_payloads_through_the_ingest_path() {
             run,
         });
     }
-    let report = publish_fleet(&publisher, &fleet, 100, None).await;
+    let report = publish_fleet(&publisher, &fleet, 100, None)
+        .await
+        .expect("published");
     let after = wait_accepted(&consumer, keys::ALL_STATUS, before + report.samples).await;
     let accepted: u64 = after.iter().map(|s| s.samples_accepted).sum();
     tokio::time::sleep(Duration::from_millis(300)).await;

@@ -74,7 +74,9 @@ async fn service_and_simulator_ride_out_a_router_restart() {
     );
     let fleet = vec![healthy.clone(), faulty.clone()];
     let publish = tokio::spawn(async move {
-        let r = publish_fleet(&publisher, &fleet, BATCH, Some(1.0)).await;
+        let r = publish_fleet(&publisher, &fleet, BATCH, Some(1.0))
+            .await
+            .expect("published");
         (publisher, r)
     });
     tokio::time::sleep(Duration::from_millis(2500)).await;
@@ -204,7 +206,9 @@ async fn a_consumer_cut_off_by_a_router_restart_recovers_every_missed_event() {
     let publisher = service.peer().await;
     let fleet = vec![t.clone()];
     let publish = tokio::spawn(async move {
-        publish_fleet(&publisher, &fleet, 10, Some(1.0)).await;
+        publish_fleet(&publisher, &fleet, 10, Some(1.0))
+            .await
+            .expect("published");
         publisher
     });
     tokio::time::sleep(Duration::from_millis(2600)).await;

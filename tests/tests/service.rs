@@ -100,6 +100,7 @@ async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
     let sim = service.peer().await;
     let report = tokio::time::timeout(TIMEOUT, publish_fleet(&sim, &fleet, 100, None))
         .await
+        .expect("in time")
         .expect("published");
     assert_eq!(report.failed, 0);
     let statuses = wait_accepted(&consumer, keys::ALL_STATUS, report.samples).await;
@@ -168,7 +169,9 @@ async fn status_queries_answer_with_wildcards() {
             fleet.push(th);
         }
     }
-    let report = publish_fleet(&session, &fleet, 100, None).await;
+    let report = publish_fleet(&session, &fleet, 100, None)
+        .await
+        .expect("published");
     wait_accepted(&session, keys::ALL_STATUS, report.samples).await;
     let q = |sel: &'static str| {
         let s = session.clone();
@@ -259,7 +262,9 @@ async fn bad_input_is_counted_by_reason_and_does_not_disturb_other_thrusters() {
 
     // Meanwhile a healthy neighbour with a torque fault on the same worker.
     let good = thruster("auv-1", "t1", vec![paper_fault(FaultKind::Torque)]);
-    let report = publish_fleet(&session, std::slice::from_ref(&good), 100, None).await;
+    let report = publish_fleet(&session, std::slice::from_ref(&good), 100, None)
+        .await
+        .expect("published");
     let statuses = wait_accepted(&session, &good.id.status_key(), report.samples).await;
     assert_eq!(statuses.len(), 1);
     assert_eq!(statuses[0].samples_accepted, report.samples);
@@ -318,7 +323,9 @@ async fn an_idle_bank_is_retired_with_a_final_stale_status() {
     let (_st, finals) = collect(&session, keys::ALL_STATUS, codec::decode_status).await;
     let mut th = thruster("auv-3", "t4", vec![]);
     th.run.duration_s = 0.2;
-    let report = publish_fleet(&session, std::slice::from_ref(&th), 50, None).await;
+    let report = publish_fleet(&session, std::slice::from_ref(&th), 50, None)
+        .await
+        .expect("published");
     let live = wait_accepted(&session, &th.id.status_key(), report.samples).await;
     assert_eq!(live.len(), 1);
     assert!(!live[0].stale);
@@ -361,7 +368,9 @@ async fn streams_are_served_alike_with_and_without_a_declared_key() {
                 t
             })
             .collect();
-        let report = publish_fleet(&session, &fleet, 50, None).await;
+        let report = publish_fleet(&session, &fleet, 50, None)
+            .await
+            .expect("published");
         let live = wait_accepted(&session, "diag/auv-8/thruster/*/status", report.samples).await;
         assert_eq!(live.len(), 3, "round {round}: {live:?}");
         assert_eq!(
@@ -423,14 +432,18 @@ async fn undeclaring_the_keys_of_running_streams_loses_nothing() {
             while !done.load(std::sync::atomic::Ordering::Relaxed) {
                 let mut t = thruster("auv-v", &format!("t{rounds}"), vec![]);
                 t.run.duration_s = 0.2;
-                publish_fleet(&visitors, std::slice::from_ref(&t), 10, None).await;
+                publish_fleet(&visitors, std::slice::from_ref(&t), 10, None)
+                    .await
+                    .expect("published");
                 rounds += 1;
                 tokio::time::sleep(Duration::from_millis(1200)).await;
             }
             rounds
         })
     };
-    let report = publish_fleet(&residents, &fleet, 10, Some(10.0)).await;
+    let report = publish_fleet(&residents, &fleet, 10, Some(10.0))
+        .await
+        .expect("published");
     done.store(true, std::sync::atomic::Ordering::Relaxed);
     let rounds = visiting.await.expect("visitors");
     assert!(rounds >= 5, "only {rounds} visits by a 65th stream");
@@ -462,7 +475,9 @@ async fn shutdown_drains_the_queues_and_publishes_final_statuses() {
         })
         .collect();
     let sim = service.peer().await;
-    let report = publish_fleet(&sim, &fleet, 100, None).await;
+    let report = publish_fleet(&sim, &fleet, 100, None)
+        .await
+        .expect("published");
     // Stop as soon as the last batch is on its way: what was queued must
     // still be processed and counted.
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -506,7 +521,9 @@ async fn an_announced_model_is_used_for_its_thruster() {
         .await
         .expect("put model");
     tokio::time::sleep(Duration::from_millis(200)).await;
-    let report = publish_fleet(&session, std::slice::from_ref(&th), 100, None).await;
+    let report = publish_fleet(&session, std::slice::from_ref(&th), 100, None)
+        .await
+        .expect("published");
     wait_accepted(&session, &th.id.status_key(), report.samples).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
     let evs = snapshot(&events);
@@ -550,11 +567,15 @@ async fn a_restarted_gateway_and_a_clock_set_back_are_followed_not_locked_out() 
     };
     let rejected = fleetdiag::watch::rejected;
     // First life of the gateway.
-    let first = publish_fleet(&session, &[run(EPOCH_NS)], 100, None).await;
+    let first = publish_fleet(&session, &[run(EPOCH_NS)], 100, None)
+        .await
+        .expect("published");
     let s = status(first.samples).await;
     assert_eq!((s.samples_accepted, s.stream_resets), (first.samples, 0));
     // Restarted: batch numbers from 0 again, samples newer. All accepted.
-    let second = publish_fleet(&session, &[run(EPOCH_NS + 10_000_000_000)], 100, None).await;
+    let second = publish_fleet(&session, &[run(EPOCH_NS + 10_000_000_000)], 100, None)
+        .await
+        .expect("published");
     let s = status(first.samples + second.samples).await;
     assert_eq!(s.samples_accepted, first.samples + second.samples, "{s:?}");
     assert_eq!(s.stream_resets, 1);
@@ -562,7 +583,9 @@ async fn a_restarted_gateway_and_a_clock_set_back_are_followed_not_locked_out() 
     // Restarted again with its clock set back by an hour: numbered from 0
     // and older, the first 3 batches are rejected as repeats, then the
     // stream is followed.
-    let third = publish_fleet(&session, &[run(EPOCH_NS - 3_600_000_000_000)], 100, None).await;
+    let third = publish_fleet(&session, &[run(EPOCH_NS - 3_600_000_000_000)], 100, None)
+        .await
+        .expect("published");
     let expected = first.samples + second.samples + third.samples - 300;
     let s = status(expected).await;
     assert_eq!(s.samples_accepted, expected, "{s:?}");

@@ -33,7 +33,8 @@ async fn run_and_score(scenario: &Scenario, instance: &str) -> fleetdiag_sim::sc
         ),
     )
     .await
-    .expect("published in time");
+    .expect("published in time")
+    .expect("published");
     assert_eq!((report.failed, report.unmatched), (0, 0));
     let statuses = wait_accepted(&scorer, keys::ALL_STATUS, report.samples).await;
     assert_eq!(
