@@ -42,18 +42,18 @@ pub enum StoreError {
         /// The file.
         path: std::path::PathBuf,
         /// redb's reason.
-        source: redb::DatabaseError,
+        source: Box<redb::DatabaseError>,
     },
     /// A transaction, table or commit failed.
     #[error("event store")]
-    Database(#[from] redb::Error),
+    Database(#[source] Box<redb::Error>),
     /// A stored record does not decode.
     #[error("event store: a stored record does not decode")]
     Decode(#[from] codec::DecodeError),
 }
 
 fn failed(e: impl Into<redb::Error>) -> StoreError {
-    StoreError::Database(e.into())
+    StoreError::Database(Box::new(e.into()))
 }
 
 /// Which stored events a history query wants. All bounds inclusive.
@@ -133,7 +133,7 @@ impl EventStore {
                     .create(p)
                     .map_err(|source| StoreError::Open {
                         path: p.to_path_buf(),
-                        source,
+                        source: Box::new(source),
                     })?
             }
             None => Database::builder()
