@@ -266,9 +266,8 @@ pub fn split_fleet_key(key: &str) -> Result<FleetKey<'_>, KeyError> {
     };
     let rest = key.strip_prefix("fleet/").ok_or_else(bad)?;
     let (stream, leaf) = rest.rsplit_once('/').ok_or_else(bad)?;
-    // Ids hold no '/', so the vehicle ends at the first one. (A char split:
-    // a string pattern's searcher cost ~1,000 instructions per key, and
-    // every measurement batch is split twice.)
+    // Ids hold no '/', so the vehicle ends at the first one. A char split:
+    // a string pattern's searcher is dear, and every batch is split twice.
     let (vehicle, thruster) = stream
         .split_once('/')
         .and_then(|(vehicle, rest)| Some((vehicle, rest.strip_prefix("thruster/")?)))

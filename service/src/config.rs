@@ -35,11 +35,9 @@ pub struct ZenohSettings {
     /// share, and none beyond it (some declared and the rest not costs more
     /// than none). A batch on a declared key finds its resource in zenoh's
     /// routing tables and reuses the route cached there; on any other key
-    /// zenoh computes the route of every batch anew (~25,000 instructions;
-    /// at 10 samples per batch, declaring cut the receive thread's CPU per
-    /// sample by a third). A declared stream costs ~2.6 KB more memory, and
-    /// declaring one ~10–15 ns per key already declared (zenoh looks them
-    /// up linearly). 0: none.
+    /// zenoh computes the route of every batch anew. A declared stream
+    /// costs memory, and zenoh looks declared keys up linearly: the figures
+    /// are in docs/performance.md. 0: none.
     pub declared_streams: usize,
     /// A full zenoh JSON5 config; the fields above are applied on top.
     pub config_file: Option<PathBuf>,

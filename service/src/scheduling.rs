@@ -5,14 +5,10 @@
 //! The service shares its box with other work (a router, the vehicle
 //! gateways, and in the benchmark the publisher). Under the normal policy a
 //! worker woken by a batch waits for the CPU behind whatever is running, one
-//! time slice after another: at 80% of capacity on this project's 2-core
-//! machine an isolation event waited 10–39 ms at p99 (medians of four runs
-//! of 3), of which the processing was about 1 ms (README, Performance).
-//! Under `SCHED_FIFO` a woken service thread preempts every normal task at
-//! once: p99 1.9–2.8 ms at 80% of the capacity it then has. That capacity is
-//! lower when the publisher shares the cores (4.4–4.6 against 7.2–8.5 M
-//! samples/s): it gets only what the service leaves. Raising the nice value
-//! instead changed nothing measurable.
+//! time slice after another, far longer than it takes to process. Under
+//! `SCHED_FIFO` a woken service thread preempts every normal task at once;
+//! a publisher sharing the cores then gets only what the service leaves.
+//! The latencies with and without it: docs/performance.md.
 //!
 //! # How
 //!

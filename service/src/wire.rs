@@ -15,8 +15,8 @@ pub use fleetdiag_proto::convert::{
 /// The whole batch is converted before the first step on purpose: a
 /// `Sample` assembled from five columns just before `Bank::step` reads it
 /// is still in the store buffer, and the step's wider loads of adjacent
-/// fields then miss store-to-load forwarding and stall. That cost the
-/// service ~28 ns per sample (CPU time of the step loop, 81 → 53 ns).
+/// fields then miss store-to-load forwarding and stall
+/// (docs/performance.md, "Design notes").
 pub fn samples_into(b: &v1::MeasurementBatch, out: &mut Vec<Sample>) {
     out.clear();
     out.extend(

@@ -137,13 +137,16 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     }
     assert!(exit.success(), "exit {exit:?}: {stderr}");
     assert!(stderr.contains("stopped"), "{stderr}");
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let finals = finals.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let is_final =
+        |s: &fleetdiag::proto::v1::ThrusterStatus| s.stale && s.samples_accepted == report.samples;
+    let found = fleetdiag_testkit::poll_until(Duration::from_secs(10), || {
+        let finals = finals.lock().unwrap_or_else(|p| p.into_inner());
+        finals.iter().any(is_final).then_some(())
+    });
     assert!(
-        finals
-            .iter()
-            .any(|s| s.stale && s.samples_accepted == report.samples),
-        "no final status: {finals:?}"
+        found.is_some(),
+        "no final status: {:?}",
+        finals.lock().unwrap_or_else(|p| p.into_inner())
     );
 }
 

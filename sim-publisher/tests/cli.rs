@@ -76,9 +76,8 @@ async fn run_publishes_every_batch_and_the_ground_truth() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let batches = batches.lock().unwrap_or_else(|p| p.into_inner()).clone();
     // 6 thrusters × 1001 samples in batches of 50: 21 batches each.
+    let batches = fleetdiag_testkit::wait_len(&batches, 6 * 21).await;
     assert_eq!(batches.len(), 6 * 21, "{stdout}");
     assert!(batches.iter().all(|b| b.t_ns.len() <= 50));
     assert_eq!(

@@ -14,7 +14,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::ThrusterRun;
-use fleetdiag_testkit::{Service, collect, snapshot, wait_accepted};
+use fleetdiag_testkit::{Service, collect, snapshot, wait_accepted, wait_events};
 use proptest::prelude::*;
 use proptest::strategy::ValueTree;
 use proptest::test_runner::TestRunner;
@@ -232,8 +232,7 @@ async fn arbitrary_payloads_through_the_ingest_path() {
         .expect("published");
     let after = wait_accepted(&consumer, keys::ALL_STATUS, before + report.samples).await;
     let accepted: u64 = after.iter().map(|s| s.samples_accepted).sum();
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let clean_events: Vec<_> = snapshot(&events)[events_before..].to_vec();
+    let clean_events: Vec<_> = wait_events(&events, &after).await[events_before..].to_vec();
     let resets: u64 = after.iter().map(|s| s.stream_resets).sum();
     println!(
         "ingest: {CASES} proptest cases ({} undecodable) over Zenoh, {events_before} events during the flood \

@@ -9,7 +9,8 @@ use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, batch, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Record, ThrusterRun, paper_fault};
 use fleetdiag_testkit::{
-    Collected, Service, TIMEOUT, collect, logs_from_env, snapshot, wait_accepted,
+    Collected, Service, TIMEOUT, collect, logs_from_env, snapshot, wait_accepted, wait_events,
+    wait_len,
 };
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
@@ -109,8 +110,7 @@ async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
         report.samples,
         "loss"
     );
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let events = snapshot(&events);
+    let events = wait_events(&events, &statuses).await;
     let estimates = snapshot(&estimates);
 
     // (thruster, kind, time of a known truth value, the value).
@@ -273,8 +273,8 @@ async fn bad_input_is_counted_by_reason_and_does_not_disturb_other_thrusters() {
         "{:?}",
         statuses[0].rejected
     );
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let kinds: Vec<Option<FaultKind>> = snapshot(&events)
+    let kinds: Vec<Option<FaultKind>> = wait_events(&events, &statuses)
+        .await
         .iter()
         .filter(|e| e.thruster_id == "t1" && e.to_state == v1::DiagnosisState::Isolated as i32)
         .map(kind_of)
@@ -483,8 +483,7 @@ async fn shutdown_drains_the_queues_and_publishes_final_statuses() {
     tokio::time::sleep(Duration::from_millis(100)).await;
     let run = service.stop().await;
     assert!(run.drained);
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let finals = snapshot(&finals);
+    let finals = wait_len(&finals, fleet.len()).await;
     assert_eq!(finals.len(), fleet.len(), "one final status per bank");
     assert!(finals.iter().all(|s| s.stale));
     assert_eq!(
@@ -524,9 +523,8 @@ async fn an_announced_model_is_used_for_its_thruster() {
     let report = publish_fleet(&session, std::slice::from_ref(&th), 100, None)
         .await
         .expect("published");
-    wait_accepted(&session, &th.id.status_key(), report.samples).await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let evs = snapshot(&events);
+    let statuses = wait_accepted(&session, &th.id.status_key(), report.samples).await;
+    let evs = wait_events(&events, &statuses).await;
     let isolated: Vec<Option<FaultKind>> = evs
         .iter()
         .filter(|e| e.to_state == v1::DiagnosisState::Isolated as i32)

@@ -6,7 +6,7 @@ use fleetdiag_sim::fleet::Scenario;
 use fleetdiag_sim::publish::{Pacing, publish_fleet_with};
 use fleetdiag_sim::score::{Gate, ScoringRules, score};
 use fleetdiag_sim::score_table::table;
-use fleetdiag_testkit::{Service, TIMEOUT, collect, snapshot, wait_accepted};
+use fleetdiag_testkit::{Service, TIMEOUT, collect, snapshot, wait_accepted, wait_events};
 
 async fn run_and_score(scenario: &Scenario, instance: &str) -> fleetdiag_sim::score::ScoreReport {
     let dir = tempfile::tempdir().expect("dir");
@@ -41,7 +41,7 @@ async fn run_and_score(scenario: &Scenario, instance: &str) -> fleetdiag_sim::sc
         statuses.iter().map(|s| s.samples_accepted).sum::<u64>(),
         report.samples
     );
-    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    wait_events(&events, &statuses).await;
     service.stop().await;
     let r = score(
         &snapshot(&truths),

@@ -11,9 +11,8 @@ impl Worker {
     /// and every batch on it reuses the route cached there instead of
     /// matching the key against every subscription anew. Waiting for the
     /// count to settle keeps a fleet that appears at once, beyond the
-    /// share, from being declared and undeclared on the way (which left
-    /// the undeclared routing ~10% dearer than never declaring, measured
-    /// at 10,000 streams).
+    /// share, from being declared and undeclared on the way, which leaves
+    /// the routing dearer than never declaring (docs/performance.md).
     pub(super) fn manage_declarations(&mut self) {
         let streams = self.banks.len();
         let settled = streams == std::mem::replace(&mut self.streams_at_last_tick, streams);
@@ -48,10 +47,8 @@ impl Worker {
     /// Undeclares every stream's key, once the worker has more streams than
     /// its share. Some keys declared and the rest not is the worst case:
     /// each batch on an undeclared key is matched against a routing tree
-    /// that the declared ones have made large (measured at 10,000 streams,
-    /// 4,096 of them declared: +60% receive-thread CPU per sample over
-    /// none declared), while declaring every key of a fleet that large
-    /// saves nothing measurable.
+    /// that the declared ones have made large, while declaring every key of
+    /// a fleet that large saves nothing (docs/performance.md).
     ///
     /// The streams are running, so the keys are handed to the receive
     /// threads to undeclare (see [`PendingUndeclare`]).

@@ -29,8 +29,7 @@ pub(super) struct Router {
 /// zenoh 1.10's session forgets a declared key's id before its routing
 /// tables stop using the id, so a batch routed with the id in between is
 /// dropped ("Received Data for unknown expr_id"; the service then counts a
-/// sequence gap). Undeclaring 64 running keys 48 times, each key at 1,000
-/// batches/s, lost 3 batches that way. The receive thread delivers a link's
+/// sequence gap; docs/performance.md). The receive thread delivers a link's
 /// batches one at a time; undeclaring a stream's key right after one of its
 /// batches was delivered, on that thread, leaves no batch of the stream
 /// routed with the id and not yet delivered (unless a second link carries

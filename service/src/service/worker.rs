@@ -108,8 +108,7 @@ pub(super) struct Worker {
     /// Banks by stream (`{vehicle}/thruster/{thruster}`), looked up from the
     /// key without allocating.
     /// Entries are boxed: a map grown to 2ⁿ slots keeps its spare slots
-    /// at a pointer's size instead of an entry's (0.2–0.3 KB less RSS per
-    /// bank, measured at 10,000 banks).
+    /// at a pointer's size instead of an entry's.
     pub(super) banks: HashMap<Box<str>, Box<Entry>>,
     /// Designs of announced models, by stream.
     pub(super) announced: HashMap<Box<str>, Arc<BankDesign>>,

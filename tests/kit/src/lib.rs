@@ -10,7 +10,9 @@ pub mod process;
 pub mod sessions;
 
 pub use harness::Service;
-pub use sessions::{Collected, collect, recommission, router, snapshot, wait_accepted};
+pub use sessions::{
+    Collected, collect, recommission, router, snapshot, wait_accepted, wait_events, wait_len,
+};
 
 /// Every await in the tests is bounded by this.
 pub const TIMEOUT: Duration = Duration::from_secs(30);

@@ -83,3 +83,53 @@ pub async fn recommission(
     let sample = reply.result().ok()?;
     Some(codec::decode_baseline(&sample.payload().to_bytes()).expect("a baseline"))
 }
+
+/// Waits until `events` holds, for every thruster in `statuses`, the event
+/// numbered its `last_event_sequence` (every event the service counted has
+/// arrived); returns them. Panics after [`TIMEOUT`].
+pub async fn wait_events(
+    events: &Collected<v1::FaultEvent>,
+    statuses: &[v1::ThrusterStatus],
+) -> Vec<v1::FaultEvent> {
+    let arrived = |seen: &[v1::FaultEvent]| {
+        statuses.iter().all(|s| {
+            s.last_event_sequence == 0
+                || seen.iter().any(|e| {
+                    e.vehicle_id == s.vehicle_id
+                        && e.thruster_id == s.thruster_id
+                        && e.instance_id == s.instance_id
+                        && e.event_sequence >= s.last_event_sequence
+                })
+        })
+    };
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    loop {
+        let seen = snapshot(events);
+        if arrived(&seen) {
+            return seen;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "events counted in the statuses never arrived"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// Waits until `collected` holds at least `n` items; returns them. Panics
+/// after [`TIMEOUT`].
+pub async fn wait_len<T: Clone>(collected: &Collected<T>, n: usize) -> Vec<T> {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    loop {
+        let seen = snapshot(collected);
+        if seen.len() >= n {
+            return seen;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "{} of {n} items arrived",
+            seen.len()
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}

@@ -63,10 +63,9 @@ impl ScalarModel {
 /// The innovation q of a model is linear in the interval's end points, so
 /// its formula (module docs of [`crate::discrete`]) is expanded once per
 /// interval length into one coefficient per term of [`innovation_terms`]:
-/// the step then takes a dot product instead of the nested form, ~55 fewer
-/// instructions a sample for the three models. Rounding differs from the
-/// nested form's: by at most 4·10⁻¹² in residuals that reach 7·10⁻⁴ over
-/// the paper's torque scenario (no state decision changed).
+/// the step then takes a dot product instead of the nested form. Rounding
+/// differs from the nested form's only in the last digits (bank/tests.rs
+/// bounds it).
 impl ScalarModel {
     pub(super) fn innovation_row(
         &self,
