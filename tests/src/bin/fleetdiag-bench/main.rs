@@ -22,7 +22,11 @@
 //! as median [min–max]: this machine's figures move by tens of percent from
 //! run to run. Single figures: `core` (in-process step and decode),
 //! `latency RATE` (RATE background samples/s), `blast`/`sink`/`service`
-//! (the parts, for profiling).
+//! (the parts, for profiling), and `report BENCH.json --into
+//! docs/performance.md` (the figures of a `--json` run, regenerated into
+//! the document).
+
+mod report;
 
 use std::io::{BufRead, Write};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
@@ -1064,6 +1068,8 @@ fn main() {
                 r.line()
             );
         }),
+        // `report BENCH.json [--into FILE]`: the figures as Markdown.
+        Some("report") => report::run(&args),
         // `core`: the in-process figures alone (diagnosis and decoding).
         Some("core") => {
             let (decode_ns, prost_ns) = decode_ns_per_sample();
