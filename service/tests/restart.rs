@@ -14,7 +14,7 @@ use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::convert::is_active_state as is_active;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, ThrusterRun};
-use fleetdiag_testkit::loopback;
+use fleetdiag_testkit::{collect, loopback};
 
 use fleetdiag_testkit::process::{Process, visible};
 
@@ -24,25 +24,6 @@ const THRUSTERS: usize = 40;
 async fn open(mode: &str, listen: Option<&str>, connect: Option<&str>) -> zenoh::Session {
     let c = loopback::config(mode, listen, connect).expect("config");
     zenoh::open(c).await.expect("open")
-}
-
-async fn collect<T: Send + 'static>(
-    session: &zenoh::Session,
-    key: &str,
-    decode: fn(&[u8]) -> Result<T, codec::DecodeError>,
-) -> (zenoh::pubsub::Subscriber<()>, Arc<Mutex<Vec<T>>>) {
-    let out = Arc::new(Mutex::new(Vec::new()));
-    let o = out.clone();
-    let sub = session
-        .declare_subscriber(key)
-        .callback(move |s| {
-            if let Ok(m) = decode(&s.payload().to_bytes()) {
-                o.lock().unwrap_or_else(|p| p.into_inner()).push(m);
-            }
-        })
-        .await
-        .expect("subscribe");
-    (sub, out)
 }
 
 fn len<T>(v: &Arc<Mutex<Vec<T>>>) -> usize {

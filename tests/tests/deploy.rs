@@ -17,19 +17,13 @@ use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
 use fleetdiag_testkit::{TIMEOUT, collect, free_port, logs_from_env, recommission, snapshot};
-use tokio::sync::oneshot;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 /// The service's stop signal and its task.
-type RunningService = (
-    oneshot::Sender<()>,
-    tokio::task::JoinHandle<
-        Result<fleetdiag::service::RunReport, fleetdiag::service::ServiceError>,
-    >,
-);
+use fleetdiag_testkit::harness::Running as RunningService;
 
 /// The deploy tree instantiated in a temporary directory.
 struct Deploy {
@@ -152,19 +146,7 @@ impl Deploy {
             .expect("shipped service config parses")
             .resolve(&self.path("service"))
             .expect("resolves");
-        let (stop, stop_rx) = oneshot::channel::<()>();
-        let (ready, ready_rx) = oneshot::channel();
-        let join = tokio::spawn(fleetdiag::service::run(
-            loaded,
-            async {
-                let _ = stop_rx.await;
-            },
-            Some(ready),
-        ));
-        let instance = tokio::time::timeout(TIMEOUT, ready_rx)
-            .await
-            .expect("ready")
-            .expect("ready");
+        let (stop, join, instance) = fleetdiag_testkit::harness::spawn(loaded).await;
         assert_eq!(instance, "shore-1");
         (stop, join)
     }

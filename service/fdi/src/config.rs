@@ -358,7 +358,26 @@ impl BankConfig {
 
 /// Refuses a configuration that no bank can run.
 pub(crate) fn validate_config(c: &BankConfig) -> Result<(), BankError> {
-    let positive = [
+    check_all(&positive_values(c), |v| v > 0.0, "finite and > 0")?;
+    check_all(&non_negative_values(c), |v| v >= 0.0, "finite and >= 0")?;
+    check_gains_and_windows(c)
+}
+
+/// Every `(key, value)` finite and `ok`, else the first that is not.
+fn check_all(
+    values: &[(&'static str, f64)],
+    ok: fn(f64) -> bool,
+    must: &'static str,
+) -> Result<(), BankError> {
+    match values.iter().find(|(_, v)| !(v.is_finite() && ok(*v))) {
+        Some(&(key, value)) => Err(BankError::Config { key, value, must }),
+        None => Ok(()),
+    }
+}
+
+/// The values that must be > 0.
+fn positive_values(c: &BankConfig) -> Vec<(&'static str, f64)> {
+    vec![
         (
             "observers.diagnostic_gain_per_s",
             c.observers.diagnostic_gain_per_s,
@@ -425,17 +444,12 @@ pub(crate) fn validate_config(c: &BankConfig) -> Result<(), BankError> {
             "detection.min_speed_bias_rad_s",
             c.detection.min_speed_bias_rad_s,
         ),
-    ];
-    for (name, v) in positive {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(BankError::Config {
-                key: name,
-                value: v,
-                must: "finite and > 0",
-            });
-        }
-    }
-    let non_negative = [
+    ]
+}
+
+/// The values that must be >= 0.
+fn non_negative_values(c: &BankConfig) -> Vec<(&'static str, f64)> {
+    vec![
         (
             "observers.feedback_gain_per_s",
             c.observers.feedback_gain_per_s,
@@ -446,16 +460,11 @@ pub(crate) fn validate_config(c: &BankConfig) -> Result<(), BankError> {
         ("detection.noise_warmup_s", c.detection.noise_warmup_s),
         ("detection.relabel_s", c.detection.relabel_s),
         ("commissioning.min_window_s", c.commissioning.min_window_s),
-    ];
-    for (name, v) in non_negative {
-        if !(v.is_finite() && v >= 0.0) {
-            return Err(BankError::Config {
-                key: name,
-                value: v,
-                must: "finite and >= 0",
-            });
-        }
-    }
+    ]
+}
+
+/// The current bound, fixed gains, commissioning windows and hole factor.
+fn check_gains_and_windows(c: &BankConfig) -> Result<(), BankError> {
     if let Some(i) = c.envelope.max_current_a
         && !(i.is_finite() && i > 0.0)
     {
@@ -501,20 +510,16 @@ pub(crate) fn validate_config(c: &BankConfig) -> Result<(), BankError> {
         }
     }
     let k = &c.commissioning;
-    for (name, v) in [
-        ("commissioning.resolution", k.resolution),
-        ("commissioning.precision", k.precision),
-        ("commissioning.datasheet_tolerance", k.datasheet_tolerance),
-        ("commissioning.drift_memory_s", k.drift_memory_s),
-    ] {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(BankError::Config {
-                key: name,
-                value: v,
-                must: "finite and > 0",
-            });
-        }
-    }
+    check_all(
+        &[
+            ("commissioning.resolution", k.resolution),
+            ("commissioning.precision", k.precision),
+            ("commissioning.datasheet_tolerance", k.datasheet_tolerance),
+            ("commissioning.drift_memory_s", k.drift_memory_s),
+        ],
+        |v| v > 0.0,
+        "finite and > 0",
+    )?;
     if !(k.max_window_s >= k.min_window_s && k.max_window_s.is_finite()) {
         return Err(BankError::Config {
             key: "commissioning.max_window_s",

@@ -10,6 +10,37 @@ use tokio::task::JoinHandle;
 
 use crate::{TIMEOUT, commissioning_off_unless, free_port, loopback};
 
+/// The sender that stops a service started by [`spawn`], and its task.
+pub type Running = (
+    oneshot::Sender<()>,
+    JoinHandle<Result<RunReport, ServiceError>>,
+);
+
+/// Starts `fleetdiag::service::run` on `loaded` in this runtime and waits
+/// until it is ready: its stop sender, its task and its instance id.
+pub async fn spawn(
+    loaded: fleetdiag::config::LoadedConfig,
+) -> (
+    oneshot::Sender<()>,
+    JoinHandle<Result<RunReport, ServiceError>>,
+    String,
+) {
+    let (stop, stop_rx) = oneshot::channel::<()>();
+    let (ready, ready_rx) = oneshot::channel();
+    let join = tokio::spawn(fleetdiag::service::run(
+        loaded,
+        async {
+            let _ = stop_rx.await;
+        },
+        Some(ready),
+    ));
+    let instance = tokio::time::timeout(TIMEOUT, ready_rx)
+        .await
+        .expect("ready in time")
+        .expect("ready");
+    (stop, join, instance)
+}
+
 /// A running service instance.
 #[derive(Debug)]
 pub struct Service {
@@ -56,19 +87,7 @@ impl Service {
             .expect("config parses")
             .resolve(dir)
             .expect("config resolves");
-        let (stop, stop_rx) = oneshot::channel::<()>();
-        let (ready, ready_rx) = oneshot::channel();
-        let join = tokio::spawn(fleetdiag::service::run(
-            loaded,
-            async {
-                let _ = stop_rx.await;
-            },
-            Some(ready),
-        ));
-        let instance = tokio::time::timeout(TIMEOUT, ready_rx)
-            .await
-            .expect("ready in time")
-            .expect("ready");
+        let (stop, join, instance) = spawn(loaded).await;
         Service {
             endpoint,
             instance,
