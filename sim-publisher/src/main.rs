@@ -12,7 +12,7 @@ use fleetdiag_proto::codec;
 use fleetdiag_sim::demo;
 use fleetdiag_sim::figures::{table, write_figures};
 use fleetdiag_sim::fleet::Scenario;
-use fleetdiag_sim::paper::reproduce;
+use fleetdiag_sim::paper::reproduce_section_5;
 use fleetdiag_sim::publish::{Generator, Pacing, publish_fleet_with};
 use fleetdiag_sim::scenario::{ThrusterRun, paper_fault};
 use fleetdiag_sim::score::{self, Gate, ScoringRules};
@@ -444,16 +444,7 @@ impl GenBenchArgs {
         let fleet = s.thrusters()?;
         let mut generator = Generator::new(&fleet, s.batch, threads);
         let start = Instant::now();
-        let mut samples = 0u64;
-        let mut bytes = 0u64;
-        loop {
-            let block = generator.next_block()?;
-            if block.is_empty() {
-                break;
-            }
-            samples += block.iter().map(|e| e.samples as u64).sum::<u64>();
-            bytes += block.iter().map(|e| e.payload.len() as u64).sum::<u64>();
-        }
+        let (samples, bytes) = generator.drain()?;
         let secs = start.elapsed().as_secs_f64();
         println!(
             "generated {samples} samples ({thrusters} thrusters × {duration_s} s at {rate_hz} Hz, RK4 ≤ 20 µs, encoded) in {secs:.2} s: {:.0} samples/s, {:.1} MB/s of payload, {:?}",
@@ -473,22 +464,15 @@ impl PaperArgs {
         } = self;
         std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
         let mut scores = Vec::new();
-        let mut rates = vec![100.0, 1000.0, 10_000.0];
-        if !rates.contains(&figure_rate_hz) {
-            rates.push(figure_rate_hz);
-        }
-        for rate in rates {
-            for kind in FaultKind::ALL {
-                let (score, trace) = reproduce(kind, rate)?;
-                if rate == figure_rate_hz {
-                    for path in
-                        write_figures(&out, kind, rate, &trace).map_err(anyhow::Error::msg)?
-                    {
-                        eprintln!("wrote {path}");
-                    }
+        for (score, trace) in reproduce_section_5(figure_rate_hz)? {
+            if score.rate_hz == figure_rate_hz {
+                for path in write_figures(&out, score.kind, score.rate_hz, &trace)
+                    .map_err(anyhow::Error::msg)?
+                {
+                    eprintln!("wrote {path}");
                 }
-                scores.push(score);
             }
+            scores.push(score);
         }
         let text = table(&scores);
         std::fs::write(out.join("table.md"), &text)?;

@@ -5,6 +5,7 @@
 use fleetdiag_fdi::{Bank, BankConfig, BankError, DiagnosisState, FaultKind, SampleError};
 
 use crate::scenario::{FaultSpec, ThrusterRun, paper_fault};
+use crate::score::ErrorStats;
 
 /// Why a paper run did not finish.
 #[derive(Debug, thiserror::Error)]
@@ -78,9 +79,7 @@ pub fn score_run(
     let mut detection = None;
     let mut isolation = None;
     let mut cleared_at = None;
-    let mut sq_sum = 0.0;
-    let mut count = 0usize;
-    let mut max_err = 0.0f64;
+    let mut errors = ErrorStats::default();
     let end = scored.end_s;
     let scored_window = |t: f64| {
         let after_onset = t >= scored.start_s + SETTLING_S && end.is_none_or(|e| t < e);
@@ -119,10 +118,7 @@ pub fn score_run(
             }
         }
         if scored_window(rec.t_s) {
-            let err = (est - truth).abs();
-            max_err = max_err.max(err);
-            sq_sum += err * err;
-            count += 1;
+            errors.add(est, truth, scored.amplitude());
         }
         trace.t_s.push(rec.t_s);
         trace.truth.push(truth);
@@ -133,7 +129,6 @@ pub fn score_run(
     if let Some(e) = failure {
         return Err(e.into());
     }
-    let amplitude = scored.amplitude();
     let cleared_after_end = match end {
         None => true,
         Some(e) => {
@@ -149,12 +144,28 @@ pub fn score_run(
             early_events,
             detection_delay_s: detection,
             isolation_delay_s: isolation,
-            max_error_pct: 100.0 * max_err / amplitude,
-            rms_error_pct: 100.0 * (sq_sum / count.max(1) as f64).sqrt() / amplitude,
+            max_error_pct: errors.max_pct().unwrap_or(0.0),
+            rms_error_pct: errors.rms_pct().unwrap_or(0.0),
             cleared_after_end,
         },
         trace,
     ))
+}
+
+/// Section 5: each fault alone at 100 Hz, 1 kHz and 10 kHz (and
+/// `extra_rate_hz`, if it is none of them), in that order.
+pub fn reproduce_section_5(extra_rate_hz: f64) -> Result<Vec<(FaultScore, Trace)>, PaperError> {
+    let mut rates = vec![100.0, 1000.0, 10_000.0];
+    if !rates.contains(&extra_rate_hz) {
+        rates.push(extra_rate_hz);
+    }
+    let mut out = Vec::new();
+    for rate in rates {
+        for kind in FaultKind::ALL {
+            out.push(reproduce(kind, rate)?);
+        }
+    }
+    Ok(out)
 }
 
 /// The paper's scenario for one fault at one rate, with the default bank.

@@ -137,6 +137,22 @@ impl Generator {
     }
 }
 
+impl Generator {
+    /// Generates every remaining block and drops it: (samples, payload
+    /// bytes), for measuring the generation rate.
+    pub fn drain(&mut self) -> Result<(u64, u64), GeneratorPanicked> {
+        let (mut samples, mut bytes) = (0u64, 0u64);
+        loop {
+            let block = self.next_block()?;
+            if block.is_empty() {
+                return Ok((samples, bytes));
+            }
+            samples += block.iter().map(|e| e.samples as u64).sum::<u64>();
+            bytes += block.iter().map(|e| e.payload.len() as u64).sum::<u64>();
+        }
+    }
+}
+
 /// A generator thread panicked (a bug in the plant or the encoder): the
 /// block is lost, so the run stops instead of silently missing data.
 #[derive(Debug, thiserror::Error)]

@@ -183,6 +183,41 @@ fn commissioning(e: &v1::FaultEvent) -> bool {
     e.to_state == c || (e.from_state == c && e.to_state == DiagnosisState::Healthy as i32)
 }
 
+/// Identification errors of one fault's estimates, % of its amplitude: the
+/// one error measure of both scorers (this one on the wire's estimates,
+/// [`crate::paper`] on every output of a bank in process).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ErrorStats {
+    sum_sq_pct: f64,
+    max_pct: Option<f64>,
+    count: usize,
+}
+
+impl ErrorStats {
+    /// Adds one estimate of a fault whose true value was `truth`.
+    pub fn add(&mut self, estimate: f64, truth: f64, amplitude: f64) {
+        let pct = 100.0 * (estimate - truth).abs() / amplitude.max(f64::MIN_POSITIVE);
+        self.sum_sq_pct += pct * pct;
+        self.max_pct = Some(self.max_pct.map_or(pct, |m| m.max(pct)));
+        self.count += 1;
+    }
+
+    /// The largest error, % (None: nothing scored).
+    pub fn max_pct(&self) -> Option<f64> {
+        self.max_pct
+    }
+
+    /// The RMS error, % (None: nothing scored).
+    pub fn rms_pct(&self) -> Option<f64> {
+        (self.count > 0).then(|| (self.sum_sq_pct / self.count as f64).sqrt())
+    }
+
+    /// Estimates scored.
+    pub fn count(&self) -> usize {
+        self.count
+    }
+}
+
 /// Scores events and estimates against the ground truths.
 pub fn score(
     truths: &[v1::GroundTruth],
@@ -249,25 +284,18 @@ pub fn score(
                 .filter_map(|e| kind_from_wire(v1::FaultKind::try_from(e.kind).ok()?))
                 .collect();
             let end = f.end_s.unwrap_or(run_end_s);
-            let errors: Vec<f64> = ests
-                .iter()
-                .filter(|e| {
-                    let t = to_s(e.t_ns);
-                    // A sample at an edge, within the rounding of the
-                    // truth's times through ns, belongs to the new phase.
-                    t >= f.start_s
-                        && t < end
-                        && t - last_edge(f, t + EDGE_TOLERANCE_S) >= rules.settling_s
-                })
-                .map(|e| {
-                    let t = to_s(e.t_ns);
-                    100.0 * (estimate_of(e, f.kind) - f.value(t)).abs()
-                        / f.amplitude().max(f64::MIN_POSITIVE)
-                })
-                .collect();
-            let max = errors.iter().copied().reduce(f64::max);
-            let rms = (!errors.is_empty())
-                .then(|| (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt());
+            let mut errors = ErrorStats::default();
+            for e in &ests {
+                let t = to_s(e.t_ns);
+                // A sample at an edge, within the rounding of the truth's
+                // times through ns, belongs to the new phase.
+                if t >= f.start_s
+                    && t < end
+                    && t - last_edge(f, t + EDGE_TOLERANCE_S) >= rules.settling_s
+                {
+                    errors.add(estimate_of(e, f.kind), f.value(t), f.amplitude());
+                }
+            }
             report.faults.push(FaultResult {
                 thruster: name.clone(),
                 kind: f.kind,
@@ -277,9 +305,9 @@ pub fn score(
                 detection_delay_s,
                 isolated_as: isolated.first().copied(),
                 isolated_correctly: !isolated.is_empty() && isolated.iter().all(|&k| k == f.kind),
-                max_error_pct: max,
-                rms_error_pct: rms,
-                estimates_scored: errors.len(),
+                max_error_pct: errors.max_pct(),
+                rms_error_pct: errors.rms_pct(),
+                estimates_scored: errors.count(),
             });
         }
     }

@@ -92,93 +92,16 @@ impl BankDesign {
             MODEL_SO3
         };
 
-        let env = config.envelope;
-        let gains = config.observers;
-        let i_max = env.current_limit_a(&params);
         // |D* d| bounds over the envelope: d₁ = −M̃/J, d₂ = −R̃I/Lm, d_s = ω̃.
         let d_torque = m18.d_star[0];
         let d_resistance = m17.d_star[1];
         let jd_s = m_sensor.j_star_d_s[0];
-        let law = |which: &'static str,
-                   cfg: &SlidingGain,
-                   d_star: f64,
-                   bound: f64,
-                   bound_text: String,
-                   per_ampere_scale: Option<f64>|
-         -> Result<GainLaw, BankError> {
-            match cfg.fixed {
-                Some(FixedGain { g, delta }) => {
-                    if g.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater) {
-                        return Err(BankError::Gain {
-                            observer: which,
-                            gain: g,
-                            required: bound,
-                            theorem: if which.starts_with("SO3") { 2 } else { 1 },
-                            holds: bound_text,
-                        });
-                    }
-                    Ok(GainLaw::Fixed {
-                        gain: g * d_star.abs(),
-                        delta,
-                    })
-                }
-                None => Ok(match per_ampere_scale {
-                    Some(per_a) => GainLaw::Adaptive {
-                        scale: gains.gain_margin * d_star.abs() * per_a,
-                        per_ampere: true,
-                        time_constant_s: 1.0 / cfg.bandwidth_per_s,
-                    },
-                    None => GainLaw::Adaptive {
-                        scale: gains.gain_margin * d_star.abs() * bound,
-                        per_ampere: false,
-                        time_constant_s: 1.0 / cfg.bandwidth_per_s,
-                    },
-                }),
-            }
-        };
-        let torque_bound = env.max_torque_nm / params.j;
-        let resistance_bound = env.max_resistance_ohm * i_max / params.lm;
-        let sliding = [
-            SlidingObserver {
-                model: MODEL_R2,
-                law: law(
-                    "SO2 (torque, eq. 22)",
-                    &gains.torque,
-                    d_torque,
-                    torque_bound,
-                    format!(
-                        "M~ = {} N·m: |d1| = M~/J = {torque_bound:.6}",
-                        env.max_torque_nm
-                    ),
-                    None,
-                )?,
-            },
-            SlidingObserver {
-                model: MODEL_R1,
-                law: law(
-                    "SO1 (resistance, eq. 20)",
-                    &gains.resistance,
-                    d_resistance,
-                    resistance_bound,
-                    format!(
-                        "R~ = {} Ω at I = {i_max:.1} A: |d2| = R~·I/Lm = {resistance_bound:.6}",
-                        env.max_resistance_ohm
-                    ),
-                    Some(env.max_resistance_ohm / params.lm),
-                )?,
-            },
-            SlidingObserver {
-                model: sensor_model,
-                law: law(
-                    "SO3 (speed sensor, eq. 24)",
-                    &gains.speed_bias,
-                    jd_s,
-                    env.max_speed_bias_rad_s,
-                    format!("ω~ = {} rad/s", env.max_speed_bias_rad_s),
-                    None,
-                )?,
-            },
-        ];
+        let sliding = sliding_observers(
+            &params,
+            &config,
+            [d_torque, d_resistance, jd_s],
+            sensor_model,
+        )?;
 
         let reference = reference_drifts(&params, &config, &models);
         let det = config.detection;
@@ -244,6 +167,118 @@ impl BankDesign {
     pub fn config(&self) -> &BankConfig {
         &self.config
     }
+}
+
+/// A sliding mode observer's gain law (Theorems 1–2): a fixed gain is
+/// checked against the envelope's bound `bound` (`holds` says it in
+/// words); otherwise the gain adapts, `gain_margin` times the bound, per
+/// ampere when `per_ampere_scale` is given (SO1).
+fn gain_law(
+    which: &'static str,
+    cfg: &SlidingGain,
+    d_star: f64,
+    bound: f64,
+    holds: String,
+    per_ampere_scale: Option<f64>,
+    gain_margin: f64,
+) -> Result<GainLaw, BankError> {
+    match cfg.fixed {
+        Some(FixedGain { g, delta }) => {
+            if g.partial_cmp(&bound) != Some(std::cmp::Ordering::Greater) {
+                return Err(BankError::Gain {
+                    observer: which,
+                    gain: g,
+                    required: bound,
+                    theorem: if which.starts_with("SO3") { 2 } else { 1 },
+                    holds,
+                });
+            }
+            Ok(GainLaw::Fixed {
+                gain: g * d_star.abs(),
+                delta,
+            })
+        }
+        None => Ok(match per_ampere_scale {
+            Some(per_a) => GainLaw::Adaptive {
+                scale: gain_margin * d_star.abs() * per_a,
+                per_ampere: true,
+                time_constant_s: 1.0 / cfg.bandwidth_per_s,
+            },
+            None => GainLaw::Adaptive {
+                scale: gain_margin * d_star.abs() * bound,
+                per_ampere: false,
+                time_constant_s: 1.0 / cfg.bandwidth_per_s,
+            },
+        }),
+    }
+}
+
+/// SO2 (torque, eq. 22), SO1 (resistance, eq. 20) and SO3 (speed sensor,
+/// eq. 24), with `d_star` = [D*₁ of (18), D*₂ of (17), J*D_s of SO3's model].
+fn sliding_observers(
+    params: &ThrusterParams,
+    config: &BankConfig,
+    d_star: [f64; 3],
+    sensor_model: usize,
+) -> Result<[SlidingObserver; 3], BankError> {
+    let env = config.envelope;
+    let gains = config.observers;
+    let i_max = env.current_limit_a(params);
+    let [d_torque, d_resistance, jd_s] = d_star;
+    let law = |which, cfg, d_star, bound, holds, per_ampere_scale| {
+        gain_law(
+            which,
+            cfg,
+            d_star,
+            bound,
+            holds,
+            per_ampere_scale,
+            gains.gain_margin,
+        )
+    };
+    let torque_bound = env.max_torque_nm / params.j;
+    let resistance_bound = env.max_resistance_ohm * i_max / params.lm;
+    Ok([
+        SlidingObserver {
+            model: MODEL_R2,
+            law: law(
+                "SO2 (torque, eq. 22)",
+                &gains.torque,
+                d_torque,
+                torque_bound,
+                format!(
+                    "M~ = {} N·m: |d1| = M~/J = {torque_bound:.6}",
+                    env.max_torque_nm
+                ),
+                None,
+            )?,
+        },
+        SlidingObserver {
+            model: MODEL_R1,
+            law: law(
+                "SO1 (resistance, eq. 20)",
+                &gains.resistance,
+                d_resistance,
+                resistance_bound,
+                format!(
+                    "R~ = {} Ω at I = {i_max:.1} A: |d2| = R~·I/Lm = {resistance_bound:.6}",
+                    env.max_resistance_ohm
+                ),
+                Some(env.max_resistance_ohm / params.lm),
+            )?,
+        },
+        SlidingObserver {
+            model: sensor_model,
+            law: law(
+                "SO3 (speed sensor, eq. 24)",
+                &gains.speed_bias,
+                jd_s,
+                env.max_speed_bias_rad_s,
+                format!("ω~ = {} rad/s", env.max_speed_bias_rad_s),
+                None,
+            )?,
+        },
+    ])
 }
 
 /// The evidence's constants: the models' sensor signatures, the reference
