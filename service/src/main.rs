@@ -209,7 +209,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 session
                     .close()
                     .await
-                    .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+                    .map_err(anyhow::Error::from_boxed)
+                    .context("closing the session")?;
                 Ok(())
             })
         }

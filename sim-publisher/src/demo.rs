@@ -43,8 +43,8 @@ pub enum DemoError {
     #[error("demo fleet")]
     Key(#[from] keys::KeyError),
     /// The scenario is invalid.
-    #[error("demo scenario: {0}")]
-    Scenario(String),
+    #[error("demo scenario")]
+    Scenario(#[from] crate::fleet::ScenarioError),
     /// The recorder could not subscribe, or a session did not close.
     #[error("demo transport")]
     Zenoh(#[source] zenoh::Error),
@@ -115,7 +115,7 @@ fn scenario(opts: &DemoOptions) -> Result<Scenario, DemoError> {
     s.batch = opts.batch;
     s.duration_s = opts.duration_s;
     s.epoch_ns = SystemTime::now().duration_since(UNIX_EPOCH)?.as_nanos() as i64;
-    s.validate().map_err(DemoError::Scenario)?;
+    s.validate()?;
     Ok(s)
 }
 

@@ -12,6 +12,20 @@ use serde::{Deserialize, Serialize};
 use crate::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
 use crate::truth::SimThruster;
 
+/// A scenario that cannot be run.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file is not a scenario.
+    #[error("scenario TOML")]
+    Parse(#[from] toml::de::Error),
+    /// Its thruster parameters are not physical.
+    #[error("scenario thruster")]
+    Params(#[from] fleetdiag_fdi::InvalidParams),
+    /// A value is out of its domain.
+    #[error("invalid scenario: {0}")]
+    Invalid(String),
+}
+
 /// 2026-01-01T00:00:00Z, ns: the default time of the first sample, so that
 /// the same seed gives the same bytes.
 pub const DEFAULT_EPOCH_NS: i64 = 1_767_225_600_000_000_000;
@@ -262,25 +276,27 @@ impl Scenario {
     }
 
     /// Parses a scenario file.
-    pub fn parse(text: &str) -> Result<Self, String> {
-        toml::from_str(text).map_err(|e| e.to_string())
+    pub fn parse(text: &str) -> Result<Self, ScenarioError> {
+        Ok(toml::from_str(text)?)
     }
 
     /// Checks the values.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        let invalid = |message: String| Err(ScenarioError::Invalid(message));
         if !(self.rate_hz > 0.0 && self.rate_hz <= 1e6) {
-            return Err(format!("rate_hz = {} must be in (0, 1e6]", self.rate_hz));
+            return invalid(format!("rate_hz = {} must be in (0, 1e6]", self.rate_hz));
         }
         if !(self.duration_s > 0.0 && self.duration_s.is_finite()) {
-            return Err(format!("duration_s = {} must be > 0", self.duration_s));
+            return invalid(format!("duration_s = {} must be > 0", self.duration_s));
         }
         if self.batch == 0 || self.batch > fleetdiag_proto::codec::MAX_BATCH_SAMPLES {
-            return Err(format!("batch = {} must be 1..=1000", self.batch));
+            return invalid(format!("batch = {} must be 1..=1000", self.batch));
         }
-        self.thruster.validate().map_err(|e| e.to_string())?;
-        self.noise.validate()?;
+        self.thruster.validate()?;
+        self.noise.validate().map_err(ScenarioError::Invalid)?;
         for (i, r) in self.faults.iter().enumerate() {
-            r.spec().map_err(|e| format!("faults[{i}]: {e}"))?;
+            r.spec()
+                .map_err(|e| ScenarioError::Invalid(format!("faults[{i}]: {e}")))?;
         }
         Ok(())
     }

@@ -237,7 +237,7 @@ fn load_scenario(name: &str) -> anyhow::Result<Scenario> {
         return Ok(Scenario::paper(4, 6));
     }
     let text = std::fs::read_to_string(name).with_context(|| format!("reading scenario {name}"))?;
-    Scenario::parse(&text).map_err(|e| anyhow::anyhow!("scenario {name}: {e}"))
+    Scenario::parse(&text).with_context(|| format!("scenario {name}"))
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
@@ -299,7 +299,7 @@ impl RunArgs {
             }
             Some(ns) => s.epoch_ns = ns.parse().with_context(|| format!("epoch {ns:?}"))?,
         }
-        s.validate().map_err(anyhow::Error::msg)?;
+        s.validate()?;
         let fleet = s.thrusters()?;
         let pacing = if max_rate {
             Pacing::MaxRate
@@ -346,7 +346,11 @@ impl RunArgs {
             report.failed,
             report.unmatched
         );
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        session
+            .close()
+            .await
+            .map_err(anyhow::Error::from_boxed)
+            .context("closing the session")?;
         Ok(())
     })
     }
@@ -377,7 +381,7 @@ impl ScoreArgs {
             Some(path) => codec::decode_recording(
                 &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
             )
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+            .with_context(|| format!("decoding {}", path.display()))?,
             None => {
                 init_logging();
                 let listen = Duration::from_secs_f64(parse_duration(&duration)?);
@@ -385,10 +389,15 @@ impl ScoreArgs {
                     let session = link.open().await?;
                     let recorder = fleetdiag_sim::record::Recorder::start(&session, |_| {})
                         .await
-                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                        .map_err(anyhow::Error::from_boxed)
+                        .context("subscribing to the scorer's keys")?;
                     tokio::time::sleep(listen).await;
                     let out = recorder.snapshot();
-                    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+                    session
+                        .close()
+                        .await
+                        .map_err(anyhow::Error::from_boxed)
+                        .context("closing the session")?;
                     anyhow::Ok(out)
                 })?
             }
