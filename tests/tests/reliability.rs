@@ -104,11 +104,19 @@ async fn service_and_simulator_ride_out_a_router_restart() {
         .await
         .expect("published in time")
         .expect("publisher ran");
-    tokio::time::sleep(Duration::from_millis(500)).await;
     let per_thruster = report.samples / 2;
-
-    let h = status_of(&consumer, &healthy.id).await.expect("status");
-    let f = status_of(&consumer, &faulty.id).await.expect("status");
+    // Done once both thrusters account for every sample sent: accepted, or
+    // in a batch counted lost.
+    let accounted = |s: &v1::ThrusterStatus| {
+        s.samples_accepted + rejected(s, "sequence_gap") * BATCH as u64 >= per_thruster
+    };
+    let (h, f) = fleetdiag_testkit::poll_until_async(TIMEOUT, || async {
+        let h = status_of(&consumer, &healthy.id).await?;
+        let f = status_of(&consumer, &faulty.id).await?;
+        (accounted(&h) && accounted(&f)).then_some((h, f))
+    })
+    .await
+    .expect("every sample accounted for");
     let lost_batches = rejected(&h, "sequence_gap");
     println!(
         "router restart: resumed {:.2} s after the router came back; healthy thruster {} of {} samples accepted, {} batches lost in the outage, {} puts unmatched",
