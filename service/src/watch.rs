@@ -209,6 +209,41 @@ pub async fn query_status(
     Ok(out)
 }
 
+/// Queries the status of `selector` until the accepted samples of its
+/// thrusters sum to at least `expected`, or `within` has passed; the last
+/// answer either way (the caller compares).
+pub async fn wait_accepted(
+    session: &zenoh::Session,
+    selector: &str,
+    expected: u64,
+    within: std::time::Duration,
+) -> Result<Vec<v1::ThrusterStatus>, WatchError> {
+    let deadline = std::time::Instant::now() + within;
+    loop {
+        let statuses = query_status(session, selector).await?;
+        let accepted: u64 = statuses.iter().map(|s| s.samples_accepted).sum();
+        if accepted >= expected || std::time::Instant::now() >= deadline {
+            return Ok(statuses);
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+}
+
+/// Whether `events` holds, for every thruster of `statuses`, the event
+/// numbered its `last_event_sequence`: every event the service counted
+/// has arrived.
+pub fn events_arrived(statuses: &[v1::ThrusterStatus], events: &[v1::FaultEvent]) -> bool {
+    statuses.iter().all(|s| {
+        s.last_event_sequence == 0
+            || events.iter().any(|e| {
+                e.vehicle_id == s.vehicle_id
+                    && e.thruster_id == s.thruster_id
+                    && e.instance_id == s.instance_id
+                    && e.event_sequence >= s.last_event_sequence
+            })
+    })
+}
+
 /// Queries the stored events of every thruster matching `selector`
 /// (`diag/{v}/thruster/{t}/history`, wildcards allowed, with optional
 /// `?from_ns=…;to_ns=…;after_seq=…;limit=…`), sorted by thruster and

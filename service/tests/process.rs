@@ -61,23 +61,12 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     let report = publish_fleet(&session, std::slice::from_ref(&th), 100, None)
         .await
         .expect("published");
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let st = fleetdiag::watch::query_status(&session, &th.id.status_key())
-            .await
-            .expect("query");
-        if st
-            .first()
-            .is_some_and(|s| s.samples_accepted == report.samples)
-        {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "samples not all accepted: {st:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    let st = fleetdiag_testkit::wait_accepted(&session, &th.id.status_key(), report.samples).await;
+    assert!(
+        st.first()
+            .is_some_and(|s| s.samples_accepted == report.samples),
+        "samples not all accepted: {st:?}"
+    );
 
     // A late consumer learns the active fault at once from `watch`.
     let stop = tokio::time::sleep(Duration::from_millis(300));

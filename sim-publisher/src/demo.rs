@@ -158,16 +158,16 @@ pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
     let report = publish_fleet(&sim, &thrusters, opts.batch, Some(opts.speedup)).await?;
 
     // Wait until the service has taken every sample.
-    let mut accepted = 0;
-    for _ in 0..200 {
-        let statuses = watch::query_status(&consumer, keys::ALL_STATUS).await?;
-        accepted = statuses.iter().map(|s| s.samples_accepted).sum::<u64>();
-        if accepted >= report.samples {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
+    let statuses =
+        watch::wait_accepted(&consumer, keys::ALL_STATUS, report.samples, visible * 2).await?;
+    let accepted = statuses.iter().map(|s| s.samples_accepted).sum::<u64>();
+    // And every event they counted has reached the recorder.
+    let deadline = std::time::Instant::now() + visible;
+    while !watch::events_arrived(&statuses, &recorder.snapshot().events)
+        && std::time::Instant::now() < deadline
+    {
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    tokio::time::sleep(Duration::from_millis(300)).await;
     let _ = stop_tx.send(());
     service.await??;
     sim.close().await.map_err(DemoError::Zenoh)?;

@@ -54,17 +54,9 @@ pub async fn wait_accepted(
     selector: &str,
     expected: u64,
 ) -> Vec<v1::ThrusterStatus> {
-    let deadline = tokio::time::Instant::now() + TIMEOUT;
-    loop {
-        let statuses = fleetdiag::watch::query_status(session, selector)
-            .await
-            .expect("query");
-        let sum: u64 = statuses.iter().map(|s| s.samples_accepted).sum();
-        if sum >= expected || tokio::time::Instant::now() > deadline {
-            return statuses;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    fleetdiag::watch::wait_accepted(session, selector, expected, TIMEOUT)
+        .await
+        .expect("status query")
 }
 
 /// Sends a query on a thruster's commission key from `session` and returns
@@ -91,21 +83,10 @@ pub async fn wait_events(
     events: &Collected<v1::FaultEvent>,
     statuses: &[v1::ThrusterStatus],
 ) -> Vec<v1::FaultEvent> {
-    let arrived = |seen: &[v1::FaultEvent]| {
-        statuses.iter().all(|s| {
-            s.last_event_sequence == 0
-                || seen.iter().any(|e| {
-                    e.vehicle_id == s.vehicle_id
-                        && e.thruster_id == s.thruster_id
-                        && e.instance_id == s.instance_id
-                        && e.event_sequence >= s.last_event_sequence
-                })
-        })
-    };
     let deadline = tokio::time::Instant::now() + TIMEOUT;
     loop {
         let seen = snapshot(events);
-        if arrived(&seen) {
+        if fleetdiag::watch::events_arrived(statuses, &seen) {
             return seen;
         }
         assert!(

@@ -154,8 +154,10 @@ async fn service(endpoint: &str, store: Option<&str>) {
     // `service.workers` and `zenoh.declared_streams` (unset: the defaults).
     let declared = std::env::var("FLEETDIAG_BENCH_DECLARED")
         .map_or(String::new(), |n| format!("declared_streams = {n}\n"));
+    // The simulated plants are their datasheets and the latency rows compare
+    // with a datasheet bank in process: no commissioning window.
     let text = format!(
-        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n{declared}[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\nworkers = {}\n{store}",
+        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n{declared}[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\nworkers = {}\n{store}\n[commissioning]\ncommission = \"off\"\n",
         std::env::var("FLEETDIAG_BENCH_WORKERS").unwrap_or_else(|_| "0".into())
     );
     let config = ServiceConfig::parse(&text, "bench")
