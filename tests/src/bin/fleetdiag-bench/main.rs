@@ -1073,6 +1073,17 @@ fn main() {
         // `report BENCH.json [--into FILE]`: the figures as Markdown.
         Some("report") => report::run(&args),
         // `core`: the in-process figures alone (diagnosis and decoding).
+        // `memory`: the service's RSS idle and with 1,000 and 10,000 banks.
+        Some("memory") => rt.block_on(async {
+            let (base, m1k, m10k) = memory().await;
+            println!(
+                "memory: service RSS {:.1} MB idle, {:.1} MB with 1,000 banks, {:.1} MB with 10,000 banks: {:.0} bytes per bank",
+                base as f64 / 1e6,
+                m1k as f64 / 1e6,
+                m10k as f64 / 1e6,
+                (m10k.saturating_sub(base)) as f64 / 10_000.0
+            );
+        }),
         Some("core") => {
             let (decode_ns, prost_ns) = decode_ns_per_sample();
             println!(
