@@ -83,6 +83,12 @@ pub struct ServiceSettings {
     /// (systemd: `LimitRTPRIO=`); without it the service refuses to start.
     /// See [`crate::scheduling`].
     pub realtime_priority: u8,
+    /// Most thrusters of one vehicle with a bank (or an announced model);
+    /// a batch of a further one is counted (`thruster_quota`) and creates
+    /// nothing, until one of them retires.
+    pub max_thrusters_per_vehicle: u32,
+    /// Most banks (or announced models) of the whole service, likewise.
+    pub max_banks: usize,
 }
 
 impl Default for ServiceSettings {
@@ -96,6 +102,8 @@ impl Default for ServiceSettings {
             metrics_addr: String::new(),
             shutdown_timeout_s: 5.0,
             realtime_priority: 0,
+            max_thrusters_per_vehicle: 32,
+            max_banks: 100_000,
         }
     }
 }
@@ -177,6 +185,8 @@ estimate_rate_hz = 10.0       # EstimateUpdate rate per thruster while a fault i
 metrics_addr = ""             # e.g. "127.0.0.1:9464" for Prometheus; "" = off
 shutdown_timeout_s = 5.0      # bound on draining at SIGINT/SIGTERM
 realtime_priority = 0         # 1–99: SCHED_FIFO for every thread (event latency on a busy box); needs CAP_SYS_NICE or LimitRTPRIO
+max_thrusters_per_vehicle = 32 # banks per vehicle; a further thruster id is counted (thruster_quota) and creates nothing
+max_banks = 100000            # banks of the whole service, likewise
 
 [store]
 path = ""                     # redb file of the event log and active faults, e.g. "/var/lib/fleetdiag/events.redb";
@@ -295,6 +305,11 @@ impl ServiceConfig {
         }
         if s.queue_capacity == 0 {
             return Err(ConfigError::Value("queue_capacity must be > 0".into()));
+        }
+        if s.max_thrusters_per_vehicle == 0 || s.max_banks == 0 {
+            return Err(ConfigError::Value(
+                "max_thrusters_per_vehicle and max_banks must be > 0".into(),
+            ));
         }
         if !s.instance_id.is_empty() && !fleetdiag_proto::keys::valid_id(&s.instance_id) {
             return Err(ConfigError::Value(format!(

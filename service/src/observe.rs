@@ -39,6 +39,9 @@ pub enum Reason {
     BadModel,
     /// A key that does not parse (not attributable to a thruster).
     BadKey,
+    /// A new thruster beyond `service.max_thrusters_per_vehicle` or
+    /// `service.max_banks`: its batch or announcement created nothing.
+    ThrusterQuota,
     /// A worker queue was full: the batch was dropped (not attributable here;
     /// the thruster sees it as a sequence gap).
     QueueFull,
@@ -75,6 +78,7 @@ impl Reason {
             Reason::IdMismatch => "id_mismatch",
             Reason::BadModel => "bad_model",
             Reason::BadKey => "bad_key",
+            Reason::ThrusterQuota => "thruster_quota",
             Reason::QueueFull => "queue_full",
         }
     }

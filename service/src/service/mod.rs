@@ -18,6 +18,7 @@ mod events;
 mod ingest;
 mod messages;
 mod queryables;
+mod quota;
 mod restore;
 mod start;
 mod worker;

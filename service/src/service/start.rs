@@ -16,6 +16,7 @@ use super::events::{CommitThenPublish, EventPath, PublishThenKeep};
 use super::ingest::{PendingUndeclare, Router};
 use super::messages::{Control, Work};
 use super::queryables::{declare_fan_out, declare_history};
+use super::quota::Quota;
 use super::restore::Restored;
 use super::worker::{Worker, WorkerMetrics};
 use crate::config::{ConfigError, LoadedConfig};
@@ -148,6 +149,10 @@ fn spawn_workers(
         })
     };
     let pending_undeclare = Arc::new(PendingUndeclare::default());
+    let quota = Arc::new(Quota::new(
+        settings.max_thrusters_per_vehicle,
+        settings.max_banks,
+    ));
     let (mut work_tx, mut control_tx, mut handles) = (Vec::new(), Vec::new(), Vec::new());
     let per_worker = carry
         .restored
@@ -164,6 +169,7 @@ fn spawn_workers(
             instance: instance.to_string(),
             banks: HashMap::new(),
             announced: HashMap::new(),
+            quota: quota.clone(),
             known_sequences,
             restored,
             baselines,

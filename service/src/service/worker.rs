@@ -18,6 +18,7 @@ use super::events::EventPath;
 use super::ingest::PendingUndeclare;
 use super::messages::{Control, Work};
 use super::queryables::selects;
+use super::quota::Quota;
 use super::restore::{Restored, settle_restored};
 use crate::config::LoadedConfig;
 use crate::observe::{self, Chain, Reason};
@@ -110,8 +111,12 @@ pub(super) struct Worker {
     /// Entries are boxed: a map grown to 2ⁿ slots keeps its spare slots
     /// at a pointer's size instead of an entry's.
     pub(super) banks: HashMap<Box<str>, Box<Entry>>,
-    /// Designs of announced models, by stream.
-    pub(super) announced: HashMap<Box<str>, Arc<BankDesign>>,
+    /// Designs of announced models, by stream, with when each was last
+    /// announced (an announcement lasts while its stream is live).
+    pub(super) announced: HashMap<Box<str>, (Arc<BankDesign>, Instant)>,
+    /// The bank quotas, shared by the workers: a stream with a bank or an
+    /// announced model holds a slot.
+    pub(super) quota: Arc<Quota>,
     /// The last event sequence number of every stream without a bank
     /// (retired, or known from the store at start): it continues from there.
     pub(super) known_sequences: HashMap<Box<str>, u64>,
@@ -237,7 +242,7 @@ impl Worker {
     /// The design for a stream: its announcement's, else the configured one.
     fn design_for(&self, stream: &str, id: &ThrusterId) -> Arc<BankDesign> {
         match self.announced.get(stream) {
-            Some(design) => design.clone(),
+            Some((design, _)) => design.clone(),
             None => self.config.design_for(&id.vehicle, &id.thruster).clone(),
         }
     }
@@ -246,6 +251,10 @@ impl Worker {
     fn entry(&mut self, key: &FleetKey<'_>) -> Option<&mut Entry> {
         if !self.banks.contains_key(key.stream) {
             let id = ThrusterId::new(key.vehicle, key.thruster).ok()?;
+            // An announced stream holds its slot already.
+            if !self.announced.contains_key(key.stream) && !self.take_slot(&id) {
+                return None;
+            }
             // Designs were synthesised at start (configured models) or at
             // the announcement: a new bank is only fresh state.
             let design = self.design_for(key.stream, &id);
@@ -323,6 +332,9 @@ impl Worker {
                     if *running.params() == file.thruster && *running.config() == file.bank_config()
                     {
                         tracing::debug!(thruster = %id, "model re-announced unchanged");
+                        if let Some((_, at)) = self.announced.get_mut(key.stream) {
+                            *at = Instant::now();
+                        }
                         return;
                     }
                 }
@@ -333,8 +345,14 @@ impl Worker {
                         return;
                     }
                 };
+                let has_slot =
+                    self.banks.contains_key(key.stream) || self.announced.contains_key(key.stream);
+                if !has_slot && !self.take_slot(&id) {
+                    return;
+                }
                 tracing::info!(thruster = %id, "model announced");
-                self.announced.insert(key.stream.into(), design);
+                self.announced
+                    .insert(key.stream.into(), (design, Instant::now()));
                 // The next batch builds the bank on the announced model.
                 if let Some(old) = self.banks.remove(key.stream) {
                     self.metrics.active_banks.decrement(1.0);
@@ -445,8 +463,28 @@ impl Worker {
         }
     }
 
+    /// Takes a quota slot for a new stream of `id`'s vehicle; a refusal is
+    /// counted (`thruster_quota`) and logged, and creates nothing.
+    fn take_slot(&self, id: &ThrusterId) -> bool {
+        match self.quota.take(&id.vehicle) {
+            Ok(()) => true,
+            Err(why) => {
+                observe::dropped(Reason::ThrusterQuota, 1, None, &format_args!("{id}: {why}"));
+                false
+            }
+        }
+    }
+
+    /// Retires a stream: its bank (with a final stale status), its
+    /// announcement and its quota slot.
     async fn retire(&mut self, stream: Box<str>) {
-        if let Some(entry) = self.banks.remove(&stream) {
+        let announced = self.announced.remove(&stream).is_some();
+        let entry = self.banks.remove(&stream);
+        if announced || entry.is_some() {
+            let vehicle = stream.split('/').next().unwrap_or_default();
+            self.quota.release(vehicle);
+        }
+        if let Some(entry) = entry {
             self.metrics.active_banks.decrement(1.0);
             if entry.route_key.is_some() {
                 // Undeclared when the entry is dropped, below.
@@ -465,12 +503,19 @@ impl Worker {
     }
 
     async fn retire_idle(&mut self) {
-        let idle: Vec<Box<str>> = self
+        let mut idle: Vec<Box<str>> = self
             .banks
             .iter()
             .filter(|(_, e)| e.last_seen.elapsed() >= self.idle_timeout)
             .map(|(k, _)| k.clone())
             .collect();
+        // Announced and never (or no longer) sending.
+        idle.extend(
+            self.announced
+                .iter()
+                .filter(|(k, (_, at))| !self.banks.contains_key(*k) && at.elapsed() >= self.idle_timeout)
+                .map(|(k, _)| k.clone()),
+        );
         for k in idle {
             self.retire(k).await;
         }
