@@ -99,7 +99,9 @@ async fn overload(realtime_priority: u8) {
         dir.path(),
         &endpoint,
         "overload-1",
-        &format!("workers = 1\nqueue_capacity = 256\nrealtime_priority = {realtime_priority}\n"),
+        &format!(
+            "workers = 1\nqueue_capacity = 256\nrealtime_priority = {realtime_priority}\nmax_thrusters_per_vehicle = {THRUSTERS}\n"
+        ),
     );
     let service = Process::service(env!("CARGO_BIN_EXE_fleetdiag"), &config);
     let pid = service.pid();

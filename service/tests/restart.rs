@@ -88,7 +88,7 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
         &config,
         format!(
             "[zenoh]\nmode = \"peer\"\nlisten = [\"{service_ep}\"]\nconnect = [\"{consumer_ep}\"]\n\n\
-             [service]\ninstance_id = \"restart-1\"\nworkers = 2\n\n\
+             [service]\ninstance_id = \"restart-1\"\nworkers = 2\nmax_thrusters_per_vehicle = 64\n\n\
              [store]\npath = \"state/events.redb\"\nrestore_confirm_s = 0.5\n\n\
              [commissioning]\ncommission = \"off\"\n"
         ),

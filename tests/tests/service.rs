@@ -407,7 +407,7 @@ async fn undeclaring_the_keys_of_running_streams_loses_nothing() {
     let service = Service::start_with_zenoh(
         dir.path(),
         &format!("declared_streams = {STREAMS}"),
-        "[service]\ninstance_id = \"e2e-undeclare\"\nworkers = 1\nidle_timeout_s = 0.4\n",
+        "[service]\ninstance_id = \"e2e-undeclare\"\nworkers = 1\nidle_timeout_s = 0.4\nmax_thrusters_per_vehicle = 100\n",
     )
     .await;
     let residents = service.peer().await;

@@ -157,7 +157,7 @@ async fn service(endpoint: &str, store: Option<&str>) {
     // The simulated plants are their datasheets and the latency rows compare
     // with a datasheet bank in process: no commissioning window.
     let text = format!(
-        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n{declared}[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nidle_timeout_s = 3600.0\nworkers = {}\n{store}\n[commissioning]\ncommission = \"off\"\n",
+        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n{declared}[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nmax_thrusters_per_vehicle = 100\nidle_timeout_s = 3600.0\nworkers = {}\n{store}\n[commissioning]\ncommission = \"off\"\n",
         std::env::var("FLEETDIAG_BENCH_WORKERS").unwrap_or_else(|_| "0".into())
     );
     let config = ServiceConfig::parse(&text, "bench")
