@@ -45,17 +45,25 @@ async fn thrusters_beyond_the_quotas_create_nothing_and_a_retired_one_frees_its_
     let session = service.peer().await;
     // auv-q names 10 thrusters: 3 get banks.
     let q = fleet("auv-q", 10, EPOCH_NS);
-    let sent_q = publish_fleet(&session, &q, 100, None).await.expect("published");
+    let sent_q = publish_fleet(&session, &q, 100, None)
+        .await
+        .expect("published");
     let per_thruster = sent_q.samples / 10;
     let st = wait_accepted(&session, "diag/auv-q/thruster/*/status", 3 * per_thruster).await;
     assert_eq!(st.len(), 3, "{st:?}");
     assert!(st.iter().all(|s| s.samples_accepted == per_thruster));
     // auv-r names 4: the service has room for 2 more.
     let r = fleet("auv-r", 4, EPOCH_NS);
-    publish_fleet(&session, &r, 100, None).await.expect("published");
+    publish_fleet(&session, &r, 100, None)
+        .await
+        .expect("published");
     wait_accepted(&session, "diag/auv-r/thruster/*/status", 2 * per_thruster).await;
     assert_eq!(count(&session, "diag/auv-r/thruster/*/status").await, 2);
-    assert_eq!(count(&session, "diag/**").await, 5, "the status stays bounded");
+    assert_eq!(
+        count(&session, "diag/**").await,
+        5,
+        "the status stays bounded"
+    );
 
     // Once they retire (1 s idle), the slots are free again.
     let retired = poll_until_async(Duration::from_secs(10), || async {
@@ -68,7 +76,11 @@ async fn thrusters_beyond_the_quotas_create_nothing_and_a_retired_one_frees_its_
         .await
         .expect("published");
     let st = wait_accepted(&session, "diag/auv-q/thruster/*/status", 3 * per_thruster).await;
-    let live: Vec<_> = st.iter().filter(|s| !s.stale).map(|s| s.thruster_id.clone()).collect();
+    let live: Vec<_> = st
+        .iter()
+        .filter(|s| !s.stale)
+        .map(|s| s.thruster_id.clone())
+        .collect();
     assert_eq!(live, ["t7", "t8", "t9"], "{st:?}");
     service.stop().await;
 }

@@ -33,7 +33,10 @@ pub(super) enum Refused {
 impl std::fmt::Display for Refused {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::Vehicle(n) => write!(f, "the vehicle has its {n} thrusters (service.max_thrusters_per_vehicle)"),
+            Self::Vehicle(n) => write!(
+                f,
+                "the vehicle has its {n} thrusters (service.max_thrusters_per_vehicle)"
+            ),
             Self::Service(n) => write!(f, "the service has its {n} banks (service.max_banks)"),
         }
     }

@@ -513,7 +513,9 @@ impl Worker {
         idle.extend(
             self.announced
                 .iter()
-                .filter(|(k, (_, at))| !self.banks.contains_key(*k) && at.elapsed() >= self.idle_timeout)
+                .filter(|(k, (_, at))| {
+                    !self.banks.contains_key(*k) && at.elapsed() >= self.idle_timeout
+                })
                 .map(|(k, _)| k.clone()),
         );
         for k in idle {
