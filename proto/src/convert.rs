@@ -47,23 +47,35 @@ pub fn kind_from_wire(kind: v1::FaultKind) -> Option<FaultKind> {
 #[error("announced model refused: {0}")]
 pub struct ModelError(pub String);
 
-/// Thruster parameters and envelope from an announcement.
+/// Thruster parameters and envelope from an announcement; each envelope
+/// field left at 0 (proto3's unset) keeps `base`'s value.
 pub fn model_from_wire(
     m: &v1::ThrusterModel,
-) -> Result<(ThrusterParams, Option<FaultEnvelope>), ModelError> {
+    base: &FaultEnvelope,
+) -> Result<(ThrusterParams, FaultEnvelope), ModelError> {
     let p = m
         .parameters
         .as_ref()
         .ok_or_else(|| ModelError("no parameters".into()))?;
     let params = params_from_wire(p)?;
     params.validate().map_err(|e| ModelError(e.to_string()))?;
-    let envelope = m.envelope.as_ref().map(|e| FaultEnvelope {
-        max_torque_nm: e.max_torque_nm,
-        max_resistance_ohm: e.max_resistance_ohm,
-        max_speed_bias_rad_s: e.max_speed_bias_rad_s,
-        max_input_v: e.max_input_v,
-        max_current_a: (e.max_current_a > 0.0).then_some(e.max_current_a),
-    });
+    let envelope = match &m.envelope {
+        None => *base,
+        Some(e) => {
+            let or = |wire: f64, base: f64| if wire == 0.0 { base } else { wire };
+            FaultEnvelope {
+                max_torque_nm: or(e.max_torque_nm, base.max_torque_nm),
+                max_resistance_ohm: or(e.max_resistance_ohm, base.max_resistance_ohm),
+                max_speed_bias_rad_s: or(e.max_speed_bias_rad_s, base.max_speed_bias_rad_s),
+                max_input_v: or(e.max_input_v, base.max_input_v),
+                max_current_a: if e.max_current_a == 0.0 {
+                    base.max_current_a
+                } else {
+                    Some(e.max_current_a)
+                },
+            }
+        }
+    };
     Ok((params, envelope))
 }
 
@@ -245,5 +257,30 @@ pub fn estimate_of(e: &v1::EstimateUpdate, kind: FaultKind) -> f64 {
         FaultKind::Torque => e.torque_nm,
         FaultKind::Resistance => e.resistance_ohm,
         FaultKind::SpeedSensor => e.speed_bias_rad_s,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_envelope_field_left_unset_keeps_the_configured_value() {
+        let id = ThrusterId::new("auv-1", "t0").expect("id");
+        let base = FaultEnvelope::default();
+        let mut m = model_to_wire(&id, &ThrusterParams::PAPER, None);
+        let (_, absent) = model_from_wire(&m, &base).expect("accepted");
+        assert_eq!(absent, base);
+        m.envelope = Some(v1::FaultEnvelope {
+            max_torque_nm: 0.5,
+            ..Default::default()
+        });
+        let (params, partial) = model_from_wire(&m, &base).expect("accepted");
+        assert_eq!(params, ThrusterParams::PAPER);
+        assert_eq!(partial.max_torque_nm, 0.5);
+        assert_eq!(partial.max_resistance_ohm, base.max_resistance_ohm);
+        assert_eq!(partial.max_speed_bias_rad_s, base.max_speed_bias_rad_s);
+        assert_eq!(partial.max_input_v, base.max_input_v);
+        assert_eq!(partial.max_current_a, base.max_current_a);
     }
 }

@@ -315,16 +315,14 @@ impl Worker {
         let Ok(id) = ThrusterId::new(key.vehicle, key.thruster) else {
             return;
         };
+        let mut file = *self.config.model_for(&id.vehicle, &id.thruster);
         let parsed = codec::decode_model(bytes)
             .map_err(|e| e.to_string())
-            .and_then(|m| wire::model_from_wire(&m).map_err(|e| e.to_string()));
+            .and_then(|m| wire::model_from_wire(&m, &file.envelope).map_err(|e| e.to_string()));
         match parsed {
             Ok((params, envelope)) => {
-                let mut file = *self.config.model_for(&id.vehicle, &id.thruster);
                 file.thruster = params;
-                if let Some(env) = envelope {
-                    file.envelope = env;
-                }
+                file.envelope = envelope;
                 // The same model again (gateways re-announce periodically)
                 // changes nothing: the bank, its baseline and its state stay.
                 if let Some(entry) = self.banks.get(key.stream) {
