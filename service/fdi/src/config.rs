@@ -144,7 +144,7 @@ impl Default for ObserverGains {
 ///
 /// Each residual is tested by a two-sided CUSUM (Basseville & Nikiforov,
 /// §2.2) on the block means of its model's innovation, standardised by the
-/// noise measured on the thruster's own data ([`crate::sequential`]). The
+/// noise measured on the thruster's own data (`sequential.rs`). The
 /// test's threshold follows from `false_alarms_per_hour`; the smallest
 /// faults (`min_*`) set its reference drift and are the floor of every
 /// reported detectable size.
@@ -214,7 +214,7 @@ impl Default for Detection {
 }
 
 /// Identification of the fault sizes from the sliding mode observers'
-/// equivalent output injection ([`crate::tracking`]).
+/// equivalent output injection (`tracking.rs`).
 ///
 /// Each size is tracked by an interacting-multiple-model Kalman filter of
 /// two fault models: a level that drifts slowly, and a level with a slope
@@ -257,14 +257,14 @@ impl Default for Identification {
 #[serde(rename_all = "snake_case")]
 pub enum CommissionMode {
     /// Learn the baseline from the thruster's first healthy data, then
-    /// diagnose against it ([`crate::commissioning`]).
+    /// diagnose against it (`commissioning.rs`).
     Auto,
     /// Diagnose against the datasheet model from the first sample.
     Off,
 }
 
 /// Commissioning: learning each thruster's own baseline of model (16)
-/// ([`crate::commissioning`]).
+/// (`commissioning.rs`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Commissioning {

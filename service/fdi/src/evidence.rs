@@ -1,7 +1,7 @@
 //! The evidence of one bank: block means of the models' innovations and of
 //! the sliding mode observers' scaled injections, the residuals' noise and
-//! sequential tests ([`crate::sequential`]), the size trackers
-//! ([`crate::tracking`]), and from them the flags, the credibility of each
+//! sequential tests (`sequential.rs`), the size trackers
+//! (`tracking.rs`), and from them the flags, the credibility of each
 //! fault kind and the detectable sizes.
 //!
 //! # Credibility of a kind

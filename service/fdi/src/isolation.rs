@@ -2,7 +2,7 @@
 //! and evidence.
 //!
 //! The residual flags come from the sequential tests of
-//! [`crate::sequential`] (a flag is itself evidence of a change, never a
+//! `sequential.rs` (a flag is itself evidence of a change, never a
 //! single crossing) and form a pattern over the residuals. The states are
 //!
 //! ```text
@@ -163,7 +163,7 @@ impl FaultSet {
 pub enum DiagnosisState {
     /// No residual above its threshold.
     Healthy,
-    /// Learning the thruster's baseline ([`crate::commissioning`]): no
+    /// Learning the thruster's baseline (`commissioning.rs`): no
     /// decision yet.
     Commissioning,
     /// A residual is above its threshold; the pattern is not yet stable.

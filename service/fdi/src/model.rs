@@ -120,7 +120,7 @@ impl ThrusterParams {
     /// Propeller load torque M(ω, η) of model (16), N·m.
     ///
     /// `omega_rad_s` is the shaft speed, `eta_m_s` the vehicle speed. The
-    /// advance ratio λ = η/(ωD) is clamped to ±[`MAX_ADVANCE_RATIO`], which
+    /// advance ratio λ = η/(ωD) is clamped to ±1 (`MAX_ADVANCE_RATIO`), which
     /// keeps M bounded and continuous as ω → 0.
     #[inline]
     pub fn load_torque(&self, omega_rad_s: f64, eta_m_s: f64) -> f64 {

@@ -187,7 +187,7 @@ pub(super) fn minmod(a: f64, b: f64) -> f64 {
 
 /// Half the innovation of the smallest fault each residual must see, at
 /// the nominal operating point (steady state at the nominal input): the
-/// reference drift of each residual's CUSUM ([`crate::sequential`]).
+/// reference drift of each residual's CUSUM (`sequential.rs`).
 pub(super) fn reference_drifts(
     params: &ThrusterParams,
     config: &BankConfig,

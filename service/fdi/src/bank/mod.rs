@@ -99,7 +99,7 @@ impl Bank {
     }
 
     /// A fresh bank on a shared design: no synthesis; with commissioning
-    /// `auto` it first learns the thruster's baseline ([`crate::commissioning`]).
+    /// `auto` it first learns the thruster's baseline (`commissioning.rs`).
     pub fn from_design(design: Arc<BankDesign>) -> Self {
         let commissioning = design.config.commissioning.commission == CommissionMode::Auto;
         let mut evidence = Evidence::default();

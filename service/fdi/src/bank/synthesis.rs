@@ -283,7 +283,7 @@ fn sliding_observers(
 
 /// The evidence's constants: the models' sensor signatures, the reference
 /// drifts, and the trackers' tuning from `identification` and the smallest
-/// faults (module docs of [`crate::tracking`]).
+/// faults (module docs of `tracking.rs`).
 pub(super) fn evidence_design(
     params: &ThrusterParams,
     config: &BankConfig,

@@ -185,7 +185,7 @@ impl std::error::Error for BankError {
 }
 
 /// The identified fault sizes, each from its own sliding mode observer
-/// through its tracker ([`crate::tracking`]), with their standard errors.
+/// through its tracker (`tracking.rs`), with their standard errors.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimates {
     /// M̃ from SO2 (22)–(23), N·m.
@@ -258,7 +258,7 @@ pub struct Output {
     pub residuals: [f64; RESIDUALS],
     /// The steady r₁, r₂ of the smallest innovation shift the sequential
     /// test detects within `detection.detectable_within_s` (A, rad/s):
-    /// the residuals' scale, not a crossing level ([`crate::sequential`]).
+    /// the residuals' scale, not a crossing level (`sequential.rs`).
     pub thresholds: [f64; RESIDUALS],
     /// State after this sample.
     pub state: DiagnosisState,
