@@ -12,7 +12,6 @@ use fleetdiag::link::{Link, LinkError};
 use fleetdiag::service::ServiceError;
 use fleetdiag::watch::{self, WatchError};
 use fleetdiag_proto::keys;
-use tokio::sync::oneshot;
 
 use crate::fleet::Scenario;
 use crate::publish::publish_fleet;
@@ -30,12 +29,6 @@ pub enum DemoError {
     /// The service stopped with an error.
     #[error("demo service")]
     Service(#[from] ServiceError),
-    /// The service task panicked or was cancelled.
-    #[error("demo service task")]
-    Join(#[from] tokio::task::JoinError),
-    /// The service never said it was ready.
-    #[error("the demo service stopped before it was ready")]
-    NotReady,
     /// The consumer's queries or subscriptions.
     #[error("demo consumer")]
     Watch(#[from] WatchError),
@@ -128,16 +121,8 @@ pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
     config.service.instance_id = "demo".into();
     config.service.workers = 2;
     let loaded: LoadedConfig = config.resolve(std::path::Path::new("."))?;
-    let (stop_tx, stop_rx) = oneshot::channel::<()>();
-    let (ready_tx, ready_rx) = oneshot::channel();
-    let service = tokio::spawn(fleetdiag::service::run(
-        loaded,
-        async {
-            let _ = stop_rx.await;
-        },
-        Some(ready_tx),
-    ));
-    let instance = ready_rx.await.map_err(|_| DemoError::NotReady)?;
+    let service = fleetdiag::service::spawn(loaded).await?;
+    let instance = service.instance.clone();
 
     let consumer = peer.open().await?;
     let recorder =
@@ -168,8 +153,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
     {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let _ = stop_tx.send(());
-    service.await??;
+    service.stop().await?;
     sim.close().await.map_err(DemoError::Zenoh)?;
     consumer.close().await.map_err(DemoError::Zenoh)?;
 

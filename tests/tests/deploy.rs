@@ -22,8 +22,7 @@ fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// The service's stop signal and its task.
-use fleetdiag_testkit::harness::Running as RunningService;
+use fleetdiag::service::Running as RunningService;
 
 /// The deploy tree instantiated in a temporary directory.
 struct Deploy {
@@ -146,21 +145,18 @@ impl Deploy {
             .expect("shipped service config parses")
             .resolve(&self.path("service"))
             .expect("resolves");
-        let (stop, join, instance) = fleetdiag_testkit::harness::spawn(loaded).await;
-        assert_eq!(instance, "shore-1");
-        (stop, join)
+        let service = fleetdiag_testkit::harness::spawn(loaded).await;
+        assert_eq!(service.instance, "shore-1");
+        service
     }
 }
 
 /// Stops the service started by [`Deploy::service`] (it must stop cleanly),
 /// then closes `sessions`.
 async fn stop_all(service: RunningService, sessions: impl IntoIterator<Item = zenoh::Session>) {
-    let (stop, join) = service;
-    let _ = stop.send(());
-    tokio::time::timeout(TIMEOUT, join)
+    tokio::time::timeout(TIMEOUT, service.stop())
         .await
         .expect("stops")
-        .expect("joined")
         .expect("ran");
     for s in sessions {
         let _ = s.close().await;

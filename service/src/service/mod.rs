@@ -23,4 +23,4 @@ mod restore;
 mod start;
 mod worker;
 
-pub use start::{RunReport, ServiceError, run};
+pub use start::{RunReport, Running, ServiceError, run, spawn};

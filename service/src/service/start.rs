@@ -59,6 +59,50 @@ pub enum ServiceError {
     /// The session did not close.
     #[error("closing the zenoh session")]
     Close(#[source] zenoh::Error),
+    /// The task of a [`spawn`]ed service panicked or was cancelled.
+    #[error("service task")]
+    Task(#[from] tokio::task::JoinError),
+    /// A [`spawn`]ed service ended without error before it was ready.
+    #[error("the service stopped before it was ready")]
+    NotReady,
+}
+
+/// A service running on the current tokio runtime, started by [`spawn`].
+#[derive(Debug)]
+pub struct Running {
+    /// Its instance id.
+    pub instance: String,
+    stop: oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<RunReport, ServiceError>>,
+}
+
+impl Running {
+    /// Shuts it down as [`run`] does when its shutdown resolves, and waits
+    /// for its report.
+    pub async fn stop(self) -> Result<RunReport, ServiceError> {
+        let _ = self.stop.send(());
+        self.task.await?
+    }
+}
+
+/// Starts [`run`] on the current runtime and returns once it is ready (its
+/// subscriptions declared); [`Running::stop`] shuts it down. A service that
+/// fails to start returns its error here.
+pub async fn spawn(config: LoadedConfig) -> Result<Running, ServiceError> {
+    let (stop, stop_rx) = oneshot::channel::<()>();
+    let (ready, ready_rx) = oneshot::channel();
+    let shutdown = async {
+        let _ = stop_rx.await;
+    };
+    let task = tokio::spawn(run(config, shutdown, Some(ready)));
+    match ready_rx.await {
+        Ok(instance) => Ok(Running {
+            instance,
+            stop,
+            task,
+        }),
+        Err(_) => Err(task.await?.err().unwrap_or(ServiceError::NotReady)),
+    }
 }
 
 fn declaring(what: &'static str) -> impl FnOnce(zenoh::Error) -> ServiceError {

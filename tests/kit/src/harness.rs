@@ -4,41 +4,17 @@
 use std::path::Path;
 
 use fleetdiag::config::ServiceConfig;
-use fleetdiag::service::{RunReport, ServiceError};
-use tokio::sync::oneshot;
-use tokio::task::JoinHandle;
+use fleetdiag::service::{RunReport, Running};
 
 use crate::{TIMEOUT, commissioning_off_unless, free_port, loopback};
 
-/// The sender that stops a service started by [`spawn`], and its task.
-pub type Running = (
-    oneshot::Sender<()>,
-    JoinHandle<Result<RunReport, ServiceError>>,
-);
-
-/// Starts `fleetdiag::service::run` on `loaded` in this runtime and waits
-/// until it is ready: its stop sender, its task and its instance id.
-pub async fn spawn(
-    loaded: fleetdiag::config::LoadedConfig,
-) -> (
-    oneshot::Sender<()>,
-    JoinHandle<Result<RunReport, ServiceError>>,
-    String,
-) {
-    let (stop, stop_rx) = oneshot::channel::<()>();
-    let (ready, ready_rx) = oneshot::channel();
-    let join = tokio::spawn(fleetdiag::service::run(
-        loaded,
-        async {
-            let _ = stop_rx.await;
-        },
-        Some(ready),
-    ));
-    let instance = tokio::time::timeout(TIMEOUT, ready_rx)
+/// Starts the service on `loaded` in this runtime ([`fleetdiag::service::spawn`]),
+/// bounded by [`TIMEOUT`].
+pub async fn spawn(loaded: fleetdiag::config::LoadedConfig) -> Running {
+    tokio::time::timeout(TIMEOUT, fleetdiag::service::spawn(loaded))
         .await
         .expect("ready in time")
-        .expect("ready");
-    (stop, join, instance)
+        .expect("ready")
 }
 
 /// A running service instance.
@@ -48,8 +24,7 @@ pub struct Service {
     pub endpoint: String,
     /// Its instance id.
     pub instance: String,
-    stop: Option<oneshot::Sender<()>>,
-    join: Option<JoinHandle<Result<RunReport, ServiceError>>>,
+    running: Running,
 }
 
 impl Service {
@@ -87,12 +62,11 @@ impl Service {
             .expect("config parses")
             .resolve(dir)
             .expect("config resolves");
-        let (stop, join, instance) = spawn(loaded).await;
+        let running = spawn(loaded).await;
         Service {
             endpoint,
-            instance,
-            stop: Some(stop),
-            join: Some(join),
+            instance: running.instance.clone(),
+            running,
         }
     }
 
@@ -115,15 +89,10 @@ impl Service {
     }
 
     /// Stops the service and waits for its report.
-    pub async fn stop(mut self) -> RunReport {
-        if let Some(s) = self.stop.take() {
-            let _ = s.send(());
-        }
-        let join = self.join.take().expect("running");
-        tokio::time::timeout(TIMEOUT, join)
+    pub async fn stop(self) -> RunReport {
+        tokio::time::timeout(TIMEOUT, self.running.stop())
             .await
             .expect("stopped in time")
-            .expect("joined")
             .expect("ran")
     }
 }

@@ -164,16 +164,9 @@ async fn service(endpoint: &str, store: Option<&str>) {
         .expect("config")
         .resolve(std::path::Path::new("."))
         .expect("resolve");
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
-    let run = tokio::spawn(fleetdiag::service::run(
-        config,
-        async {
-            let _ = stop_rx.await;
-        },
-        Some(ready_tx),
-    ));
-    let _ = ready_rx.await;
+    let running = fleetdiag::service::spawn(config)
+        .await
+        .expect("service starts");
     println!("ready");
     let _ = std::io::stdout().flush();
     let lines = tokio::task::spawn_blocking(|| {
@@ -190,8 +183,7 @@ async fn service(endpoint: &str, store: Option<&str>) {
         out
     });
     let _ = lines.await;
-    let _ = stop_tx.send(());
-    let _ = run.await;
+    let _ = running.stop().await;
 }
 
 // ------------------------------------------------------------------ parent
