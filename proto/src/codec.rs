@@ -132,6 +132,11 @@ pub fn decode_status(bytes: &[u8]) -> Result<ThrusterStatus, DecodeError> {
     decode(bytes)
 }
 
+/// Decodes a handover between the instances of a group.
+pub fn decode_handover(bytes: &[u8]) -> Result<crate::v1::Handover, DecodeError> {
+    decode(bytes)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

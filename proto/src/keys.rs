@@ -11,6 +11,10 @@
 //! diag/{vehicle}/thruster/{thruster}/baseline        Baseline           (put on each change of the learned baseline)
 //! diag/{vehicle}/thruster/{thruster}/commission      Baseline           (queryable, operators only: re-commission, reply = the restarted baseline)
 //! diag/instances/{instance}                          liveliness token of a service instance
+//! fleet/{vehicle}/online                             liveliness token of a vehicle's gateway (presence)
+//! diag/cluster/{group}/members/{instance}            liveliness token of a member of a service group
+//! diag/cluster/{group}/handover/{vehicle}            Handover   (old owner → new owner, on a graceful move)
+//! diag/cluster/{group}/state/{vehicle}               Handover   (queryable of the owner: its replica for the runner-up)
 //! ```
 //!
 //! Vehicle, thruster and instance ids are 1–64 characters of
@@ -313,6 +317,141 @@ pub fn parse_diag_key(key: &str) -> Result<(ThrusterId, DiagChannel), KeyError> 
     }
 }
 
+/// Every vehicle presence token.
+pub const ALL_ONLINE: &str = "fleet/*/online";
+
+fn checked(id: &str) -> Result<&str, KeyError> {
+    if valid_id(id) {
+        Ok(id)
+    } else {
+        Err(bad_id(id))
+    }
+}
+
+/// `fleet/{vehicle}/online`: the liveliness token a gateway declares while
+/// its vehicle is connected.
+pub fn online_key(vehicle: &str) -> Result<String, KeyError> {
+    Ok(format!("fleet/{}/online", checked(vehicle)?))
+}
+
+/// The vehicle of a `fleet/{vehicle}/online` key.
+pub fn vehicle_of_online_key(key: &str) -> Result<&str, KeyError> {
+    key.strip_prefix("fleet/")
+        .and_then(|rest| rest.strip_suffix("/online"))
+        .filter(|v| valid_id(v))
+        .ok_or_else(|| KeyError::Shape {
+            key: key.to_string(),
+            expected: "fleet/{vehicle}/online",
+        })
+}
+
+/// The measurement and model subscriptions of the vehicles matching
+/// `pattern` (an id, or a glob with `*`, e.g. `auv-1*`): zenoh's `$*`
+/// matches within a chunk.
+pub fn vehicle_subscriptions(pattern: &str) -> Result<[String; 2], KeyError> {
+    let chunk = vehicle_chunk(pattern)?;
+    Ok([
+        format!("fleet/{chunk}/thruster/*/measurements"),
+        format!("fleet/{chunk}/thruster/*/model"),
+    ])
+}
+
+/// The event and baseline keys of one vehicle's thrusters (what its
+/// runner-up replicates).
+pub fn vehicle_replication(vehicle: &str) -> Result<[String; 2], KeyError> {
+    let v = checked(vehicle)?;
+    Ok([
+        format!("diag/{v}/thruster/*/events"),
+        format!("diag/{v}/thruster/*/baseline"),
+    ])
+}
+
+fn vehicle_chunk(pattern: &str) -> Result<String, KeyError> {
+    let ok = !pattern.is_empty()
+        && pattern.len() <= 64
+        && pattern.split('*').all(|p| p.is_empty() || valid_id(p));
+    if !ok {
+        return Err(bad_id(pattern));
+    }
+    if pattern.chars().all(|c| c == '*') {
+        return Ok("*".into());
+    }
+    // Runs of `*` are one wildcard; `$*` is zenoh's within-chunk one.
+    let mut out = String::new();
+    for (i, part) in pattern.split('*').enumerate() {
+        if i > 0 && !out.ends_with("$*") {
+            out.push_str("$*");
+        }
+        out.push_str(part);
+    }
+    Ok(out)
+}
+
+/// `diag/cluster/{group}/members/{instance}`.
+pub fn member_key(group: &str, instance: &str) -> Result<String, KeyError> {
+    Ok(format!(
+        "diag/cluster/{}/members/{}",
+        checked(group)?,
+        checked(instance)?
+    ))
+}
+
+/// Every member token of `group`.
+pub fn members_of(group: &str) -> Result<String, KeyError> {
+    Ok(format!("diag/cluster/{}/members/*", checked(group)?))
+}
+
+/// The instance of a member token key of `group`.
+pub fn instance_of_member_key<'a>(group: &str, key: &'a str) -> Result<&'a str, KeyError> {
+    key.strip_prefix("diag/cluster/")
+        .and_then(|rest| rest.strip_prefix(group))
+        .and_then(|rest| rest.strip_prefix("/members/"))
+        .filter(|i| valid_id(i))
+        .ok_or_else(|| KeyError::Shape {
+            key: key.to_string(),
+            expected: "diag/cluster/{group}/members/{instance}",
+        })
+}
+
+/// `diag/cluster/{group}/handover/{vehicle}`.
+pub fn handover_key(group: &str, vehicle: &str) -> Result<String, KeyError> {
+    Ok(format!(
+        "diag/cluster/{}/handover/{}",
+        checked(group)?,
+        checked(vehicle)?
+    ))
+}
+
+/// Every handover key of `group`.
+pub fn handovers_of(group: &str) -> Result<String, KeyError> {
+    Ok(format!("diag/cluster/{}/handover/*", checked(group)?))
+}
+
+/// `diag/cluster/{group}/state/{vehicle}`.
+pub fn state_key(group: &str, vehicle: &str) -> Result<String, KeyError> {
+    Ok(format!(
+        "diag/cluster/{}/state/{}",
+        checked(group)?,
+        checked(vehicle)?
+    ))
+}
+
+/// Every state key of `group`.
+pub fn states_of(group: &str) -> Result<String, KeyError> {
+    Ok(format!("diag/cluster/{}/state/*", checked(group)?))
+}
+
+/// The vehicle of a handover or state key (its last chunk).
+pub fn vehicle_of_cluster_key(key: &str) -> Result<&str, KeyError> {
+    key.rsplit_once('/')
+        .map(|(_, v)| v)
+        .filter(|v| key.starts_with("diag/cluster/") && valid_id(v))
+        .ok_or_else(|| KeyError::Shape {
+            key: key.to_string(),
+            expected: "diag/cluster/{group}/{handover|state}/{vehicle}",
+        })
+}
+
 /// `diag/instances/{instance}`.
 pub fn instance_key(instance: &str) -> Result<String, KeyError> {
     if !valid_id(instance) {
@@ -400,5 +539,45 @@ mod tests {
             ("auv-7", "t3", "auv-7/thruster/t3")
         );
         assert_eq!(instance_key("svc-1").as_deref(), Ok("diag/instances/svc-1"));
+    }
+
+    #[test]
+    fn cluster_and_presence_keys_round_trip() {
+        let online = online_key("auv-7").expect("valid");
+        assert_eq!(online, "fleet/auv-7/online");
+        assert_eq!(vehicle_of_online_key(&online), Ok("auv-7"));
+        assert!(vehicle_of_online_key("fleet/auv-7/thruster/t1/online").is_err());
+        assert!(online_key("a*").is_err());
+        let m = member_key("g1", "svc-2").expect("valid");
+        assert_eq!(m, "diag/cluster/g1/members/svc-2");
+        assert_eq!(instance_of_member_key("g1", &m), Ok("svc-2"));
+        assert!(instance_of_member_key("g2", &m).is_err());
+        let h = handover_key("g1", "auv-7").expect("valid");
+        assert_eq!(vehicle_of_cluster_key(&h), Ok("auv-7"));
+        assert_eq!(
+            vehicle_of_cluster_key(&state_key("g1", "auv-8").expect("valid")),
+            Ok("auv-8")
+        );
+    }
+
+    #[test]
+    fn vehicle_patterns_become_chunk_wildcards() {
+        let subs = |p: &str| vehicle_subscriptions(p).map(|[m, _]| m);
+        assert_eq!(
+            subs("auv-1").as_deref(),
+            Ok("fleet/auv-1/thruster/*/measurements")
+        );
+        assert_eq!(
+            subs("auv-1*").as_deref(),
+            Ok("fleet/auv-1$*/thruster/*/measurements")
+        );
+        assert_eq!(
+            subs("*-site**b").as_deref(),
+            Ok("fleet/$*-site$*b/thruster/*/measurements")
+        );
+        assert_eq!(subs("**").as_deref(), Ok("fleet/*/thruster/*/measurements"));
+        for bad in ["", "a/b", "a b*", "$*"] {
+            assert!(vehicle_subscriptions(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -134,6 +134,77 @@ impl Default for StoreSettings {
     }
 }
 
+/// Several instances sharing a fleet (docs/cluster.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClusterSettings {
+    /// The group's name; "" = off: this instance owns every vehicle it is
+    /// let see. On: each vehicle whose gateway declares `fleet/{v}/online`
+    /// is owned by one live member, by rendezvous hashing of its id.
+    pub group: String,
+    /// Only vehicles matching one of these ids or `*` globs; empty: all.
+    pub vehicles: Vec<String>,
+    /// Liveliness lease of this instance's links while in a group, s: a
+    /// member that stops answering is taken as gone after about this long
+    /// (a killed process's links close at once).
+    pub lease_s: f64,
+    /// How long a new owner waits for the old one's handover before it
+    /// takes the vehicle from its replica, s.
+    pub handover_timeout_s: f64,
+}
+
+impl Default for ClusterSettings {
+    fn default() -> Self {
+        Self {
+            group: String::new(),
+            vehicles: Vec::new(),
+            lease_s: 3.0,
+            handover_timeout_s: 2.0,
+        }
+    }
+}
+
+impl ClusterSettings {
+    /// Whether this instance is a member of a group.
+    pub fn enabled(&self) -> bool {
+        !self.group.is_empty()
+    }
+
+    /// Whether `vehicle` passes the static `vehicles` restriction.
+    pub fn admits(&self, vehicle: &str) -> bool {
+        self.vehicles.is_empty()
+            || self
+                .vehicles
+                .iter()
+                .any(|p| fleetdiag_proto::keys::glob_match(p, vehicle))
+    }
+
+    fn check(&self) -> Result<(), ConfigError> {
+        if self.enabled() && !fleetdiag_proto::keys::valid_id(&self.group) {
+            return Err(ConfigError::Value(format!(
+                "cluster.group {:?} must be 1–64 of [A-Za-z0-9_.-]",
+                self.group
+            )));
+        }
+        if let Some(bad) = self
+            .vehicles
+            .iter()
+            .find(|p| fleetdiag_proto::keys::vehicle_subscriptions(p).is_err())
+        {
+            return Err(ConfigError::Value(format!(
+                "cluster.vehicles entry {bad:?} must be an id or a glob of [A-Za-z0-9_.-] and *"
+            )));
+        }
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        if !(positive(self.lease_s) && positive(self.handover_timeout_s)) {
+            return Err(ConfigError::Value(
+                "cluster.lease_s and cluster.handover_timeout_s must be > 0".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A model for the thrusters matching a pattern (`*` matches any run of characters).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -156,6 +227,8 @@ pub struct ServiceConfig {
     pub service: ServiceSettings,
     /// Event store.
     pub store: StoreSettings,
+    /// Several instances sharing a fleet.
+    pub cluster: ClusterSettings,
     /// Per-pattern models, first match wins; then the default model.
     pub thrusters: Vec<ThrusterPattern>,
     /// Model file for thrusters no pattern matches; absent: the paper's thruster.
@@ -193,6 +266,14 @@ path = ""                     # redb file of the event log and active faults, e.
                               # "" = in memory: history queries for this run only, nothing survives a restart
 retain_events_per_thruster = 10000
 restore_confirm_s = 1.0       # a restored fault is cleared after this much healthy sample time of the new bank
+
+# Several instances sharing a fleet (docs/cluster.md). Gateways declare the
+# liveliness token fleet/{vehicle}/online while connected.
+[cluster]
+group = ""                    # "" = off: this instance owns every vehicle; a name: members share the vehicles
+vehicles = []                 # only these vehicle ids or globs, e.g. ["auv-1*"]; [] = all
+lease_s = 3.0                 # in a group: this instance's link lease; silent for this long, it is taken as gone
+handover_timeout_s = 2.0      # a new owner waits this long for the old one's handover, then uses its replica
 
 # Each bank first learns its thruster's own baseline (Rm, kw, J, load scale)
 # from its data, then diagnoses against it. A model file's own
@@ -317,6 +398,7 @@ impl ServiceConfig {
                 s.instance_id
             )));
         }
+        self.cluster.check()?;
         let commissioning = self.commissioning;
         let load = |p: &Path| {
             ModelFile::load(&base_dir.join(p)).map(|m| m.with_default_commissioning(commissioning))
@@ -406,6 +488,11 @@ impl LoadedConfig {
             "transport/link/rx/buffer_size",
             &z.rx_buffer_bytes.max(1).to_string(),
         )?;
+        let cluster = &self.config.cluster;
+        if cluster.enabled() {
+            let lease_ms = (cluster.lease_s * 1000.0).round().max(1.0) as u64;
+            crate::link::set(&mut c, "transport/link/tx/lease", &lease_ms.to_string())?;
+        }
         refuse_tls_endpoints(&c)?;
         Ok(c)
     }

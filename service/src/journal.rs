@@ -17,6 +17,11 @@
 //! With the store in memory there is no durability to wait for: the worker
 //! publishes each event itself, at once, and the journal only keeps it for
 //! history queries.
+//!
+//! In a group (docs/cluster.md) the journal is also the one writer of the
+//! replica: events and baselines of vehicles this instance is runner-up
+//! for are stored without publishing, a handover replaces a vehicle's
+//! records, and a flush tells when everything queued before it is stored.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -33,8 +38,29 @@ use crate::store::EventStore;
 /// Most events committed in one transaction.
 const MAX_GROUP: usize = 4096;
 
+/// What the journal is given, in order.
+#[derive(Debug)]
+pub enum Journaled {
+    /// This instance's events: stored, then (store file) published.
+    Events(Vec<v1::FaultEvent>),
+    /// Another member's events (replica): stored only.
+    Replica(Vec<v1::FaultEvent>),
+    /// Another member's commissioned baseline (replica): stored only.
+    ReplicaBaseline(v1::Baseline),
+    /// Everything a vehicle's owner stored: replaces the local copy (but
+    /// for events newer than it, if `keep_newer`: heard live since).
+    Replace {
+        /// The owner's state.
+        state: Box<v1::Handover>,
+        /// Keep local events numbered after the state's.
+        keep_newer: bool,
+    },
+    /// Answered once everything queued before it is stored and published.
+    Flush(tokio::sync::oneshot::Sender<()>),
+}
+
 /// The sending side, one clone per worker.
-pub type JournalSender = mpsc::Sender<Vec<v1::FaultEvent>>;
+pub type JournalSender = mpsc::Sender<Journaled>;
 
 /// Starts the journal on tokio's blocking pool. It ends when every sender
 /// is dropped and what was queued is committed and published.
@@ -48,21 +74,33 @@ pub fn start(
     (tx, handle)
 }
 
-fn run(store: &EventStore, session: &zenoh::Session, mut rx: mpsc::Receiver<Vec<v1::FaultEvent>>) {
+fn run(store: &EventStore, session: &zenoh::Session, mut rx: mpsc::Receiver<Journaled>) {
     let commits = metrics::histogram!("fleetdiag_store_commit_seconds");
     let store_errors = metrics::counter!("fleetdiag_store_errors_total");
     let mut group: Vec<v1::FaultEvent> = Vec::new();
-    while let Some(mut first) = rx.blocking_recv() {
+    let mut replica: Vec<v1::FaultEvent> = Vec::new();
+    while let Some(first) = rx.blocking_recv() {
         group.clear();
-        group.append(&mut first);
-        while group.len() < MAX_GROUP {
-            match rx.try_recv() {
-                Ok(mut more) => group.append(&mut more),
-                Err(_) => break,
+        replica.clear();
+        let mut next = Some(first);
+        // Group what is pending, up to the first item that must wait for it.
+        let mut after = None;
+        while let Some(item) = next.take() {
+            match item {
+                Journaled::Events(mut e) => group.append(&mut e),
+                Journaled::Replica(mut e) => replica.append(&mut e),
+                other => {
+                    after = Some(other);
+                    break;
+                }
+            }
+            if group.len() + replica.len() < MAX_GROUP {
+                next = rx.try_recv().ok();
             }
         }
         let started = Instant::now();
-        if let Err(e) = store.append(&group) {
+        let stored = store.append(&group).and_then(|()| store.append(&replica));
+        if let Err(e) = stored {
             // Safety data goes out even when it cannot be kept: publishing
             // unstored beats withholding. Counted and logged.
             store_errors.increment(1);
@@ -73,6 +111,23 @@ fn run(store: &EventStore, session: &zenoh::Session, mut rx: mpsc::Receiver<Vec<
             for ev in &group {
                 publish(session, ev);
             }
+        }
+        let outcome = match after {
+            None => Ok(()),
+            Some(Journaled::ReplicaBaseline(b)) => store.put_baseline(&b),
+            Some(Journaled::Replace { state, keep_newer }) => {
+                store.replace_vehicle(&state, keep_newer)
+            }
+            Some(Journaled::Flush(done)) => {
+                let _ = done.send(());
+                Ok(())
+            }
+            // Grouped above, never held back.
+            Some(Journaled::Events(_) | Journaled::Replica(_)) => Ok(()),
+        };
+        if let Err(e) = outcome {
+            store_errors.increment(1);
+            tracing::error!(error = %crate::observe::Chain(&e), "replica not stored");
         }
     }
 }

@@ -11,6 +11,7 @@ pub mod journal;
 pub mod link;
 pub mod model_file;
 pub mod observe;
+pub mod ownership;
 pub mod replay;
 pub mod scheduling;
 pub mod service;

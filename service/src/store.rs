@@ -262,6 +262,131 @@ impl EventStore {
         Ok(out)
     }
 
+    /// Everything stored for `vehicle`'s thrusters, as handed to its next
+    /// owner or its runner-up (`Handover`; `from_instance` left empty).
+    pub fn vehicle_state(&self, vehicle: &str) -> Result<v1::Handover, StoreError> {
+        let (first, end) = vehicle_streams(vehicle);
+        let tx = self.db.begin_read().map_err(failed)?;
+        let mut state = v1::Handover {
+            vehicle_id: vehicle.to_string(),
+            ..Default::default()
+        };
+        let events = tx.open_table(EVENTS).map_err(failed)?;
+        for row in events
+            .range((first.as_str(), 0u64)..(end.as_str(), 0u64))
+            .map_err(failed)?
+        {
+            let (_, v) = row.map_err(failed)?;
+            state.events.push(codec::decode_event(v.value())?);
+        }
+        let baselines = tx.open_table(BASELINES).map_err(failed)?;
+        for row in baselines
+            .range(first.as_str()..end.as_str())
+            .map_err(failed)?
+        {
+            let (_, v) = row.map_err(failed)?;
+            state.baselines.push(codec::decode_baseline(v.value())?);
+        }
+        let sequences = tx.open_table(SEQUENCES).map_err(failed)?;
+        for row in sequences
+            .range(first.as_str()..end.as_str())
+            .map_err(failed)?
+        {
+            let (k, v) = row.map_err(failed)?;
+            state
+                .last_sequences
+                .insert(k.value().to_string(), v.value());
+        }
+        Ok(state)
+    }
+
+    /// Replaces everything stored for the handover's vehicle by its content,
+    /// in one transaction: what the vehicle's owner stored is authoritative
+    /// (an older local copy may hold events it never published). With
+    /// `keep_newer`, local events numbered after the state's last of their
+    /// thruster stay (a replica heard them live after the state was read).
+    pub fn replace_vehicle(
+        &self,
+        state: &v1::Handover,
+        keep_newer: bool,
+    ) -> Result<(), StoreError> {
+        let (first, end) = vehicle_streams(&state.vehicle_id);
+        let ours = |vehicle: &str| vehicle == state.vehicle_id;
+        let newer = if keep_newer {
+            let local = self.vehicle_state(&state.vehicle_id)?;
+            let last_of = |e: &v1::FaultEvent| {
+                let stream = keys::stream_of(&e.vehicle_id, &e.thruster_id);
+                state.last_sequences.get(&stream).copied().unwrap_or(0)
+            };
+            local
+                .events
+                .into_iter()
+                .filter(|e| e.event_sequence > last_of(e))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let tx = self.db.begin_write().map_err(failed)?;
+        {
+            let mut log = tx.open_table(EVENTS).map_err(failed)?;
+            log.retain_in((first.as_str(), 0u64)..(end.as_str(), 0u64), |_, _| false)
+                .map_err(failed)?;
+            let mut active = tx.open_table(ACTIVE).map_err(failed)?;
+            active
+                .retain_in(first.as_str()..end.as_str(), |_, _| false)
+                .map_err(failed)?;
+            let mut sequences = tx.open_table(SEQUENCES).map_err(failed)?;
+            sequences
+                .retain_in(first.as_str()..end.as_str(), |_, _| false)
+                .map_err(failed)?;
+            let mut baselines = tx.open_table(BASELINES).map_err(failed)?;
+            baselines
+                .retain_in(first.as_str()..end.as_str(), |_, _| false)
+                .map_err(failed)?;
+            let events = state.events.iter().chain(&newer);
+            for e in events.filter(|e| ours(&e.vehicle_id)) {
+                let stream = keys::stream_of(&e.vehicle_id, &e.thruster_id);
+                let bytes = codec::encode(e);
+                log.insert((stream.as_str(), e.event_sequence), bytes.as_slice())
+                    .map_err(failed)?;
+                // Each thruster's events come in order: its last one decides.
+                if is_active_state(e.to_state) {
+                    active
+                        .insert(stream.as_str(), bytes.as_slice())
+                        .map_err(failed)?;
+                } else {
+                    active.remove(stream.as_str()).map_err(failed)?;
+                }
+                let last = sequences
+                    .get(stream.as_str())
+                    .map_err(failed)?
+                    .map_or(0, |g| g.value());
+                sequences
+                    .insert(stream.as_str(), last.max(e.event_sequence))
+                    .map_err(failed)?;
+            }
+            for (stream, last) in &state.last_sequences {
+                if !(stream.starts_with(first.as_str())) {
+                    continue;
+                }
+                let stored = sequences
+                    .get(stream.as_str())
+                    .map_err(failed)?
+                    .map_or(0, |g| g.value());
+                sequences
+                    .insert(stream.as_str(), stored.max(*last))
+                    .map_err(failed)?;
+            }
+            for b in state.baselines.iter().filter(|b| ours(&b.vehicle_id)) {
+                let stream = keys::stream_of(&b.vehicle_id, &b.thruster_id);
+                baselines
+                    .insert(stream.as_str(), codec::encode(b).as_slice())
+                    .map_err(failed)?;
+            }
+        }
+        tx.commit().map_err(failed)
+    }
+
     /// A stream's stored events in `range`, oldest first.
     pub fn history(
         &self,
@@ -292,10 +417,20 @@ impl EventStore {
     }
 }
 
+/// The key range of a vehicle's streams: `{vehicle}/thruster/` up to (not
+/// including) `{vehicle}/thruster0` ('0' follows '/').
+fn vehicle_streams(vehicle: &str) -> (String, String) {
+    (
+        format!("{vehicle}/thruster/"),
+        format!("{vehicle}/thruster0"),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use fleetdiag_proto::v1::DiagnosisState;
+    use std::collections::HashMap;
 
     fn event(thruster: &str, seq: u64, to: DiagnosisState, t_ns: i64) -> v1::FaultEvent {
         v1::FaultEvent {
@@ -306,6 +441,71 @@ mod tests {
             detection_ns: t_ns,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn a_vehicle_state_replaces_the_local_copy_and_leaves_other_vehicles_alone() {
+        let owner = EventStore::open(None, 100).expect("store");
+        owner
+            .append(&[
+                event("t1", 1, DiagnosisState::Detected, 10),
+                event("t1", 2, DiagnosisState::Isolated, 20),
+                event("t2", 1, DiagnosisState::Detected, 30),
+                event("t2", 2, DiagnosisState::Cleared, 40),
+            ])
+            .expect("append");
+        // A vehicle whose id extends auv-1's is another vehicle.
+        let mut other = event("t1", 7, DiagnosisState::Isolated, 50);
+        other.vehicle_id = "auv-10".into();
+        owner.append(std::slice::from_ref(&other)).expect("append");
+        let state = owner.vehicle_state("auv-1").expect("state");
+        assert_eq!(state.events.len(), 4);
+        assert_eq!(state.last_sequences.get("auv-1/thruster/t1"), Some(&2));
+        assert!(!state.last_sequences.contains_key("auv-10/thruster/t1"));
+
+        // The replica held an event the owner never stored (killed before
+        // it was published): the owner's copy wins.
+        let replica = EventStore::open(None, 100).expect("store");
+        replica
+            .append(&[
+                event("t1", 1, DiagnosisState::Detected, 10),
+                event("t1", 2, DiagnosisState::Isolated, 20),
+                event("t1", 3, DiagnosisState::Cleared, 25),
+            ])
+            .expect("append");
+        replica
+            .append(std::slice::from_ref(&other))
+            .expect("append");
+        replica.replace_vehicle(&state, false).expect("replace");
+        let sequences: HashMap<String, u64> = replica
+            .last_sequences()
+            .expect("read")
+            .into_iter()
+            .collect();
+        assert_eq!(sequences["auv-1/thruster/t1"], 2);
+        assert_eq!(sequences["auv-1/thruster/t2"], 2);
+        assert_eq!(sequences["auv-10/thruster/t1"], 7);
+        let mut active: Vec<(String, String, u64)> = replica
+            .active()
+            .expect("read")
+            .into_iter()
+            .map(|e| (e.vehicle_id, e.thruster_id, e.event_sequence))
+            .collect();
+        active.sort();
+        assert_eq!(
+            active,
+            [
+                ("auv-1".into(), "t1".into(), 2),
+                ("auv-10".into(), "t1".into(), 7)
+            ]
+        );
+        assert_eq!(
+            replica
+                .history("auv-1/thruster/t1", &HistoryRange::default())
+                .expect("read")
+                .len(),
+            2
+        );
     }
 
     #[test]

@@ -226,6 +226,28 @@ pub async fn measurement_publisher(
         .await
 }
 
+/// Declares the liveliness token `fleet/{vehicle}/online` of every vehicle
+/// of `fleet`, as a gateway does while its vehicle is connected; dropping
+/// them says the vehicles went offline.
+pub async fn declare_presence(
+    session: &zenoh::Session,
+    fleet: &[SimThruster],
+) -> Vec<zenoh::liveliness::LivelinessToken> {
+    let vehicles: std::collections::BTreeSet<&str> =
+        fleet.iter().map(|t| t.id.vehicle.as_str()).collect();
+    let mut tokens = Vec::new();
+    for v in vehicles {
+        let Ok(key) = fleetdiag_proto::keys::online_key(v) else {
+            continue;
+        };
+        match session.liveliness().declare_token(key).await {
+            Ok(token) => tokens.push(token),
+            Err(e) => tracing::warn!(vehicle = v, error = %e, "presence token not declared"),
+        }
+    }
+    tokens
+}
+
 /// Publishes every thruster's run: its ground truth (and, if asked, its
 /// model) first and then every `truth_every_s` of wall time, and its batches
 /// interleaved in sample time. Puts block under congestion rather than drop
@@ -240,6 +262,9 @@ pub async fn publish_fleet_with(
     mut progress: impl FnMut(&PublishReport),
 ) -> Result<PublishReport, GeneratorPanicked> {
     let mut report = PublishReport::default();
+    // A gateway's presence, held for the run: in a service group the
+    // vehicle's owner subscribes to it on seeing this token.
+    let _presence = declare_presence(session, fleet).await;
     let mut publishers = Vec::with_capacity(fleet.len());
     for t in fleet {
         match measurement_publisher(session, t.id.measurements_key()).await {

@@ -35,6 +35,8 @@ pub(super) struct Entry {
     pub(super) route_key: Option<KeyExpr<'static>>,
     /// The bank's baseline revision and commissioning decile last published.
     pub(super) baseline_published: Option<(u32, u32)>,
+    /// The vehicle's presence token vanished.
+    pub(super) vehicle_offline: bool,
 }
 
 impl Entry {
@@ -69,6 +71,7 @@ impl Entry {
             next_estimate_ns: i64::MIN,
             route_key: None,
             baseline_published: None,
+            vehicle_offline: false,
         }
     }
 
@@ -183,6 +186,7 @@ impl Entry {
             faults: wire::fault_estimates(state, &est),
             candidates: wire::candidates(state),
             baseline: Some(self.baseline(instance)),
+            vehicle_offline: self.vehicle_offline,
         };
         match restored {
             Some(r) => r.overlay(status),

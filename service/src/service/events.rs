@@ -7,7 +7,7 @@ use std::pin::Pin;
 use fleetdiag_proto::keys::ThrusterId;
 use fleetdiag_proto::v1;
 
-use crate::journal::{self, JournalSender};
+use crate::journal::{self, JournalSender, Journaled};
 
 /// A future an [`EventPath`] returns (events are rare: boxing is free).
 pub(super) type Emitting<'a> = Pin<Box<dyn Future<Output = ()> + Send + 'a>>;
@@ -58,7 +58,7 @@ impl EventPath for PublishThenKeep {
 }
 
 async fn keep(journal: &JournalSender, thruster: &ThrusterId, events: Vec<v1::FaultEvent>) {
-    if journal.send(events).await.is_err() {
+    if journal.send(Journaled::Events(events)).await.is_err() {
         tracing::error!(%thruster, "journal closed; events not stored");
     }
 }

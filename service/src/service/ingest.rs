@@ -73,6 +73,11 @@ impl PendingUndeclare {
 }
 
 impl Router {
+    /// The worker that owns `stream`'s bank.
+    pub(super) fn worker_of(&self, stream: &str) -> usize {
+        (self.hasher.hash_one(stream) % self.work.len() as u64) as usize
+    }
+
     /// Checks the key, hashes its stream to a worker and hands the payload
     /// over. Never blocks: a full queue drops the item, counted.
     pub(super) fn ingest(&self, key: &KeyExpr<'static>, payload: &ZBytes, received: Instant) {
@@ -84,7 +89,7 @@ impl Router {
                 return;
             }
         };
-        let worker = (self.hasher.hash_one(stream) % self.work.len() as u64) as usize;
+        let worker = self.worker_of(stream);
         let item = Work::Payload {
             key: key.clone(),
             payload: payload.clone(),

@@ -21,6 +21,22 @@ pub(super) enum Work {
     Shutdown {
         done: oneshot::Sender<()>,
     },
+    /// The vehicle moves to another member: retire its banks once the
+    /// batches queued before this are stepped (docs/cluster.md).
+    Release {
+        vehicle: Box<str>,
+        done: oneshot::Sender<()>,
+    },
+}
+
+/// What a new owner carries over for one stream of a vehicle it takes.
+#[derive(Debug)]
+pub(super) struct Adopted {
+    pub(super) stream: Box<str>,
+    pub(super) last_sequence: u64,
+    /// The last event, when it is active.
+    pub(super) active: Option<v1::FaultEvent>,
+    pub(super) baseline: Option<v1::Baseline>,
 }
 
 /// Out-of-band requests, answered even when the work queue is full.
@@ -35,4 +51,9 @@ pub(super) enum Control {
         selector: OwnedKeyExpr,
         reply: oneshot::Sender<Vec<v1::Baseline>>,
     },
+    /// Streams of a vehicle this instance takes over: its banks continue
+    /// from them; active faults are reported at once, restored.
+    Adopt(Vec<Adopted>),
+    /// A vehicle's presence token appeared or vanished.
+    Presence { vehicle: Box<str>, online: bool },
 }

@@ -12,9 +12,11 @@
 //! ```
 
 mod admission;
+mod cluster;
 mod declarations;
 mod entry;
 mod events;
+mod handover;
 mod ingest;
 mod messages;
 mod queryables;

@@ -7,6 +7,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use tokio::sync::{mpsc, oneshot};
 use zenoh::key_expr::{OwnedKeyExpr, keyexpr};
 
+use super::cluster::Membership;
 use super::messages::Control;
 use crate::store::{EventStore, HistoryRange};
 
@@ -59,23 +60,28 @@ pub(super) async fn declare_fan_out<T: Send + 'static>(
 /// matching thruster, oldest first, one reply each on its history key.
 /// Parameters (all optional): `from_ns`, `to_ns` (detection time, inclusive),
 /// `after_seq` (events after this sequence number), `limit` (per thruster).
+///
+/// In a group, each member answers only for the vehicles it owns, so that
+/// a query gets each event once whichever members hold it.
 pub(super) async fn declare_history(
     session: &zenoh::Session,
     store: Arc<EventStore>,
+    membership: Arc<Membership>,
 ) -> zenoh::Result<zenoh::query::Queryable<()>> {
     let runtime = tokio::runtime::Handle::current();
     session
         .declare_queryable(keys::ALL_HISTORY)
         .callback(move |query| {
             let store = store.clone();
+            let membership = membership.clone();
             // redb reads are blocking I/O: tokio's blocking pool, off the
             // Zenoh threads and the workers.
-            runtime.spawn_blocking(move || answer_history(&store, &query));
+            runtime.spawn_blocking(move || answer_history(&store, &membership, &query));
         })
         .await
 }
 
-fn answer_history(store: &EventStore, query: &zenoh::query::Query) {
+fn answer_history(store: &EventStore, membership: &Membership, query: &zenoh::query::Query) {
     use zenoh::Wait;
     let params = query.parameters();
     let range = match HistoryRange::from_parameters(|k| params.get(k).map(str::to_string)) {
@@ -97,6 +103,9 @@ fn answer_history(store: &EventStore, query: &zenoh::query::Query) {
             let Ok(id) = ThrusterId::from_stream(&stream) else {
                 continue;
             };
+            if !membership.owns(&id.vehicle) {
+                continue;
+            }
             let key = id.history_key();
             if !keyexpr::new(key.as_str()).is_ok_and(|k| selector.intersects(k)) {
                 continue;

@@ -12,6 +12,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use tokio::sync::{mpsc, oneshot};
 
+use super::cluster::{Cluster, Input, Membership, declare_inputs, declare_state};
 use super::events::{CommitThenPublish, EventPath, PublishThenKeep};
 use super::ingest::{PendingUndeclare, Router};
 use super::messages::{Control, Work};
@@ -20,7 +21,7 @@ use super::quota::Quota;
 use super::restore::Restored;
 use super::worker::{Worker, WorkerMetrics};
 use crate::config::{ConfigError, LoadedConfig};
-use crate::journal;
+use crate::journal::{self, JournalSender};
 use crate::store::{EventStore, StoreError};
 
 /// What a finished service run reports.
@@ -117,6 +118,14 @@ struct CarryOver {
 }
 
 impl CarryOver {
+    fn empty(workers: usize) -> Self {
+        Self {
+            known_sequences: (0..workers).map(|_| HashMap::new()).collect(),
+            baselines: (0..workers).map(|_| HashMap::new()).collect(),
+            restored: (0..workers).map(|_| HashMap::new()).collect(),
+        }
+    }
+
     /// Read once at start, so that a new bank never waits for the store.
     fn read(
         store: &EventStore,
@@ -167,6 +176,7 @@ struct Workers {
     router: Router,
     control: Arc<Vec<mpsc::Sender<Control>>>,
     journal: tokio::task::JoinHandle<()>,
+    journal_tx: JournalSender,
 }
 
 fn spawn_workers(
@@ -178,18 +188,24 @@ fn spawn_workers(
     let settings = &config.config.service;
     let workers = config.workers();
     let hasher = std::collections::hash_map::RandomState::new();
-    let carry = CarryOver::read(store, workers, |stream| {
-        (hasher.hash_one(stream) % workers as u64) as usize
-    })?;
+    // In a group, what a vehicle carries over comes with the vehicle
+    // when this instance takes it (cluster.rs).
+    let carry = if config.config.cluster.enabled() {
+        CarryOver::empty(workers)
+    } else {
+        CarryOver::read(store, workers, |stream| {
+            (hasher.hash_one(stream) % workers as u64) as usize
+        })?
+    };
     let (journal_tx, journal) = journal::start(store.clone(), session.clone(), 1024);
     let events: Arc<dyn EventPath> = if store.is_durable() {
         Arc::new(CommitThenPublish {
-            journal: journal_tx,
+            journal: journal_tx.clone(),
         })
     } else {
         Arc::new(PublishThenKeep {
             session: session.clone(),
-            journal: journal_tx,
+            journal: journal_tx.clone(),
         })
     };
     let pending_undeclare = Arc::new(PendingUndeclare::default());
@@ -217,6 +233,7 @@ fn spawn_workers(
             known_sequences,
             restored,
             baselines,
+            offline_vehicles: Default::default(),
             store: store.clone(),
             restore_confirm_ns: fleetdiag_fdi::seconds_to_ns(config.config.store.restore_confirm_s),
             events: events.clone(),
@@ -243,37 +260,118 @@ fn spawn_workers(
         },
         control: Arc::new(control_tx),
         journal,
+        journal_tx,
     })
 }
 
 /// Everything the service declared on the session, undeclared at shutdown.
 struct Declared {
-    measurements: zenoh::pubsub::Subscriber<()>,
-    models: zenoh::pubsub::Subscriber<()>,
+    /// Fleet-wide or per `cluster.vehicles` pattern; none in a group (the
+    /// cluster task subscribes per vehicle).
+    measurements: Vec<zenoh::pubsub::Subscriber<()>>,
+    cluster: ClusterRun,
     status: zenoh::query::Queryable<()>,
     commission: zenoh::query::Queryable<()>,
     history: zenoh::query::Queryable<()>,
     token: zenoh::liveliness::LivelinessToken,
 }
 
+/// The cluster task and what feeds it.
+struct ClusterRun {
+    inputs: mpsc::UnboundedSender<Input>,
+    task: tokio::task::JoinHandle<()>,
+    /// Its liveliness and handover subscribers.
+    _inputs_declared: Vec<Box<dyn std::any::Any + Send>>,
+    state: Option<zenoh::query::Queryable<()>>,
+    member_token: Option<zenoh::liveliness::LivelinessToken>,
+}
+
+/// Starts the cluster task (presence only, without a group) and, in a
+/// group, declares this member: its state queryable, then its token.
+async fn start_cluster(
+    config: &Arc<LoadedConfig>,
+    session: &zenoh::Session,
+    workers: &Workers,
+    store: &Arc<EventStore>,
+    instance: &str,
+    membership: Arc<Membership>,
+) -> Result<ClusterRun, ServiceError> {
+    let settings = config.config.cluster.clone();
+    let (tx, rx) = mpsc::unbounded_channel();
+    let inputs_declared = declare_inputs(session, &settings, &tx)
+        .await
+        .map_err(declaring("the presence and membership subscribers"))?;
+    let (mut state, mut member_token) = (None, None);
+    if settings.enabled() {
+        state = Some(
+            declare_state(
+                session,
+                &settings.group,
+                store.clone(),
+                membership.clone(),
+                instance.to_string(),
+            )
+            .await
+            .map_err(declaring("the state queryable"))?,
+        );
+        member_token = Some(
+            session
+                .liveliness()
+                .declare_token(keys::member_key(&settings.group, instance)?)
+                .await
+                .map_err(declaring("the member token"))?,
+        );
+    }
+    let cluster = Cluster::new(
+        session.clone(),
+        settings,
+        instance.to_string(),
+        membership,
+        workers.router.clone(),
+        workers.control.clone(),
+        workers.journal_tx.clone(),
+        store.clone(),
+        tx.clone(),
+        Duration::from_secs_f64(config.config.service.idle_timeout_s),
+    );
+    Ok(ClusterRun {
+        inputs: tx,
+        task: tokio::spawn(cluster.run(rx)),
+        _inputs_declared: inputs_declared,
+        state,
+        member_token,
+    })
+}
+
 async fn declare(
+    config: &Arc<LoadedConfig>,
     session: &zenoh::Session,
     workers: &Workers,
     store: &Arc<EventStore>,
     instance: &str,
 ) -> Result<Declared, ServiceError> {
-    let subscribe = |key: &'static str| {
-        let r = workers.router.clone();
-        session
-            .declare_subscriber(key)
-            .callback(move |sample| r.ingest(sample.key_expr(), sample.payload(), Instant::now()))
-    };
-    let measurements = subscribe(keys::ALL_MEASUREMENTS)
-        .await
-        .map_err(declaring("the measurement subscriber"))?;
-    let models = subscribe(keys::ALL_MODELS)
-        .await
-        .map_err(declaring("the model subscriber"))?;
+    let cluster = &config.config.cluster;
+    let mut measurements = Vec::new();
+    if !cluster.enabled() {
+        let keys: Vec<String> = if cluster.vehicles.is_empty() {
+            vec![keys::ALL_MEASUREMENTS.into(), keys::ALL_MODELS.into()]
+        } else {
+            let mut keys = Vec::new();
+            for pattern in &cluster.vehicles {
+                keys.extend(keys::vehicle_subscriptions(pattern)?);
+            }
+            keys
+        };
+        for key in keys {
+            let r = workers.router.clone();
+            let sub = session
+                .declare_subscriber(key)
+                .callback(move |s| r.ingest(s.key_expr(), s.payload(), Instant::now()))
+                .await
+                .map_err(declaring("the measurement subscriber"))?;
+            measurements.push(sub);
+        }
+    }
     let status = declare_fan_out(
         session,
         keys::ALL_STATUS,
@@ -301,9 +399,11 @@ async fn declare(
     )
     .await
     .map_err(declaring("the commission queryable"))?;
-    let history = declare_history(session, store.clone())
+    let membership = Arc::new(Membership::new(instance, cluster.enabled()));
+    let history = declare_history(session, store.clone(), membership.clone())
         .await
         .map_err(declaring("the history queryable"))?;
+    let cluster = start_cluster(config, session, workers, store, instance, membership).await?;
     let token = session
         .liveliness()
         .declare_token(keys::instance_key(instance)?)
@@ -311,7 +411,7 @@ async fn declare(
         .map_err(declaring("the liveliness token"))?;
     Ok(Declared {
         measurements,
-        models,
+        cluster,
         status,
         commission,
         history,
@@ -346,7 +446,7 @@ pub async fn run(
     )?);
     let config = Arc::new(config);
     let workers = spawn_workers(&config, &session, &store, &instance)?;
-    let declared = declare(&session, &workers, &store, &instance).await?;
+    let declared = declare(&config, &session, &workers, &store, &instance).await?;
     tracing::info!(instance, workers = config.workers(), "fleetdiag running");
     if let Some(ready) = ready {
         let _ = ready.send(instance.clone());
@@ -366,8 +466,23 @@ pub async fn run(
 /// undeclares the rest; whether everything drained in time.
 async fn stop(workers: Workers, declared: Declared, bound: Duration) -> bool {
     tracing::info!("shutting down: unsubscribing, draining queues");
-    let _ = declared.measurements.undeclare().await;
-    let _ = declared.models.undeclare().await;
+    let started = Instant::now();
+    let cluster = declared.cluster;
+    // In a group: every vehicle is handed over before the member token goes.
+    let (done, handed_over) = oneshot::channel();
+    if cluster.inputs.send(Input::Stop(done)).is_ok() {
+        let _ = tokio::time::timeout(bound, handed_over).await;
+    }
+    cluster.task.abort();
+    if let Some(token) = cluster.member_token {
+        let _ = token.undeclare().await;
+    }
+    if let Some(state) = cluster.state {
+        let _ = state.undeclare().await;
+    }
+    for s in declared.measurements {
+        let _ = s.undeclare().await;
+    }
     let drain = async {
         let mut waits = Vec::new();
         for tx in workers.router.work.iter() {
@@ -380,8 +495,8 @@ async fn stop(workers: Workers, declared: Declared, bound: Duration) -> bool {
             let _ = rx.await;
         }
     };
-    let started = Instant::now();
-    let mut drained = tokio::time::timeout(bound, drain).await.is_ok();
+    let left = bound.saturating_sub(started.elapsed());
+    let mut drained = tokio::time::timeout(left, drain).await.is_ok();
     for h in workers.handles {
         h.abort();
     }

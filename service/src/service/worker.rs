@@ -129,6 +129,8 @@ pub(super) struct Worker {
     pub(super) restore_confirm_ns: i64,
     /// Where fault events go (the store mode's order of commit and publish).
     pub(super) events: Arc<dyn EventPath>,
+    /// Vehicles whose presence token vanished (their new banks start offline).
+    pub(super) offline_vehicles: std::collections::HashSet<Box<str>>,
     /// Reused decode buffer.
     pub(super) scratch: v1::MeasurementBatch,
     /// The scratch batch as samples, for the step loop (`wire::samples_into`).
@@ -154,28 +156,23 @@ impl Worker {
         mut control: mpsc::Receiver<Control>,
     ) {
         // A restarted instance says at once what was active when it stopped.
-        let restored: Vec<v1::ThrusterStatus> = self
-            .restored
-            .values()
-            .map(|r| r.status(&self.instance))
-            .collect();
-        for status in restored {
-            if let Ok(id) = ThrusterId::new(&status.vehicle_id, &status.thruster_id) {
-                self.put_reliable(&id.status_key(), codec::encode(&status))
-                    .await;
-            }
-        }
+        let restored: Vec<Box<str>> = self.restored.keys().cloned().collect();
+        self.publish_restored(restored.iter().map(|s| &**s)).await;
         let mut tick = tokio::time::interval(Duration::from_millis(250));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
             tokio::select! {
                 biased;
-                Some(c) = control.recv() => self.control(c),
+                Some(c) = control.recv() => self.control(c).await,
                 item = work.recv() => match item {
                     Some(Work::Shutdown { done }) => {
                         self.retire_all().await;
                         let _ = done.send(());
                         return;
+                    }
+                    Some(Work::Release { vehicle, done }) => {
+                        self.release(&vehicle).await;
+                        let _ = done.send(());
                     }
                     Some(Work::Payload { key, payload, received }) => {
                         // Sampled here: the tick below only runs when the
@@ -199,8 +196,10 @@ impl Worker {
         }
     }
 
-    fn control(&mut self, c: Control) {
+    async fn control(&mut self, c: Control) {
         match c {
+            Control::Adopt(streams) => self.adopt(streams).await,
+            Control::Presence { vehicle, online } => self.presence(vehicle, online).await,
             Control::Recommission { selector, reply } => {
                 let mut baselines = Vec::new();
                 for (stream, e) in &mut self.banks {
@@ -280,10 +279,9 @@ impl Worker {
             tracing::info!(thruster = %id, worker = self.index, "bank created");
             // Numbers continue across retirement and, with a store, restarts.
             let event_sequence = self.known_sequences.remove(key.stream).unwrap_or(0);
-            self.banks.insert(
-                key.stream.into(),
-                Box::new(Entry::new(id, bank, event_sequence)),
-            );
+            let mut entry = Entry::new(id, bank, event_sequence);
+            entry.vehicle_offline = self.offline_vehicles.contains(key.vehicle);
+            self.banks.insert(key.stream.into(), Box::new(entry));
         }
         self.banks.get_mut(key.stream).map(|e| &mut **e)
     }
@@ -450,7 +448,7 @@ impl Worker {
             .await;
     }
 
-    async fn put_reliable(&self, key: &str, payload: Vec<u8>) {
+    pub(super) async fn put_reliable(&self, key: &str, payload: Vec<u8>) {
         if let Err(e) = self
             .session
             .put(key, payload)
@@ -475,7 +473,7 @@ impl Worker {
 
     /// Retires a stream: its bank (with a final stale status), its
     /// announcement and its quota slot.
-    async fn retire(&mut self, stream: Box<str>) {
+    pub(super) async fn retire(&mut self, stream: Box<str>, final_status: bool) {
         let announced = self.announced.remove(&stream).is_some();
         let entry = self.banks.remove(&stream);
         if announced || entry.is_some() {
@@ -492,11 +490,14 @@ impl Worker {
             // Idle for `idle_timeout`: no batch of it is in flight, so its
             // key can be undeclared here.
             drop(self.pending_undeclare.take(&stream));
-            let status = entry.status(true, &self.instance, self.restored.get(&stream));
             tracing::info!(thruster = %entry.id, accepted = entry.accepted, "bank retired");
-            self.known_sequences.insert(stream, entry.event_sequence);
-            self.put_reliable(&entry.id.status_key(), codec::encode(&status))
-                .await;
+            self.known_sequences
+                .insert(stream.clone(), entry.event_sequence);
+            if final_status {
+                let status = entry.status(true, &self.instance, self.restored.get(&stream));
+                self.put_reliable(&entry.id.status_key(), codec::encode(&status))
+                    .await;
+            }
         }
     }
 
@@ -517,14 +518,14 @@ impl Worker {
                 .map(|(k, _)| k.clone()),
         );
         for k in idle {
-            self.retire(k).await;
+            self.retire(k, true).await;
         }
     }
 
     async fn retire_all(&mut self) {
         let all: Vec<Box<str>> = self.banks.keys().cloned().collect();
         for k in all {
-            self.retire(k).await;
+            self.retire(k, true).await;
         }
     }
 }

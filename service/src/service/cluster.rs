@@ -1,0 +1,746 @@
+//! Sharing a fleet between the members of a group (docs/cluster.md), and
+//! vehicle presence.
+//!
+//! ```text
+//! liveliness diag/cluster/{group}/members/*  ─┐
+//! liveliness fleet/*/online                  ─┼─▶ cluster task: rank each vehicle's members (ownership.rs)
+//! put diag/cluster/{group}/handover/*        ─┘     owner:     subscribe fleet/{v}/thruster/*/{measurements,model}
+//!                                                   runner-up: subscribe diag/{v}/thruster/*/{events,baseline} → replica
+//! ```
+//!
+//! A vehicle moves gracefully (a member joins, or stops) by a handover: the
+//! old owner unsubscribes, lets its workers step what is queued, commits
+//! its events, and puts everything it stores for the vehicle on the
+//! handover key; the new owner subscribes only then, continuing from it.
+//! A member that vanishes without a handover (killed) is replaced by the
+//! runner-up from its replica. Without a group only presence is tracked.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+
+use fleetdiag_proto::convert::is_active_state;
+use fleetdiag_proto::keys::{self, ThrusterId};
+use fleetdiag_proto::{codec, v1};
+use tokio::sync::{mpsc, oneshot};
+use zenoh::sample::SampleKind;
+
+use super::ingest::Router;
+use super::messages::{Adopted, Control, Work};
+use crate::config::ClusterSettings;
+use crate::journal::{JournalSender, Journaled};
+use crate::observe::Chain;
+use crate::ownership;
+use crate::store::EventStore;
+
+/// Which vehicles this instance owns, read by the history and state
+/// queryables: without a group, all of them.
+#[derive(Debug)]
+pub(super) struct Membership {
+    me: String,
+    enabled: bool,
+    /// Live members, this one included.
+    members: RwLock<Vec<String>>,
+    /// Vehicles taken (subscribed), in a group.
+    taken: RwLock<BTreeSet<String>>,
+}
+
+impl Membership {
+    pub(super) fn new(me: &str, enabled: bool) -> Self {
+        Self {
+            me: me.to_string(),
+            enabled,
+            members: RwLock::new(vec![me.to_string()]),
+            taken: RwLock::new(BTreeSet::new()),
+        }
+    }
+
+    /// Whether this instance answers for `vehicle`: it ranks first among
+    /// the live members (also for a vehicle that is offline now).
+    pub(super) fn owns(&self, vehicle: &str) -> bool {
+        if !self.enabled {
+            return true;
+        }
+        let members = self.members.read().unwrap_or_else(|e| e.into_inner());
+        ownership::roles(members.iter().map(String::as_str), vehicle).0 == Some(self.me.as_str())
+    }
+
+    /// Whether this instance has taken `vehicle` (its replica is current).
+    pub(super) fn has_taken(&self, vehicle: &str) -> bool {
+        self.taken
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains(vehicle)
+    }
+}
+
+/// What the cluster task hears.
+#[derive(Debug)]
+pub(super) enum Input {
+    Member {
+        instance: String,
+        alive: bool,
+    },
+    Vehicle {
+        vehicle: String,
+        online: bool,
+    },
+    Handover(Box<v1::Handover>),
+    /// The owner's answer to this instance's replica query.
+    State(Box<v1::Handover>),
+    Replica(Journaled),
+    /// Hand every vehicle over, then report.
+    Stop(oneshot::Sender<()>),
+}
+
+/// A vehicle as seen through its presence token.
+#[derive(Debug, Clone, Copy)]
+struct Presence {
+    online: bool,
+    since: Instant,
+}
+
+/// A vehicle this instance keeps the replica of.
+struct Replica {
+    owner: String,
+    synced: bool,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+/// The cluster task's state.
+pub(super) struct Cluster {
+    pub(super) session: zenoh::Session,
+    pub(super) settings: ClusterSettings,
+    pub(super) me: String,
+    pub(super) membership: Arc<Membership>,
+    pub(super) router: Router,
+    pub(super) control: Arc<Vec<mpsc::Sender<Control>>>,
+    pub(super) journal: JournalSender,
+    pub(super) store: Arc<EventStore>,
+    pub(super) inputs: mpsc::UnboundedSender<Input>,
+    pub(super) idle_timeout: Duration,
+    members: BTreeSet<String>,
+    vehicles: BTreeMap<String, Presence>,
+    owned: HashMap<String, Vec<zenoh::pubsub::Subscriber<()>>>,
+    /// Vehicles this instance owns, waiting for the handover of the old
+    /// owner named until the instant given.
+    waiting: HashMap<String, (Instant, String)>,
+    replicas: HashMap<String, Replica>,
+    /// The owner of each vehicle at the last ranking.
+    last_owner: HashMap<String, String>,
+    /// Handovers heard and not yet used, with when.
+    handovers: HashMap<String, (Box<v1::Handover>, Instant)>,
+    /// The first ranking is done (vehicles seen after it are new).
+    settled: bool,
+}
+
+/// A subscriber's failure to declare costs its vehicle, logged.
+fn declared<T>(what: &str, key: &str, r: zenoh::Result<T>) -> Option<T> {
+    r.map_err(|e| tracing::error!(key, error = %e, "{what} not declared"))
+        .ok()
+}
+
+impl Cluster {
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn new(
+        session: zenoh::Session,
+        settings: ClusterSettings,
+        me: String,
+        membership: Arc<Membership>,
+        router: Router,
+        control: Arc<Vec<mpsc::Sender<Control>>>,
+        journal: JournalSender,
+        store: Arc<EventStore>,
+        inputs: mpsc::UnboundedSender<Input>,
+        idle_timeout: Duration,
+    ) -> Self {
+        Self {
+            members: BTreeSet::from([me.clone()]),
+            session,
+            settings,
+            me,
+            membership,
+            router,
+            control,
+            journal,
+            store,
+            inputs,
+            idle_timeout,
+            vehicles: BTreeMap::new(),
+            owned: HashMap::new(),
+            waiting: HashMap::new(),
+            replicas: HashMap::new(),
+            last_owner: HashMap::new(),
+            handovers: HashMap::new(),
+            settled: false,
+        }
+    }
+
+    fn group(&self) -> &str {
+        &self.settings.group
+    }
+
+    /// Runs until [`Input::Stop`]; `first_ranking` is when the liveliness
+    /// histories have had time to arrive.
+    pub(super) async fn run(mut self, mut inputs: mpsc::UnboundedReceiver<Input>) {
+        let mut tick = tokio::time::interval(Duration::from_millis(200));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let first_ranking = tokio::time::sleep(Duration::from_millis(300));
+        tokio::pin!(first_ranking);
+        loop {
+            tokio::select! {
+                _ = &mut first_ranking, if !self.settled => {
+                    self.rank().await;
+                    self.settled = true;
+                }
+                input = inputs.recv() => match input {
+                    None => return,
+                    Some(Input::Stop(done)) => {
+                        self.stop().await;
+                        let _ = done.send(());
+                        return;
+                    }
+                    Some(input) => {
+                        if self.hear(input).await && self.settled {
+                            self.rank().await;
+                        }
+                    }
+                },
+                _ = tick.tick() => self.tick().await,
+            }
+        }
+    }
+
+    /// Applies an input; whether the ranking may have changed.
+    async fn hear(&mut self, input: Input) -> bool {
+        match input {
+            Input::Member { instance, alive } => {
+                let changed = if alive {
+                    self.members.insert(instance)
+                } else {
+                    instance != self.me && self.members.remove(&instance)
+                };
+                if changed {
+                    *self
+                        .membership
+                        .members
+                        .write()
+                        .unwrap_or_else(|e| e.into_inner()) =
+                        self.members.iter().cloned().collect();
+                    tracing::info!(members = ?self.members, "group membership changed");
+                }
+                changed
+            }
+            Input::Vehicle { vehicle, online } => {
+                let was = self.vehicles.insert(
+                    vehicle.clone(),
+                    Presence {
+                        online,
+                        since: Instant::now(),
+                    },
+                );
+                if was.map(|p| p.online) != Some(online) {
+                    self.broadcast_presence(&vehicle, online).await;
+                }
+                was.is_none()
+            }
+            Input::Handover(h) => {
+                let vehicle = h.vehicle_id.clone();
+                tracing::info!(vehicle, from = h.from_instance, "handover heard");
+                self.handovers.insert(vehicle.clone(), (h, Instant::now()));
+                if self.waiting.remove(&vehicle).is_some() {
+                    self.take(&vehicle).await;
+                }
+                false
+            }
+            Input::State(state) => {
+                let vehicle = state.vehicle_id.clone();
+                if let Some(r) = self.replicas.get_mut(&vehicle)
+                    && !r.synced
+                {
+                    r.synced = true;
+                    self.journaled(Journaled::Replace {
+                        state,
+                        keep_newer: true,
+                    })
+                    .await;
+                }
+                false
+            }
+            Input::Replica(item) => {
+                self.journaled(item).await;
+                false
+            }
+            Input::Stop(_) => false,
+        }
+    }
+
+    async fn journaled(&self, item: Journaled) {
+        if self.journal.send(item).await.is_err() {
+            tracing::error!("journal closed; replica not stored");
+        }
+    }
+
+    async fn broadcast_presence(&self, vehicle: &str, online: bool) {
+        if !online {
+            tracing::info!(vehicle, "vehicle offline: its presence token vanished");
+        }
+        for tx in self.control.iter() {
+            let _ = tx
+                .send(Control::Presence {
+                    vehicle: vehicle.into(),
+                    online,
+                })
+                .await;
+        }
+    }
+
+    /// Ranks every known vehicle over the live members and acts on what
+    /// changed for this instance.
+    async fn rank(&mut self) {
+        if !self.settings.enabled() {
+            return;
+        }
+        let vehicles: Vec<String> = self
+            .vehicles
+            .keys()
+            .filter(|v| self.settings.admits(v))
+            .cloned()
+            .collect();
+        for v in vehicles {
+            let (owner, runner_up) = {
+                let (o, r) = ownership::roles(self.members.iter().map(String::as_str), &v);
+                (o.map(str::to_string), r.map(str::to_string))
+            };
+            let Some(owner) = owner else { continue };
+            let mine = owner == self.me;
+            let held = self.owned.contains_key(&v) || self.waiting.contains_key(&v);
+            if mine && !held {
+                self.acquire(&v).await;
+            } else if !mine && held {
+                self.waiting.remove(&v);
+                self.release(&v, true).await;
+            }
+            if runner_up.as_deref() == Some(self.me.as_str()) {
+                self.replicate(&v, &owner);
+            } else {
+                self.replicas.remove(&v);
+            }
+            self.last_owner.insert(v, owner);
+        }
+    }
+
+    /// This instance now owns `vehicle`: from the old owner's handover if
+    /// that owner is alive, else from what it stores (its replica).
+    async fn acquire(&mut self, vehicle: &str) {
+        let previous = match self.last_owner.get(vehicle) {
+            Some(o) => Some(o.clone()),
+            // Seen for the first time: a vehicle that was online before
+            // this instance joined had the owner ranked without it.
+            None if !self.settled => {
+                let others = self.members.iter().filter(|m| **m != self.me);
+                ownership::roles(others.map(String::as_str), vehicle)
+                    .0
+                    .map(str::to_string)
+            }
+            None => None,
+        };
+        let handed_over = self.handovers.contains_key(vehicle);
+        match previous {
+            Some(p) if p != self.me && self.members.contains(&p) && !handed_over => {
+                tracing::info!(vehicle, from = p, "waiting for the handover");
+                let deadline =
+                    Instant::now() + Duration::from_secs_f64(self.settings.handover_timeout_s);
+                self.waiting.insert(vehicle.to_string(), (deadline, p));
+            }
+            _ => self.take(vehicle).await,
+        }
+    }
+
+    /// Takes `vehicle`: the workers learn what the store holds for it,
+    /// then its measurement and model keys are subscribed.
+    async fn take(&mut self, vehicle: &str) {
+        if self.owned.contains_key(vehicle) {
+            return;
+        }
+        if let Some((h, _)) = self.handovers.remove(vehicle) {
+            self.journaled(Journaled::Replace {
+                state: h,
+                keep_newer: false,
+            })
+            .await;
+        }
+        self.flush().await;
+        let store = self.store.clone();
+        let v = vehicle.to_string();
+        let state = match tokio::task::spawn_blocking(move || store.vehicle_state(&v)).await {
+            Ok(Ok(state)) => state,
+            Ok(Err(e)) => {
+                tracing::error!(vehicle, error = %Chain(&e), "stored state of the vehicle not read; taking it without");
+                v1::Handover::default()
+            }
+            Err(e) => {
+                tracing::error!(vehicle, error = %e, "stored state of the vehicle not read; taking it without");
+                v1::Handover::default()
+            }
+        };
+        let mut per_worker: Vec<Vec<Adopted>> =
+            (0..self.control.len()).map(|_| Vec::new()).collect();
+        for adopted in adopted_streams(state) {
+            per_worker[self.router.worker_of(&adopted.stream)].push(adopted);
+        }
+        for (tx, streams) in self.control.iter().zip(per_worker) {
+            if !streams.is_empty() {
+                let _ = tx.send(Control::Adopt(streams)).await;
+            }
+        }
+        let mut subscribers = Vec::new();
+        for key in keys::vehicle_subscriptions(vehicle).into_iter().flatten() {
+            let r = self.router.clone();
+            let sub = self
+                .session
+                .declare_subscriber(key.clone())
+                .callback(move |s| r.ingest(s.key_expr(), s.payload(), Instant::now()))
+                .await;
+            subscribers.extend(declared("measurement subscriber", &key, sub));
+        }
+        self.owned.insert(vehicle.to_string(), subscribers);
+        self.membership
+            .taken
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(vehicle.to_string());
+        tracing::info!(vehicle, "vehicle taken");
+    }
+
+    /// Lets `vehicle` go: unsubscribes, lets the workers step what is
+    /// queued and retire its banks, commits its events, and (if `hand_over`)
+    /// puts what the store holds for it on its handover key.
+    async fn release(&mut self, vehicle: &str, hand_over: bool) {
+        let Some(subscribers) = self.owned.remove(vehicle) else {
+            return;
+        };
+        self.membership
+            .taken
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(vehicle);
+        for s in subscribers {
+            let _ = s.undeclare().await;
+        }
+        let mut waits = Vec::new();
+        for tx in self.router.work.iter() {
+            let (done, rx) = oneshot::channel();
+            let release = Work::Release {
+                vehicle: vehicle.into(),
+                done,
+            };
+            if tx.send(release).await.is_ok() {
+                waits.push(rx);
+            }
+        }
+        for rx in waits {
+            let _ = rx.await;
+        }
+        self.flush().await;
+        if !hand_over {
+            return;
+        }
+        let store = self.store.clone();
+        let v = vehicle.to_string();
+        let state = match tokio::task::spawn_blocking(move || store.vehicle_state(&v)).await {
+            Ok(Ok(state)) => state,
+            Ok(Err(e)) => {
+                tracing::error!(vehicle, error = %Chain(&e), "no handover: the store was not read");
+                return;
+            }
+            Err(_) => return,
+        };
+        let handover = v1::Handover {
+            from_instance: self.me.clone(),
+            ..state
+        };
+        let Ok(key) = keys::handover_key(self.group(), vehicle) else {
+            return;
+        };
+        let put = self
+            .session
+            .put(key, codec::encode(&handover))
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await;
+        match put {
+            Ok(()) => tracing::info!(vehicle, "vehicle handed over"),
+            Err(e) => tracing::error!(vehicle, error = %e, "handover not put"),
+        }
+    }
+
+    /// Waits until the journal has stored everything queued before now.
+    async fn flush(&self) {
+        let (done, rx) = oneshot::channel();
+        if self.journal.send(Journaled::Flush(done)).await.is_ok() {
+            let _ = rx.await;
+        }
+    }
+
+    /// This instance is `vehicle`'s runner-up: it follows the owner's
+    /// events and baselines, and asks the owner for what it stored before.
+    fn replicate(&mut self, vehicle: &str, owner: &str) {
+        use zenoh::Wait;
+        if let Some(r) = self.replicas.get_mut(vehicle) {
+            if r.owner != owner {
+                r.owner = owner.to_string();
+                r.synced = false;
+            }
+            return;
+        }
+        let mut subscribers = Vec::new();
+        for key in keys::vehicle_replication(vehicle).into_iter().flatten() {
+            let inputs = self.inputs.clone();
+            let sub = self
+                .session
+                .declare_subscriber(key.clone())
+                .callback(move |s| {
+                    let bytes = s.payload().to_bytes();
+                    let item = match keys::parse_diag_key(s.key_expr().as_str()) {
+                        Ok((_, keys::DiagChannel::Events)) => codec::decode_event(&bytes)
+                            .ok()
+                            .map(|e| Journaled::Replica(vec![e])),
+                        Ok((_, keys::DiagChannel::Baseline)) => codec::decode_baseline(&bytes)
+                            .ok()
+                            .filter(|b| b.state == v1::BaselineState::Commissioned as i32)
+                            .map(Journaled::ReplicaBaseline),
+                        _ => None,
+                    };
+                    if let Some(item) = item {
+                        let _ = inputs.send(Input::Replica(item));
+                    }
+                })
+                .wait();
+            subscribers.extend(declared("replica subscriber", &key, sub));
+        }
+        self.replicas.insert(
+            vehicle.to_string(),
+            Replica {
+                owner: owner.to_string(),
+                synced: false,
+                _subscribers: subscribers,
+            },
+        );
+    }
+
+    /// Every 200 ms: handovers waited for too long are given up (the
+    /// replica is used), replicas not yet synced ask the owner again, and
+    /// vehicles offline for the idle timeout are forgotten.
+    async fn tick(&mut self) {
+        let now = Instant::now();
+        let late: Vec<(String, bool)> = self
+            .waiting
+            .iter()
+            .filter_map(|(v, (deadline, from))| {
+                let gone = !self.members.contains(from);
+                (gone || *deadline <= now).then(|| (v.clone(), gone))
+            })
+            .collect();
+        for (v, gone) in late {
+            if !gone {
+                tracing::warn!(
+                    vehicle = v,
+                    "no handover in time: taking the vehicle from the replica"
+                );
+            }
+            self.waiting.remove(&v);
+            self.take(&v).await;
+        }
+        let keep = Duration::from_secs(10);
+        self.handovers.retain(|_, (_, at)| at.elapsed() < keep);
+        for (vehicle, r) in &self.replicas {
+            if !r.synced {
+                self.ask_state(vehicle);
+            }
+        }
+        let forgotten: Vec<String> = self
+            .vehicles
+            .iter()
+            .filter(|(_, p)| !p.online && p.since.elapsed() >= self.idle_timeout)
+            .map(|(v, _)| v.clone())
+            .collect();
+        for v in forgotten {
+            self.vehicles.remove(&v);
+            self.replicas.remove(&v);
+            self.waiting.remove(&v);
+            self.last_owner.remove(&v);
+            if let Some(subscribers) = self.owned.remove(&v) {
+                drop(subscribers);
+                self.membership
+                    .taken
+                    .write()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .remove(&v);
+            }
+        }
+    }
+
+    /// Queries the owner's state of `vehicle`; the answer comes back as
+    /// [`Input::State`].
+    fn ask_state(&self, vehicle: &str) {
+        let Ok(key) = keys::state_key(self.group(), vehicle) else {
+            return;
+        };
+        let session = self.session.clone();
+        let inputs = self.inputs.clone();
+        tokio::spawn(async move {
+            let Ok(replies) = session.get(key).timeout(Duration::from_millis(500)).await else {
+                return;
+            };
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result()
+                    && let Ok(state) = codec::decode_handover(&sample.payload().to_bytes())
+                {
+                    let _ = inputs.send(Input::State(Box::new(state)));
+                }
+            }
+        });
+    }
+
+    /// At shutdown: every owned vehicle is handed over before the member
+    /// token goes, so that the next owner continues from the handover.
+    async fn stop(&mut self) {
+        let owned: Vec<String> = self.owned.keys().cloned().collect();
+        for v in owned {
+            self.release(&v, true).await;
+        }
+        self.replicas.clear();
+    }
+}
+
+/// What a new owner's workers carry over, per stream, from a vehicle's
+/// stored state: the last sequence, the active fault, the baseline.
+fn adopted_streams(state: v1::Handover) -> Vec<Adopted> {
+    fn slot(streams: &mut BTreeMap<String, Adopted>, stream: String) -> &mut Adopted {
+        streams.entry(stream.clone()).or_insert_with(|| Adopted {
+            stream: stream.into(),
+            last_sequence: 0,
+            active: None,
+            baseline: None,
+        })
+    }
+    let mut streams: BTreeMap<String, Adopted> = BTreeMap::new();
+    for (stream, last) in state.last_sequences {
+        if ThrusterId::from_stream(&stream).is_ok() {
+            let a = slot(&mut streams, stream);
+            a.last_sequence = a.last_sequence.max(last);
+        }
+    }
+    // Each thruster's events come oldest first: the last one decides.
+    for e in state.events {
+        let a = slot(&mut streams, keys::stream_of(&e.vehicle_id, &e.thruster_id));
+        a.last_sequence = a.last_sequence.max(e.event_sequence);
+        a.active = is_active_state(e.to_state).then_some(e);
+    }
+    for b in state.baselines {
+        let stream = keys::stream_of(&b.vehicle_id, &b.thruster_id);
+        slot(&mut streams, stream).baseline = Some(b);
+    }
+    streams.into_values().collect()
+}
+
+/// Declares the liveliness subscribers and the handover subscriber that
+/// feed the cluster task.
+pub(super) async fn declare_inputs(
+    session: &zenoh::Session,
+    settings: &ClusterSettings,
+    inputs: &mpsc::UnboundedSender<Input>,
+) -> zenoh::Result<Vec<Box<dyn std::any::Any + Send>>> {
+    let mut held: Vec<Box<dyn std::any::Any + Send>> = Vec::new();
+    let tx = inputs.clone();
+    let vehicles = session
+        .liveliness()
+        .declare_subscriber(keys::ALL_ONLINE)
+        .history(true)
+        .callback(move |s| {
+            if let Ok(vehicle) = keys::vehicle_of_online_key(s.key_expr().as_str()) {
+                let _ = tx.send(Input::Vehicle {
+                    vehicle: vehicle.to_string(),
+                    online: s.kind() == SampleKind::Put,
+                });
+            }
+        })
+        .await?;
+    held.push(Box::new(vehicles));
+    if !settings.enabled() {
+        return Ok(held);
+    }
+    let group = settings.group.clone();
+    let tx = inputs.clone();
+    let members = session
+        .liveliness()
+        .declare_subscriber(keys::members_of(&group)?)
+        .history(true)
+        .callback(move |s| {
+            if let Ok(instance) = keys::instance_of_member_key(&group, s.key_expr().as_str()) {
+                let _ = tx.send(Input::Member {
+                    instance: instance.to_string(),
+                    alive: s.kind() == SampleKind::Put,
+                });
+            }
+        })
+        .await?;
+    held.push(Box::new(members));
+    let tx = inputs.clone();
+    let handovers = session
+        .declare_subscriber(keys::handovers_of(&settings.group)?)
+        .callback(
+            move |s| match codec::decode_handover(&s.payload().to_bytes()) {
+                Ok(h) => {
+                    let _ = tx.send(Input::Handover(Box::new(h)));
+                }
+                Err(e) => tracing::warn!(error = %e, "undecodable handover dropped"),
+            },
+        )
+        .await?;
+    held.push(Box::new(handovers));
+    Ok(held)
+}
+
+/// The queryable of `diag/cluster/{group}/state/*`: what this instance
+/// stores for a vehicle it has taken, for the vehicle's runner-up.
+pub(super) async fn declare_state(
+    session: &zenoh::Session,
+    group: &str,
+    store: Arc<EventStore>,
+    membership: Arc<Membership>,
+    me: String,
+) -> zenoh::Result<zenoh::query::Queryable<()>> {
+    let runtime = tokio::runtime::Handle::current();
+    session
+        .declare_queryable(keys::states_of(group)?)
+        .callback(move |query| {
+            let Ok(vehicle) = keys::vehicle_of_cluster_key(query.key_expr().as_str()) else {
+                return;
+            };
+            if !membership.has_taken(vehicle) {
+                return;
+            }
+            let vehicle = vehicle.to_string();
+            let store = store.clone();
+            let me = me.clone();
+            runtime.spawn_blocking(move || {
+                use zenoh::Wait;
+                match store.vehicle_state(&vehicle) {
+                    Ok(state) => {
+                        let state = v1::Handover {
+                            from_instance: me,
+                            ..state
+                        };
+                        let _ = query
+                            .reply(query.key_expr().clone(), codec::encode(&state))
+                            .wait();
+                    }
+                    Err(e) => {
+                        let _ = query.reply_err(Chain(&e).to_string()).wait();
+                    }
+                }
+            });
+        })
+        .await
+}
