@@ -120,7 +120,7 @@ pub struct StoreSettings {
     pub retain_events_per_thruster: u64,
     /// A fault restored from the store is cleared (an event to CLEARED) once
     /// the new bank has been healthy for this long of sample time after its
-    /// first sample, s.
+    /// noise warm-up, s.
     pub restore_confirm_s: f64,
 }
 
@@ -265,7 +265,7 @@ max_banks = 100000            # banks of the whole service, likewise
 path = ""                     # redb file of the event log and active faults, e.g. "/var/lib/fleetdiag/events.redb";
                               # "" = in memory: history queries for this run only, nothing survives a restart
 retain_events_per_thruster = 10000
-restore_confirm_s = 1.0       # a restored fault is cleared after this much healthy sample time of the new bank
+restore_confirm_s = 1.0       # a restored fault is cleared after this much healthy sample time of the new bank, after its noise warm-up
 
 # Several instances sharing a fleet (docs/cluster.md). Gateways declare the
 # liveliness token fleet/{vehicle}/online while connected.

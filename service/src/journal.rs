@@ -46,7 +46,7 @@ pub enum Journaled {
     /// Another member's events (replica): stored only.
     Replica(Vec<v1::FaultEvent>),
     /// Another member's commissioned baseline (replica): stored only.
-    ReplicaBaseline(v1::Baseline),
+    ReplicaBaseline(Box<v1::Baseline>),
     /// Everything a vehicle's owner stored: replaces the local copy (but
     /// for events newer than it, if `keep_newer`: heard live since).
     Replace {

@@ -41,6 +41,8 @@ pub(super) struct Membership {
     enabled: bool,
     /// Live members, this one included.
     members: RwLock<Vec<String>>,
+    /// The last assignment of the known vehicles.
+    assignment: RwLock<ownership::Assignment>,
     /// Vehicles taken (subscribed), in a group.
     taken: RwLock<BTreeSet<String>>,
 }
@@ -51,18 +53,20 @@ impl Membership {
             me: me.to_string(),
             enabled,
             members: RwLock::new(vec![me.to_string()]),
+            assignment: RwLock::default(),
             taken: RwLock::new(BTreeSet::new()),
         }
     }
 
-    /// Whether this instance answers for `vehicle`: it ranks first among
-    /// the live members (also for a vehicle that is offline now).
+    /// Whether this instance answers for `vehicle`: it is its owner (for
+    /// a vehicle the group does not know now, its highest-ranked member).
     pub(super) fn owns(&self, vehicle: &str) -> bool {
         if !self.enabled {
             return true;
         }
         let members = self.members.read().unwrap_or_else(|e| e.into_inner());
-        ownership::roles(members.iter().map(String::as_str), vehicle).0 == Some(self.me.as_str())
+        let assignment = self.assignment.read().unwrap_or_else(|e| e.into_inner());
+        assignment.owner(&members, vehicle) == Some(self.me.as_str())
     }
 
     /// Whether this instance has taken `vehicle` (its replica is current).
@@ -88,6 +92,12 @@ pub(super) enum Input {
     Handover(Box<v1::Handover>),
     /// The owner's answer to this instance's replica query.
     State(Box<v1::Handover>),
+    /// Whether another member holds (diagnoses) a vehicle this instance
+    /// now owns: the answer to its probe of the vehicle's state key.
+    Holder {
+        vehicle: String,
+        held: bool,
+    },
     Replica(Journaled),
     /// Hand every vehicle over, then report.
     Stop(oneshot::Sender<()>),
@@ -122,12 +132,11 @@ pub(super) struct Cluster {
     members: BTreeSet<String>,
     vehicles: BTreeMap<String, Presence>,
     owned: HashMap<String, Vec<zenoh::pubsub::Subscriber<()>>>,
-    /// Vehicles this instance owns, waiting for the handover of the old
-    /// owner named until the instant given.
-    waiting: HashMap<String, (Instant, String)>,
+    /// Vehicles this instance owns and does not diagnose yet: it waits
+    /// for the handover of the member that holds them, until the instant
+    /// given.
+    waiting: HashMap<String, Instant>,
     replicas: HashMap<String, Replica>,
-    /// The owner of each vehicle at the last ranking.
-    last_owner: HashMap<String, String>,
     /// Handovers heard and not yet used, with when.
     handovers: HashMap<String, (Box<v1::Handover>, Instant)>,
     /// The first ranking is done (vehicles seen after it are new).
@@ -170,7 +179,6 @@ impl Cluster {
             owned: HashMap::new(),
             waiting: HashMap::new(),
             replicas: HashMap::new(),
-            last_owner: HashMap::new(),
             handovers: HashMap::new(),
             settled: false,
         }
@@ -220,6 +228,12 @@ impl Cluster {
                 } else {
                     instance != self.me && self.members.remove(&instance)
                 };
+                if changed && !alive {
+                    // A holder waited for may be the one that vanished.
+                    for v in self.waiting.keys() {
+                        self.probe(v);
+                    }
+                }
                 if changed {
                     *self
                         .membership
@@ -271,6 +285,14 @@ impl Cluster {
                 self.journaled(item).await;
                 false
             }
+            Input::Holder { vehicle, held } => {
+                if held {
+                    tracing::info!(vehicle, "held by another member: waiting for its handover");
+                } else if self.waiting.remove(&vehicle).is_some() {
+                    self.take(&vehicle).await;
+                }
+                false
+            }
             Input::Stop(_) => false,
         }
     }
@@ -301,60 +323,71 @@ impl Cluster {
         if !self.settings.enabled() {
             return;
         }
-        let vehicles: Vec<String> = self
+        let vehicles: Vec<&str> = self
             .vehicles
             .keys()
             .filter(|v| self.settings.admits(v))
-            .cloned()
+            .map(String::as_str)
             .collect();
-        for v in vehicles {
-            let (owner, runner_up) = {
-                let (o, r) = ownership::roles(self.members.iter().map(String::as_str), &v);
-                (o.map(str::to_string), r.map(str::to_string))
-            };
-            let Some(owner) = owner else { continue };
-            let mine = owner == self.me;
-            let held = self.owned.contains_key(&v) || self.waiting.contains_key(&v);
+        let members: Vec<&str> = self.members.iter().map(String::as_str).collect();
+        let assignment = ownership::assign(&members, &vehicles);
+        for (v, (owner, runner_up)) in &assignment.roles {
+            let mine = *owner == self.me;
+            let held = self.owned.contains_key(v) || self.waiting.contains_key(v);
             if mine && !held {
-                self.acquire(&v).await;
+                self.acquire(v).await;
             } else if !mine && held {
-                self.waiting.remove(&v);
-                self.release(&v, true).await;
+                self.waiting.remove(v);
+                self.release(v, true).await;
             }
             if runner_up.as_deref() == Some(self.me.as_str()) {
-                self.replicate(&v, &owner);
+                self.replicate(v, owner);
             } else {
-                self.replicas.remove(&v);
+                self.replicas.remove(v);
             }
-            self.last_owner.insert(v, owner);
         }
+        *self
+            .membership
+            .assignment
+            .write()
+            .unwrap_or_else(|e| e.into_inner()) = assignment;
     }
 
-    /// This instance now owns `vehicle`: from the old owner's handover if
-    /// that owner is alive, else from what it stores (its replica).
+    /// This instance now owns `vehicle`. If another member holds it (a
+    /// graceful move: it answers the vehicle's state key until its
+    /// handover is out), it is taken from that member's handover; if none
+    /// does (new vehicle, or its owner vanished), at once from what this
+    /// instance stores (its replica). The probe's answer comes back as
+    /// [`Input::Holder`].
     async fn acquire(&mut self, vehicle: &str) {
-        let previous = match self.last_owner.get(vehicle) {
-            Some(o) => Some(o.clone()),
-            // Seen for the first time: a vehicle that was online before
-            // this instance joined had the owner ranked without it.
-            None if !self.settled => {
-                let others = self.members.iter().filter(|m| **m != self.me);
-                ownership::roles(others.map(String::as_str), vehicle)
-                    .0
-                    .map(str::to_string)
-            }
-            None => None,
-        };
-        let handed_over = self.handovers.contains_key(vehicle);
-        match previous {
-            Some(p) if p != self.me && self.members.contains(&p) && !handed_over => {
-                tracing::info!(vehicle, from = p, "waiting for the handover");
-                let deadline =
-                    Instant::now() + Duration::from_secs_f64(self.settings.handover_timeout_s);
-                self.waiting.insert(vehicle.to_string(), (deadline, p));
-            }
-            _ => self.take(vehicle).await,
+        if self.handovers.contains_key(vehicle) || self.members.len() == 1 {
+            self.take(vehicle).await;
+            return;
         }
+        let deadline = Instant::now() + Duration::from_secs_f64(self.settings.handover_timeout_s);
+        self.waiting.insert(vehicle.to_string(), deadline);
+        self.probe(vehicle);
+    }
+
+    /// Asks whether a member holds `vehicle`; answered by [`Input::Holder`].
+    fn probe(&self, vehicle: &str) {
+        let Ok(key) = keys::state_key(self.group(), vehicle) else {
+            return;
+        };
+        let (session, inputs, vehicle) = (
+            self.session.clone(),
+            self.inputs.clone(),
+            vehicle.to_string(),
+        );
+        tokio::spawn(async move {
+            let mut held = false;
+            if let Ok(replies) = session.get(key).timeout(Duration::from_millis(500)).await {
+                while let Ok(reply) = replies.recv_async().await {
+                    held |= reply.result().is_ok();
+                }
+            }
+            let _ = inputs.send(Input::Holder { vehicle, held });
+        });
     }
 
     /// Takes `vehicle`: the workers learn what the store holds for it,
@@ -420,11 +453,14 @@ impl Cluster {
         let Some(subscribers) = self.owned.remove(vehicle) else {
             return;
         };
-        self.membership
-            .taken
-            .write()
-            .unwrap_or_else(|e| e.into_inner())
-            .remove(vehicle);
+        // Still `taken` (answering its state key) until the handover is
+        // out: a new owner's probe then waits for it.
+        let untake = |m: &Membership| {
+            m.taken
+                .write()
+                .unwrap_or_else(|e| e.into_inner())
+                .remove(vehicle);
+        };
         for s in subscribers {
             let _ = s.undeclare().await;
         }
@@ -444,6 +480,7 @@ impl Cluster {
         }
         self.flush().await;
         if !hand_over {
+            untake(&self.membership);
             return;
         }
         let store = self.store.clone();
@@ -452,15 +489,20 @@ impl Cluster {
             Ok(Ok(state)) => state,
             Ok(Err(e)) => {
                 tracing::error!(vehicle, error = %Chain(&e), "no handover: the store was not read");
+                untake(&self.membership);
                 return;
             }
-            Err(_) => return,
+            Err(_) => {
+                untake(&self.membership);
+                return;
+            }
         };
         let handover = v1::Handover {
             from_instance: self.me.clone(),
             ..state
         };
         let Ok(key) = keys::handover_key(self.group(), vehicle) else {
+            untake(&self.membership);
             return;
         };
         let put = self
@@ -468,6 +510,7 @@ impl Cluster {
             .put(key, codec::encode(&handover))
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .await;
+        untake(&self.membership);
         match put {
             Ok(()) => tracing::info!(vehicle, "vehicle handed over"),
             Err(e) => tracing::error!(vehicle, error = %e, "handover not put"),
@@ -508,7 +551,7 @@ impl Cluster {
                         Ok((_, keys::DiagChannel::Baseline)) => codec::decode_baseline(&bytes)
                             .ok()
                             .filter(|b| b.state == v1::BaselineState::Commissioned as i32)
-                            .map(Journaled::ReplicaBaseline),
+                            .map(|b| Journaled::ReplicaBaseline(Box::new(b))),
                         _ => None,
                     };
                     if let Some(item) = item {
@@ -533,21 +576,17 @@ impl Cluster {
     /// vehicles offline for the idle timeout are forgotten.
     async fn tick(&mut self) {
         let now = Instant::now();
-        let late: Vec<(String, bool)> = self
+        let late: Vec<String> = self
             .waiting
             .iter()
-            .filter_map(|(v, (deadline, from))| {
-                let gone = !self.members.contains(from);
-                (gone || *deadline <= now).then(|| (v.clone(), gone))
-            })
+            .filter(|(_, deadline)| **deadline <= now)
+            .map(|(v, _)| v.clone())
             .collect();
-        for (v, gone) in late {
-            if !gone {
-                tracing::warn!(
-                    vehicle = v,
-                    "no handover in time: taking the vehicle from the replica"
-                );
-            }
+        for v in late {
+            tracing::warn!(
+                vehicle = v,
+                "no handover in time: taking the vehicle from the replica"
+            );
             self.waiting.remove(&v);
             self.take(&v).await;
         }
@@ -564,11 +603,11 @@ impl Cluster {
             .filter(|(_, p)| !p.online && p.since.elapsed() >= self.idle_timeout)
             .map(|(v, _)| v.clone())
             .collect();
+        let reassign = !forgotten.is_empty();
         for v in forgotten {
             self.vehicles.remove(&v);
             self.replicas.remove(&v);
             self.waiting.remove(&v);
-            self.last_owner.remove(&v);
             if let Some(subscribers) = self.owned.remove(&v) {
                 drop(subscribers);
                 self.membership
@@ -577,6 +616,9 @@ impl Cluster {
                     .unwrap_or_else(|e| e.into_inner())
                     .remove(&v);
             }
+        }
+        if reassign && self.settled {
+            self.rank().await;
         }
     }
 

@@ -21,6 +21,9 @@ pub(super) struct Router {
     pub(super) work: Arc<Vec<mpsc::Sender<Work>>>,
     pub(super) hasher: std::collections::hash_map::RandomState,
     pub(super) pending_undeclare: Arc<PendingUndeclare>,
+    /// Bytes of fleet payloads received (what a group member's share is
+    /// measured in).
+    pub(super) received_bytes: metrics::Counter,
 }
 
 /// Measurement keys that a worker has stopped using, waiting to be
@@ -89,6 +92,7 @@ impl Router {
                 return;
             }
         };
+        self.received_bytes.increment(payload.len() as u64);
         let worker = self.worker_of(stream);
         let item = Work::Payload {
             key: key.clone(),

@@ -15,7 +15,7 @@ use crate::wire;
 pub(super) struct Restored {
     /// The last stored event (its state is active).
     pub(super) event: v1::FaultEvent,
-    /// Sample time of this run's first sample of the thruster, ns.
+    /// Sample time of the new bank's first sample after its noise warm-up, ns.
     pub(super) first_sample_ns: Option<i64>,
 }
 
@@ -52,8 +52,8 @@ impl Restored {
 }
 
 /// Resolves a restored fault against the new bank: the bank's own events
-/// supersede it; a bank healthy for `confirm_ns` of sample time since its
-/// first sample clears it with an event (restored state → CLEARED).
+/// supersede it; a bank healthy for `confirm_ns` of sample time after its
+/// noise warm-up clears it with an event (restored state → CLEARED).
 pub(super) fn settle_restored(
     restored: &mut HashMap<Box<str>, Restored>,
     stream: &str,
@@ -68,6 +68,11 @@ pub(super) fn settle_restored(
     };
     if !events.is_empty() {
         restored.remove(stream);
+        return;
+    }
+    // A bank still measuring its noise declares nothing: its healthy
+    // state says nothing about the fault yet.
+    if entry.bank.detectable().is_none() {
         return;
     }
     let first = *r.first_sample_ns.get_or_insert(out.t_ns);

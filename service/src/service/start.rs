@@ -257,6 +257,7 @@ fn spawn_workers(
             work: Arc::new(work_tx),
             hasher,
             pending_undeclare,
+            received_bytes: metrics::counter!("fleetdiag_received_bytes_total"),
         },
         control: Arc::new(control_tx),
         journal,
@@ -503,6 +504,7 @@ async fn stop(workers: Workers, declared: Declared, bound: Duration) -> bool {
     // The workers are gone, and with them the journal's senders: it ends
     // once every queued event is committed and published.
     drop(workers.router);
+    drop(workers.journal_tx);
     let left = bound.saturating_sub(started.elapsed());
     drained &= tokio::time::timeout(left, workers.journal).await.is_ok();
     if !drained {

@@ -1,0 +1,531 @@
+//! Issue 21: several instances share a fleet. A router, three `fleetdiag
+//! run` processes in one group (each with its store file), a simulated
+//! fleet of 30 vehicles × 4 thrusters with faults of every kind and light
+//! noise, paced in real time, and a consumer following every event. One
+//! instance is killed (SIGKILL) during active faults and restarted, a
+//! fourth joins, one is stopped (SIGTERM); at every step each vehicle has
+//! exactly one owner, and at the end every thruster's event stream is one
+//! gapless sequence without a duplicate, which history serves once.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use fleetdiag::proto::keys::{self, ThrusterId};
+use fleetdiag::proto::{codec, v1};
+use fleetdiag_fdi::FaultKind;
+use fleetdiag_proto::convert::is_active_state;
+use fleetdiag_sim::publish::{Pacing, SimThruster, publish_fleet_with};
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, ThrusterRun};
+use fleetdiag_testkit::process::{Process, metric};
+use fleetdiag_testkit::{collect, loopback, poll_until_async, router, snapshot};
+
+const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
+const GROUP: &str = "fleet-a";
+const RUN_S: f64 = 75.0;
+
+/// 30 vehicles with unrelated ids, four thrusters each: a torque, a
+/// resistance and a speed-sensor fault, one healthy, staggered; the paper's
+/// thruster on half the vehicles and a smaller one on the rest.
+fn fleet() -> Vec<SimThruster> {
+    let mut out = Vec::new();
+    for i in 0..30u64 {
+        let vehicle = format!(
+            "{}-{}",
+            ["auv", "rov", "glider"][i as usize % 3],
+            (i * 7919) % 1000
+        );
+        for j in 0..4u64 {
+            let start_s = 4.0 + 0.13 * i as f64 + 0.4 * j as f64;
+            // Half the faults end while the cluster changes, half at the end.
+            let end_s = Some(if (i + j) % 2 == 0 { 32.0 } else { 60.0 });
+            let fault = |kind, magnitude| FaultSpec {
+                kind,
+                shape: FaultShape::Step,
+                magnitude,
+                start_s,
+                end_s,
+            };
+            let faults = match (i + j) % 4 {
+                0 => vec![fault(FaultKind::Torque, 0.25)],
+                1 => vec![fault(FaultKind::Resistance, 0.15)],
+                2 => vec![fault(FaultKind::SpeedSensor, 0.4)],
+                _ => vec![],
+            };
+            let mut run = ThrusterRun::paper(faults, 1000.0);
+            if i % 2 == 1 {
+                run.params = fleetdiag_sim::scenario::small_thruster();
+            }
+            run.noise = Noise::LIGHT;
+            run.seed = i * 16 + j;
+            run.epoch_ns = EPOCH_NS;
+            run.duration_s = RUN_S;
+            out.push(SimThruster {
+                id: ThrusterId::new(&vehicle, &format!("t{j}")).expect("id"),
+                run,
+            });
+        }
+    }
+    out
+}
+
+/// One member's config and store, started as a process.
+struct Member {
+    name: &'static str,
+    config: PathBuf,
+    metrics: String,
+    process: Option<Process>,
+}
+
+impl Member {
+    fn new(dir: &Path, name: &'static str, router: &str) -> Self {
+        let metrics = format!("127.0.0.1:{}", loopback::free_port().expect("port"));
+        let config = dir.join(format!("{name}.toml"));
+        std::fs::write(
+            &config,
+            format!(
+                "[zenoh]\nmode = \"client\"\nconnect = [\"{router}\"]\n\n\
+                 [service]\ninstance_id = \"{name}\"\nworkers = 1\nmetrics_addr = \"{metrics}\"\n\
+                 idle_timeout_s = 30.0\n\n\
+                 [store]\npath = \"{name}.redb\"\nrestore_confirm_s = 0.5\n\n\
+                 [cluster]\ngroup = \"{GROUP}\"\nlease_s = 2.0\n\n\
+                 [commissioning]\ncommission = \"off\"\n"
+            ),
+        )
+        .expect("write config");
+        Self {
+            name,
+            config,
+            metrics,
+            process: None,
+        }
+    }
+
+    fn start(&mut self) {
+        // Logs at info into a file per member (kept with the test's files).
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.config.with_extension("log"))
+            .expect("log file");
+        self.process = Some(Process::spawn(
+            std::process::Command::new(env!("CARGO_BIN_EXE_fleetdiag"))
+                .args(["run", "--config", self.config.to_str().expect("utf-8")])
+                .env("RUST_LOG", "info,zenoh=warn")
+                .env("NO_COLOR", "1")
+                .stdout(std::process::Stdio::null())
+                .stderr(log),
+            "fleetdiag run",
+        ));
+    }
+
+    fn kill(&mut self) {
+        if let Some(mut p) = self.process.take() {
+            p.kill();
+        }
+    }
+
+    fn terminate(&mut self) {
+        if let Some(mut p) = self.process.take() {
+            let pid = p.pid().to_string();
+            let sent = std::process::Command::new("kill")
+                .args(["-TERM", &pid])
+                .status()
+                .expect("kill -TERM");
+            assert!(sent.success());
+            let status = p.wait(Duration::from_secs(20));
+            assert!(status.success(), "{} exited with {status}", self.name);
+        }
+    }
+
+    fn received_bytes(&self) -> f64 {
+        metric(&self.metrics, "fleetdiag_received_bytes_total")
+    }
+}
+
+/// The members whose tokens `session` sees.
+async fn members(session: &zenoh::Session) -> BTreeSet<String> {
+    let key = keys::members_of(GROUP).expect("key");
+    let mut out = BTreeSet::new();
+    if let Ok(replies) = session.liveliness().get(&key).await {
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result()
+                && let Ok(i) = keys::instance_of_member_key(GROUP, sample.key_expr().as_str())
+            {
+                out.insert(i.to_string());
+            }
+        }
+    }
+    out
+}
+
+async fn wait_members(session: &zenoh::Session, expected: &[&str]) {
+    let want: BTreeSet<String> = expected.iter().map(|s| s.to_string()).collect();
+    poll_until_async(Duration::from_secs(30), || async {
+        (members(session).await == want).then_some(())
+    })
+    .await
+    .unwrap_or_else(|| panic!("members never became {want:?}"));
+}
+
+/// Every thruster's live status, with the number of instances answering for it.
+async fn statuses(session: &zenoh::Session) -> BTreeMap<String, (usize, v1::ThrusterStatus)> {
+    let mut out: BTreeMap<String, (usize, v1::ThrusterStatus)> = BTreeMap::new();
+    let replies = fleetdiag::watch::query_status(session, keys::ALL_STATUS)
+        .await
+        .expect("status query");
+    for s in replies.into_iter().filter(|s| !s.stale) {
+        let stream = keys::stream_of(&s.vehicle_id, &s.thruster_id);
+        let slot = out.entry(stream).or_insert((0, s.clone()));
+        slot.0 += 1;
+        slot.1 = s;
+    }
+    out
+}
+
+/// The owner of every vehicle, once each of the `fleet`'s thrusters is
+/// answered by exactly one instance among `live`, and each vehicle's
+/// thrusters by the same one.
+async fn owners(
+    session: &zenoh::Session,
+    fleet: &[SimThruster],
+    live: &[&str],
+    within: Duration,
+) -> Option<BTreeMap<String, String>> {
+    poll_until_async(within, || async {
+        let st = statuses(session).await;
+        let mut owners: BTreeMap<String, String> = BTreeMap::new();
+        for t in fleet {
+            let (n, s) = st.get(&t.id.stream())?;
+            if *n != 1 || !live.contains(&s.instance_id.as_str()) {
+                return None;
+            }
+            let o = owners
+                .entry(t.id.vehicle.clone())
+                .or_insert(s.instance_id.clone());
+            if *o != s.instance_id {
+                return None;
+            }
+        }
+        Some(owners)
+    })
+    .await
+}
+
+/// Whether every thruster with a fault active in its truth at sample time
+/// `t_s` (begun at least `settle_s` before, not yet ended) is listed active.
+fn active_faults_listed(
+    fleet: &[SimThruster],
+    st: &BTreeMap<String, (usize, v1::ThrusterStatus)>,
+    t_s: f64,
+    settle_s: f64,
+) -> Result<(), String> {
+    for t in fleet {
+        let Some(f) = t.run.faults.first() else {
+            continue;
+        };
+        let end = f.end_s.unwrap_or(f64::INFINITY);
+        if f.start_s + settle_s <= t_s && t_s + settle_s < end {
+            let state = st.get(&t.id.stream()).map(|(_, s)| s.state);
+            if !state.is_some_and(is_active_state) {
+                return Err(format!("{} at {t_s:.1} s: {state:?}", t.id));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Copies the members' logs to `$CARGO_TARGET_TMPDIR` for a failed run.
+fn keep_logs(dir: &Path) -> std::io::Result<()> {
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cluster-logs");
+    std::fs::create_dir_all(&out)?;
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        if path.extension().is_some_and(|e| e == "log") {
+            std::fs::copy(&path, out.join(path.file_name().unwrap_or_default()))?;
+        }
+    }
+    eprintln!("member logs kept in {}", out.display());
+    Ok(())
+}
+
+/// Keeps the members' logs when the test fails (or `KEEP_CLUSTER_LOGS` is set).
+struct LogsOnPanic(PathBuf);
+
+impl Drop for LogsOnPanic {
+    fn drop(&mut self) {
+        if std::thread::panicking() || std::env::var_os("KEEP_CLUSTER_LOGS").is_some() {
+            let _ = keep_logs(&self.0);
+        }
+    }
+}
+
+fn count_owned(owners: &BTreeMap<String, String>, member: &str) -> usize {
+    owners.values().filter(|o| *o == member).count()
+}
+
+fn moved(before: &BTreeMap<String, String>, after: &BTreeMap<String, String>) -> Vec<String> {
+    before
+        .iter()
+        .filter(|(v, o)| after.get(*v) != Some(*o))
+        .map(|(v, _)| v.clone())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
+    fleetdiag_testkit::logs_from_env();
+    let dir = tempfile::tempdir().expect("dir");
+    let _logs = LogsOnPanic(dir.path().to_path_buf());
+    let router_ep = format!("tcp/127.0.0.1:{}", loopback::free_port().expect("port"));
+    let _router = router(&router_ep, None).await;
+    let client = |ep: &str| loopback::config("client", None, Some(ep)).expect("config");
+    let consumer = zenoh::open(client(&router_ep)).await.expect("consumer");
+    let (_events_sub, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
+
+    let mut a = Member::new(dir.path(), "svc-a", &router_ep);
+    let mut b = Member::new(dir.path(), "svc-b", &router_ep);
+    let mut c = Member::new(dir.path(), "svc-c", &router_ep);
+    let mut d = Member::new(dir.path(), "svc-d", &router_ep);
+    a.start();
+    b.start();
+    c.start();
+    wait_members(&consumer, &["svc-a", "svc-b", "svc-c"]).await;
+
+    let fleet = fleet();
+    let gateway = zenoh::open(client(&router_ep)).await.expect("gateway");
+    let sim_fleet = fleet.clone();
+    let started = Instant::now();
+    let sim = tokio::spawn(async move {
+        publish_fleet_with(
+            &gateway,
+            &sim_fleet,
+            100,
+            Pacing::Speedup(1.0),
+            false,
+            |_| {},
+        )
+        .await
+        .expect("published")
+    });
+    let sim_s = || started.elapsed().as_secs_f64();
+
+    // Three members: every vehicle owned by exactly one, shares even.
+    let three = owners(
+        &consumer,
+        &fleet,
+        &["svc-a", "svc-b", "svc-c"],
+        Duration::from_secs(20),
+    )
+    .await
+    .expect("every vehicle owned by exactly one of three");
+    let bytes = |m: &[&Member]| m.iter().map(|m| m.received_bytes()).collect::<Vec<f64>>();
+    let first = bytes(&[&a, &b, &c]);
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let share: Vec<f64> = bytes(&[&a, &b, &c])
+        .iter()
+        .zip(&first)
+        .map(|(now, then)| now - then)
+        .collect();
+    let total: f64 = share.iter().sum();
+    eprintln!(
+        "three members: vehicles owned {:?}, measurement bytes received {share:?}",
+        ["svc-a", "svc-b", "svc-c"].map(|m| count_owned(&three, m))
+    );
+    assert!(total > 0.0, "no measurement bytes received: {share:?}");
+    for (m, s) in ["svc-a", "svc-b", "svc-c"].iter().zip(&share) {
+        let fraction = s / total;
+        assert!(
+            (0.25..=0.4167).contains(&fraction),
+            "{m} received {fraction:.3} of the bytes ({share:?}); owns {}",
+            count_owned(&three, m)
+        );
+    }
+
+    // Faults active: kill -9 one member.
+    poll_until_async(Duration::from_secs(30), || async {
+        (sim_s() > 14.0
+            && active_faults_listed(&fleet, &statuses(&consumer).await, sim_s(), 1.5).is_ok())
+        .then_some(())
+    })
+    .await
+    .expect("active faults listed before the kill");
+    let b_vehicles: Vec<String> = three
+        .iter()
+        .filter(|(_, o)| *o == "svc-b")
+        .map(|(v, _)| v.clone())
+        .collect();
+    assert!(!b_vehicles.is_empty());
+    let killed_at = Instant::now();
+    b.kill();
+    let after_kill = owners(
+        &consumer,
+        &fleet,
+        &["svc-a", "svc-c"],
+        Duration::from_secs(10),
+    )
+    .await
+    .expect("the killed member's vehicles taken over");
+    let taken_over_s = killed_at.elapsed().as_secs_f64();
+    let listed = poll_until_async(Duration::from_secs(10), || async {
+        active_faults_listed(&fleet, &statuses(&consumer).await, sim_s(), 1.5).ok()
+    })
+    .await;
+    let relisted_s = killed_at.elapsed().as_secs_f64();
+    assert!(listed.is_some(), "active faults not listed after the kill");
+    eprintln!(
+        "kill -9: vehicles taken over after {taken_over_s:.2} s, active faults listed after {relisted_s:.2} s"
+    );
+    assert!(taken_over_s <= 5.0, "takeover took {taken_over_s:.2} s");
+    assert!(
+        relisted_s <= 5.0,
+        "active faults re-listed after {relisted_s:.2} s"
+    );
+    assert!(b_vehicles.iter().all(|v| after_kill[v] != "svc-b"));
+
+    // Restarted on its store: it takes its share back by handovers.
+    b.start();
+    wait_members(&consumer, &["svc-a", "svc-b", "svc-c"]).await;
+    let back = owners(
+        &consumer,
+        &fleet,
+        &["svc-a", "svc-b", "svc-c"],
+        Duration::from_secs(15),
+    )
+    .await
+    .expect("every vehicle owned by one of three after the restart");
+    assert_eq!(
+        back, three,
+        "the restarted member's share is not the one it had"
+    );
+
+    // A fourth joins: only vehicles moving to it, and few others, move.
+    d.start();
+    wait_members(&consumer, &["svc-a", "svc-b", "svc-c", "svc-d"]).await;
+    let four = owners(
+        &consumer,
+        &fleet,
+        &["svc-a", "svc-b", "svc-c", "svc-d"],
+        Duration::from_secs(15),
+    )
+    .await
+    .expect("every vehicle owned by one of four");
+    let to_d = count_owned(&four, "svc-d");
+    let moved_on_join = moved(&three, &four);
+    eprintln!(
+        "join: {} vehicles moved, {to_d} of them to the new member",
+        moved_on_join.len()
+    );
+    assert!((7..=8).contains(&to_d), "svc-d owns {to_d} of 30");
+    assert!(
+        moved_on_join.len() <= to_d + to_d / 2 + 1,
+        "{} vehicles moved for {to_d} to the new member",
+        moved_on_join.len()
+    );
+    active_faults_listed(&fleet, &statuses(&consumer).await, sim_s(), 1.5)
+        .expect("listed after the join");
+
+    // One stops gracefully.
+    a.terminate();
+    wait_members(&consumer, &["svc-b", "svc-c", "svc-d"]).await;
+    let after_stop = owners(
+        &consumer,
+        &fleet,
+        &["svc-b", "svc-c", "svc-d"],
+        Duration::from_secs(15),
+    )
+    .await
+    .expect("every vehicle owned by one of three after the stop");
+    let moved_on_stop = moved(&four, &after_stop);
+    let a_had = count_owned(&four, "svc-a");
+    eprintln!(
+        "stop: {} vehicles moved, {a_had} of them the stopped member's",
+        moved_on_stop.len()
+    );
+    assert!(
+        moved_on_stop.len() <= a_had + a_had / 2 + 1,
+        "{} vehicles moved for the {a_had} of the stopped member",
+        moved_on_stop.len()
+    );
+    active_faults_listed(&fleet, &statuses(&consumer).await, sim_s(), 1.5)
+        .expect("listed after the stop");
+
+    // The run ends: its gateway's presence goes, the statuses say offline.
+    let report = tokio::time::timeout(Duration::from_secs(120), sim)
+        .await
+        .expect("the run ends")
+        .expect("the publisher task");
+    assert!(report.batches > 0);
+    poll_until_async(Duration::from_secs(10), || async {
+        let st = statuses(&consumer).await;
+        (st.len() == fleet.len() && st.values().all(|(_, s)| s.vehicle_offline)).then_some(())
+    })
+    .await
+    .expect("every thruster reported offline once its gateway left");
+
+    // One gapless stream per thruster, no duplicate, every event in history once.
+    let final_status = statuses(&consumer).await;
+    let missing = |seen: &[v1::FaultEvent]| -> Vec<String> {
+        fleet
+            .iter()
+            .filter(|t| {
+                let last = final_status[&t.id.stream()].1.last_event_sequence;
+                last > 0
+                    && !seen.iter().any(|e| {
+                        e.vehicle_id == t.id.vehicle
+                            && e.thruster_id == t.id.thruster
+                            && e.event_sequence == last
+                    })
+            })
+            .map(|t| {
+                let (_, s) = &final_status[&t.id.stream()];
+                format!(
+                    "{} (last {} on {})",
+                    t.id, s.last_event_sequence, s.instance_id
+                )
+            })
+            .collect()
+    };
+    let seen = poll_until_async(Duration::from_secs(15), || async {
+        let seen = snapshot(&events);
+        missing(&seen).is_empty().then_some(seen)
+    })
+    .await
+    .unwrap_or_else(|| {
+        let _ = keep_logs(dir.path());
+        panic!(
+            "last events never arrived: {:?}",
+            missing(&snapshot(&events))
+        )
+    });
+    let history = fleetdiag::watch::query_history(&consumer, keys::ALL_HISTORY)
+        .await
+        .expect("history");
+    let mut faulty_with_events = 0;
+    for t in &fleet {
+        let mine =
+            |e: &&v1::FaultEvent| e.vehicle_id == t.id.vehicle && e.thruster_id == t.id.thruster;
+        let live: Vec<u64> = seen.iter().filter(mine).map(|e| e.event_sequence).collect();
+        let last = final_status[&t.id.stream()].1.last_event_sequence;
+        let mut sorted = live.clone();
+        sorted.sort_unstable();
+        let expected: Vec<u64> = (1..=last).collect();
+        assert_eq!(sorted, expected, "{}: events seen {live:?}", t.id);
+        let stored: Vec<u64> = history
+            .iter()
+            .filter(mine)
+            .map(|e| e.event_sequence)
+            .collect();
+        assert_eq!(stored, expected, "{}: history", t.id);
+        if !t.run.faults.is_empty() && last > 0 {
+            faulty_with_events += 1;
+        }
+    }
+    assert!(
+        faulty_with_events >= 80,
+        "only {faulty_with_events} faulty thrusters had events"
+    );
+    c.kill();
+    b.kill();
+    d.kill();
+}
