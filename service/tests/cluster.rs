@@ -17,19 +17,19 @@ use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::convert::is_active_state;
 use fleetdiag_sim::publish::{Pacing, SimThruster, publish_fleet_with};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, ThrusterRun};
+use fleetdiag_testkit::partition::Partition;
 use fleetdiag_testkit::process::{Process, metric};
 use fleetdiag_testkit::{collect, loopback, poll_until_async, router, snapshot};
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
 const GROUP: &str = "fleet-a";
-const RUN_S: f64 = 75.0;
-
-/// 30 vehicles with unrelated ids, four thrusters each: a torque, a
-/// resistance and a speed-sensor fault, one healthy, staggered; the paper's
-/// thruster on half the vehicles and a smaller one on the rest.
-fn fleet() -> Vec<SimThruster> {
+/// `vehicles` vehicles with unrelated ids, four thrusters each: a torque, a
+/// resistance and a speed-sensor fault, one healthy, staggered; half of the
+/// faults end at `ends[0]` s, the rest at `ends[1]`; the paper's thruster
+/// on half the vehicles and a smaller one on the rest; `run_s` s long.
+fn fleet(vehicles: u64, run_s: f64, ends: [f64; 2]) -> Vec<SimThruster> {
     let mut out = Vec::new();
-    for i in 0..30u64 {
+    for i in 0..vehicles {
         let vehicle = format!(
             "{}-{}",
             ["auv", "rov", "glider"][i as usize % 3],
@@ -38,7 +38,7 @@ fn fleet() -> Vec<SimThruster> {
         for j in 0..4u64 {
             let start_s = 4.0 + 0.13 * i as f64 + 0.4 * j as f64;
             // Half the faults end while the cluster changes, half at the end.
-            let end_s = Some(if (i + j) % 2 == 0 { 32.0 } else { 60.0 });
+            let end_s = Some(ends[((i + j) % 2) as usize]);
             let fault = |kind, magnitude| FaultSpec {
                 kind,
                 shape: FaultShape::Step,
@@ -59,7 +59,7 @@ fn fleet() -> Vec<SimThruster> {
             run.noise = Noise::LIGHT;
             run.seed = i * 16 + j;
             run.epoch_ns = EPOCH_NS;
-            run.duration_s = RUN_S;
+            run.duration_s = run_s;
             out.push(SimThruster {
                 id: ThrusterId::new(&vehicle, &format!("t{j}")).expect("id"),
                 run,
@@ -235,6 +235,74 @@ fn active_faults_listed(
     Ok(())
 }
 
+/// Checks that the consumer saw one gapless stream without a duplicate per
+/// thruster, up to the last sequence in its status, and that history
+/// serves the same events once; returns how many faulty thrusters had events.
+async fn assert_one_gapless_stream_each(
+    consumer: &zenoh::Session,
+    fleet: &[SimThruster],
+    events: &fleetdiag_testkit::Collected<v1::FaultEvent>,
+) -> usize {
+    // One gapless stream per thruster, no duplicate, every event in history once.
+    let final_status = statuses(consumer).await;
+    let missing = |seen: &[v1::FaultEvent]| -> Vec<String> {
+        fleet
+            .iter()
+            .filter(|t| {
+                let last = final_status[&t.id.stream()].1.last_event_sequence;
+                last > 0
+                    && !seen.iter().any(|e| {
+                        e.vehicle_id == t.id.vehicle
+                            && e.thruster_id == t.id.thruster
+                            && e.event_sequence == last
+                    })
+            })
+            .map(|t| {
+                let (_, s) = &final_status[&t.id.stream()];
+                format!(
+                    "{} (last {} on {})",
+                    t.id, s.last_event_sequence, s.instance_id
+                )
+            })
+            .collect()
+    };
+    let seen = poll_until_async(Duration::from_secs(15), || async {
+        let seen = snapshot(events);
+        missing(&seen).is_empty().then_some(seen)
+    })
+    .await
+    .unwrap_or_else(|| {
+        panic!(
+            "last events never arrived: {:?}",
+            missing(&snapshot(events))
+        )
+    });
+    let history = fleetdiag::watch::query_history(consumer, keys::ALL_HISTORY)
+        .await
+        .expect("history");
+    let mut faulty_with_events = 0;
+    for t in fleet {
+        let mine =
+            |e: &&v1::FaultEvent| e.vehicle_id == t.id.vehicle && e.thruster_id == t.id.thruster;
+        let live: Vec<u64> = seen.iter().filter(mine).map(|e| e.event_sequence).collect();
+        let last = final_status[&t.id.stream()].1.last_event_sequence;
+        let mut sorted = live.clone();
+        sorted.sort_unstable();
+        let expected: Vec<u64> = (1..=last).collect();
+        assert_eq!(sorted, expected, "{}: events seen {live:?}", t.id);
+        let stored: Vec<u64> = history
+            .iter()
+            .filter(mine)
+            .map(|e| e.event_sequence)
+            .collect();
+        assert_eq!(stored, expected, "{}: history", t.id);
+        if !t.run.faults.is_empty() && last > 0 {
+            faulty_with_events += 1;
+        }
+    }
+    faulty_with_events
+}
+
 /// Copies the members' logs to `$CARGO_TARGET_TMPDIR` for a failed run.
 fn keep_logs(dir: &Path) -> std::io::Result<()> {
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cluster-logs");
@@ -292,7 +360,7 @@ async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
     c.start();
     wait_members(&consumer, &["svc-a", "svc-b", "svc-c"]).await;
 
-    let fleet = fleet();
+    let fleet = fleet(30, 75.0, [32.0, 60.0]);
     let gateway = zenoh::open(client(&router_ep)).await.expect("gateway");
     let sim_fleet = fleet.clone();
     let started = Instant::now();
@@ -463,64 +531,7 @@ async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
     .await
     .expect("every thruster reported offline once its gateway left");
 
-    // One gapless stream per thruster, no duplicate, every event in history once.
-    let final_status = statuses(&consumer).await;
-    let missing = |seen: &[v1::FaultEvent]| -> Vec<String> {
-        fleet
-            .iter()
-            .filter(|t| {
-                let last = final_status[&t.id.stream()].1.last_event_sequence;
-                last > 0
-                    && !seen.iter().any(|e| {
-                        e.vehicle_id == t.id.vehicle
-                            && e.thruster_id == t.id.thruster
-                            && e.event_sequence == last
-                    })
-            })
-            .map(|t| {
-                let (_, s) = &final_status[&t.id.stream()];
-                format!(
-                    "{} (last {} on {})",
-                    t.id, s.last_event_sequence, s.instance_id
-                )
-            })
-            .collect()
-    };
-    let seen = poll_until_async(Duration::from_secs(15), || async {
-        let seen = snapshot(&events);
-        missing(&seen).is_empty().then_some(seen)
-    })
-    .await
-    .unwrap_or_else(|| {
-        let _ = keep_logs(dir.path());
-        panic!(
-            "last events never arrived: {:?}",
-            missing(&snapshot(&events))
-        )
-    });
-    let history = fleetdiag::watch::query_history(&consumer, keys::ALL_HISTORY)
-        .await
-        .expect("history");
-    let mut faulty_with_events = 0;
-    for t in &fleet {
-        let mine =
-            |e: &&v1::FaultEvent| e.vehicle_id == t.id.vehicle && e.thruster_id == t.id.thruster;
-        let live: Vec<u64> = seen.iter().filter(mine).map(|e| e.event_sequence).collect();
-        let last = final_status[&t.id.stream()].1.last_event_sequence;
-        let mut sorted = live.clone();
-        sorted.sort_unstable();
-        let expected: Vec<u64> = (1..=last).collect();
-        assert_eq!(sorted, expected, "{}: events seen {live:?}", t.id);
-        let stored: Vec<u64> = history
-            .iter()
-            .filter(mine)
-            .map(|e| e.event_sequence)
-            .collect();
-        assert_eq!(stored, expected, "{}: history", t.id);
-        if !t.run.faults.is_empty() && last > 0 {
-            faulty_with_events += 1;
-        }
-    }
+    let faulty_with_events = assert_one_gapless_stream_each(&consumer, &fleet, &events).await;
     assert!(
         faulty_with_events >= 80,
         "only {faulty_with_events} faulty thrusters had events"
@@ -528,4 +539,101 @@ async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
     c.kill();
     b.kill();
     d.kill();
+}
+
+/// Two members on two routers, the vehicles' gateway and the consumer on
+/// the first; the link between the routers is cut for 10 s and healed.
+/// While cut, the first member diagnoses every vehicle from its replicas;
+/// healed, the vehicles go back by handovers, and every thruster's stream
+/// stays one gapless sequence without a duplicate.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_partitioned_group_heals_into_one_owner_per_vehicle_and_gapless_streams() {
+    fleetdiag_testkit::logs_from_env();
+    let dir = tempfile::tempdir().expect("dir");
+    let _logs = LogsOnPanic(dir.path().to_path_buf());
+    let r1 = format!("tcp/127.0.0.1:{}", loopback::free_port().expect("port"));
+    let _router_1 = router(&r1, None).await;
+    let relay = Partition::relay(r1.trim_start_matches("tcp/")).await;
+    let r2 = format!("tcp/127.0.0.1:{}", loopback::free_port().expect("port"));
+    let _router_2 = router(&r2, Some(&relay.endpoint())).await;
+    let client = |ep: &str| loopback::config("client", None, Some(ep)).expect("config");
+    let consumer = zenoh::open(client(&r1)).await.expect("consumer");
+    let (_events_sub, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
+    let mut a = Member::new(dir.path(), "svc-a", &r1);
+    let mut b = Member::new(dir.path(), "svc-b", &r2);
+    a.start();
+    b.start();
+    wait_members(&consumer, &["svc-a", "svc-b"]).await;
+
+    let fleet = fleet(12, 45.0, [18.0, 38.0]);
+    let gateway = zenoh::open(client(&r1)).await.expect("gateway");
+    let sim_fleet = fleet.clone();
+    let started = Instant::now();
+    let sim = tokio::spawn(async move {
+        publish_fleet_with(
+            &gateway,
+            &sim_fleet,
+            100,
+            Pacing::Speedup(1.0),
+            false,
+            |_| {},
+        )
+        .await
+        .expect("published")
+    });
+    let sim_s = || started.elapsed().as_secs_f64();
+    let two = owners(
+        &consumer,
+        &fleet,
+        &["svc-a", "svc-b"],
+        Duration::from_secs(20),
+    )
+    .await
+    .expect("every vehicle owned by exactly one of two");
+    assert!(count_owned(&two, "svc-b") > 0);
+    poll_until_async(Duration::from_secs(30), || async {
+        (sim_s() > 10.0
+            && active_faults_listed(&fleet, &statuses(&consumer).await, sim_s(), 1.5).is_ok())
+        .then_some(())
+    })
+    .await
+    .expect("active faults listed before the partition");
+
+    relay.cut();
+    wait_members(&consumer, &["svc-a"]).await;
+    owners(&consumer, &fleet, &["svc-a"], Duration::from_secs(10))
+        .await
+        .expect("the first side's member took every vehicle it sees");
+    let cut_until = sim_s() + 10.0;
+    poll_until_async(Duration::from_secs(20), || async {
+        let st = statuses(&consumer).await;
+        (sim_s() > cut_until && active_faults_listed(&fleet, &st, sim_s(), 1.5).is_ok())
+            .then_some(())
+    })
+    .await
+    .expect("active faults listed during the partition");
+
+    relay.heal();
+    wait_members(&consumer, &["svc-a", "svc-b"]).await;
+    let healed = owners(
+        &consumer,
+        &fleet,
+        &["svc-a", "svc-b"],
+        Duration::from_secs(15),
+    )
+    .await
+    .expect("every vehicle owned by exactly one of two after the heal");
+    assert_eq!(healed, two, "the healed group's owners");
+
+    tokio::time::timeout(Duration::from_secs(90), sim)
+        .await
+        .expect("the run ends")
+        .expect("the publisher task");
+    let faulty_with_events = assert_one_gapless_stream_each(&consumer, &fleet, &events).await;
+    assert!(
+        faulty_with_events >= 30,
+        "only {faulty_with_events} faulty thrusters had events"
+    );
+    a.kill();
+    b.kill();
 }

@@ -259,8 +259,22 @@ impl Cluster {
                 was.is_none()
             }
             Input::Handover(h) => {
+                if h.from_instance == self.me {
+                    return false;
+                }
                 let vehicle = h.vehicle_id.clone();
                 tracing::info!(vehicle, from = h.from_instance, "handover heard");
+                if self.owned.contains_key(&vehicle) {
+                    // Both held it (a partition healed): merged, so that
+                    // the numbering continues after both.
+                    self.journaled(Journaled::Replace {
+                        state: h,
+                        keep_newer: true,
+                    })
+                    .await;
+                    self.adopt_stored(&vehicle).await;
+                    return false;
+                }
                 self.handovers.insert(vehicle.clone(), (h, Instant::now()));
                 if self.waiting.remove(&vehicle).is_some() {
                     self.take(&vehicle).await;
@@ -390,19 +404,9 @@ impl Cluster {
         });
     }
 
-    /// Takes `vehicle`: the workers learn what the store holds for it,
-    /// then its measurement and model keys are subscribed.
-    async fn take(&mut self, vehicle: &str) {
-        if self.owned.contains_key(vehicle) {
-            return;
-        }
-        if let Some((h, _)) = self.handovers.remove(vehicle) {
-            self.journaled(Journaled::Replace {
-                state: h,
-                keep_newer: false,
-            })
-            .await;
-        }
+    /// Once the journal has stored what is queued, tells the workers what
+    /// the store holds for `vehicle`'s streams ([`Control::Adopt`]).
+    async fn adopt_stored(&self, vehicle: &str) {
         self.flush().await;
         let store = self.store.clone();
         let v = vehicle.to_string();
@@ -427,6 +431,22 @@ impl Cluster {
                 let _ = tx.send(Control::Adopt(streams)).await;
             }
         }
+    }
+
+    /// Takes `vehicle`: the workers learn what the store holds for it,
+    /// then its measurement and model keys are subscribed.
+    async fn take(&mut self, vehicle: &str) {
+        if self.owned.contains_key(vehicle) {
+            return;
+        }
+        if let Some((h, _)) = self.handovers.remove(vehicle) {
+            self.journaled(Journaled::Replace {
+                state: h,
+                keep_newer: false,
+            })
+            .await;
+        }
+        self.adopt_stored(vehicle).await;
         let mut subscribers = Vec::new();
         for key in keys::vehicle_subscriptions(vehicle).into_iter().flatten() {
             let r = self.router.clone();

@@ -6,6 +6,7 @@
 use std::time::{Duration, Instant};
 
 pub mod harness;
+pub mod partition;
 pub mod process;
 pub mod sessions;
 
