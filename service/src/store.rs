@@ -509,6 +509,44 @@ mod tests {
     }
 
     #[test]
+    fn a_replica_keeps_the_events_it_heard_after_the_state_was_read() {
+        let replica = EventStore::open(None, 100).expect("store");
+        // Heard live: the owner's events 3 and 4, before its state (up to 2) arrives.
+        replica
+            .append(&[
+                event("t1", 3, DiagnosisState::Cleared, 30),
+                event("t1", 4, DiagnosisState::Detected, 40),
+            ])
+            .expect("append");
+        let owner = EventStore::open(None, 100).expect("store");
+        owner
+            .append(&[
+                event("t1", 1, DiagnosisState::Detected, 10),
+                event("t1", 2, DiagnosisState::Isolated, 20),
+            ])
+            .expect("append");
+        let state = owner.vehicle_state("auv-1").expect("state");
+        replica.replace_vehicle(&state, true).expect("replace");
+        let log: Vec<u64> = replica
+            .history("auv-1/thruster/t1", &HistoryRange::default())
+            .expect("read")
+            .iter()
+            .map(|e| e.event_sequence)
+            .collect();
+        assert_eq!(log, [1, 2, 3, 4]);
+        let active = replica.active().expect("read");
+        assert_eq!(active.len(), 1);
+        assert_eq!(active[0].event_sequence, 4);
+        // Authoritative (a handover): what the owner did not store goes.
+        replica.replace_vehicle(&state, false).expect("replace");
+        assert_eq!(
+            replica.last_sequences().expect("read"),
+            [("auv-1/thruster/t1".to_string(), 2)]
+        );
+        assert_eq!(replica.active().expect("read")[0].event_sequence, 2);
+    }
+
+    #[test]
     fn events_survive_reopening_and_active_faults_follow_the_last_event() {
         let dir = tempfile::tempdir().expect("dir");
         let path = dir.path().join("sub/events.redb");
