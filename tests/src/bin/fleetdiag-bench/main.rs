@@ -21,11 +21,13 @@
 //! With `--repeat N` every figure but memory is measured N times and shown
 //! as median [min–max]: this machine's figures move by tens of percent from
 //! run to run. Single figures: `core` (in-process step and decode),
-//! `latency RATE` (RATE background samples/s), `blast`/`sink`/`service`
+//! `latency RATE` (RATE background samples/s), `group BATCH THRUSTERS
+//! MEMBERS` (a service group through a router), `blast`/`sink`/`service`
 //! (the parts, for profiling), and `report BENCH.json --into
 //! docs/performance.md` (the figures of a `--json` run, regenerated into
 //! the document).
 
+mod group;
 mod report;
 
 use std::io::{BufRead, Write};
@@ -156,8 +158,22 @@ async fn service(endpoint: &str, store: Option<&str>) {
         .map_or(String::new(), |n| format!("declared_streams = {n}\n"));
     // The simulated plants are their datasheets and the latency rows compare
     // with a datasheet bank in process: no commissioning window.
+    // FLEETDIAG_BENCH_GROUP=NAME: a member of group NAME, a client of the
+    // router at `endpoint`, with instance id FLEETDIAG_BENCH_INSTANCE.
+    let (zenoh, instance, cluster) = match std::env::var(group::GROUP_ENV) {
+        Ok(g) => (
+            format!("mode = \"client\"\nconnect = [\"{endpoint}\"]\n"),
+            std::env::var(group::INSTANCE_ENV).unwrap_or_else(|_| "member".into()),
+            format!("[cluster]\ngroup = \"{g}\"\n"),
+        ),
+        Err(_) => (
+            format!("mode = \"peer\"\nlisten = [\"{endpoint}\"]\n"),
+            "bench".to_string(),
+            String::new(),
+        ),
+    };
     let text = format!(
-        "[zenoh]\nmode = \"peer\"\nlisten = [\"{endpoint}\"]\n{declared}[service]\ninstance_id = \"bench\"\nqueue_capacity = 4096\nmax_thrusters_per_vehicle = 100\nidle_timeout_s = 3600.0\nworkers = {}\n{store}\n[commissioning]\ncommission = \"off\"\n",
+        "[zenoh]\n{zenoh}{declared}{cluster}[service]\ninstance_id = \"{instance}\"\nqueue_capacity = 4096\nmax_thrusters_per_vehicle = 100\nidle_timeout_s = 3600.0\nworkers = {}\n{store}\n[commissioning]\ncommission = \"off\"\n",
         std::env::var("FLEETDIAG_BENCH_WORKERS").unwrap_or_else(|_| "0".into())
     );
     let config = ServiceConfig::parse(&text, "bench")
@@ -397,28 +413,20 @@ fn search_start(batch: usize) -> f64 {
     }
 }
 
-/// Highest rate the service takes with zero loss, the service under
-/// `SCHED_FIFO` `realtime_priority` (0: normal scheduling).
-async fn service_capacity(
-    batch: usize,
-    thrusters: usize,
+/// The highest rate at which every sample put on `pubs` (one per thruster
+/// of `payloads`) is accepted, as `session` counts them in the statuses;
+/// the trials start at batch `next_batch`, after `accepted_before` samples
+/// were accepted. First unpaced (if nothing
+/// is lost, the transport is the limit), then a bisection from `start_rate`.
+async fn search_zero_loss(
+    session: &zenoh::Session,
+    pubs: &[Publisher<'static>],
+    payloads: &Payloads,
     trial_s: f64,
     start_rate: f64,
-    realtime_priority: u8,
+    (mut next_batch, mut accepted_before): (u64, u64),
 ) -> f64 {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let child = ChildProc::spawn_env(
-        &["service", &endpoint],
-        &[(REALTIME_ENV, realtime_priority.to_string())],
-    );
-    let session = zenoh::open(zconfig(None, Some(&endpoint)))
-        .await
-        .expect("open");
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let payloads = Payloads::new(thrusters, batch, "bench-");
-    let pubs = publishers(&session, &payloads.keys).await;
-    let mut next_batch = 0u64;
-    let mut accepted_before = 0u64;
+    let (batch, thrusters) = (payloads.batch, payloads.ids.len());
     let mut best = 0.0f64;
     let mut worst_fail = f64::INFINITY;
     let mut rate;
@@ -431,8 +439,8 @@ async fn service_capacity(
         let msgs = payloads.rounds(next_batch, rounds);
         next_batch += rounds;
         let sent = (msgs.len() * batch) as u64;
-        let wall = blast(&pubs, msgs, None).await;
-        let total = wait_accepted(&session, accepted_before + sent, Duration::from_secs(5)).await;
+        let wall = blast(pubs, msgs, None).await;
+        let total = wait_accepted(session, accepted_before + sent, Duration::from_secs(5)).await;
         let ok = total >= accepted_before + sent;
         let achieved = sent as f64 / wall;
         accepted_before = total;
@@ -441,8 +449,6 @@ async fn service_capacity(
             if ok { "zero loss" } else { "LOSS" }
         );
         if ok {
-            let _ = session.close().await;
-            child.finish();
             return achieved;
         }
         rate = start_rate.min(achieved);
@@ -455,9 +461,9 @@ async fn service_capacity(
         next_batch += rounds;
         let sent = (msgs.len() * batch) as u64;
         let rate_msgs = rate / batch as f64;
-        let wall = blast(&pubs, msgs, Some(rate_msgs)).await;
+        let wall = blast(pubs, msgs, Some(rate_msgs)).await;
         let achieved = sent as f64 / wall;
-        let total = wait_accepted(&session, accepted_before + sent, Duration::from_secs(3)).await;
+        let total = wait_accepted(session, accepted_before + sent, Duration::from_secs(3)).await;
         let ok = total >= accepted_before + sent;
         accepted_before = total;
         eprintln!(
@@ -483,6 +489,30 @@ async fn service_capacity(
             break;
         }
     }
+    best
+}
+
+/// Highest rate the service takes with zero loss, the service under
+/// `SCHED_FIFO` `realtime_priority` (0: normal scheduling).
+async fn service_capacity(
+    batch: usize,
+    thrusters: usize,
+    trial_s: f64,
+    start_rate: f64,
+    realtime_priority: u8,
+) -> f64 {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let child = ChildProc::spawn_env(
+        &["service", &endpoint],
+        &[(REALTIME_ENV, realtime_priority.to_string())],
+    );
+    let session = zenoh::open(zconfig(None, Some(&endpoint)))
+        .await
+        .expect("open");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let payloads = Payloads::new(thrusters, batch, "bench-");
+    let pubs = publishers(&session, &payloads.keys).await;
+    let best = search_zero_loss(&session, &pubs, &payloads, trial_s, start_rate, (0, 0)).await;
     let _ = session.close().await;
     child.finish();
     best
@@ -1040,6 +1070,27 @@ fn main() {
                 service_capacity(batch, thrusters, 2.0, search_start(batch), priority).await;
             println!(
                 "service batch {batch}, {thrusters} thrusters, SCHED_FIFO {priority}: {rate:.0} samples/s with zero loss"
+            );
+        }),
+        // `group BATCH THRUSTERS MEMBERS`: a service group's zero-loss
+        // capacity through a router, and each member's share.
+        Some("group") => rt.block_on(async {
+            let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
+            let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
+            let members: usize = args.get(3).and_then(|m| m.parse().ok()).unwrap_or(2);
+            let run = group::group_capacity(batch, thrusters, members).await;
+            let shares: Vec<String> = run
+                .shares
+                .iter()
+                .map(|(m, f)| format!("{m} {:.1}%", 100.0 * f))
+                .collect();
+            println!(
+                "group of {members}, batch {batch}, {thrusters} thrusters through a router: {:.0} samples/s with zero loss; shares {}; CPU per sample: members {:.0} ns, publisher and router {:.0} ns; {:.1} bytes per sample",
+                run.samples_per_s,
+                shares.join(", "),
+                run.members_cpu_ns,
+                run.publisher_and_router_cpu_ns,
+                run.bytes_per_sample
             );
         }),
         // `raw BATCH`: the raw baselines alone (count-only, then decoding).
