@@ -404,3 +404,76 @@ async fn bursts_through_the_shipped_router_lose_nothing() {
     }
     stop_all(service, [consumer, auv1, router]).await;
 }
+
+/// Issue 21 through the shipped router's access control: two members of a
+/// group (the shipped service config with a group, the service's
+/// credentials) share two vehicles (their own credentials, presence tokens
+/// included), one each; one member stops and the other takes its vehicle
+/// by the handover, with its commissioned baseline.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_group_shares_vehicles_through_the_shipped_router() {
+    logs_from_env();
+    let d = Deploy::new(false);
+    let router = d.router().await;
+    let member = |name: &str| {
+        let mut config = ServiceConfig::load(&d.path("service/fleetdiag.toml"))
+            .expect("shipped service config parses");
+        config.service.instance_id = name.to_string();
+        config.cluster.group = "shore".to_string();
+        config.store.path = format!("{name}.redb");
+        config.resolve(&d.path("service")).expect("resolves")
+    };
+    let one = fleetdiag_testkit::harness::spawn(member("shore-1")).await;
+    let two = fleetdiag_testkit::harness::spawn(member("shore-2")).await;
+    let consumer = d.client("consumer-client.json5").await;
+    let auv1 = d.client("vehicle-auv-1-client.json5").await;
+    let auv2 = d.client("vehicle-auv-2-client.json5").await;
+    let run = |v: &str, s: f64| {
+        let mut t = vehicle_run(v, "t0", None);
+        t.run.duration_s = s;
+        t
+    };
+    let (r1, r2) = (run("auv-1", 12.0), run("auv-2", 12.0));
+    let (s1, s2) = tokio::join!(
+        publish_fleet(&auv1, std::slice::from_ref(&r1), 100, None),
+        publish_fleet(&auv2, std::slice::from_ref(&r2), 100, None)
+    );
+    let (s1, s2) = (s1.expect("published"), s2.expect("published"));
+    let st1 = wait_status(&consumer, &r1.id, s1.samples).await;
+    let st2 = wait_status(&consumer, &r2.id, s2.samples).await;
+    assert_eq!(st1.len(), 1, "auv-1 answered once: {st1:?}");
+    assert_eq!(st2.len(), 1, "auv-2 answered once: {st2:?}");
+    assert_ne!(st1[0].instance_id, st2[0].instance_id, "one vehicle each");
+    assert_eq!(st1[0].samples_accepted, s1.samples);
+    assert_eq!(
+        st1[0].baseline.as_ref().map(|b| b.state),
+        Some(v1::BaselineState::Commissioned as i32)
+    );
+    // auv-1's owner stops: the other takes auv-1 from its handover.
+    let (leaving, staying) = if st1[0].instance_id == one.instance {
+        (one, two)
+    } else {
+        (two, one)
+    };
+    tokio::time::timeout(TIMEOUT, leaving.stop())
+        .await
+        .expect("stops")
+        .expect("ran");
+    let again = run("auv-1", 2.0);
+    wait_subscribed(&auv1, &again.id.measurements_key()).await;
+    let s = publish_fleet(&auv1, std::slice::from_ref(&again), 100, None)
+        .await
+        .expect("published");
+    let st = wait_status(&consumer, &again.id, s.samples).await;
+    assert_eq!(st.len(), 1, "{st:?}");
+    assert_eq!(st[0].instance_id, staying.instance);
+    assert_eq!(st[0].samples_accepted, s.samples);
+    // 2 s of data cannot commission: the baseline came with the handover.
+    assert_eq!(
+        st[0].baseline.as_ref().map(|b| b.state),
+        Some(v1::BaselineState::Commissioned as i32),
+        "{:?}",
+        st[0].baseline
+    );
+    stop_all(staying, [consumer, auv1, auv2, router]).await;
+}
