@@ -442,6 +442,12 @@ impl LoadedConfig {
         })
     }
 
+    /// Whether a `[[thrusters]]` pattern gives the thruster its model
+    /// (else the default model).
+    pub fn has_pattern_for(&self, vehicle: &str, thruster: &str) -> bool {
+        self.pattern_for(vehicle, thruster).is_some()
+    }
+
     /// The model configured for a thruster (announcements aside).
     pub fn model_for(&self, vehicle: &str, thruster: &str) -> &ModelFile {
         self.pattern_for(vehicle, thruster)

@@ -249,6 +249,21 @@ impl EventStore {
         Ok(out)
     }
 
+    /// The last stored event of every thruster (active or not), in stream order.
+    pub fn last_events(&self) -> Result<Vec<v1::FaultEvent>, StoreError> {
+        let tx = self.db.begin_read().map_err(failed)?;
+        let sequences = tx.open_table(SEQUENCES).map_err(failed)?;
+        let events = tx.open_table(EVENTS).map_err(failed)?;
+        let mut out = Vec::new();
+        for row in sequences.iter().map_err(failed)? {
+            let (stream, last) = row.map_err(failed)?;
+            if let Some(bytes) = events.get((stream.value(), last.value())).map_err(failed)? {
+                out.push(codec::decode_event(bytes.value())?);
+            }
+        }
+        Ok(out)
+    }
+
     /// Every stream (`{vehicle}/thruster/{thruster}`) with stored events,
     /// with its last event sequence number, in stream order.
     pub fn last_sequences(&self) -> Result<Vec<(String, u64)>, StoreError> {

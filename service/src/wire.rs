@@ -95,7 +95,47 @@ pub fn fault_event(
         magnitude_std_error: finite(std_error),
         faults: fault_estimates(tr.to, &out.estimates),
         candidates: candidates(tr.to),
+        model_changed: false,
     }
+}
+
+/// The event that ends a thruster's episode when its model changed: the
+/// old bank's state → HEALTHY (the new bank's), at its last sample time.
+pub fn model_changed_event(
+    id: &ThrusterId,
+    sequence: u64,
+    old_state: DiagnosisState,
+    last_sample_ns: i64,
+    instance: &str,
+) -> v1::FaultEvent {
+    v1::FaultEvent {
+        vehicle_id: id.vehicle.clone(),
+        thruster_id: id.thruster.clone(),
+        event_sequence: sequence,
+        from_state: state_to_wire(old_state) as i32,
+        to_state: v1::DiagnosisState::Healthy as i32,
+        kind: v1::FaultKind::None as i32,
+        detection_ns: last_sample_ns,
+        instance_id: instance.to_string(),
+        model_changed: true,
+        ..Default::default()
+    }
+}
+
+/// A model's content hash: FNV-1a over the JSON of its parameters and bank
+/// configuration (serde's field order is the declaration order: stable for
+/// one build and across builds of the same fields), 16 hex digits.
+pub fn model_hash(
+    params: &fleetdiag_fdi::ThrusterParams,
+    config: &fleetdiag_fdi::BankConfig,
+) -> String {
+    let text = serde_json::to_string(&(params, config)).unwrap_or_default();
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
 }
 
 /// An estimate update from an output.
@@ -147,6 +187,7 @@ pub fn restored_cleared_event(
         magnitude_std_error: 0.0,
         faults: Vec::new(),
         candidates: Vec::new(),
+        model_changed: false,
     }
 }
 

@@ -162,7 +162,9 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
         stored_total
     );
 
-    // The active faults come back at once: put at start and answered.
+    // Every stored thruster comes back at once, put at start and answered:
+    // its last state and event sequence (issue 22, item 6), so a consumer
+    // learns of events committed and never published.
     let active: BTreeMap<&String, &v1::FaultEvent> = stored
         .iter()
         .filter_map(|(s, ev)| ev.last().filter(|e| is_active(e.to_state)).map(|e| (s, e)))
@@ -174,19 +176,43 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
     let now = fleetdiag::watch::query_status(&consumer, keys::ALL_STATUS)
         .await
         .expect("status");
-    assert_eq!(
-        now.len(),
-        active.len(),
-        "only the restored thrusters are known"
-    );
+    assert_eq!(now.len(), stored.len(), "every stored thruster is known");
     for s in &now {
-        let e = active[&format!("{}/{}", s.vehicle_id, s.thruster_id)];
+        let last = stored[&format!("{}/{}", s.vehicle_id, s.thruster_id)]
+            .last()
+            .expect("stored events");
         assert!(s.restored, "{s:?}");
-        assert_eq!((s.state, s.kind), (e.to_state, e.kind));
-        assert_eq!(s.last_event_sequence, e.event_sequence);
+        assert_eq!(s.state, last.to_state);
+        if is_active(last.to_state) {
+            assert_eq!(s.kind, last.kind);
+        }
+        assert_eq!(s.last_event_sequence, last.event_sequence);
     }
+    // The consumer's rule: a status ahead of the last event seen means
+    // events to fetch. Whatever the kill left unpublished is revealed.
+    let mut last_seen: HashMap<String, u64> = HashMap::new();
+    for e in &published {
+        let k = format!("{}/{}", e.vehicle_id, e.thruster_id);
+        let seen = last_seen.entry(k).or_default();
+        *seen = (*seen).max(e.event_sequence);
+    }
+    let unpublished: usize = now
+        .iter()
+        .map(|s| {
+            let k = format!("{}/{}", s.vehicle_id, s.thruster_id);
+            (s.last_event_sequence - last_seen.get(&k).copied().unwrap_or(0)) as usize
+        })
+        .sum();
+    assert_eq!(
+        unpublished,
+        stored_total - published.len(),
+        "the statuses reveal exactly the events committed and not received"
+    );
+    eprintln!(
+        "{unpublished} events were committed and not published at the kill; the statuses reveal them"
+    );
     let deadline = Instant::now() + Duration::from_secs(10);
-    while len(&statuses) < status_puts_before + active.len() {
+    while len(&statuses) < status_puts_before + stored.len() {
         assert!(
             Instant::now() < deadline,
             "restored statuses not put at start"
@@ -202,7 +228,7 @@ async fn sigkill_in_a_burst_of_events_loses_none_that_were_published() {
     let publisher = open("peer", None, Some(&service_ep)).await;
     publish_fleet(
         &publisher,
-        &fleet(false, EPOCH_NS + 100_000_000_000, 1.5),
+        &fleet(false, EPOCH_NS + 100_000_000_000, 3.0),
         100,
         None,
     )

@@ -204,7 +204,15 @@ async fn an_unchanged_model_announced_again_keeps_the_baseline_and_a_changed_one
         .await
         .expect("published")
         .samples;
-    wait_accepted(&session, &id.status_key(), sent).await;
+    let first = wait_accepted(&session, &id.status_key(), sent).await;
+    let first_hash = first.first().expect("status").model_hash.clone();
+    assert_eq!(first_hash.len(), 16, "{first_hash:?}");
+    assert_eq!(
+        first[0].model_source,
+        v1::ModelSource::Announced as i32,
+        "{:?}",
+        first[0]
+    );
     wait_baseline(&baselines, commissioned).await;
 
     // The same model again (gateways re-announce it periodically).
@@ -217,6 +225,8 @@ async fn an_unchanged_model_announced_again_keeps_the_baseline_and_a_changed_one
     let status = statuses.first().expect("status");
     assert_eq!(status.samples_accepted, sent, "the bank was replaced");
     assert!(status.baseline.as_ref().is_some_and(commissioned));
+    assert_eq!(status.model_hash, first_hash);
+    assert!(!snapshot(&events).iter().any(|e| e.model_changed));
     let into_commissioning = |events: &[v1::FaultEvent]| {
         events
             .iter()
@@ -241,5 +251,16 @@ async fn an_unchanged_model_announced_again_keeps_the_baseline_and_a_changed_one
     let b = status.baseline.as_ref().expect("baseline");
     assert_eq!(b.datasheet.as_ref().map(|d| d.rm_ohm), Some(changed.rm));
     assert_eq!(into_commissioning(&snapshot(&events)), 2);
+    assert_ne!(status.model_hash, first_hash);
+    // One event says why the episode ended, and the numbering goes on.
+    let all = snapshot(&events);
+    let changed_events: Vec<&v1::FaultEvent> = all.iter().filter(|e| e.model_changed).collect();
+    assert_eq!(changed_events.len(), 1, "{all:?}");
+    assert_eq!(
+        changed_events[0].to_state,
+        v1::DiagnosisState::Healthy as i32
+    );
+    let sequences: Vec<u64> = all.iter().map(|e| e.event_sequence).collect();
+    assert_eq!(sequences, (1..=all.len() as u64).collect::<Vec<_>>());
     service.stop().await;
 }

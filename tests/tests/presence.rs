@@ -51,6 +51,15 @@ async fn a_site_instance_sees_only_its_vehicles_and_reports_a_gone_gateway_offli
     let st = wait_accepted(&session, keys::ALL_STATUS, sent.samples).await;
     let vehicles: Vec<&str> = st.iter().map(|s| s.vehicle_id.as_str()).collect();
     assert_eq!(vehicles, ["auv-12", "auv-12"], "{st:?}");
+    // No pattern, no announcement: the default model, named by its hash.
+    assert!(
+        st.iter()
+            .all(|s| s.model_source == v1::ModelSource::Default as i32)
+    );
+    assert!(
+        st.iter()
+            .all(|s| s.model_hash.len() == 16 && s.model_hash == st[0].model_hash)
+    );
 
     // publish_fleet withdrew the gateways' tokens when it returned.
     let offline = poll_until_async(Duration::from_secs(10), || async {

@@ -37,6 +37,8 @@ pub(super) struct Entry {
     pub(super) baseline_published: Option<(u32, u32)>,
     /// The vehicle's presence token vanished.
     pub(super) vehicle_offline: bool,
+    /// The bank's model: its content hash and where it came from.
+    pub(super) model: (String, v1::ModelSource),
 }
 
 impl Entry {
@@ -72,6 +74,7 @@ impl Entry {
             route_key: None,
             baseline_published: None,
             vehicle_offline: false,
+            model: (String::new(), v1::ModelSource::Unspecified),
         }
     }
 
@@ -187,6 +190,8 @@ impl Entry {
             candidates: wire::candidates(state),
             baseline: Some(self.baseline(instance)),
             vehicle_offline: self.vehicle_offline,
+            model_hash: self.model.0.clone(),
+            model_source: self.model.1 as i32,
         };
         match restored {
             Some(r) => r.overlay(status),

@@ -1,19 +1,23 @@
-//! Active faults restored from the store of a previous run: shown in the
-//! status until this run's bank confirms or clears them.
+//! The last events restored from the store of a previous run: every
+//! stored thruster is shown in the status (its last state and event
+//! sequence) until this run's bank takes over; an active fault until the
+//! bank confirms or clears it.
 
 use std::collections::HashMap;
 
 use fleetdiag_fdi::Output;
+use fleetdiag_proto::convert::is_active_state;
 use fleetdiag_proto::v1;
 
 use super::entry::Entry;
 use crate::wire;
 
-/// An active fault carried over from the store of a previous run, not yet
-/// confirmed or cleared by this run's samples.
+/// A thruster's last event carried over from the store of a previous run
+/// (or, in a group, from the member it moved from), not yet superseded by
+/// this run's bank: an active fault until confirmed or cleared.
 #[derive(Debug)]
 pub(super) struct Restored {
-    /// The last stored event (its state is active).
+    /// The last stored event.
     pub(super) event: v1::FaultEvent,
     /// Sample time of the new bank's first sample after its noise warm-up, ns.
     pub(super) first_sample_ns: Option<i64>,
@@ -66,7 +70,9 @@ pub(super) fn settle_restored(
     let Some(r) = restored.get_mut(stream) else {
         return;
     };
-    if !events.is_empty() {
+    // The bank's own events supersede it; a thruster whose last stored
+    // event was not an active fault has nothing to confirm.
+    if !events.is_empty() || !is_active_state(r.event.to_state) {
         restored.remove(stream);
         return;
     }

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use fleetdiag_proto::codec;
+use fleetdiag_proto::convert::is_active_state;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use tokio::sync::{mpsc, oneshot};
@@ -146,14 +147,20 @@ impl CarryOver {
         for (stream, baseline) in store.baselines()? {
             c.baselines[worker_of(&stream)].insert(stream.into(), baseline);
         }
-        let active = store.active()?;
-        if !active.is_empty() {
+        // Every stored thruster's last event, active or not: its status is
+        // put at once and answered until its new bank settles it, so that a
+        // consumer learns of events committed but never published (the
+        // process was killed in between) from `last_event_sequence`.
+        let last = store.last_events()?;
+        let active = last.iter().filter(|e| is_active_state(e.to_state)).count();
+        if !last.is_empty() {
             tracing::info!(
-                faults = active.len(),
-                "active faults restored from the store"
+                thrusters = last.len(),
+                active_faults = active,
+                "last events restored from the store"
             );
         }
-        for event in active {
+        for event in last {
             let Ok(id) = ThrusterId::new(&event.vehicle_id, &event.thruster_id) else {
                 continue;
             };

@@ -238,11 +238,22 @@ impl Worker {
         }
     }
 
-    /// The design for a stream: its announcement's, else the configured one.
-    fn design_for(&self, stream: &str, id: &ThrusterId) -> Arc<BankDesign> {
+    /// The design for a stream: its announcement's, else the configured
+    /// one; and where it came from.
+    fn design_for(&self, stream: &str, id: &ThrusterId) -> (Arc<BankDesign>, v1::ModelSource) {
         match self.announced.get(stream) {
-            Some((design, _)) => design.clone(),
-            None => self.config.design_for(&id.vehicle, &id.thruster).clone(),
+            Some((design, _)) => (design.clone(), v1::ModelSource::Announced),
+            None => {
+                let source = if self.config.has_pattern_for(&id.vehicle, &id.thruster) {
+                    v1::ModelSource::ConfigPattern
+                } else {
+                    v1::ModelSource::Default
+                };
+                (
+                    self.config.design_for(&id.vehicle, &id.thruster).clone(),
+                    source,
+                )
+            }
         }
     }
 
@@ -256,7 +267,8 @@ impl Worker {
             }
             // Designs were synthesised at start (configured models) or at
             // the announcement: a new bank is only fresh state.
-            let design = self.design_for(key.stream, &id);
+            let (design, source) = self.design_for(key.stream, &id);
+            let model_hash = wire::model_hash(design.params(), design.config());
             // A baseline stored for this very model skips commissioning.
             let stored = self
                 .baselines
@@ -281,6 +293,7 @@ impl Worker {
             let event_sequence = self.known_sequences.remove(key.stream).unwrap_or(0);
             let mut entry = Entry::new(id, bank, event_sequence);
             entry.vehicle_offline = self.offline_vehicles.contains(key.vehicle);
+            entry.model = (model_hash, source);
             self.banks.insert(key.stream.into(), Box::new(entry));
         }
         self.banks.get_mut(key.stream).map(|e| &mut **e)
@@ -304,12 +317,12 @@ impl Worker {
                 }
                 self.scratch = batch;
             }
-            FleetChannel::Model => self.model(&fleet_key, &bytes),
+            FleetChannel::Model => self.model(&fleet_key, &bytes).await,
             FleetChannel::Truth => {}
         }
     }
 
-    fn model(&mut self, key: &FleetKey<'_>, bytes: &[u8]) {
+    async fn model(&mut self, key: &FleetKey<'_>, bytes: &[u8]) {
         let Ok(id) = ThrusterId::new(key.vehicle, key.thruster) else {
             return;
         };
@@ -349,11 +362,26 @@ impl Worker {
                 tracing::info!(thruster = %id, "model announced");
                 self.announced
                     .insert(key.stream.into(), (design, Instant::now()));
-                // The next batch builds the bank on the announced model.
-                if let Some(old) = self.banks.remove(key.stream) {
+                // The next batch builds the bank on the announced model; the
+                // old bank's episode ends with an event saying why.
+                if let Some(mut old) = self.banks.remove(key.stream) {
                     self.metrics.active_banks.decrement(1.0);
+                    if old.route_key.is_some() {
+                        self.declared -= 1;
+                        self.metrics.declared_streams.decrement(1.0);
+                    }
+                    old.event_sequence += 1;
+                    let event = wire::model_changed_event(
+                        &old.id,
+                        old.event_sequence,
+                        old.bank.state(),
+                        old.bank.last_sample_ns().unwrap_or(0),
+                        &self.instance,
+                    );
                     self.known_sequences
                         .insert(key.stream.into(), old.event_sequence);
+                    tracing::info!(thruster = %id, "model changed: the bank restarts on the new one");
+                    self.events.emit(&id, vec![event]).await;
                 }
             }
             Err(e) => {
