@@ -3,7 +3,8 @@
 //! `deploy/zenoh/router.json5`, access control with default deny,
 //! user/password authentication, mutual TLS), the real service loading
 //! `deploy/service/fleetdiag.toml`, and clients loading the shipped client
-//! configs, certificates from `deploy/pki/gen-test-pki.sh`.
+//! configs, certificates made as `deploy/pki/gen-test-pki.sh` makes them
+//! (in-process, `fleetdiag_testkit::pki`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -44,17 +45,10 @@ impl Deploy {
         for sub in ["zenoh", "service", "pki"] {
             std::fs::create_dir_all(root.join(sub)).expect("mkdir");
         }
-        let gen_pki = |out: &Path| {
-            let status = Command::new("bash")
-                .arg(repo().join("deploy/pki/gen-test-pki.sh"))
-                .arg(out)
-                .stdout(std::process::Stdio::null())
-                .status()
-                .expect("openssl script runs");
-            assert!(status.success(), "PKI generation failed");
-        };
-        gen_pki(&root.join("pki"));
-        gen_pki(&root.join("other-ca"));
+        // The test PKI in the layout of deploy/pki/gen-test-pki.sh, made
+        // in-process: a fresh machine needs no openssl.
+        fleetdiag_testkit::pki::write(&root.join("pki")).expect("test PKI");
+        fleetdiag_testkit::pki::write(&root.join("other-ca")).expect("other CA");
         let etc = format!("{}/", root.display());
         let state = format!("{}/state/", root.display());
         let substitute = |text: &str| {
@@ -476,4 +470,145 @@ async fn a_group_shares_vehicles_through_the_shipped_router() {
         st[0].baseline
     );
     stop_all(staying, [consumer, auv1, auv2, router]).await;
+}
+
+/// The roles' client configs, user names and certificate names.
+const ROLES: [(&str, &str); 6] = [
+    ("vehicle-auv-1-client.json5", "auv-1"),
+    ("vehicle-auv-2-client.json5", "auv-2"),
+    ("service-client.json5", "fleetdiag"),
+    ("consumer-client.json5", "consumer"),
+    ("scorer-client.json5", "scorer"),
+    ("operator-client.json5", "operator"),
+];
+
+/// Issue 22, item 1: a client whose password and certificate name different
+/// subjects has no rights at all, over QUIC with mutual TLS: every one of
+/// the 30 mixes of the six roles' factors is tried for a vehicle's writes
+/// (a bank would appear), a consumer's reads (a status query would be
+/// answered) and the service's (a forged event would reach a consumer).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_password_and_a_certificate_of_different_subjects_get_no_rights() {
+    logs_from_env();
+    let d = Deploy::new(true);
+    let router = d.router().await;
+    let service = d.service().await;
+    let consumer = d.client("consumer-client.json5").await;
+    let (_ev, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
+    // Something to read: auv-1's own thruster, with its own credentials.
+    let auv1 = d.client("vehicle-auv-1-client.json5").await;
+    let own = vehicle_run("auv-1", "t0", None);
+    wait_subscribed(&auv1, &own.id.measurements_key()).await;
+    let sent = publish_fleet(&auv1, std::slice::from_ref(&own), 100, None)
+        .await
+        .expect("published");
+    wait_status(&consumer, &own.id, sent.samples).await;
+    let mut tried = 0;
+    for (cert_file, cert_name) in ROLES {
+        for (user_file, user_name) in ROLES {
+            if cert_name == user_name {
+                continue;
+            }
+            let mut mixed = d.client_config(cert_file);
+            let user = d.client_config(user_file);
+            let password = user
+                .get_json("transport/auth/usrpwd/password")
+                .expect("password");
+            mixed
+                .insert_json5("transport/auth/usrpwd/user", &format!("{user_name:?}"))
+                .expect("user");
+            mixed
+                .insert_json5("transport/auth/usrpwd/password", &password)
+                .expect("password");
+            mixed
+                .insert_json5("connect/exit_on_failure", "true")
+                .expect("exit");
+            let Ok(session) = zenoh::open(mixed).await else {
+                tried += 1;
+                continue; // refused at connect: as good
+            };
+            let thruster = format!("mix-{cert_name}-{user_name}");
+            for vehicle in ["auv-1", "auv-2"] {
+                let id = ThrusterId::new(vehicle, &thruster).expect("id");
+                let run = vehicle_run(vehicle, &thruster, None);
+                let batch = fleetdiag_sim::publish::batch(&id, 0, &first_records(&run));
+                let _ = session
+                    .put(id.measurements_key(), codec::encode(&batch))
+                    .await;
+            }
+            let answered = fleetdiag::watch::query_status(&session, keys::ALL_STATUS)
+                .await
+                .unwrap_or_default();
+            assert!(
+                answered.is_empty(),
+                "cert {cert_name} + password {user_name}: a status query was answered"
+            );
+            let forged = v1::FaultEvent {
+                vehicle_id: "auv-1".into(),
+                thruster_id: "t0".into(),
+                instance_id: format!("forged-{thruster}"),
+                ..Default::default()
+            };
+            let _ = session
+                .put(own.id.events_key(), codec::encode(&forged))
+                .await;
+            let _ = session.close().await;
+            tried += 1;
+        }
+    }
+    assert_eq!(tried, 30);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let banks = fleetdiag::watch::query_status(&consumer, "diag/*/thruster/mix-$*/status")
+        .await
+        .expect("query");
+    assert!(banks.is_empty(), "mixed factors created banks: {banks:?}");
+    assert!(
+        !snapshot(&events)
+            .iter()
+            .any(|e| e.instance_id.starts_with("forged")),
+        "a forged event from mixed factors got through"
+    );
+    stop_all(service, [consumer, auv1, router]).await;
+}
+
+/// The first samples of a run, as a gateway would batch them.
+fn first_records(run: &SimThruster) -> Vec<fleetdiag_sim::scenario::Record> {
+    let mut out = Vec::new();
+    run.run.simulate(|r| {
+        if out.len() < 100 {
+            out.push(*r);
+        }
+    });
+    out
+}
+
+/// The shipped PKI script (for operators) makes the files the configs name,
+/// as the in-process test PKI does; skipped, saying so, without openssl.
+#[test]
+fn the_shipped_pki_script_makes_what_the_configs_name() {
+    if Command::new("openssl").arg("version").output().is_err() {
+        eprintln!("skipped: no openssl on this machine (the tests use fleetdiag_testkit::pki)");
+        return;
+    }
+    let (script, inprocess) = (
+        tempfile::tempdir().expect("dir"),
+        tempfile::tempdir().expect("dir"),
+    );
+    let status = Command::new("bash")
+        .arg(repo().join("deploy/pki/gen-test-pki.sh"))
+        .arg(script.path())
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("the script runs");
+    assert!(status.success(), "PKI generation failed");
+    fleetdiag_testkit::pki::write(inprocess.path()).expect("test PKI");
+    let names = |dir: &Path| {
+        let mut n: Vec<String> = std::fs::read_dir(dir)
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        n.sort();
+        n
+    };
+    assert_eq!(names(script.path()), names(inprocess.path()));
 }

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 pub mod harness;
 pub mod partition;
+pub mod pki;
 pub mod process;
 pub mod sessions;
 

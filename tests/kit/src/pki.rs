@@ -11,7 +11,14 @@ use rcgen::{
 };
 
 /// The clients the shipped configs name.
-pub const CLIENTS: [&str; 6] = ["fleetdiag", "consumer", "scorer", "operator", "auv-1", "auv-2"];
+pub const CLIENTS: [&str; 6] = [
+    "fleetdiag",
+    "consumer",
+    "scorer",
+    "operator",
+    "auv-1",
+    "auv-2",
+];
 
 fn named(cn: &str, sans: Vec<String>) -> CertificateParams {
     let mut params = CertificateParams::new(sans).expect("subject alt names");
@@ -34,7 +41,7 @@ pub fn write(dir: &Path) -> std::io::Result<()> {
     std::fs::write(dir.join("ca.pem"), ca_cert.pem())?;
     std::fs::write(dir.join("ca-key.pem"), ca_key.serialize_pem())?;
     let issuer = Issuer::new(ca, ca_key);
-    let mut issue = |name: &str, sans: Vec<String>, usage: ExtendedKeyUsagePurpose| {
+    let issue = |name: &str, sans: Vec<String>, usage: ExtendedKeyUsagePurpose| {
         let key = KeyPair::generate().expect("key");
         let mut params = named(name, sans);
         params.key_usages = vec![KeyUsagePurpose::DigitalSignature];
@@ -48,7 +55,11 @@ pub fn write(dir: &Path) -> std::io::Result<()> {
         .to_vec();
     issue("router", router_sans, ExtendedKeyUsagePurpose::ServerAuth)?;
     for client in CLIENTS {
-        issue(client, vec![client.to_string()], ExtendedKeyUsagePurpose::ClientAuth)?;
+        issue(
+            client,
+            vec![client.to_string()],
+            ExtendedKeyUsagePurpose::ClientAuth,
+        )?;
     }
     Ok(())
 }
