@@ -155,6 +155,7 @@ pub fn estimate_update(id: &ThrusterId, out: &Output, instance: &str) -> v1::Est
         torque_std_error_nm: finite(out.estimates.torque_std_nm),
         resistance_std_error_ohm: finite(out.estimates.resistance_std_ohm),
         speed_bias_std_error_rad_s: finite(out.estimates.speed_bias_std_rad_s),
+        converged: false,
     }
 }
 

@@ -10,7 +10,6 @@ use fleetdiag_sim::publish::{SimThruster, batch, publish_fleet};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Record, ThrusterRun, paper_fault};
 use fleetdiag_testkit::{
     Collected, Service, TIMEOUT, collect, logs_from_env, snapshot, wait_accepted, wait_events,
-    wait_len,
 };
 
 const EPOCH_NS: i64 = 1_800_000_000_000_000_000;
@@ -145,6 +144,22 @@ async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
             "{id}: {kind:?} estimate {est} vs {truth}"
         );
     }
+    // The speed-sensor step's size, once converged, is published once.
+    let sensor = &fleet[2].id;
+    let converged: Vec<&v1::EstimateUpdate> = estimates
+        .iter()
+        .filter(|e| {
+            e.converged && e.vehicle_id == sensor.vehicle && e.thruster_id == sensor.thruster
+        })
+        .collect();
+    assert_eq!(converged.len(), 1, "{converged:?}");
+    let c = converged[0];
+    assert!((c.speed_bias_rad_s - 0.2).abs() <= 0.02, "{c:?}");
+    assert!(
+        c.speed_bias_std_error_rad_s > 0.0 && c.speed_bias_std_error_rad_s <= 0.02,
+        "{c:?}"
+    );
+    assert_eq!(c.kind, v1::FaultKind::SpeedSensor as i32);
     let healthy = &fleet[3].id;
     assert!(
         !events
@@ -329,11 +344,16 @@ async fn an_idle_bank_is_retired_with_a_final_stale_status() {
     let live = wait_accepted(&session, &th.id.status_key(), report.samples).await;
     assert_eq!(live.len(), 1);
     assert!(!live[0].stale);
+    // Final statuses only: the gateway's presence also went (publish_fleet
+    // withdrew its token), which puts an offline, not a stale, status.
+    let stale = |c: &Collected<v1::ThrusterStatus>| -> Vec<v1::ThrusterStatus> {
+        snapshot(c).into_iter().filter(|s| s.stale).collect()
+    };
     let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
-    while snapshot(&finals).is_empty() && tokio::time::Instant::now() < deadline {
+    while stale(&finals).is_empty() && tokio::time::Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let finals = snapshot(&finals);
+    let finals = stale(&finals);
     assert_eq!(finals.len(), 1, "{finals:?}");
     assert!(finals[0].stale);
     assert_eq!(finals[0].samples_accepted, report.samples);
@@ -483,9 +503,16 @@ async fn shutdown_drains_the_queues_and_publishes_final_statuses() {
     tokio::time::sleep(Duration::from_millis(100)).await;
     let run = service.stop().await;
     assert!(run.drained);
-    let finals = wait_len(&finals, fleet.len()).await;
+    // Final statuses only: the gateway's presence also went (publish_fleet
+    // withdrew its token), which puts offline, not stale, statuses.
+    let finals = fleetdiag_testkit::poll_until_async(TIMEOUT, || async {
+        let stale: Vec<v1::ThrusterStatus> =
+            snapshot(&finals).into_iter().filter(|s| s.stale).collect();
+        (stale.len() >= fleet.len()).then_some(stale)
+    })
+    .await
+    .expect("final statuses");
     assert_eq!(finals.len(), fleet.len(), "one final status per bank");
-    assert!(finals.iter().all(|s| s.stale));
     assert_eq!(
         finals.iter().map(|s| s.samples_accepted).sum::<u64>(),
         report.samples

@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use fleetdiag_fdi::{Bank, Output};
+use fleetdiag_fdi::{Bank, FaultKind, Output};
 use fleetdiag_proto::convert::{BaselineView, finite};
 use fleetdiag_proto::keys::ThrusterId;
 use fleetdiag_proto::v1;
@@ -39,6 +39,8 @@ pub(super) struct Entry {
     pub(super) vehicle_offline: bool,
     /// The bank's model: its content hash and where it came from.
     pub(super) model: (String, v1::ModelSource),
+    /// The isolated kind whose converged size was published this episode.
+    pub(super) converged: Option<FaultKind>,
 }
 
 impl Entry {
@@ -75,6 +77,7 @@ impl Entry {
             baseline_published: None,
             vehicle_offline: false,
             model: (String::new(), v1::ModelSource::Unspecified),
+            converged: None,
         }
     }
 
@@ -158,9 +161,9 @@ impl Entry {
             thruster_id: self.id.thruster.clone(),
             state: wire::state_to_wire(state) as i32,
             kind: wire::kind_to_wire(state.fault()) as i32,
-            torque_nm: est.torque_nm,
-            resistance_ohm: est.resistance_ohm,
-            speed_bias_rad_s: est.speed_bias_rad_s,
+            torque_nm: shown(state, FaultKind::Torque, est.torque_nm),
+            resistance_ohm: shown(state, FaultKind::Resistance, est.resistance_ohm),
+            speed_bias_rad_s: shown(state, FaultKind::SpeedSensor, est.speed_bias_rad_s),
             samples_accepted: self.accepted,
             rejected: Reason::PER_THRUSTER
                 .iter()
@@ -178,9 +181,17 @@ impl Entry {
             restored: false,
             last_event_sequence: self.event_sequence,
             stream_resets: self.stream_resets,
-            torque_std_error_nm: finite(est.torque_std_nm),
-            resistance_std_error_ohm: finite(est.resistance_std_ohm),
-            speed_bias_std_error_rad_s: finite(est.speed_bias_std_rad_s),
+            torque_std_error_nm: shown(state, FaultKind::Torque, finite(est.torque_std_nm)),
+            resistance_std_error_ohm: shown(
+                state,
+                FaultKind::Resistance,
+                finite(est.resistance_std_ohm),
+            ),
+            speed_bias_std_error_rad_s: shown(
+                state,
+                FaultKind::SpeedSensor,
+                finite(est.speed_bias_std_rad_s),
+            ),
             detectable_torque_nm: detectable.torque_nm,
             detectable_resistance_ohm: detectable.resistance_ohm,
             detectable_speed_bias_rad_s: detectable.speed_bias_rad_s,
@@ -198,6 +209,45 @@ impl Entry {
             None => status,
         }
     }
+}
+
+/// `value` if the state identifies `kind` (or names it a candidate), else
+/// 0: a quiet thruster's observer outputs are noise, not sizes.
+fn shown(state: fleetdiag_fdi::DiagnosisState, kind: FaultKind, value: f64) -> f64 {
+    if state.faults().contains(kind) || state.candidates().contains(kind) {
+        value
+    } else {
+        0.0
+    }
+}
+
+/// Whether an isolated fault's size has converged at this output, the first
+/// time in its episode: its standard error is at most 5 % of its size, or a
+/// tenth of the smallest detectable fault of its kind.
+pub(super) fn converged_due(entry: &mut Entry, out: &Output) -> bool {
+    let fleetdiag_fdi::DiagnosisState::Isolated(kind) = out.state else {
+        entry.converged = None;
+        return false;
+    };
+    if entry.converged == Some(kind) {
+        return false;
+    }
+    let (size, _) = out.estimates.of(kind);
+    let std_error = out.estimates.std_error_of(kind);
+    let detectable = entry
+        .bank
+        .detectable()
+        .map_or(f64::INFINITY, |d| match kind {
+            FaultKind::Torque => d.torque_nm,
+            FaultKind::Resistance => d.resistance_ohm,
+            FaultKind::SpeedSensor => d.speed_bias_rad_s,
+        });
+    let converged =
+        std_error.is_finite() && (std_error <= 0.05 * size.abs() || std_error <= 0.1 * detectable);
+    if converged {
+        entry.converged = Some(kind);
+    }
+    converged
 }
 
 /// Decimation of estimate updates by sample time, while a fault is active.

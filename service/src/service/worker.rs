@@ -13,7 +13,7 @@ use tokio::sync::mpsc;
 use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 
-use super::entry::{Entry, estimate_due};
+use super::entry::{Entry, converged_due, estimate_due};
 use super::events::EventPath;
 use super::ingest::PendingUndeclare;
 use super::messages::{Control, Work};
@@ -79,7 +79,11 @@ fn step_samples(
                         instance,
                     ));
                 }
-                if estimate_due(entry, out, estimate_interval_ns) {
+                if converged_due(entry, out) {
+                    let mut update = wire::estimate_update(&entry.id, out, instance);
+                    update.converged = true;
+                    stepped.estimates.push(update);
+                } else if estimate_due(entry, out, estimate_interval_ns) {
                     stepped
                         .estimates
                         .push(wire::estimate_update(&entry.id, out, instance));
