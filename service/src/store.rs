@@ -172,24 +172,8 @@ impl EventStore {
             let mut active = tx.open_table(ACTIVE).map_err(failed)?;
             let mut sequences = tx.open_table(SEQUENCES).map_err(failed)?;
             for e in events {
+                record(&mut log, &mut active, &mut sequences, e)?;
                 let stream = keys::stream_of(&e.vehicle_id, &e.thruster_id);
-                let bytes = codec::encode(e);
-                log.insert((stream.as_str(), e.event_sequence), bytes.as_slice())
-                    .map_err(failed)?;
-                if is_active_state(e.to_state) {
-                    active
-                        .insert(stream.as_str(), bytes.as_slice())
-                        .map_err(failed)?;
-                } else {
-                    active.remove(stream.as_str()).map_err(failed)?;
-                }
-                let last = sequences
-                    .get(stream.as_str())
-                    .map_err(failed)?
-                    .map_or(0, |g| g.value());
-                sequences
-                    .insert(stream.as_str(), last.max(e.event_sequence))
-                    .map_err(failed)?;
                 if e.event_sequence > self.retain_per_thruster {
                     let oldest_kept = e.event_sequence - self.retain_per_thruster + 1;
                     log.retain_in(
@@ -360,25 +344,7 @@ impl EventStore {
                 .map_err(failed)?;
             let events = state.events.iter().chain(&newer);
             for e in events.filter(|e| ours(&e.vehicle_id)) {
-                let stream = keys::stream_of(&e.vehicle_id, &e.thruster_id);
-                let bytes = codec::encode(e);
-                log.insert((stream.as_str(), e.event_sequence), bytes.as_slice())
-                    .map_err(failed)?;
-                // Each thruster's events come in order: its last one decides.
-                if is_active_state(e.to_state) {
-                    active
-                        .insert(stream.as_str(), bytes.as_slice())
-                        .map_err(failed)?;
-                } else {
-                    active.remove(stream.as_str()).map_err(failed)?;
-                }
-                let last = sequences
-                    .get(stream.as_str())
-                    .map_err(failed)?
-                    .map_or(0, |g| g.value());
-                sequences
-                    .insert(stream.as_str(), last.max(e.event_sequence))
-                    .map_err(failed)?;
+                record(&mut log, &mut active, &mut sequences, e)?;
             }
             for (stream, last) in &state.last_sequences {
                 if !(stream.starts_with(first.as_str())) {
@@ -430,6 +396,36 @@ impl EventStore {
         }
         Ok(out)
     }
+}
+
+/// Stores one event: in the log, as its thruster's active fault (or not),
+/// and its sequence as the thruster's last if it is the highest.
+fn record(
+    log: &mut redb::Table<(&str, u64), &[u8]>,
+    active: &mut redb::Table<&str, &[u8]>,
+    sequences: &mut redb::Table<&str, u64>,
+    e: &v1::FaultEvent,
+) -> Result<(), StoreError> {
+    let stream = keys::stream_of(&e.vehicle_id, &e.thruster_id);
+    let bytes = codec::encode(e);
+    log.insert((stream.as_str(), e.event_sequence), bytes.as_slice())
+        .map_err(failed)?;
+    // Each thruster's events come in order: its last one decides.
+    if is_active_state(e.to_state) {
+        active
+            .insert(stream.as_str(), bytes.as_slice())
+            .map_err(failed)?;
+    } else {
+        active.remove(stream.as_str()).map_err(failed)?;
+    }
+    let last = sequences
+        .get(stream.as_str())
+        .map_err(failed)?
+        .map_or(0, |g| g.value());
+    sequences
+        .insert(stream.as_str(), last.max(e.event_sequence))
+        .map_err(failed)?;
+    Ok(())
 }
 
 /// The key range of a vehicle's streams: `{vehicle}/thruster/` up to (not

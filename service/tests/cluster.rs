@@ -69,6 +69,27 @@ fn fleet(vehicles: u64, run_s: f64, ends: [f64; 2]) -> Vec<SimThruster> {
     out
 }
 
+/// `fleet`'s gateway, a client of `router`, publishing in real time (its
+/// presence tokens declared for the run); the task and when it started.
+async fn publish_in_real_time(
+    router: &str,
+    fleet: &[SimThruster],
+) -> (
+    tokio::task::JoinHandle<fleetdiag_sim::publish::PublishReport>,
+    Instant,
+) {
+    let config = loopback::config("client", None, Some(router)).expect("config");
+    let gateway = zenoh::open(config).await.expect("gateway");
+    let fleet = fleet.to_vec();
+    let started = Instant::now();
+    let sim = tokio::spawn(async move {
+        publish_fleet_with(&gateway, &fleet, 100, Pacing::Speedup(1.0), false, |_| {})
+            .await
+            .expect("published")
+    });
+    (sim, started)
+}
+
 /// One member's config and store, started as a process.
 struct Member {
     name: &'static str,
@@ -361,21 +382,7 @@ async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
     wait_members(&consumer, &["svc-a", "svc-b", "svc-c"]).await;
 
     let fleet = fleet(30, 75.0, [32.0, 60.0]);
-    let gateway = zenoh::open(client(&router_ep)).await.expect("gateway");
-    let sim_fleet = fleet.clone();
-    let started = Instant::now();
-    let sim = tokio::spawn(async move {
-        publish_fleet_with(
-            &gateway,
-            &sim_fleet,
-            100,
-            Pacing::Speedup(1.0),
-            false,
-            |_| {},
-        )
-        .await
-        .expect("published")
-    });
+    let (sim, started) = publish_in_real_time(&router_ep, &fleet).await;
     let sim_s = || started.elapsed().as_secs_f64();
 
     // Three members: every vehicle owned by exactly one, shares even.
@@ -566,21 +573,7 @@ async fn a_partitioned_group_heals_into_one_owner_per_vehicle_and_gapless_stream
     wait_members(&consumer, &["svc-a", "svc-b"]).await;
 
     let fleet = fleet(12, 45.0, [18.0, 38.0]);
-    let gateway = zenoh::open(client(&r1)).await.expect("gateway");
-    let sim_fleet = fleet.clone();
-    let started = Instant::now();
-    let sim = tokio::spawn(async move {
-        publish_fleet_with(
-            &gateway,
-            &sim_fleet,
-            100,
-            Pacing::Speedup(1.0),
-            false,
-            |_| {},
-        )
-        .await
-        .expect("published")
-    });
+    let (sim, started) = publish_in_real_time(&r1, &fleet).await;
     let sim_s = || started.elapsed().as_secs_f64();
     let two = owners(
         &consumer,

@@ -13,6 +13,7 @@
 
 mod admission;
 mod cluster;
+mod cluster_io;
 mod declarations;
 mod entry;
 mod events;
