@@ -22,7 +22,9 @@
 //! as median [min–max]: this machine's figures move by tens of percent from
 //! run to run. Single figures: `core` (in-process step and decode),
 //! `latency RATE` (RATE background samples/s), `group BATCH THRUSTERS
-//! MEMBERS` (a service group through a router), `blast`/`sink`/`service`
+//! MEMBERS` (a service group through a router), `quota-memory [IDS]`
+//! (one vehicle naming new thruster ids beyond its quota),
+//! `blast`/`sink`/`service`
 //! (the parts, for profiling), and `report BENCH.json --into
 //! docs/performance.md` (the figures of a `--json` run, regenerated into
 //! the document).
@@ -173,7 +175,9 @@ async fn service(endpoint: &str, store: Option<&str>) {
         ),
     };
     let text = format!(
-        "[zenoh]\n{zenoh}{declared}{cluster}[service]\ninstance_id = \"{instance}\"\nqueue_capacity = 4096\nmax_thrusters_per_vehicle = 100\nidle_timeout_s = 3600.0\nworkers = {}\n{store}\n[commissioning]\ncommission = \"off\"\n",
+        "[zenoh]\n{zenoh}{declared}{cluster}[service]\ninstance_id = \"{instance}\"\nqueue_capacity = 4096\nmax_thrusters_per_vehicle = {}\nidle_timeout_s = 3600.0\nworkers = {}\n{store}\n[commissioning]\ncommission = \"off\"\n",
+        // FLEETDIAG_BENCH_MAX_PER_VEHICLE: the per-vehicle bank quota (unset: 100).
+        std::env::var("FLEETDIAG_BENCH_MAX_PER_VEHICLE").unwrap_or_else(|_| "100".into()),
         std::env::var("FLEETDIAG_BENCH_WORKERS").unwrap_or_else(|_| "0".into())
     );
     let config = ServiceConfig::parse(&text, "bench")
@@ -758,6 +762,68 @@ async fn memory() -> (u64, u64, u64) {
     (base, at[0], at[1])
 }
 
+/// RSS of a service with the default quota (32 banks per vehicle, all
+/// taken by the vehicle's first thrusters) before and after the vehicle
+/// names `ids` new thruster ids, twice over (id cycling): (base, after the
+/// first round, after the second), bytes.
+async fn quota_memory(ids: usize) -> (u64, u64, u64) {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut child = ChildProc::spawn_env(
+        &["service", &endpoint],
+        &[("FLEETDIAG_BENCH_MAX_PER_VEHICLE", "32".to_string())],
+    );
+    let session = zenoh::open(zconfig(None, Some(&endpoint)))
+        .await
+        .expect("open");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let batch = |j: i64| MeasurementBatch {
+        sequence: j as u64,
+        t_ns: (0..10)
+            .map(|i| EPOCH_NS + (j * 10 + i) * PERIOD_NS)
+            .collect(),
+        input_v: vec![5.0; 10],
+        omega_rad_s: vec![100.0; 10],
+        current_a: vec![1.0; 10],
+        eta_m_s: vec![0.0; 10],
+        ..Default::default()
+    };
+    // Warm-up: as many batches as the measured rounds send, to the vehicle's
+    // 32 admitted thrusters, so that the transport's receive buffers and the
+    // allocator have grown to the traffic before the base is read.
+    for j in 0..(2 * ids / 32) as i64 {
+        for k in 0..32 {
+            let id = ThrusterId::new("cycler", &format!("t{k}")).expect("id");
+            session
+                .put(id.measurements_key(), codec::encode(&batch(j)))
+                .await
+                .expect("put");
+        }
+    }
+    wait_accepted(
+        &session,
+        (2 * ids / 32 * 32 * 10) as u64,
+        Duration::from_secs(10),
+    )
+    .await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let base: u64 = child.ask("rss").parse().unwrap_or(0);
+    let mut after = Vec::new();
+    for round in 0..2 {
+        for k in 0..ids {
+            let id = ThrusterId::new("cycler", &format!("r{round}-t{k}")).expect("id");
+            session
+                .put(id.measurements_key(), codec::encode(&batch(0)))
+                .await
+                .expect("put");
+        }
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        after.push(child.ask("rss").parse::<u64>().unwrap_or(0));
+    }
+    let _ = session.close().await;
+    child.finish();
+    (base, after[0], after[1])
+}
+
 fn core_step_ns() -> f64 {
     let run = ThrusterRun::paper(
         vec![fleetdiag_sim::scenario::paper_fault(FaultKind::Torque)],
@@ -1125,6 +1191,18 @@ fn main() {
                 m1k as f64 / 1e6,
                 m10k as f64 / 1e6,
                 (m10k.saturating_sub(base)) as f64 / 10_000.0
+            );
+        }),
+        // `quota-memory [IDS]`: one vehicle names IDS new thruster ids
+        // (default 2,000), twice: the service's RSS, quota 32 per vehicle.
+        Some("quota-memory") => rt.block_on(async {
+            let ids: usize = args.get(1).and_then(|n| n.parse().ok()).unwrap_or(2000);
+            let (base, first, second) = quota_memory(ids).await;
+            println!(
+                "quota memory: RSS {:.1} MB with the vehicle's 32 banks; +{:.0} kB after it named {ids} new thruster ids, +{:.0} kB after {ids} more",
+                base as f64 / 1e6,
+                first.saturating_sub(base) as f64 / 1e3,
+                second.saturating_sub(base) as f64 / 1e3
             );
         }),
         Some("core") => {
