@@ -3,7 +3,8 @@
 //! fetches the stored events from history and follows live events, using
 //! only eclipse-zenoh from PyPI and code protoc generates from our .proto.
 //! Its virtual environment is the test's own, under `target/`; the test
-//! is skipped, saying so, only when PyPI cannot be reached.
+//! is skipped, saying so, only when PyPI cannot be reached or the machine
+//! has no python3.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -26,7 +27,7 @@ fn repo() -> PathBuf {
 }
 
 /// The test's virtual environment with the example's requirements, or why
-/// not: `Err(true)` when PyPI cannot be reached.
+/// not: `Err(true)` when PyPI cannot be reached (or there is no python3).
 fn venv() -> Result<PathBuf, bool> {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("python-client-venv");
     let python = dir.join("bin/python");
@@ -36,11 +37,14 @@ fn venv() -> Result<PathBuf, bool> {
     if std::fs::read_to_string(&ready).is_ok_and(|r| r == wanted) {
         return Ok(python);
     }
-    let made = Command::new("python3")
+    let Ok(made) = Command::new("python3")
         .args(["-m", "venv"])
         .arg(&dir)
         .status()
-        .expect("python3 runs");
+    else {
+        eprintln!("no python3 on this machine");
+        return Err(true);
+    };
     assert!(made.success(), "python3 -m venv failed");
     let pip = Command::new(&python)
         .args([
