@@ -58,6 +58,14 @@ pub(super) enum Input {
     Stop(oneshot::Sender<()>),
 }
 
+/// What an input changed of what the ranking is computed from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Change {
+    None,
+    Vehicles,
+    Members,
+}
+
 /// A vehicle as seen through its presence token.
 #[derive(Debug, Clone, Copy)]
 struct Presence {
@@ -69,6 +77,9 @@ struct Presence {
 struct Replica {
     owner: String,
     synced: bool,
+    /// When the owner was last asked (its answer takes up to the query's
+    /// 500 ms timeout: no second question while one is out).
+    asked: Option<Instant>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
@@ -144,38 +155,61 @@ impl Cluster {
     }
 
     /// Runs until [`Input::Stop`]; `first_ranking` is when the liveliness
-    /// histories have had time to arrive.
+    /// histories have had time to arrive. A member joining or leaving is
+    /// ranked at once (takeover latency); new vehicles at the next tick, so
+    /// that a fleet appearing token by token is ranked a few times, not
+    /// once per vehicle. Queued inputs are applied together before a rank.
     pub(super) async fn run(mut self, mut inputs: mpsc::UnboundedReceiver<Input>) {
         let mut tick = tokio::time::interval(Duration::from_millis(200));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let first_ranking = tokio::time::sleep(Duration::from_millis(300));
         tokio::pin!(first_ranking);
+        let mut vehicles_changed = false;
         loop {
             tokio::select! {
                 _ = &mut first_ranking, if !self.settled => {
                     self.rank().await;
                     self.settled = true;
                 }
-                input = inputs.recv() => match input {
-                    None => return,
-                    Some(Input::Stop(done)) => {
-                        self.stop().await;
-                        let _ = done.send(());
-                        return;
-                    }
-                    Some(input) => {
-                        if self.hear(input).await && self.settled {
-                            self.rank().await;
+                input = inputs.recv() => {
+                    let mut next = input;
+                    let mut members_changed = false;
+                    loop {
+                        match next {
+                            None => return,
+                            Some(Input::Stop(done)) => {
+                                self.stop().await;
+                                let _ = done.send(());
+                                return;
+                            }
+                            Some(input) => match self.hear(input).await {
+                                Change::Members => members_changed = true,
+                                Change::Vehicles => vehicles_changed = true,
+                                Change::None => {}
+                            },
+                        }
+                        match inputs.try_recv() {
+                            Ok(more) => next = Some(more),
+                            Err(_) => break,
                         }
                     }
-                },
-                _ = tick.tick() => self.tick().await,
+                    if members_changed && self.settled {
+                        self.rank().await;
+                        vehicles_changed = false;
+                    }
+                }
+                _ = tick.tick() => {
+                    if std::mem::take(&mut vehicles_changed) && self.settled {
+                        self.rank().await;
+                    }
+                    self.tick().await;
+                }
             }
         }
     }
 
-    /// Applies an input; whether the ranking may have changed.
-    async fn hear(&mut self, input: Input) -> bool {
+    /// Applies an input; what it changed of the ranking's inputs.
+    async fn hear(&mut self, input: Input) -> Change {
         match input {
             Input::Member { instance, alive } => {
                 let changed = if alive {
@@ -198,7 +232,11 @@ impl Cluster {
                         self.members.iter().cloned().collect();
                     tracing::info!(members = ?self.members, "group membership changed");
                 }
-                changed
+                if changed {
+                    Change::Members
+                } else {
+                    Change::None
+                }
             }
             Input::Vehicle { vehicle, online } => {
                 let was = self.vehicles.insert(
@@ -211,11 +249,15 @@ impl Cluster {
                 if was.map(|p| p.online) != Some(online) {
                     self.broadcast_presence(&vehicle, online).await;
                 }
-                was.is_none()
+                if was.is_none() {
+                    Change::Vehicles
+                } else {
+                    Change::None
+                }
             }
             Input::Handover(h) => {
                 if h.from_instance == self.me {
-                    return false;
+                    return Change::None;
                 }
                 let vehicle = h.vehicle_id.clone();
                 tracing::info!(vehicle, from = h.from_instance, "handover heard");
@@ -228,13 +270,13 @@ impl Cluster {
                     })
                     .await;
                     self.adopt_stored(&vehicle).await;
-                    return false;
+                    return Change::None;
                 }
                 self.handovers.insert(vehicle.clone(), (h, Instant::now()));
                 if self.waiting.remove(&vehicle).is_some() {
                     self.take(&vehicle).await;
                 }
-                false
+                Change::None
             }
             Input::State(state) => {
                 let vehicle = state.vehicle_id.clone();
@@ -248,11 +290,11 @@ impl Cluster {
                     })
                     .await;
                 }
-                false
+                Change::None
             }
             Input::Replica(item) => {
                 self.journaled(item).await;
-                false
+                Change::None
             }
             Input::Holder { vehicle, held } => {
                 if held {
@@ -260,9 +302,9 @@ impl Cluster {
                 } else if self.waiting.remove(&vehicle).is_some() {
                     self.take(&vehicle).await;
                 }
-                false
+                Change::None
             }
-            Input::Stop(_) => false,
+            Input::Stop(_) => Change::None,
         }
     }
 
@@ -409,12 +451,7 @@ impl Cluster {
         self.adopt_stored(vehicle).await;
         let mut subscribers = Vec::new();
         for key in keys::vehicle_subscriptions(vehicle).into_iter().flatten() {
-            let r = self.router.clone();
-            let sub = self
-                .session
-                .declare_subscriber(key.clone())
-                .callback(move |s| r.ingest(s.key_expr(), s.payload(), Instant::now()))
-                .await;
+            let sub = self.router.subscribe(&self.session, key.clone()).await;
             subscribers.extend(declared("measurement subscriber", &key, sub));
         }
         self.owned.insert(vehicle.to_string(), subscribers);
@@ -507,6 +544,7 @@ impl Cluster {
             if r.owner != owner {
                 r.owner = owner.to_string();
                 r.synced = false;
+                r.asked = None;
             }
             return;
         }
@@ -540,6 +578,7 @@ impl Cluster {
             Replica {
                 owner: owner.to_string(),
                 synced: false,
+                asked: None,
                 _subscribers: subscribers,
             },
         );
@@ -566,10 +605,18 @@ impl Cluster {
         }
         let keep = Duration::from_secs(10);
         self.handovers.retain(|_, (_, at)| at.elapsed() < keep);
-        for (vehicle, r) in &self.replicas {
-            if !r.synced {
-                self.ask_state(vehicle);
-            }
+        let ask_again = Duration::from_secs(1);
+        let unsynced: Vec<String> = self
+            .replicas
+            .iter_mut()
+            .filter(|(_, r)| !r.synced && r.asked.is_none_or(|at| at.elapsed() >= ask_again))
+            .map(|(v, r)| {
+                r.asked = Some(now);
+                v.clone()
+            })
+            .collect();
+        for vehicle in unsynced {
+            self.ask_state(&vehicle);
         }
         let forgotten: Vec<String> = self
             .vehicles

@@ -1,8 +1,6 @@
 //! A worker's side of sharing a fleet (docs/cluster.md): taking over a
 //! vehicle's streams, letting them go, and its presence.
 
-use fleetdiag_proto::codec;
-use fleetdiag_proto::keys::ThrusterId;
 use fleetdiag_proto::v1;
 
 use super::messages::Adopted;
@@ -24,11 +22,8 @@ impl Worker {
             .filter_map(|s| self.restored.get(s))
             .map(|r| r.status(&self.instance))
             .collect();
-        for status in statuses {
-            if let Ok(id) = ThrusterId::new(&status.vehicle_id, &status.thruster_id) {
-                self.put_reliable(&id.status_key(), codec::encode(&status))
-                    .await;
-            }
+        for status in &statuses {
+            self.put_status(status).await;
         }
     }
 
@@ -102,11 +97,8 @@ impl Worker {
         } else {
             self.offline_vehicles.insert(vehicle);
         }
-        for status in changed {
-            if let Ok(id) = ThrusterId::new(&status.vehicle_id, &status.thruster_id) {
-                self.put_reliable(&id.status_key(), codec::encode(&status))
-                    .await;
-            }
+        for status in &changed {
+            self.put_status(status).await;
         }
     }
 }

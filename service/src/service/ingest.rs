@@ -76,6 +76,20 @@ impl PendingUndeclare {
 }
 
 impl Router {
+    /// Subscribes to `key` (measurements, models), each sample to
+    /// [`Router::ingest`].
+    pub(super) async fn subscribe(
+        &self,
+        session: &zenoh::Session,
+        key: String,
+    ) -> zenoh::Result<zenoh::pubsub::Subscriber<()>> {
+        let r = self.clone();
+        session
+            .declare_subscriber(key)
+            .callback(move |s| r.ingest(s.key_expr(), s.payload(), Instant::now()))
+            .await
+    }
+
     /// The worker that owns `stream`'s bank.
     pub(super) fn worker_of(&self, stream: &str) -> usize {
         (self.hasher.hash_one(stream) % self.work.len() as u64) as usize

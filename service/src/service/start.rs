@@ -119,11 +119,15 @@ struct CarryOver {
 }
 
 impl CarryOver {
+    /// Nothing carried over, for `workers` workers.
     fn empty(workers: usize) -> Self {
+        fn per_worker<V>(workers: usize) -> Vec<HashMap<Box<str>, V>> {
+            (0..workers).map(|_| HashMap::new()).collect()
+        }
         Self {
-            known_sequences: (0..workers).map(|_| HashMap::new()).collect(),
-            baselines: (0..workers).map(|_| HashMap::new()).collect(),
-            restored: (0..workers).map(|_| HashMap::new()).collect(),
+            known_sequences: per_worker(workers),
+            baselines: per_worker(workers),
+            restored: per_worker(workers),
         }
     }
 
@@ -133,14 +137,7 @@ impl CarryOver {
         workers: usize,
         worker_of: impl Fn(&str) -> usize,
     ) -> Result<Self, StoreError> {
-        fn per_worker<V>(workers: usize) -> Vec<HashMap<Box<str>, V>> {
-            (0..workers).map(|_| HashMap::new()).collect()
-        }
-        let mut c = Self {
-            known_sequences: per_worker(workers),
-            baselines: per_worker(workers),
-            restored: per_worker(workers),
-        };
+        let mut c = Self::empty(workers);
         for (stream, last) in store.last_sequences()? {
             c.known_sequences[worker_of(&stream)].insert(stream.into(), last);
         }
@@ -371,10 +368,9 @@ async fn declare(
             keys
         };
         for key in keys {
-            let r = workers.router.clone();
-            let sub = session
-                .declare_subscriber(key)
-                .callback(move |s| r.ingest(s.key_expr(), s.payload(), Instant::now()))
+            let sub = workers
+                .router
+                .subscribe(session, key)
                 .await
                 .map_err(declaring("the measurement subscriber"))?;
             measurements.push(sub);

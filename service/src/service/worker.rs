@@ -368,12 +368,7 @@ impl Worker {
                     .insert(key.stream.into(), (design, Instant::now()));
                 // The next batch builds the bank on the announced model; the
                 // old bank's episode ends with an event saying why.
-                if let Some(mut old) = self.banks.remove(key.stream) {
-                    self.metrics.active_banks.decrement(1.0);
-                    if old.route_key.is_some() {
-                        self.declared -= 1;
-                        self.metrics.declared_streams.decrement(1.0);
-                    }
+                if let Some(mut old) = self.remove_entry(key.stream, true) {
                     old.event_sequence += 1;
                     let event = wire::model_changed_event(
                         &old.id,
@@ -480,6 +475,14 @@ impl Worker {
             .await;
     }
 
+    /// Puts a status on its thruster's status key.
+    pub(super) async fn put_status(&self, status: &v1::ThrusterStatus) {
+        if let Ok(id) = ThrusterId::new(&status.vehicle_id, &status.thruster_id) {
+            self.put_reliable(&id.status_key(), codec::encode(status))
+                .await;
+        }
+    }
+
     pub(super) async fn put_reliable(&self, key: &str, payload: Vec<u8>) {
         if let Err(e) = self
             .session
@@ -503,32 +506,43 @@ impl Worker {
         }
     }
 
+    /// Takes a stream's bank out, with its metrics and declared key: a
+    /// `live` stream (batches may be in flight) hands its key to the receive
+    /// threads to undeclare ([`PendingUndeclare`]); otherwise it goes now.
+    fn remove_entry(&mut self, stream: &str, live: bool) -> Option<Box<Entry>> {
+        let mut entry = self.banks.remove(stream)?;
+        self.metrics.active_banks.decrement(1.0);
+        if let Some(key) = entry.route_key.take() {
+            self.declared -= 1;
+            self.metrics.declared_streams.decrement(1.0);
+            if live {
+                self.pending_undeclare.hand_over(stream.into(), key);
+            }
+        }
+        if !live {
+            drop(self.pending_undeclare.take(stream));
+        }
+        Some(entry)
+    }
+
     /// Retires a stream: its bank (with a final stale status), its
     /// announcement and its quota slot.
     pub(super) async fn retire(&mut self, stream: Box<str>, final_status: bool) {
         let announced = self.announced.remove(&stream).is_some();
-        let entry = self.banks.remove(&stream);
+        // Idle for `idle_timeout`, or released after its queued batches: no
+        // batch of it is in flight, so its key can be undeclared here.
+        let entry = self.remove_entry(&stream, false);
         if announced || entry.is_some() {
             let vehicle = stream.split('/').next().unwrap_or_default();
             self.quota.release(vehicle);
         }
         if let Some(entry) = entry {
-            self.metrics.active_banks.decrement(1.0);
-            if entry.route_key.is_some() {
-                // Undeclared when the entry is dropped, below.
-                self.declared -= 1;
-                self.metrics.declared_streams.decrement(1.0);
-            }
-            // Idle for `idle_timeout`: no batch of it is in flight, so its
-            // key can be undeclared here.
-            drop(self.pending_undeclare.take(&stream));
             tracing::info!(thruster = %entry.id, accepted = entry.accepted, "bank retired");
             self.known_sequences
                 .insert(stream.clone(), entry.event_sequence);
             if final_status {
                 let status = entry.status(true, &self.instance, self.restored.get(&stream));
-                self.put_reliable(&entry.id.status_key(), codec::encode(&status))
-                    .await;
+                self.put_status(&status).await;
             }
         }
     }
