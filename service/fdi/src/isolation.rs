@@ -430,6 +430,20 @@ impl Isolator {
         sizes: &SizeEvidence,
         frozen: bool,
     ) -> Option<Transition> {
+        // The common case, a quiet thruster that stays quiet: the full
+        // logic below would change nothing (no flag, no timer, no proposal).
+        if !frozen
+            && flags == [false; RESIDUALS]
+            && self.flags == flags
+            && self.quiet_since_ns.is_some()
+            && self.disagree.is_none()
+            && matches!(
+                self.state,
+                DiagnosisState::Healthy | DiagnosisState::Cleared
+            )
+        {
+            return None;
+        }
         let credible = sizes.credible;
         if flags != self.flags || frozen {
             self.pattern_since_ns = t_ns;
@@ -449,7 +463,7 @@ impl Isolator {
         let quiet = self
             .quiet_since_ns
             .is_some_and(|since| t_ns.saturating_sub(since) >= self.timing.clear_after_ns);
-        let proposal = self.composition(sizes).filter(|_| any);
+        let proposal = if any { self.composition(sizes) } else { None };
         let composition = match (proposal, self.disagree) {
             (None, _) => {
                 self.disagree = None;

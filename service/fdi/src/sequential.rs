@@ -62,14 +62,34 @@ pub const MIN_WARMUP_BLOCKS: u32 = 30;
 /// reference drift `k` whose mean run length to a false alarm is `arl`
 /// blocks (Siegmund's approximation, module docs).
 pub fn cusum_threshold(k: f64, arl: f64) -> f64 {
+    threshold_solution(k, arl, 0.0).0
+}
+
+/// [`cusum_threshold`] and the y = 2k(h + 1.166) it solved for, by Newton
+/// from `near` (a previous solution) when that is at or above the root, or
+/// one Newton step from it lands there (f is convex), else from the usual
+/// start above the root.
+fn threshold_solution(k: f64, arl: f64, near: f64) -> (f64, f64) {
     let k = k.max(1e-9);
     let c = 2.0 * k * k * arl.max(1.0);
+    let f = |y: f64| y.exp() - 1.0 - y - c;
     // Solve e^y − 1 − y = c for y = 2k(h + 1.166) > 0 by Newton from above.
-    let mut y = if c > 1.0 {
+    let above = if c > 1.0 {
         (c + 1.0).ln() + (1.0 + (c + 1.0).ln()).ln()
     } else {
         (2.0 * c).sqrt().max(1e-12) * 1.5
     };
+    let mut y = above;
+    if near > 0.1 && near.is_finite() {
+        let value = f(near);
+        let start = if value >= 0.0 {
+            near
+        } else {
+            near - value / (near.exp() - 1.0)
+        };
+        // Both are above the root; the nearer one converges sooner.
+        y = y.min(start);
+    }
     for _ in 0..30 {
         let e = y.exp();
         let f = e - 1.0 - y - c;
@@ -79,7 +99,7 @@ pub fn cusum_threshold(k: f64, arl: f64) -> f64 {
             break;
         }
     }
-    (y / (2.0 * k) - OVERSHOOT).max(0.5)
+    ((y / (2.0 * k) - OVERSHOOT).max(0.5), y)
 }
 
 /// The noise of one residual's block means, as a density σ²·T.
@@ -182,6 +202,9 @@ pub struct Cusum {
     shift: f64,
     shift_blocks: f64,
     release: f64,
+    /// The release threshold last solved: reference, run length,
+    /// threshold, and y of [`threshold_solution`] (the next one's start).
+    release_solved: [f64; 4],
 }
 
 impl Cusum {
@@ -227,7 +250,7 @@ impl Cusum {
             let reference = (0.5 * self.shift).max(k);
             self.release = (self.release + reference - x).max(0.0);
             let release_at = if reference > k {
-                cusum_threshold(reference, arl)
+                self.release_threshold(reference, arl)
             } else {
                 h
             };
@@ -249,6 +272,18 @@ impl Cusum {
             self.release = 0.0;
         }
         self.flagged
+    }
+
+    /// [`cusum_threshold`] of the release test, solved again only when its
+    /// reference or run length moved, and then from the last solution.
+    fn release_threshold(&mut self, reference: f64, arl: f64) -> f64 {
+        let [solved_reference, solved_arl, threshold, y] = self.release_solved;
+        if solved_reference == reference && solved_arl == arl {
+            return threshold;
+        }
+        let (threshold, y) = threshold_solution(reference, arl, y);
+        self.release_solved = [reference, arl, threshold, y];
+        threshold
     }
 
     /// The shift (in standard deviations) this test detects within
@@ -275,6 +310,17 @@ mod tests {
                 (approx / arl - 1.0).abs() < 1e-6 || h == 0.5,
                 "k {k} arl {arl}: h {h} gives {approx}"
             );
+        }
+        // From a nearby solution, above or below the root, the same root.
+        for (k, arl) in [(0.5, 1e4), (0.1, 1e8), (2.0, 1e9), (3.7, 2.9e6)] {
+            let (h, y) = threshold_solution(k, arl, 0.0);
+            for near in [y * 0.7, y * 0.97, y, y * 1.03, y * 1.6] {
+                let (warm, _) = threshold_solution(k, arl, near);
+                assert!(
+                    (warm / h - 1.0).abs() < 1e-12,
+                    "k {k} arl {arl} from {near}"
+                );
+            }
         }
         // Larger run lengths need larger thresholds.
         assert!(cusum_threshold(0.5, 1e8) > cusum_threshold(0.5, 1e4));
