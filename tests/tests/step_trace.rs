@@ -189,6 +189,9 @@ fn the_step_reproduces_its_recorded_trace() {
         .flat_map(|t| t["transitions"].as_array().cloned().unwrap_or_default())
         .filter(|t| t[3].as_str().is_some_and(|s| s.starts_with("Isolated")))
         .count();
-    assert!(isolations >= 6, "only {isolations} isolations in the streams");
+    assert!(
+        isolations >= 6,
+        "only {isolations} isolations in the streams"
+    );
     assert!(compared > 15_000, "only {compared} values compared");
 }

@@ -15,12 +15,15 @@
 //!    the arrival of its `FaultEvent`, at light load and at 30–80% of
 //!    capacity (event store in memory), and at light load with the store in
 //!    a file;
-//! 4. RSS of the service with 1,000 and 10,000 banks;
+//! 4. RSS of the service with 1,000 and 10,000 banks; CPU per sample by
+//!    thread class of the service and of the raw count-only subscriber on
+//!    the same paced stream (`cpu.rs`);
 //! 5. `Bank::step` and batch decoding in this process.
 //!
 //! With `--repeat N` every figure but memory is measured N times and shown
 //! as median [min–max]: this machine's figures move by tens of percent from
 //! run to run. Single figures: `core` (in-process step and decode),
+//! `cpu BATCH THRUSTERS RATE` (CPU per sample by thread class),
 //! `latency RATE` (RATE background samples/s), `group BATCH THRUSTERS
 //! MEMBERS` (a service group through a router), `quota-memory [IDS]`
 //! (one vehicle naming new thruster ids beyond its quota),
@@ -29,6 +32,7 @@
 //! docs/performance.md` (the figures of a `--json` run, regenerated into
 //! the document).
 
+mod cpu;
 mod group;
 mod report;
 
@@ -975,6 +979,31 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
             svc.push((b, k, rates, base));
         }
     }
+    // CPU per sample at a paced rate the service takes (batch 100).
+    let cpu_rate = 6e6;
+    let cpu_runs: Vec<cpu::CpuRun> = {
+        let mut runs = Vec::new();
+        for _ in 0..repeat {
+            let run = cpu::cpu_per_sample(100, 1000, cpu_rate).await;
+            println!("  cpu run: {}", run.line());
+            runs.push(run);
+        }
+        runs
+    };
+    let cpu_of = |f: &dyn Fn(&cpu::CpuRun) -> f64| cpu_runs.iter().map(f).collect::<Vec<f64>>();
+    println!(
+        "CPU per sample at a paced {cpu_rate:.0}/s, batch 100, 1,000 thrusters: service {} ns (receive {}, workers {}, other {}); raw count-only {} ns; service/raw {}",
+        shown(&cpu_of(&|r| r.service.total_ns()), 1.0, 0),
+        shown(&cpu_of(&|r| r.service.receive_ns), 1.0, 0),
+        shown(&cpu_of(&|r| r.service.workers_ns), 1.0, 0),
+        shown(&cpu_of(&|r| r.service.other_ns), 1.0, 0),
+        shown(&cpu_of(&|r| r.raw.total_ns()), 1.0, 0),
+        shown(
+            &cpu_of(&|r| r.service.total_ns() / r.raw.total_ns()),
+            1.0,
+            2
+        ),
+    );
     let capacity_100 = svc
         .iter()
         .filter(|x| x.0 == 100)
@@ -1096,6 +1125,18 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
             "latency_sched_fifo_ms": curve_realtime.iter().map(|(load, p50, p99, max)| serde_json::json!({"load_fraction": load, "priority": BENCH_REALTIME_PRIORITY, "p50": runs(p50), "p99": runs(p99), "max": runs(max)})).collect::<Vec<_>>(),
             "latency_light_durable_store_ms": {"p50": durable.p50_ms, "p99": durable.p99_ms, "max": durable.max_ms, "events": durable.events},
             "rss_bytes": {"idle": base, "banks_1000": m1k, "banks_10000": m10k},
+            "cpu_ns_per_sample": {
+                "rate_samples_per_s": cpu_rate, "batch": 100, "thrusters": 1000,
+                "service_receive": runs(&cpu_of(&|r| r.service.receive_ns)),
+                "service_workers": runs(&cpu_of(&|r| r.service.workers_ns)),
+                "service_other": runs(&cpu_of(&|r| r.service.other_ns)),
+                "service_total": runs(&cpu_of(&|r| r.service.total_ns())),
+                "raw_receive": runs(&cpu_of(&|r| r.raw.receive_ns)),
+                "raw_total": runs(&cpu_of(&|r| r.raw.total_ns())),
+                "service_to_raw": runs(&cpu_of(&|r| r.service.total_ns() / r.raw.total_ns())),
+                "service_lossless": cpu_runs.iter().all(|r| r.service_lossless),
+                "runs": cpu_runs.iter().map(|r| serde_json::json!({"service": r.service.json(), "raw": r.raw.json(), "samples": r.samples})).collect::<Vec<_>>(),
+            },
         });
         std::fs::write(&path, serde_json::to_string_pretty(&v).expect("json")).expect("write json");
         println!("wrote {path}");
@@ -1157,6 +1198,18 @@ fn main() {
                 run.members_cpu_ns,
                 run.publisher_and_router_cpu_ns,
                 run.bytes_per_sample
+            );
+        }),
+        // `cpu BATCH THRUSTERS RATE`: CPU per sample by thread class, the
+        // service and the raw count-only subscriber on the same paced stream.
+        Some("cpu") => rt.block_on(async {
+            let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
+            let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
+            let rate: f64 = args.get(3).and_then(|r| r.parse().ok()).unwrap_or(6e6);
+            let run = cpu::cpu_per_sample(batch, thrusters, rate).await;
+            println!(
+                "CPU per sample at {rate:.0} samples/s, batch {batch}, {thrusters} thrusters: {}",
+                run.line()
             );
         }),
         // `raw BATCH`: the raw baselines alone (count-only, then decoding).

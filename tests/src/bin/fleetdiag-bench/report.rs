@@ -94,6 +94,34 @@ pub fn render(v: &Value) -> String {
             );
         }
     }
+    let cpu = &v["cpu_ns_per_sample"];
+    if cpu.is_object() {
+        let _ = writeln!(
+            s,
+            "\n| CPU per sample, ns, at a paced {:.1} M samples/s, batch {}, {} thrusters | |\n|---|---|",
+            cpu["rate_samples_per_s"].as_f64().unwrap_or(f64::NAN) * 1e-6,
+            cpu["batch"],
+            cpu["thrusters"]
+        );
+        for (key, label) in [
+            ("service_receive", "service: zenoh receive threads"),
+            (
+                "service_workers",
+                "service: workers (decode, step, publish)",
+            ),
+            ("service_other", "service: other threads"),
+            ("service_total", "service: total"),
+            ("raw_receive", "raw count-only subscriber: receive threads"),
+            ("raw_total", "raw count-only subscriber: total"),
+        ] {
+            let _ = writeln!(s, "| {label} | {} |", spread(&cpu[key], 1.0, 0));
+        }
+        let _ = writeln!(
+            s,
+            "| service / raw | {} |",
+            spread(&cpu["service_to_raw"], 1.0, 2)
+        );
+    }
     let rss = &v["rss_bytes"];
     let (idle, k1, k10) = (
         rss["idle"].as_f64().unwrap_or(f64::NAN),
