@@ -164,6 +164,8 @@ pub(crate) struct Evidence {
     last_means: [f64; 3],
     last_duration_s: f64,
     last_close_ns: i64,
+    /// Changes at every close and restart: what [`Self::sizes_at`] reads.
+    revision: u64,
 }
 
 impl Evidence {
@@ -185,15 +187,17 @@ impl Evidence {
     /// The residual flags.
     #[inline]
     pub fn flags(&self) -> [bool; RESIDUALS] {
+        // By reference: `map` on the array itself would copy every test.
         self.cusum
+            .each_ref()
             .map(|[slow, fast]| slow.flagged() || fast.flagged())
     }
 
     /// What the identified sizes say for the isolation logic: which kinds
     /// are credible alone (module docs), and the two-fault evidence.
     #[inline]
-    pub fn sizes(&self) -> SizeEvidence {
-        self.sizes
+    pub fn sizes(&self) -> &SizeEvidence {
+        &self.sizes
     }
 
     /// The largest |block mean| of the residuals in the last block, in
@@ -235,6 +239,19 @@ impl Evidence {
         }
         let s = self.noise[m].sigma(h_ns as f64 * 1e-9);
         s * s
+    }
+
+    /// Changes whenever what [`Self::sizes_at`] reads changes.
+    #[inline]
+    pub fn revision(&self) -> u64 {
+        self.revision
+    }
+
+    /// Whether [`Self::sizes_at`] moves with time (a slope is tracked):
+    /// otherwise it gives the same sizes until the next revision.
+    #[inline]
+    pub fn extrapolates(&self) -> bool {
+        self.slope != [0.0; 3] || self.fused_speed[1] != 0.0
     }
 
     /// Sizes and standard errors at `t_ns` (extrapolated along the slope).
@@ -371,6 +388,7 @@ impl Evidence {
         }
         self.test_levels = self
             .cusum
+            .each_ref()
             .map(|[slow, fast]| slow.level().max(fast.level()));
     }
 
@@ -389,6 +407,7 @@ impl Evidence {
     /// Forgets the block in progress and restarts the tests and trackers
     /// (a re-initialisation); the noise estimate is kept.
     pub fn restart(&mut self) {
+        self.revision = self.revision.wrapping_add(1);
         self.block = Block::default();
         self.last_innovation = [0.0; MODELS];
         for n in &mut self.noise {
@@ -452,6 +471,7 @@ impl Evidence {
     }
 
     fn close(&mut self, d: &EvidenceDesign, t_ns: i64) {
+        self.revision = self.revision.wrapping_add(1);
         let block = std::mem::take(&mut self.block);
         let t = block.duration_ns as f64 * 1e-9;
         let inv = 1.0 / t;

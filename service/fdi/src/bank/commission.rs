@@ -24,6 +24,7 @@ impl Bank {
         self.evidence = Evidence::default();
         self.evidence.restart();
         self.estimates = Estimates::default();
+        self.estimates_at = None;
         // λ is learned afresh on the commissioned model.
         self.ramp_fit = [0.0; 2];
         self.ramp_block = [0.0; 2];

@@ -68,6 +68,8 @@ pub struct Bank {
     cache_inv_h: f64,
     warm_until_ns: i64,
     estimates: Estimates,
+    /// The evidence revision and state `estimates` were computed for.
+    estimates_at: Option<(u64, DiagnosisState)>,
     /// The design of the datasheet model (the same as `design` until
     /// commissioned).
     datasheet: Arc<BankDesign>,
@@ -139,6 +141,7 @@ impl Bank {
             cache_inv_h: 0.0,
             warm_until_ns: i64::MIN,
             estimates: Estimates::default(),
+            estimates_at: None,
             design,
         }
     }

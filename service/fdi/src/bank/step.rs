@@ -153,27 +153,33 @@ impl Bank {
             sample.t_ns,
             self.residuals,
             self.evidence.flags(),
-            &self.evidence.sizes(),
+            self.evidence.sizes(),
             frozen,
         );
         let transition = transition.or(isolated);
         // After the update: a new state's first sample reports its sizes.
-        let (size, error) =
-            self.evidence
-                .sizes_at(&self.design.evidence, sample.t_ns, self.state());
-        self.estimates = Estimates {
-            torque_nm: size[SO2_TORQUE],
-            resistance_ohm: size[SO1_RESISTANCE],
-            speed_bias_rad_s: size[SO3_SPEED],
-            torque_std_nm: error[SO2_TORQUE],
-            resistance_std_ohm: error[SO1_RESISTANCE],
-            speed_bias_std_rad_s: error[SO3_SPEED],
-        };
+        // They change only with the evidence, the state, or along a slope.
+        let state = self.state();
+        let key = (self.evidence.revision(), state);
+        if self.estimates_at != Some(key) || self.evidence.extrapolates() {
+            let (size, error) = self
+                .evidence
+                .sizes_at(&self.design.evidence, sample.t_ns, state);
+            self.estimates = Estimates {
+                torque_nm: size[SO2_TORQUE],
+                resistance_ohm: size[SO1_RESISTANCE],
+                speed_bias_rad_s: size[SO3_SPEED],
+                torque_std_nm: error[SO2_TORQUE],
+                resistance_std_ohm: error[SO1_RESISTANCE],
+                speed_bias_std_rad_s: error[SO3_SPEED],
+            };
+            self.estimates_at = Some(key);
+        }
         Ok(Output {
             t_ns: sample.t_ns,
             residuals: self.residuals,
             thresholds: self.evidence.thresholds(),
-            state: self.state(),
+            state,
             estimates: self.estimates,
             transition,
             reinitialised,
