@@ -262,6 +262,46 @@ pub struct FleetKey<'a> {
     pub channel: FleetChannel,
 }
 
+/// Where a checked [`FleetKey`]'s parts lie in its key: what the receive
+/// path hands a worker with the key, so that the key is split only once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FleetKeySpans {
+    vehicle_len: u8,
+    thruster_len: u8,
+    /// What the key carries.
+    pub channel: FleetChannel,
+}
+
+impl FleetKey<'_> {
+    /// The parts' places in the key (ids are at most 64 bytes).
+    pub fn spans(&self) -> FleetKeySpans {
+        FleetKeySpans {
+            vehicle_len: self.vehicle.len() as u8,
+            thruster_len: self.thruster.len() as u8,
+            channel: self.channel,
+        }
+    }
+}
+
+impl FleetKeySpans {
+    const PREFIX: usize = "fleet/".len();
+    const MIDDLE: usize = "/thruster/".len();
+
+    /// The parts of `key`, the key these spans were taken from, without
+    /// checking it again (None if it is not that key's shape).
+    pub fn apply(self, key: &str) -> Option<FleetKey<'_>> {
+        let vehicle_end = Self::PREFIX + usize::from(self.vehicle_len);
+        let thruster_start = vehicle_end + Self::MIDDLE;
+        let thruster_end = thruster_start + usize::from(self.thruster_len);
+        Some(FleetKey {
+            vehicle: key.get(Self::PREFIX..vehicle_end)?,
+            thruster: key.get(thruster_start..thruster_end)?,
+            stream: key.get(Self::PREFIX..thruster_end)?,
+            channel: self.channel,
+        })
+    }
+}
+
 /// Splits and checks a `fleet/{vehicle}/thruster/{thruster}/{channel}` key.
 pub fn split_fleet_key(key: &str) -> Result<FleetKey<'_>, KeyError> {
     let bad = || KeyError::Shape {
@@ -533,11 +573,16 @@ mod tests {
             (k.vehicle, k.thruster, k.stream),
             ("auv-7", "t3", "auv-7/thruster/t3")
         );
-        let k = split_fleet_key("fleet/auv-7/thruster/t3/measurements").expect("splits");
-        assert_eq!(
-            (k.vehicle, k.thruster, k.stream),
-            ("auv-7", "t3", "auv-7/thruster/t3")
-        );
+        // The spans rebuild the same split from the same key, at any id length.
+        let long = "v".repeat(64);
+        for key in [
+            "fleet/auv-7/thruster/t3/measurements".to_string(),
+            format!("fleet/{long}/thruster/{long}/model"),
+        ] {
+            let k = split_fleet_key(&key).expect("splits");
+            assert_eq!(k.spans().apply(&key), Some(k));
+        }
+        assert_eq!(k.spans().apply("fleet/auv"), None);
         assert_eq!(instance_key("svc-1").as_deref(), Ok("diag/instances/svc-1"));
     }
 

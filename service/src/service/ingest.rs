@@ -98,9 +98,9 @@ impl Router {
     /// Checks the key, hashes its stream to a worker and hands the payload
     /// over. Never blocks: a full queue drops the item, counted.
     pub(super) fn ingest(&self, key: &KeyExpr<'static>, payload: &ZBytes, received: Instant) {
-        let stream = match keys::split_fleet_key(key.as_str()) {
+        let (stream, spans) = match keys::split_fleet_key(key.as_str()) {
             Ok(k) if k.channel == FleetChannel::Truth => return,
-            Ok(k) => k.stream,
+            Ok(k) => (k.stream, k.spans()),
             Err(e) => {
                 observe::dropped(Reason::BadKey, 1, None, &e);
                 return;
@@ -110,6 +110,7 @@ impl Router {
         let worker = self.worker_of(stream);
         let item = Work::Payload {
             key: key.clone(),
+            spans,
             payload: payload.clone(),
             received,
         };

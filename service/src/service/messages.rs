@@ -2,6 +2,7 @@
 
 use std::time::Instant;
 
+use fleetdiag_proto::keys::FleetKeySpans;
 use fleetdiag_proto::v1;
 use tokio::sync::oneshot;
 use zenoh::bytes::ZBytes;
@@ -15,6 +16,8 @@ use zenoh::key_expr::{KeyExpr, OwnedKeyExpr};
 pub(super) enum Work {
     Payload {
         key: KeyExpr<'static>,
+        /// The key's parts, split and checked by the receive path.
+        spans: FleetKeySpans,
         payload: ZBytes,
         received: Instant,
     },

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use fleetdiag_fdi::{Bank, BankDesign, Output};
 use fleetdiag_proto::codec;
-use fleetdiag_proto::keys::{self, FleetChannel, FleetKey, ThrusterId};
+use fleetdiag_proto::keys::{FleetChannel, FleetKey, ThrusterId};
 use fleetdiag_proto::v1;
 use tokio::sync::mpsc;
 use zenoh::bytes::ZBytes;
@@ -48,6 +48,11 @@ impl WorkerMetrics {
         }
     }
 }
+
+/// Work items a worker takes from its queue per wake: fewer polls of the
+/// queue and of the control channel per batch, while a control request
+/// waits at most this many batches.
+const DRAIN_PER_WAKE: usize = 32;
 
 /// Steps an admitted batch's samples through the entry's bank: its events
 /// (numbered), the estimate updates due, and the samples accepted.
@@ -164,31 +169,26 @@ impl Worker {
         self.publish_restored(restored.iter().map(|s| &**s)).await;
         let mut tick = tokio::time::interval(Duration::from_millis(250));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut inbox = Vec::with_capacity(DRAIN_PER_WAKE);
         loop {
             tokio::select! {
                 biased;
                 Some(c) = control.recv() => self.control(c).await,
-                item = work.recv() => match item {
-                    Some(Work::Shutdown { done }) => {
-                        self.retire_all().await;
-                        let _ = done.send(());
-                        return;
+                taken = work.recv_many(&mut inbox, DRAIN_PER_WAKE) => {
+                    if taken == 0 {
+                        return; // every sender is gone
                     }
-                    Some(Work::Release { vehicle, done }) => {
-                        self.release(&vehicle).await;
-                        let _ = done.send(());
+                    // Sampled here: the tick below only runs when the
+                    // queue is empty, so it would always read 0.
+                    self.metrics
+                        .queue_depth
+                        .set((work.max_capacity() - work.capacity() + taken) as f64);
+                    for item in inbox.drain(..) {
+                        if self.work(item).await.is_break() {
+                            return;
+                        }
                     }
-                    Some(Work::Payload { key, payload, received }) => {
-                        // Sampled here: the tick below only runs when the
-                        // queue is empty, so it would always read 0.
-                        self.metrics
-                            .queue_depth
-                            .set((work.max_capacity() - work.capacity()) as f64);
-                        self.payload(key.as_str(), &payload).await;
-                        self.metrics.latency.record(received.elapsed().as_secs_f64());
-                    }
-                    None => return,
-                },
+                }
                 _ = tick.tick() => {
                     self.retire_idle().await;
                     self.manage_declarations();
@@ -198,6 +198,35 @@ impl Worker {
                 }
             }
         }
+    }
+
+    /// One item of the work queue; `Break` after a shutdown.
+    async fn work(&mut self, item: Work) -> std::ops::ControlFlow<()> {
+        match item {
+            Work::Shutdown { done } => {
+                self.retire_all().await;
+                let _ = done.send(());
+                return std::ops::ControlFlow::Break(());
+            }
+            Work::Release { vehicle, done } => {
+                self.release(&vehicle).await;
+                let _ = done.send(());
+            }
+            Work::Payload {
+                key,
+                spans,
+                payload,
+                received,
+            } => {
+                if let Some(fleet_key) = spans.apply(key.as_str()) {
+                    self.payload(&fleet_key, &payload, received).await;
+                }
+                self.metrics
+                    .latency
+                    .record(received.elapsed().as_secs_f64());
+            }
+        }
+        std::ops::ControlFlow::Continue(())
     }
 
     async fn control(&mut self, c: Control) {
@@ -303,25 +332,24 @@ impl Worker {
         self.banks.get_mut(key.stream).map(|e| &mut **e)
     }
 
-    async fn payload(&mut self, key: &str, payload: &ZBytes) {
-        let Ok(fleet_key) = keys::split_fleet_key(key) else {
-            return; // checked by the router already
-        };
+    /// One payload on `fleet_key` (split by the receive path), received at
+    /// `received`.
+    async fn payload(&mut self, fleet_key: &FleetKey<'_>, payload: &ZBytes, received: Instant) {
         let bytes = payload.to_bytes();
         match fleet_key.channel {
             FleetChannel::Measurements => {
                 let mut batch = std::mem::take(&mut self.scratch);
                 match codec::decode_batch_into(&bytes, &mut batch) {
-                    Ok(()) => self.batch(&fleet_key, &batch).await,
+                    Ok(()) => self.batch(fleet_key, &batch, received).await,
                     Err(e) => {
-                        if let Some(entry) = self.entry(&fleet_key) {
+                        if let Some(entry) = self.entry(fleet_key) {
                             entry.reject(Reason::from_decode(&e), 1, &e);
                         }
                     }
                 }
                 self.scratch = batch;
             }
-            FleetChannel::Model => self.model(&fleet_key, &bytes).await,
+            FleetChannel::Model => self.model(fleet_key, &bytes).await,
             FleetChannel::Truth => {}
         }
     }
@@ -391,15 +419,16 @@ impl Worker {
         }
     }
 
-    async fn batch(&mut self, key: &FleetKey<'_>, batch: &v1::MeasurementBatch) {
-        if self.entry(key).is_none() {
+    async fn batch(&mut self, key: &FleetKey<'_>, batch: &v1::MeasurementBatch, received: Instant) {
+        if !self.banks.contains_key(key.stream) && self.entry(key).is_none() {
             return;
         }
         // Borrow only the map, so that the instance id and metrics stay usable.
         let Some(entry) = self.banks.get_mut(key.stream) else {
             return;
         };
-        entry.last_seen = Instant::now();
+        // The receive time: no second clock read.
+        entry.last_seen = received;
         // The key is authoritative (the router's ACL is on keys).
         if (!batch.vehicle_id.is_empty() && batch.vehicle_id != entry.id.vehicle)
             || (!batch.thruster_id.is_empty() && batch.thruster_id != entry.id.thruster)
@@ -415,7 +444,7 @@ impl Worker {
             return;
         }
         wire::samples_into(batch, &mut self.samples);
-        let keep_last = self.restored.contains_key(key.stream);
+        let keep_last = !self.restored.is_empty() && self.restored.contains_key(key.stream);
         let mut stepped = step_samples(
             entry,
             &self.samples,
