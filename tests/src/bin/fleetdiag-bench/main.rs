@@ -22,7 +22,8 @@
 //!
 //! With `--repeat N` every figure but memory is measured N times and shown
 //! as median [min–max]: this machine's figures move by tens of percent from
-//! run to run. Single figures: `core` (in-process step and decode),
+//! run to run. Single figures: `core` (in-process step and decode;
+//! `core-loop RUNS [healthy]` for a profiler),
 //! `cpu BATCH THRUSTERS RATE` (CPU per sample by thread class),
 //! `latency RATE` (RATE background samples/s), `group BATCH THRUSTERS
 //! MEMBERS` (a service group through a router), `quota-memory [IDS]`
@@ -43,7 +44,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use fleetdiag::config::ServiceConfig;
-use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Sample, ThrusterParams};
+use fleetdiag_fdi::{
+    Bank, BankConfig, BankDesign, DiagnosisState, FaultKind, Sample, ThrusterParams,
+};
 use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1::{self, MeasurementBatch};
@@ -828,23 +831,46 @@ async fn quota_memory(ids: usize) -> (u64, u64, u64) {
     (base, after[0], after[1])
 }
 
-fn core_step_ns() -> f64 {
-    let run = ThrusterRun::paper(
-        vec![fleetdiag_sim::scenario::paper_fault(FaultKind::Torque)],
-        1000.0,
-    );
-    let samples: Vec<Sample> = run.sampler().map(|r| r.sample).collect();
+/// The samples of the paper's thruster at 1 kHz over its 12 s scenario:
+/// with the torque fault of Section 5, or healthy (what a fleet mostly sends).
+fn core_samples(healthy: bool) -> Vec<Sample> {
+    let faults = if healthy {
+        vec![]
+    } else {
+        vec![fleetdiag_sim::scenario::paper_fault(FaultKind::Torque)]
+    };
+    ThrusterRun::paper(faults, 1000.0)
+        .sampler()
+        .map(|r| r.sample)
+        .collect()
+}
+
+/// `Bank::step` per sample, ns, over `runs` fresh banks on `samples`: the
+/// best run and the mean.
+fn step_ns(samples: &[Sample], runs: usize) -> (f64, f64) {
+    let design =
+        BankDesign::new(ThrusterParams::PAPER, BankConfig::default().datasheet()).expect("design");
     let mut best = f64::INFINITY;
-    for _ in 0..5 {
-        let mut bank =
-            Bank::new(ThrusterParams::PAPER, BankConfig::default().datasheet()).expect("bank");
+    let mut total = 0.0;
+    for _ in 0..runs {
+        let mut bank = Bank::from_design(design.clone());
         let start = Instant::now();
-        for s in &samples {
+        for s in samples {
             let _ = std::hint::black_box(bank.step(std::hint::black_box(s)));
         }
-        best = best.min(start.elapsed().as_secs_f64() * 1e9 / samples.len() as f64);
+        let ns = start.elapsed().as_secs_f64() * 1e9 / samples.len() as f64;
+        best = best.min(ns);
+        total += ns;
     }
-    best
+    (best, total / runs.max(1) as f64)
+}
+
+/// `Bank::step`, ns per thruster-sample (best of 20 runs): the paper's
+/// torque scenario and the same thruster healthy.
+fn core_step_ns() -> (f64, f64) {
+    let fault = step_ns(&core_samples(false), 20).0;
+    let healthy = step_ns(&core_samples(true), 20).0;
+    (fault, healthy)
 }
 
 /// Decoding cost of a 100-sample batch per sample, in process: the codec's
@@ -926,10 +952,13 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
             ""
         }
     );
-    let core: Vec<f64> = (0..repeat).map(|_| core_step_ns()).collect();
+    let steps: Vec<(f64, f64)> = (0..repeat).map(|_| core_step_ns()).collect();
+    let core: Vec<f64> = steps.iter().map(|s| s.0).collect();
+    let core_healthy: Vec<f64> = steps.iter().map(|s| s.1).collect();
     println!(
-        "core: Bank::step {} ns per thruster-sample (in process, paper scenario, 1 kHz)",
-        shown(&core, 1.0, 1)
+        "core: Bank::step {} ns per thruster-sample (in process, paper torque scenario, 1 kHz); healthy {} ns",
+        shown(&core, 1.0, 1),
+        shown(&core_healthy, 1.0, 1)
     );
     let decoding: Vec<(f64, f64)> = (0..repeat).map(|_| decode_ns_per_sample()).collect();
     let decode_ns: Vec<f64> = decoding.iter().map(|d| d.0).collect();
@@ -1116,6 +1145,7 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
         let v = serde_json::json!({
             "repeat": repeat,
             "core_ns_per_step": runs(&core),
+            "core_ns_per_step_healthy": runs(&core_healthy),
             "decode_ns_per_sample": runs(&decode_ns),
             "prost_decode_ns_per_sample": runs(&prost_ns),
             "raw": raw.iter().map(|(b, c, d)| serde_json::json!({"batch": b, "count_samples_per_s": runs(c), "decode_samples_per_s": runs(d)})).collect::<Vec<_>>(),
@@ -1260,9 +1290,21 @@ fn main() {
         }),
         Some("core") => {
             let (decode_ns, prost_ns) = decode_ns_per_sample();
+            let (fault, healthy) = core_step_ns();
             println!(
-                "core: Bank::step {:.1} ns; decode {decode_ns:.1} ns per sample (prost {prost_ns:.1} ns)",
-                core_step_ns()
+                "core: Bank::step {fault:.1} ns (paper torque scenario), {healthy:.1} ns (healthy); decode {decode_ns:.1} ns per sample (prost {prost_ns:.1} ns)"
+            );
+        }
+        // `core-loop RUNS [healthy]`: the step alone, RUNS fresh banks in a
+        // row (for a profiler: perf, callgrind with --toggle-collect).
+        Some("core-loop") => {
+            let runs: usize = args.get(1).and_then(|r| r.parse().ok()).unwrap_or(300);
+            let healthy = args.get(2).is_some_and(|a| a == "healthy");
+            let samples = core_samples(healthy);
+            let (best, mean) = step_ns(&samples, runs);
+            println!(
+                "{} samples x {runs} runs: Bank::step {mean:.1} ns mean, {best:.1} ns best",
+                samples.len()
             );
         }
         // `blast ENDPOINT BATCH THRUSTERS ROUNDS [SAMPLES_PER_S]`: a bare

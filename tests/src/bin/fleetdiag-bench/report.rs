@@ -38,6 +38,13 @@ pub fn render(v: &Value) -> String {
         "| `Bank::step` per thruster-sample | {} |",
         spread(&v["core_ns_per_step"], 1.0, 1)
     );
+    if v["core_ns_per_step_healthy"].is_object() {
+        let _ = writeln!(
+            s,
+            "| `Bank::step` per thruster-sample, healthy | {} |",
+            spread(&v["core_ns_per_step_healthy"], 1.0, 1)
+        );
+    }
     let _ = writeln!(
         s,
         "| decoding, per sample | {} |",
