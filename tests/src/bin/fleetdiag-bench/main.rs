@@ -84,6 +84,33 @@ fn rss_bytes() -> u64 {
         .map_or(0, |kb| kb * 1024)
 }
 
+/// Bytes the C allocator has handed out and not had back (glibc's
+/// `mallinfo2`: in-use chunks plus mmapped blocks): the live heap, which
+/// unlike the RSS does not count memory freed but kept by the allocator.
+#[allow(unsafe_code)]
+fn heap_in_use_bytes() -> u64 {
+    #[repr(C)]
+    struct Mallinfo2 {
+        arena: usize,
+        ordblks: usize,
+        smblks: usize,
+        hblks: usize,
+        hblkhd: usize,
+        usmblks: usize,
+        fsmblks: usize,
+        uordblks: usize,
+        fordblks: usize,
+        keepcost: usize,
+    }
+    unsafe extern "C" {
+        fn mallinfo2() -> Mallinfo2;
+    }
+    // SAFETY: mallinfo2 (glibc ≥ 2.33) takes nothing and returns a plain
+    // struct by value; it only reads the allocator's statistics.
+    let info = unsafe { mallinfo2() };
+    (info.uordblks + info.hblkhd) as u64
+}
+
 // ---------------------------------------------------------------- children
 
 /// `sink ENDPOINT count|decode THRUSTERS PREFIX`: counts messages (and
@@ -125,6 +152,14 @@ async fn sink(endpoint: &str, decode: bool, thrusters: usize, prefix: &str) {
     let _ = std::io::stdout().flush();
     let mut line = String::new();
     while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+        if line.trim() == "rss" {
+            println!("{}", rss_bytes());
+            let _ = std::io::stdout().flush();
+        }
+        if line.trim() == "heap" {
+            println!("{}", heap_in_use_bytes());
+            let _ = std::io::stdout().flush();
+        }
         if line.trim() == "report" {
             let f = *first.lock().unwrap_or_else(|p| p.into_inner());
             let l = *last.lock().unwrap_or_else(|p| p.into_inner());
@@ -202,6 +237,10 @@ async fn service(endpoint: &str, store: Option<&str>) {
         while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
             if line.trim() == "rss" {
                 println!("{}", rss_bytes());
+                let _ = std::io::stdout().flush();
+            }
+            if line.trim() == "heap" {
+                println!("{}", heap_in_use_bytes());
                 let _ = std::io::stdout().flush();
             }
             out.push(line.clone());
@@ -773,12 +812,42 @@ async fn memory() -> (u64, u64, u64) {
 /// taken by the vehicle's first thrusters) before and after the vehicle
 /// names `ids` new thruster ids, twice over (id cycling): (base, after the
 /// first round, after the second), bytes.
-async fn quota_memory(ids: usize) -> (u64, u64, u64) {
+async fn quota_memory(ids: usize) -> IdCycling {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut child = ChildProc::spawn_env(
+    let child = ChildProc::spawn_env(
         &["service", &endpoint],
         &[("FLEETDIAG_BENCH_MAX_PER_VEHICLE", "32".to_string())],
     );
+    cycle_ids(child, &endpoint, ids, true).await
+}
+
+/// The same traffic to a bare count-only subscriber: what zenoh itself
+/// keeps of keys it has seen.
+async fn raw_key_memory(ids: usize) -> IdCycling {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let child = ChildProc::spawn(&["sink", &endpoint, "count", "0", "none-"]);
+    cycle_ids(child, &endpoint, ids, false).await
+}
+
+/// The receiver's RSS and live heap (bytes) after the warm-up and after
+/// each round of new ids.
+#[derive(Debug, Clone, Copy)]
+struct IdCycling {
+    rss: [u64; 3],
+    heap: [u64; 3],
+}
+
+impl IdCycling {
+    /// Growth over the warm-up, kB: (RSS, heap) after each round.
+    fn growth_kb(&self) -> [(f64, f64); 2] {
+        let kb = |v: [u64; 3], i: usize| (v[i] as f64 - v[0] as f64) / 1e3;
+        [1, 2].map(|i| (kb(self.rss, i), kb(self.heap, i)))
+    }
+}
+
+/// One vehicle's warm-up on 32 thrusters, then `ids` new thruster ids
+/// twice: the receiver's RSS and heap after the warm-up and each round.
+async fn cycle_ids(mut child: ChildProc, endpoint: &str, ids: usize, service: bool) -> IdCycling {
     let session = zenoh::open(zconfig(None, Some(&endpoint)))
         .await
         .expect("open");
@@ -806,15 +875,19 @@ async fn quota_memory(ids: usize) -> (u64, u64, u64) {
                 .expect("put");
         }
     }
-    wait_accepted(
-        &session,
-        (2 * ids / 32 * 32 * 10) as u64,
-        Duration::from_secs(10),
-    )
-    .await;
+    if service {
+        wait_accepted(
+            &session,
+            (2 * ids / 32 * 32 * 10) as u64,
+            Duration::from_secs(10),
+        )
+        .await;
+    }
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let base: u64 = child.ask("rss").parse().unwrap_or(0);
-    let mut after = Vec::new();
+    let mut rss = [0u64; 3];
+    let mut heap = [0u64; 3];
+    rss[0] = child.ask("rss").parse().unwrap_or(0);
+    heap[0] = child.ask("heap").parse().unwrap_or(0);
     for round in 0..2 {
         for k in 0..ids {
             let id = ThrusterId::new("cycler", &format!("r{round}-t{k}")).expect("id");
@@ -824,11 +897,12 @@ async fn quota_memory(ids: usize) -> (u64, u64, u64) {
                 .expect("put");
         }
         tokio::time::sleep(Duration::from_millis(1000)).await;
-        after.push(child.ask("rss").parse::<u64>().unwrap_or(0));
+        rss[round + 1] = child.ask("rss").parse().unwrap_or(0);
+        heap[round + 1] = child.ask("heap").parse().unwrap_or(0);
     }
     let _ = session.close().await;
     child.finish();
-    (base, after[0], after[1])
+    IdCycling { rss, heap }
 }
 
 /// The samples of the paper's thruster at 1 kHz over its 12 s scenario:
@@ -1280,13 +1354,16 @@ fn main() {
         // (default 2,000), twice: the service's RSS, quota 32 per vehicle.
         Some("quota-memory") => rt.block_on(async {
             let ids: usize = args.get(1).and_then(|n| n.parse().ok()).unwrap_or(2000);
-            let (base, first, second) = quota_memory(ids).await;
-            println!(
-                "quota memory: RSS {:.1} MB with the vehicle's 32 banks; +{:.0} kB after it named {ids} new thruster ids, +{:.0} kB after {ids} more",
-                base as f64 / 1e6,
-                first.saturating_sub(base) as f64 / 1e3,
-                second.saturating_sub(base) as f64 / 1e3
-            );
+            for (who, run) in [
+                ("the service", quota_memory(ids).await),
+                ("a count-only zenoh subscriber", raw_key_memory(ids).await),
+            ] {
+                let [(rss1, heap1), (rss2, heap2)] = run.growth_kb();
+                println!(
+                    "{who}: RSS {:.1} MB after the warm-up; after {ids} new thruster ids RSS {rss1:+.0} kB, live heap {heap1:+.0} kB; after {ids} more RSS {rss2:+.0} kB, live heap {heap2:+.0} kB",
+                    run.rss[0] as f64 / 1e6
+                );
+            }
         }),
         Some("core") => {
             let (decode_ns, prost_ns) = decode_ns_per_sample();
