@@ -848,7 +848,7 @@ impl IdCycling {
 /// One vehicle's warm-up on 32 thrusters, then `ids` new thruster ids
 /// twice: the receiver's RSS and heap after the warm-up and each round.
 async fn cycle_ids(mut child: ChildProc, endpoint: &str, ids: usize, service: bool) -> IdCycling {
-    let session = zenoh::open(zconfig(None, Some(&endpoint)))
+    let session = zenoh::open(zconfig(None, Some(endpoint)))
         .await
         .expect("open");
     tokio::time::sleep(Duration::from_millis(500)).await;
