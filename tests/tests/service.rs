@@ -111,6 +111,32 @@ async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
     );
     let events = wait_events(&events, &statuses).await;
     let estimates = snapshot(&estimates);
+    // The resistance fault lasts to the end: its residual tests are flagged
+    // and not released; the healthy thruster's are below their thresholds.
+    let status_of = |id: &ThrusterId| {
+        statuses
+            .iter()
+            .find(|s| s.vehicle_id == id.vehicle && s.thruster_id == id.thruster)
+            .expect("status")
+    };
+    let faulty = status_of(&fleet[1].id);
+    let flagged: Vec<(f64, f64)> = [
+        (faulty.r1_test_level, faulty.r1_release_level),
+        (faulty.r2_test_level, faulty.r2_release_level),
+    ]
+    .into_iter()
+    .filter(|(test, _)| *test >= 1.0)
+    .collect();
+    assert!(
+        !flagged.is_empty() && flagged.iter().all(|(_, r)| (0.0..1.0).contains(r)),
+        "{faulty:?}"
+    );
+    let quiet = status_of(&fleet[3].id);
+    assert!(
+        quiet.r1_test_level < 1.0 && quiet.r2_test_level < 1.0,
+        "{quiet:?}"
+    );
+    assert_eq!((quiet.r1_release_level, quiet.r2_release_level), (0.0, 0.0));
 
     // (thruster, kind, time of a known truth value, the value).
     let checks = [

@@ -224,6 +224,19 @@ impl Evidence {
         self.test_levels
     }
 
+    /// Each flagged residual's progress towards its release (0–1; 0 when
+    /// not flagged): of its flagged tests, the one furthest from release.
+    pub fn release_levels(&self) -> [f64; RESIDUALS] {
+        self.cusum.each_ref().map(|tests| {
+            tests
+                .iter()
+                .filter(|c| c.flagged())
+                .map(Cusum::release_level)
+                .reduce(f64::min)
+                .unwrap_or(0.0)
+        })
+    }
+
     /// The steady DO residual |q/K_D| of the smallest detectable shift of
     /// each residual's innovation, for comparison with r₁, r₂ (A, rad/s).
     pub fn thresholds(&self) -> [f64; RESIDUALS] {

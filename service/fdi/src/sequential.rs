@@ -202,6 +202,8 @@ pub struct Cusum {
     shift: f64,
     shift_blocks: f64,
     release: f64,
+    /// The release threshold of the last flagged block, in σ.
+    release_at: f64,
     /// The release threshold last solved: reference, run length,
     /// threshold, and y of [`threshold_solution`] (the next one's start).
     release_solved: [f64; 4],
@@ -220,6 +222,17 @@ impl Cusum {
             1.0
         } else if self.threshold > 0.0 {
             self.up.max(self.down) / self.threshold
+        } else {
+            0.0
+        }
+    }
+
+    /// How far a flagged test is towards its release: the mirror statistic
+    /// relative to its threshold (0 when just flagged or not flagged; the
+    /// flag drops when it reaches 1).
+    pub fn release_level(&self) -> f64 {
+        if self.flagged && self.release_at > 0.0 {
+            (self.release / self.release_at).min(1.0)
         } else {
             0.0
         }
@@ -254,6 +267,7 @@ impl Cusum {
             } else {
                 h
             };
+            self.release_at = release_at;
             if self.release >= release_at {
                 self.reset();
             }
@@ -377,11 +391,20 @@ mod tests {
         for _ in 0..1000 {
             c.update(shift + noise.next().unwrap_or(0.0), k, 1.0, arl);
         }
+        assert!(
+            c.release_level() < 0.5,
+            "a steady shift is not being released"
+        );
         let mut release = 0;
+        let mut level = 0.0;
         while c.update(noise.next().unwrap_or(0.0), k, 1.0, arl) {
             release += 1;
             assert!(release < 200, "not released");
+            level = c.release_level();
+            assert!((0.0..1.0).contains(&level), "release level {level}");
         }
+        assert!(level > 0.3, "the level rose towards its release: {level}");
+        assert_eq!(c.release_level(), 0.0, "released");
         let reference = 0.5 * shift;
         let expected = (cusum_threshold(reference, arl) + OVERSHOOT) / reference;
         assert!(

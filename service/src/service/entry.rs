@@ -156,6 +156,8 @@ impl Entry {
         let state = self.bank.state();
         let est = self.bank.estimates();
         let detectable = self.bank.detectable().unwrap_or_default();
+        let test_levels = self.bank.test_levels().map(finite);
+        let release_levels = self.bank.release_levels();
         let status = v1::ThrusterStatus {
             vehicle_id: self.id.vehicle.clone(),
             thruster_id: self.id.thruster.clone(),
@@ -203,6 +205,10 @@ impl Entry {
             vehicle_offline: self.vehicle_offline,
             model_hash: self.model.0.clone(),
             model_source: self.model.1 as i32,
+            r1_test_level: test_levels[0],
+            r2_test_level: test_levels[1],
+            r1_release_level: release_levels[0],
+            r2_release_level: release_levels[1],
         };
         match restored {
             Some(r) => r.overlay(status),

@@ -268,6 +268,13 @@ impl Bank {
         self.evidence.levels()
     }
 
+    /// Each flagged residual's progress towards its release after the last
+    /// block: 0 when just flagged (or not flagged), its flag drops at 1
+    /// (the mirror CUSUM of `sequential.rs`).
+    pub fn release_levels(&self) -> [f64; RESIDUALS] {
+        self.evidence.release_levels()
+    }
+
     /// Forgets the previous sample: the next one re-initialises the
     /// observers (used by the service when a stream is known to have lost
     /// samples). The diagnosis state is kept.
