@@ -204,9 +204,9 @@ pub struct Cusum {
     release: f64,
     /// The release threshold of the last flagged block, in σ.
     release_at: f64,
-    /// The release threshold last solved: reference, run length,
-    /// threshold, and y of [`threshold_solution`] (the next one's start).
-    release_solved: [f64; 4],
+    /// y of [`threshold_solution`] for the last release threshold solved:
+    /// the next one's start (0: none yet).
+    release_y: f64,
 }
 
 impl Cusum {
@@ -288,15 +288,11 @@ impl Cusum {
         self.flagged
     }
 
-    /// [`cusum_threshold`] of the release test, solved again only when its
-    /// reference or run length moved, and then from the last solution.
+    /// [`cusum_threshold`] of the release test, by Newton from the last
+    /// one's solution (the reference moves little from block to block).
     fn release_threshold(&mut self, reference: f64, arl: f64) -> f64 {
-        let [solved_reference, solved_arl, threshold, y] = self.release_solved;
-        if solved_reference == reference && solved_arl == arl {
-            return threshold;
-        }
-        let (threshold, y) = threshold_solution(reference, arl, y);
-        self.release_solved = [reference, arl, threshold, y];
+        let (threshold, y) = threshold_solution(reference, arl, self.release_y);
+        self.release_y = y;
         threshold
     }
 
