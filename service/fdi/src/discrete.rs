@@ -121,15 +121,71 @@ pub fn phi1(x: f64) -> f64 {
 }
 
 /// φ₂(x) = (eˣ − 1 − x)/x², with φ₂(0) = 1/2.
+#[cfg_attr(not(test), allow(dead_code))]
 #[inline]
 pub fn phi2(x: f64) -> f64 {
     phi(2, x)
 }
 
 /// Mₙ = ∫₀ʰ e^{α(h−s)} sⁿ ds.
+#[cfg_attr(not(test), allow(dead_code))]
 fn moment(n: u32, alpha: f64, h: f64) -> f64 {
+    moment_from(n, h, phi(n + 1, alpha * h))
+}
+
+/// Mₙ from φₙ₊₁(αh).
+#[inline]
+fn moment_from(n: u32, h: f64, phi_next: f64) -> f64 {
     let factorial: f64 = (1..=n).map(f64::from).product();
-    factorial * h.powi(n as i32 + 1) * phi(n + 1, alpha * h)
+    factorial * h.powi(n as i32 + 1) * phi_next
+}
+
+/// φ₁ … φₙ of one argument x, and eˣ, each value exactly as [`phi`] and
+/// `exp` give it: an interval's coefficients need the same φ of αh and of
+/// each channel's f h many times, and a stream with jittered sample times
+/// has a new h at every sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhiTable {
+    /// eˣ.
+    pub exp: f64,
+    /// φₙ(x) at index n (index 0 unused); filled up to the `n_max` asked.
+    phi: [f64; PhiTable::MAX + 1],
+}
+
+impl PhiTable {
+    /// The highest order a table holds.
+    pub const MAX: usize = 5;
+
+    /// The table of x up to φ_{n_max} (n_max ≤ [`Self::MAX`]).
+    pub fn new(x: f64, n_max: usize) -> Self {
+        let n_max = n_max.min(Self::MAX);
+        let exp = x.exp();
+        let mut phi = [f64::NAN; Self::MAX + 1];
+        if x.abs() < 0.5 {
+            for (n, slot) in phi.iter_mut().enumerate().take(n_max + 1).skip(1) {
+                *slot = self::phi(n as u32, x);
+            }
+        } else {
+            // The recurrence of `phi`, step by step: after step k its value
+            // is φₖ₊₁, so each entry is what `phi(k + 1, x)` returns.
+            let mut value = exp;
+            let mut factorial = 1.0;
+            for k in 0..n_max {
+                if k > 0 {
+                    factorial *= k as f64;
+                }
+                value = (value - 1.0 / factorial) / x;
+                phi[k + 1] = value;
+            }
+        }
+        Self { exp, phi }
+    }
+
+    /// φₙ(x).
+    #[inline]
+    pub fn phi(&self, n: usize) -> f64 {
+        self.phi[n]
+    }
 }
 
 /// Weights of a channel's inter-sample path in a model's exact integral.
@@ -146,23 +202,52 @@ fn moment(n: u32, alpha: f64, h: f64) -> f64 {
 /// Returns (W_Δ, W_c) with ∫₀ʰ e^{α(h−s)} (y(s) − y(0)) ds = W_Δ Δy + W_c c₁:
 /// W_Δ = K₁/(h φ₁(fh)), W_c = K₂ − K₁ φ₂(fh)/φ₁(fh), where
 /// K₁ = ∫ e^{α(h−s)} s φ₁(fs) ds and K₂ = ∫ e^{α(h−s)} (s²/h) φ₂(fs) ds.
+// The bank evaluates it through shared tables (`channel_weights_with`).
+#[cfg_attr(not(test), allow(dead_code))]
 pub fn channel_weights(alpha: f64, f: f64, h: f64) -> (f64, f64) {
     let fh = f * h;
+    let orders = channel_orders(fh);
+    channel_weights_with(
+        alpha,
+        f,
+        h,
+        &PhiTable::new(alpha * h, orders),
+        &PhiTable::new(fh, 2),
+    )
+}
+
+/// The φ orders of αh that [`channel_weights_with`] reads for a channel of
+/// `fh` = f h.
+#[inline]
+pub fn channel_orders(fh: f64) -> usize {
+    if fh.abs() < 1e-3 { 5 } else { 2 }
+}
+
+/// [`channel_weights`] from the tables of αh (to [`channel_orders`]) and
+/// of f h (to 2): the same operations on the same values.
+pub fn channel_weights_with(
+    alpha: f64,
+    f: f64,
+    h: f64,
+    of_alpha: &PhiTable,
+    of_f: &PhiTable,
+) -> (f64, f64) {
+    let fh = f * h;
+    let m = |n: u32| moment_from(n, h, of_alpha.phi(n as usize + 1));
     let (k1, k2) = if fh.abs() < 1e-3 {
         // Taylor in f: s φ₁(fs) = s + f s²/2 + f² s³/6 + …
-        let m = |n| moment(n, alpha, h);
         (
             m(1) + f * m(2) / 2.0 + f * f * m(3) / 6.0,
             (m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0) / h,
         )
     } else {
         // ∫ e^{α(h−s)} e^{fs} ds = e^{αh} h φ₁((f−α)h).
-        let p0 = (alpha * h).exp() * h * phi1((f - alpha) * h);
-        let gamma = h * phi1(alpha * h);
-        let m1 = moment(1, alpha, h);
+        let p0 = of_alpha.exp * h * phi1((f - alpha) * h);
+        let gamma = h * of_alpha.phi(1);
+        let m1 = m(1);
         ((p0 - gamma) / f, (p0 - gamma - f * m1) / (f * f * h))
     };
-    let (p1, p2) = (phi1(fh), phi2(fh));
+    let (p1, p2) = (of_f.phi(1), of_f.phi(2));
     (k1 / (h * p1), k2 - k1 * p2 / p1)
 }
 
@@ -249,6 +334,44 @@ mod tests {
                 rel(w_delta * dy + w_drift * c1, exact) < 1e-7,
                 "path at {alpha} {f} {h}"
             );
+        }
+    }
+
+    /// The tables give every value bit for bit as the direct calls do.
+    #[test]
+    fn tables_reproduce_the_direct_evaluation_exactly() {
+        let direct_weights = |alpha: f64, f: f64, h: f64| {
+            let fh = f * h;
+            let (k1, k2) = if fh.abs() < 1e-3 {
+                let m = |n| moment(n, alpha, h);
+                (
+                    m(1) + f * m(2) / 2.0 + f * f * m(3) / 6.0,
+                    (m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0) / h,
+                )
+            } else {
+                let p0 = (alpha * h).exp() * h * phi1((f - alpha) * h);
+                let gamma = h * phi1(alpha * h);
+                let m1 = moment(1, alpha, h);
+                ((p0 - gamma) / f, (p0 - gamma - f * m1) / (f * f * h))
+            };
+            let (p1, p2) = (phi1(fh), phi2(fh));
+            (k1 / (h * p1), k2 - k1 * p2 / p1)
+        };
+        for x in [-3.7, -0.6, -0.5, -0.49, -1e-3, 0.0, 2e-4, 0.3, 0.5, 1.9] {
+            let t = PhiTable::new(x, PhiTable::MAX);
+            assert_eq!(t.exp.to_bits(), x.exp().to_bits());
+            for n in 1..=PhiTable::MAX {
+                assert_eq!(t.phi(n).to_bits(), phi(n as u32, x).to_bits(), "φ{n}({x})");
+            }
+        }
+        for alpha in [-2500.0, -180.0, -0.08, 0.0, 35.0] {
+            for f in [-2400.0, -0.1, -1e-5, 0.0, 3.0] {
+                for h in [1e-4, 9.3e-4, 1e-3, 1.17e-3, 4e-3, 2e-2] {
+                    let (a, b) = channel_weights(alpha, f, h);
+                    let (c, d) = direct_weights(alpha, f, h);
+                    assert_eq!((a.to_bits(), b.to_bits()), (c.to_bits(), d.to_bits()));
+                }
+            }
         }
     }
 

@@ -4,7 +4,7 @@
 
 use crate::config::BankConfig;
 use crate::design::ReducedModel;
-use crate::discrete::{channel_weights, phi1, phi2};
+use crate::discrete::{PhiTable, channel_orders, channel_weights_with};
 use crate::isolation::RESIDUALS;
 use crate::model::{ThrusterParams, seconds_to_ns};
 
@@ -134,19 +134,42 @@ pub(super) struct IntervalCoefficients {
 
 /// The interval constants of model `m` for an interval of `h` s; `f` is
 /// the F of (1) whose diagonal sets the channels' inter-sample paths.
+#[cfg(test)]
 pub(super) fn interval_coefficients(
     m: &ScalarModel,
     f: &[[f64; 2]; 2],
     h: f64,
 ) -> IntervalCoefficients {
+    let channels = channel_tables(f, h);
+    interval_coefficients_with(m, f, h, &channels)
+}
+
+/// The φ tables of both channels' f h for an interval of `h` s, shared by
+/// every model's [`interval_coefficients_with`].
+#[inline]
+pub(super) fn channel_tables(f: &[[f64; 2]; 2], h: f64) -> [PhiTable; 2] {
+    [f[0][0] * h, f[1][1] * h].map(|fh| PhiTable::new(fh, 2))
+}
+
+/// The interval constants of model `m` from the channels' tables
+/// ([`channel_tables`]): each φ of αh evaluated once.
+pub(super) fn interval_coefficients_with(
+    m: &ScalarModel,
+    f: &[[f64; 2]; 2],
+    h: f64,
+    channels: &[PhiTable; 2],
+) -> IntervalCoefficients {
     let x = m.alpha * h;
-    let w0 = channel_weights(m.alpha, f[0][0], h);
-    let w1 = channel_weights(m.alpha, f[1][1], h);
+    let orders = channel_orders(f[0][0] * h).max(channel_orders(f[1][1] * h));
+    let of_alpha = PhiTable::new(x, orders);
+    let w0 = channel_weights_with(m.alpha, f[0][0], h, &of_alpha, &channels[0]);
+    let w1 = channel_weights_with(m.alpha, f[1][1], h, &of_alpha, &channels[1]);
+    let gamma = h * of_alpha.phi(1);
     IntervalCoefficients {
-        decay: x.exp(),
-        gamma: h * phi1(x),
-        inv_gamma: 1.0 / (h * phi1(x)),
-        gamma_ramp: h * phi2(x),
+        decay: of_alpha.exp,
+        gamma,
+        inv_gamma: 1.0 / gamma,
+        gamma_ramp: h * of_alpha.phi(2),
         w_delta: [w0.0, w1.0],
         w_drift: [w0.1, w1.1],
     }

@@ -58,8 +58,10 @@ impl Bank {
         let h = h_ns as f64 * 1e-9;
         if h_ns != self.cache_h_ns {
             let d = &*self.design;
+            let channels = channel_tables(&d.f, h);
             for (lane, m) in d.models.iter().enumerate() {
-                let row = m.innovation_row(&interval_coefficients(m, &d.f, h), &d.g_input);
+                let coefficients = interval_coefficients_with(m, &d.f, h, &channels);
+                let row = m.innovation_row(&coefficients, &d.g_input);
                 for (term, coefficient) in self.cache_innovation.iter_mut().zip(row) {
                     term[lane] = coefficient;
                 }

@@ -919,6 +919,18 @@ fn core_samples(healthy: bool) -> Vec<Sample> {
         .collect()
 }
 
+/// The healthy paper thruster as a gateway stamps it: light sensor noise
+/// and sample instants jittered by up to 10% of the period.
+fn jittered_samples() -> Vec<Sample> {
+    let mut run = ThrusterRun::paper(vec![], 1000.0);
+    run.noise = fleetdiag_sim::scenario::Noise {
+        jitter_fraction: 0.1,
+        ..fleetdiag_sim::scenario::Noise::LIGHT
+    };
+    run.seed = 5;
+    run.sampler().map(|r| r.sample).collect()
+}
+
 /// `Bank::step` per sample, ns, over `runs` fresh banks on `samples`: the
 /// best run and the mean.
 fn step_ns(samples: &[Sample], runs: usize) -> (f64, f64) {
@@ -1376,8 +1388,11 @@ fn main() {
         // row (for a profiler: perf, callgrind with --toggle-collect).
         Some("core-loop") => {
             let runs: usize = args.get(1).and_then(|r| r.parse().ok()).unwrap_or(300);
-            let healthy = args.get(2).is_some_and(|a| a == "healthy");
-            let samples = core_samples(healthy);
+            let samples = match args.get(2).map(String::as_str) {
+                Some("healthy") => core_samples(true),
+                Some("jitter") => jittered_samples(),
+                _ => core_samples(false),
+            };
             let (best, mean) = step_ns(&samples, runs);
             println!(
                 "{} samples x {runs} runs: Bank::step {mean:.1} ns mean, {best:.1} ns best",
