@@ -140,10 +140,15 @@ fn moment_from(n: u32, h: f64, phi_next: f64) -> f64 {
     factorial * h.powi(n as i32 + 1) * phi_next
 }
 
-/// φ₁ … φₙ of one argument x, and eˣ, each value exactly as [`phi`] and
-/// `exp` give it: an interval's coefficients need the same φ of αh and of
-/// each channel's f h many times, and a stream with jittered sample times
-/// has a new h at every sample.
+/// 1/n! for n = 0 … [`PhiTable::MAX`].
+const INVERSE_FACTORIAL: [f64; PhiTable::MAX + 1] =
+    [1.0, 1.0, 1.0 / 2.0, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0];
+
+/// φ₁ … φₙ of one argument x, and eˣ: an interval's coefficients need the
+/// same φ of αh and of each channel's f h many times, and a stream with
+/// jittered sample times has a new h at every sample. φ₁ and φ₂, and every
+/// order for |x| ≥ ½, are exactly what [`phi`] gives; φ₃ … below ½ within a
+/// few ulp of it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PhiTable {
     /// eˣ.
@@ -158,12 +163,23 @@ impl PhiTable {
 
     /// The table of x up to φ_{n_max} (n_max ≤ [`Self::MAX`]).
     pub fn new(x: f64, n_max: usize) -> Self {
-        let n_max = n_max.min(Self::MAX);
+        let n_max = n_max.clamp(1, Self::MAX);
         let exp = x.exp();
         let mut phi = [f64::NAN; Self::MAX + 1];
         if x.abs() < 0.5 {
-            for (n, slot) in phi.iter_mut().enumerate().take(n_max + 1).skip(1) {
-                *slot = self::phi(n as u32, x);
+            // φ₁ and φ₂ by their own series (the channel weights cancel to
+            // about f h and amplify their last bits); above, the highest order
+            // by its series and the others down the recurrence
+            // φₙ = 1/n! + x φₙ₊₁ (no cancellation for |x| < ½), within a few
+            // ulp of their own series.
+            for n in 1..=n_max.min(2) {
+                phi[n] = self::phi(n as u32, x);
+            }
+            if n_max > 2 {
+                phi[n_max] = self::phi(n_max as u32, x);
+                for n in (3..n_max).rev() {
+                    phi[n] = INVERSE_FACTORIAL[n] + x * phi[n + 1];
+                }
             }
         } else {
             // The recurrence of `phi`, step by step: after step k its value
@@ -337,7 +353,8 @@ mod tests {
         }
     }
 
-    /// The tables give every value bit for bit as the direct calls do.
+    /// The tables give the values of the direct calls (bit for bit where
+    /// `phi` takes its recurrence).
     #[test]
     fn tables_reproduce_the_direct_evaluation_exactly() {
         let direct_weights = |alpha: f64, f: f64, h: f64| {
@@ -357,11 +374,19 @@ mod tests {
             let (p1, p2) = (phi1(fh), phi2(fh));
             (k1 / (h * p1), k2 - k1 * p2 / p1)
         };
-        for x in [-3.7, -0.6, -0.5, -0.49, -1e-3, 0.0, 2e-4, 0.3, 0.5, 1.9] {
-            let t = PhiTable::new(x, PhiTable::MAX);
-            assert_eq!(t.exp.to_bits(), x.exp().to_bits());
-            for n in 1..=PhiTable::MAX {
-                assert_eq!(t.phi(n).to_bits(), phi(n as u32, x).to_bits(), "φ{n}({x})");
+        let close = |a: f64, b: f64, tolerance: f64| (a - b).abs() <= tolerance * a.abs().max(b.abs());
+        for x in [-3.7, -0.6, -0.5, -0.49, -0.3, -1e-3, 0.0, 2e-4, 0.3, 0.49, 0.5, 1.9] {
+            for n_max in 1..=PhiTable::MAX {
+                let t = PhiTable::new(x, n_max);
+                assert_eq!(t.exp.to_bits(), x.exp().to_bits());
+                for n in 1..=n_max {
+                    let direct = phi(n as u32, x);
+                    if x.abs() >= 0.5 || n <= 2 {
+                        assert_eq!(t.phi(n).to_bits(), direct.to_bits(), "φ{n}({x})");
+                    } else {
+                        assert!(close(t.phi(n), direct, 1e-15), "φ{n}({x}): {} {direct}", t.phi(n));
+                    }
+                }
             }
         }
         for alpha in [-2500.0, -180.0, -0.08, 0.0, 35.0] {
@@ -369,7 +394,7 @@ mod tests {
                 for h in [1e-4, 9.3e-4, 1e-3, 1.17e-3, 4e-3, 2e-2] {
                     let (a, b) = channel_weights(alpha, f, h);
                     let (c, d) = direct_weights(alpha, f, h);
-                    assert_eq!((a.to_bits(), b.to_bits()), (c.to_bits(), d.to_bits()));
+                    assert!(close(a, c, 1e-13) && close(b, d, 1e-12), "{alpha} {f} {h}: {a} {b} against {c} {d}");
                 }
             }
         }
