@@ -374,8 +374,11 @@ mod tests {
             let (p1, p2) = (phi1(fh), phi2(fh));
             (k1 / (h * p1), k2 - k1 * p2 / p1)
         };
-        let close = |a: f64, b: f64, tolerance: f64| (a - b).abs() <= tolerance * a.abs().max(b.abs());
-        for x in [-3.7, -0.6, -0.5, -0.49, -0.3, -1e-3, 0.0, 2e-4, 0.3, 0.49, 0.5, 1.9] {
+        let close =
+            |a: f64, b: f64, tolerance: f64| (a - b).abs() <= tolerance * a.abs().max(b.abs());
+        for x in [
+            -3.7, -0.6, -0.5, -0.49, -0.3, -1e-3, 0.0, 2e-4, 0.3, 0.49, 0.5, 1.9,
+        ] {
             for n_max in 1..=PhiTable::MAX {
                 let t = PhiTable::new(x, n_max);
                 assert_eq!(t.exp.to_bits(), x.exp().to_bits());
@@ -384,7 +387,11 @@ mod tests {
                     if x.abs() >= 0.5 || n <= 2 {
                         assert_eq!(t.phi(n).to_bits(), direct.to_bits(), "φ{n}({x})");
                     } else {
-                        assert!(close(t.phi(n), direct, 1e-15), "φ{n}({x}): {} {direct}", t.phi(n));
+                        assert!(
+                            close(t.phi(n), direct, 1e-15),
+                            "φ{n}({x}): {} {direct}",
+                            t.phi(n)
+                        );
                     }
                 }
             }
@@ -394,7 +401,10 @@ mod tests {
                 for h in [1e-4, 9.3e-4, 1e-3, 1.17e-3, 4e-3, 2e-2] {
                     let (a, b) = channel_weights(alpha, f, h);
                     let (c, d) = direct_weights(alpha, f, h);
-                    assert!(close(a, c, 1e-13) && close(b, d, 1e-12), "{alpha} {f} {h}: {a} {b} against {c} {d}");
+                    assert!(
+                        close(a, c, 1e-13) && close(b, d, 1e-12),
+                        "{alpha} {f} {h}: {a} {b} against {c} {d}"
+                    );
                 }
             }
         }

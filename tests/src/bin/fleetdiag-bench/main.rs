@@ -23,7 +23,7 @@
 //! With `--repeat N` every figure but memory is measured N times and shown
 //! as median [min–max]: this machine's figures move by tens of percent from
 //! run to run. Single figures: `core` (in-process step and decode;
-//! `core-loop RUNS [healthy]` for a profiler),
+//! `core-loop RUNS [healthy|jitter]` for a profiler),
 //! `cpu BATCH THRUSTERS RATE` (CPU per sample by thread class),
 //! `latency RATE` (RATE background samples/s), `group BATCH THRUSTERS
 //! MEMBERS` (a service group through a router), `quota-memory [IDS]`
@@ -952,11 +952,13 @@ fn step_ns(samples: &[Sample], runs: usize) -> (f64, f64) {
 }
 
 /// `Bank::step`, ns per thruster-sample (best of 20 runs): the paper's
-/// torque scenario and the same thruster healthy.
-fn core_step_ns() -> (f64, f64) {
+/// torque scenario, the same thruster healthy, and healthy with light
+/// noise and sample times jittered by 10% (a new interval every sample).
+fn core_step_ns() -> (f64, f64, f64) {
     let fault = step_ns(&core_samples(false), 20).0;
     let healthy = step_ns(&core_samples(true), 20).0;
-    (fault, healthy)
+    let jittered = step_ns(&jittered_samples(), 20).0;
+    (fault, healthy, jittered)
 }
 
 /// Decoding cost of a 100-sample batch per sample, in process: the codec's
@@ -1038,13 +1040,15 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
             ""
         }
     );
-    let steps: Vec<(f64, f64)> = (0..repeat).map(|_| core_step_ns()).collect();
+    let steps: Vec<(f64, f64, f64)> = (0..repeat).map(|_| core_step_ns()).collect();
     let core: Vec<f64> = steps.iter().map(|s| s.0).collect();
     let core_healthy: Vec<f64> = steps.iter().map(|s| s.1).collect();
+    let core_jittered: Vec<f64> = steps.iter().map(|s| s.2).collect();
     println!(
-        "core: Bank::step {} ns per thruster-sample (in process, paper torque scenario, 1 kHz); healthy {} ns",
+        "core: Bank::step {} ns per thruster-sample (in process, paper torque scenario, 1 kHz); healthy {} ns; healthy with noise and 10% timing jitter {} ns",
         shown(&core, 1.0, 1),
-        shown(&core_healthy, 1.0, 1)
+        shown(&core_healthy, 1.0, 1),
+        shown(&core_jittered, 1.0, 1)
     );
     let decoding: Vec<(f64, f64)> = (0..repeat).map(|_| decode_ns_per_sample()).collect();
     let decode_ns: Vec<f64> = decoding.iter().map(|d| d.0).collect();
@@ -1232,6 +1236,7 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
             "repeat": repeat,
             "core_ns_per_step": runs(&core),
             "core_ns_per_step_healthy": runs(&core_healthy),
+            "core_ns_per_step_jittered": runs(&core_jittered),
             "decode_ns_per_sample": runs(&decode_ns),
             "prost_decode_ns_per_sample": runs(&prost_ns),
             "raw": raw.iter().map(|(b, c, d)| serde_json::json!({"batch": b, "count_samples_per_s": runs(c), "decode_samples_per_s": runs(d)})).collect::<Vec<_>>(),
@@ -1379,12 +1384,12 @@ fn main() {
         }),
         Some("core") => {
             let (decode_ns, prost_ns) = decode_ns_per_sample();
-            let (fault, healthy) = core_step_ns();
+            let (fault, healthy, jittered) = core_step_ns();
             println!(
-                "core: Bank::step {fault:.1} ns (paper torque scenario), {healthy:.1} ns (healthy); decode {decode_ns:.1} ns per sample (prost {prost_ns:.1} ns)"
+                "core: Bank::step {fault:.1} ns (paper torque scenario), {healthy:.1} ns (healthy), {jittered:.1} ns (healthy, noise, 10% timing jitter); decode {decode_ns:.1} ns per sample (prost {prost_ns:.1} ns)"
             );
         }
-        // `core-loop RUNS [healthy]`: the step alone, RUNS fresh banks in a
+        // `core-loop RUNS [healthy|jitter]`: the step alone, RUNS fresh banks in a
         // row (for a profiler: perf, callgrind with --toggle-collect).
         Some("core-loop") => {
             let runs: usize = args.get(1).and_then(|r| r.parse().ok()).unwrap_or(300);

@@ -35,15 +35,23 @@ pub fn render(v: &Value) -> String {
     let _ = writeln!(s, "| in process | ns |\n|---|---|");
     let _ = writeln!(
         s,
-        "| `Bank::step` per thruster-sample | {} |",
+        "| `Bank::step` per thruster-sample, paper torque scenario | {} |",
         spread(&v["core_ns_per_step"], 1.0, 1)
     );
-    if v["core_ns_per_step_healthy"].is_object() {
-        let _ = writeln!(
-            s,
-            "| `Bank::step` per thruster-sample, healthy | {} |",
-            spread(&v["core_ns_per_step_healthy"], 1.0, 1)
-        );
+    for (key, label) in [
+        ("core_ns_per_step_healthy", "healthy"),
+        (
+            "core_ns_per_step_jittered",
+            "healthy, light noise, sample times jittered by 10%",
+        ),
+    ] {
+        if v[key].is_object() {
+            let _ = writeln!(
+                s,
+                "| `Bank::step` per thruster-sample, {label} | {} |",
+                spread(&v[key], 1.0, 1)
+            );
+        }
     }
     let _ = writeln!(
         s,
