@@ -172,8 +172,8 @@ impl PhiTable {
             // by its series and the others down the recurrence
             // φₙ = 1/n! + x φₙ₊₁ (no cancellation for |x| < ½), within a few
             // ulp of their own series.
-            for n in 1..=n_max.min(2) {
-                phi[n] = self::phi(n as u32, x);
+            for (n, slot) in phi.iter_mut().enumerate().take(n_max.min(2) + 1).skip(1) {
+                *slot = self::phi(n as u32, x);
             }
             if n_max > 2 {
                 phi[n_max] = self::phi(n_max as u32, x);
