@@ -49,11 +49,6 @@ impl WorkerMetrics {
     }
 }
 
-/// Work items a worker takes from its queue per wake: fewer polls of the
-/// queue and of the control channel per batch, while a control request
-/// waits at most this many batches.
-const DRAIN_PER_WAKE: usize = 32;
-
 /// Steps an admitted batch's samples through the entry's bank: its events
 /// (numbered), the estimate updates due, and the samples accepted.
 fn step_samples(
@@ -169,24 +164,25 @@ impl Worker {
         self.publish_restored(restored.iter().map(|s| &**s)).await;
         let mut tick = tokio::time::interval(Duration::from_millis(250));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let mut inbox = Vec::with_capacity(DRAIN_PER_WAKE);
         loop {
             tokio::select! {
                 biased;
                 Some(c) = control.recv() => self.control(c).await,
-                taken = work.recv_many(&mut inbox, DRAIN_PER_WAKE) => {
-                    if taken == 0 {
+                item = work.recv() => {
+                    let Some(item) = item else {
                         return; // every sender is gone
-                    }
+                    };
                     // Sampled here: the tick below only runs when the
                     // queue is empty, so it would always read 0.
                     self.metrics
                         .queue_depth
-                        .set((work.max_capacity() - work.capacity() + taken) as f64);
-                    for item in inbox.drain(..) {
-                        if self.work(item).await.is_break() {
-                            return;
-                        }
+                        .set((work.max_capacity() - work.capacity()) as f64);
+                    // One item per turn of the loop: control requests are
+                    // answered between any two batches (taking several per
+                    // wake kept status queries waiting for seconds under
+                    // overload, `service/tests/overload.rs`).
+                    if self.work(item).await.is_break() {
+                        return;
                     }
                 }
                 _ = tick.tick() => {
