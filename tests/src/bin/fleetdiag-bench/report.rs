@@ -204,8 +204,26 @@ mod tests {
         });
         let figures = render(&v);
         assert!(
-            figures.contains("| `Bank::step` per thruster-sample | 42.0 (37.8–46.2) |"),
+            figures.contains(
+                "| `Bank::step` per thruster-sample, paper torque scenario | 42.0 (37.8–46.2) |"
+            ),
             "{figures}"
+        );
+        // CPU per sample by thread class, when the run has it.
+        assert!(!figures.contains("CPU per sample"), "{figures}");
+        let mut with_cpu = v.clone();
+        with_cpu["cpu_ns_per_sample"] = serde_json::json!({
+            "rate_samples_per_s": 6e6, "batch": 100, "thrusters": 1000,
+            "service_receive": runs(30.0), "service_workers": runs(100.0),
+            "service_other": runs(7.0), "service_total": runs(137.0),
+            "raw_receive": runs(25.0), "raw_total": runs(35.0),
+            "service_to_raw": runs(3.9),
+        });
+        let figures_cpu = render(&with_cpu);
+        assert!(
+            figures_cpu.contains("| service: workers (decode, step, publish) | 100 (90–110) |")
+                && figures_cpu.contains("| service / raw | 3.90 (3.51–4.29) |"),
+            "{figures_cpu}"
         );
         assert!(
             figures.contains("| 100 | 1000 | 12.00 (10.80–13.20) | 60% |"),
