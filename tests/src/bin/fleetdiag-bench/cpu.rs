@@ -47,6 +47,11 @@ pub(super) struct CpuRun {
 }
 
 impl CpuRun {
+    /// The service's CPU per sample over the raw subscriber's.
+    pub(super) fn service_to_raw(&self) -> f64 {
+        self.service.total_ns() / self.raw.total_ns()
+    }
+
     pub(super) fn line(&self) -> String {
         format!(
             "service {:.0} ns (receive {:.0}, workers {:.0}, other {:.0}){}; raw count-only {:.0} ns (receive {:.0}, other {:.0}); service/raw {:.2}",
@@ -58,7 +63,7 @@ impl CpuRun {
             self.raw.total_ns(),
             self.raw.receive_ns,
             self.raw.other_ns + self.raw.workers_ns,
-            self.service.total_ns() / self.raw.total_ns()
+            self.service_to_raw()
         )
     }
 }

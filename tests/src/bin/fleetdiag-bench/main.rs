@@ -111,6 +111,17 @@ fn heap_in_use_bytes() -> u64 {
     (info.uordblks + info.hblkhd) as u64
 }
 
+/// Answers a child's memory questions on stdin: `rss` and `heap` (bytes).
+fn answer_memory_query(line: &str) {
+    let answer = match line.trim() {
+        "rss" => rss_bytes(),
+        "heap" => heap_in_use_bytes(),
+        _ => return,
+    };
+    println!("{answer}");
+    let _ = std::io::stdout().flush();
+}
+
 // ---------------------------------------------------------------- children
 
 /// `sink ENDPOINT count|decode THRUSTERS PREFIX`: counts messages (and
@@ -152,14 +163,7 @@ async fn sink(endpoint: &str, decode: bool, thrusters: usize, prefix: &str) {
     let _ = std::io::stdout().flush();
     let mut line = String::new();
     while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
-        if line.trim() == "rss" {
-            println!("{}", rss_bytes());
-            let _ = std::io::stdout().flush();
-        }
-        if line.trim() == "heap" {
-            println!("{}", heap_in_use_bytes());
-            let _ = std::io::stdout().flush();
-        }
+        answer_memory_query(&line);
         if line.trim() == "report" {
             let f = *first.lock().unwrap_or_else(|p| p.into_inner());
             let l = *last.lock().unwrap_or_else(|p| p.into_inner());
@@ -235,14 +239,7 @@ async fn service(endpoint: &str, store: Option<&str>) {
         let mut out = Vec::new();
         let mut line = String::new();
         while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
-            if line.trim() == "rss" {
-                println!("{}", rss_bytes());
-                let _ = std::io::stdout().flush();
-            }
-            if line.trim() == "heap" {
-                println!("{}", heap_in_use_bytes());
-                let _ = std::io::stdout().flush();
-            }
+            answer_memory_query(&line);
             out.push(line.clone());
             line.clear();
         }
@@ -810,8 +807,7 @@ async fn memory() -> (u64, u64, u64) {
 
 /// RSS of a service with the default quota (32 banks per vehicle, all
 /// taken by the vehicle's first thrusters) before and after the vehicle
-/// names `ids` new thruster ids, twice over (id cycling): (base, after the
-/// first round, after the second), bytes.
+/// names `ids` new thruster ids, twice over (id cycling).
 async fn quota_memory(ids: usize) -> IdCycling {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let child = ChildProc::spawn_env(
@@ -1117,11 +1113,7 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
         shown(&cpu_of(&|r| r.service.workers_ns), 1.0, 0),
         shown(&cpu_of(&|r| r.service.other_ns), 1.0, 0),
         shown(&cpu_of(&|r| r.raw.total_ns()), 1.0, 0),
-        shown(
-            &cpu_of(&|r| r.service.total_ns() / r.raw.total_ns()),
-            1.0,
-            2
-        ),
+        shown(&cpu_of(&cpu::CpuRun::service_to_raw), 1.0, 2),
     );
     let capacity_100 = svc
         .iter()
@@ -1254,7 +1246,7 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
                 "service_total": runs(&cpu_of(&|r| r.service.total_ns())),
                 "raw_receive": runs(&cpu_of(&|r| r.raw.receive_ns)),
                 "raw_total": runs(&cpu_of(&|r| r.raw.total_ns())),
-                "service_to_raw": runs(&cpu_of(&|r| r.service.total_ns() / r.raw.total_ns())),
+                "service_to_raw": runs(&cpu_of(&cpu::CpuRun::service_to_raw)),
                 "service_lossless": cpu_runs.iter().all(|r| r.service_lossless),
                 "runs": cpu_runs.iter().map(|r| serde_json::json!({"service": r.service.json(), "raw": r.raw.json(), "samples": r.samples})).collect::<Vec<_>>(),
             },
