@@ -15,6 +15,7 @@ pub mod ownership;
 pub mod replay;
 pub mod scheduling;
 pub mod service;
+pub mod stable_hash;
 pub mod store;
 pub mod watch;
 pub mod wire;

@@ -13,18 +13,14 @@
 //! minimum (measured over random fleets of 30).
 //!
 //! The weight is FNV-1a over `member \0 vehicle`, finished by SplitMix64's
-//! mixer: written out here so that every build of fleetdiag, on every
-//! machine, ranks the same way (std's hashers promise no stable output).
+//! mixer (`stable_hash.rs`): every build of fleetdiag, on every machine,
+//! ranks the same way.
+
+use crate::stable_hash::fnv1a;
 
 /// The weight of `member` for `vehicle`.
 pub fn weight(member: &str, vehicle: &str) -> u64 {
-    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-    const PRIME: u64 = 0x0100_0000_01b3;
-    let mut h = OFFSET;
-    for b in member.bytes().chain([0u8]).chain(vehicle.bytes()) {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(PRIME);
-    }
+    let mut h = fnv1a(member.bytes().chain([0u8]).chain(vehicle.bytes()));
     // SplitMix64's finaliser: FNV alone clusters on ids that differ in the
     // last character (auv-1, auv-2, …).
     h = (h ^ (h >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);

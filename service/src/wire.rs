@@ -130,12 +130,7 @@ pub fn model_hash(
     config: &fleetdiag_fdi::BankConfig,
 ) -> String {
     let text = serde_json::to_string(&(params, config)).unwrap_or_default();
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in text.bytes() {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    format!("{h:016x}")
+    format!("{:016x}", crate::stable_hash::fnv1a(text.bytes()))
 }
 
 /// An estimate update from an output.
