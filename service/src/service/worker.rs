@@ -288,44 +288,56 @@ impl Worker {
 
     /// The entry of a stream, created on first sight.
     fn entry(&mut self, key: &FleetKey<'_>) -> Option<&mut Entry> {
-        if !self.banks.contains_key(key.stream) {
-            let id = ThrusterId::new(key.vehicle, key.thruster).ok()?;
-            // An announced stream holds its slot already.
-            if !self.announced.contains_key(key.stream) && !self.take_slot(&id) {
-                return None;
-            }
-            // Designs were synthesised at start (configured models) or at
-            // the announcement: a new bank is only fresh state.
-            let (design, source) = self.design_for(key.stream, &id);
-            let model_hash = wire::model_hash(design.params(), design.config());
-            // A baseline stored for this very model skips commissioning.
-            let stored = self
-                .baselines
-                .remove(key.stream)
-                .and_then(|b| fleetdiag_proto::convert::baseline_from_wire(&b, design.params()));
-            let bank = match stored {
-                Some(baseline) => match Bank::with_baseline(design.clone(), baseline) {
-                    Ok(bank) => {
-                        tracing::info!(thruster = %id, "bank created on its stored baseline");
-                        bank
-                    }
-                    Err(e) => {
-                        tracing::warn!(thruster = %id, error = %Chain(&e), "stored baseline refused; commissioning anew");
-                        Bank::from_design(design)
-                    }
-                },
-                None => Bank::from_design(design),
-            };
-            self.metrics.active_banks.increment(1.0);
-            tracing::info!(thruster = %id, worker = self.index, "bank created");
-            // Numbers continue across retirement and, with a store, restarts.
-            let event_sequence = self.known_sequences.remove(key.stream).unwrap_or(0);
-            let mut entry = Entry::new(id, bank, event_sequence);
-            entry.vehicle_offline = self.offline_vehicles.contains(key.vehicle);
-            entry.model = (model_hash, source);
-            self.banks.insert(key.stream.into(), Box::new(entry));
+        if !self.has_entry(key) {
+            return None;
         }
         self.banks.get_mut(key.stream).map(|e| &mut **e)
+    }
+
+    /// Whether the stream has an entry, creating it on first sight (none
+    /// past a quota or for a bad id).
+    fn has_entry(&mut self, key: &FleetKey<'_>) -> bool {
+        if self.banks.contains_key(key.stream) {
+            return true;
+        }
+        let Ok(id) = ThrusterId::new(key.vehicle, key.thruster) else {
+            return false;
+        };
+        // An announced stream holds its slot already.
+        if !self.announced.contains_key(key.stream) && !self.take_slot(&id) {
+            return false;
+        }
+        // Designs were synthesised at start (configured models) or at
+        // the announcement: a new bank is only fresh state.
+        let (design, source) = self.design_for(key.stream, &id);
+        let model_hash = wire::model_hash(design.params(), design.config());
+        // A baseline stored for this very model skips commissioning.
+        let stored = self
+            .baselines
+            .remove(key.stream)
+            .and_then(|b| fleetdiag_proto::convert::baseline_from_wire(&b, design.params()));
+        let bank = match stored {
+            Some(baseline) => match Bank::with_baseline(design.clone(), baseline) {
+                Ok(bank) => {
+                    tracing::info!(thruster = %id, "bank created on its stored baseline");
+                    bank
+                }
+                Err(e) => {
+                    tracing::warn!(thruster = %id, error = %Chain(&e), "stored baseline refused; commissioning anew");
+                    Bank::from_design(design)
+                }
+            },
+            None => Bank::from_design(design),
+        };
+        self.metrics.active_banks.increment(1.0);
+        tracing::info!(thruster = %id, worker = self.index, "bank created");
+        // Numbers continue across retirement and, with a store, restarts.
+        let event_sequence = self.known_sequences.remove(key.stream).unwrap_or(0);
+        let mut entry = Entry::new(id, bank, event_sequence);
+        entry.vehicle_offline = self.offline_vehicles.contains(key.vehicle);
+        entry.model = (model_hash, source);
+        self.banks.insert(key.stream.into(), Box::new(entry));
+        true
     }
 
     /// One payload on `fleet_key` (split by the receive path), received at
@@ -416,7 +428,7 @@ impl Worker {
     }
 
     async fn batch(&mut self, key: &FleetKey<'_>, batch: &v1::MeasurementBatch, received: Instant) {
-        if !self.banks.contains_key(key.stream) && self.entry(key).is_none() {
+        if !self.has_entry(key) {
             return;
         }
         // Borrow only the map, so that the instance id and metrics stay usable.
