@@ -144,11 +144,23 @@ pub(super) fn interval_coefficients(
     interval_coefficients_with(m, f, h, &channels)
 }
 
-/// The φ tables of both channels' f h for an interval of `h` s, shared by
-/// every model's [`interval_coefficients_with`].
+/// Both channels' φ tables of f h for one interval, and the φ orders of
+/// αh their weights read: shared by every model's
+/// [`interval_coefficients_with`].
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ChannelTables {
+    of_f: [PhiTable; 2],
+    alpha_orders: usize,
+}
+
+/// The [`ChannelTables`] for an interval of `h` s.
 #[inline]
-pub(super) fn channel_tables(f: &[[f64; 2]; 2], h: f64) -> [PhiTable; 2] {
-    [f[0][0] * h, f[1][1] * h].map(|fh| PhiTable::new(fh, 2))
+pub(super) fn channel_tables(f: &[[f64; 2]; 2], h: f64) -> ChannelTables {
+    let fh = [f[0][0] * h, f[1][1] * h];
+    ChannelTables {
+        of_f: fh.map(|fh| PhiTable::new(fh, 2)),
+        alpha_orders: channel_orders(fh[0]).max(channel_orders(fh[1])),
+    }
 }
 
 /// The interval constants of model `m` from the channels' tables
@@ -157,13 +169,12 @@ pub(super) fn interval_coefficients_with(
     m: &ScalarModel,
     f: &[[f64; 2]; 2],
     h: f64,
-    channels: &[PhiTable; 2],
+    channels: &ChannelTables,
 ) -> IntervalCoefficients {
     let x = m.alpha * h;
-    let orders = channel_orders(f[0][0] * h).max(channel_orders(f[1][1] * h));
-    let of_alpha = PhiTable::new(x, orders);
-    let w0 = channel_weights_with(m.alpha, f[0][0], h, &of_alpha, &channels[0]);
-    let w1 = channel_weights_with(m.alpha, f[1][1], h, &of_alpha, &channels[1]);
+    let of_alpha = PhiTable::new(x, channels.alpha_orders);
+    let w0 = channel_weights_with(m.alpha, f[0][0], h, &of_alpha, &channels.of_f[0]);
+    let w1 = channel_weights_with(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1]);
     let gamma = h * of_alpha.phi(1);
     IntervalCoefficients {
         decay: of_alpha.exp,
