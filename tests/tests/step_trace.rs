@@ -21,7 +21,7 @@ fn trace_path() -> std::path::PathBuf {
 
 /// The streams: the paper's three faults noise-free at 1 kHz, and a smaller
 /// thruster with sensor noise, quantisation, jitter, drops, a moving input
-/// and vehicle speed, at 1 kHz and 250 Hz, three seeds, each fault kind.
+/// and vehicle speed, at 1 kHz, 250 Hz and 100 Hz, each fault kind.
 fn streams() -> Vec<(String, ThrusterRun)> {
     let mut out = Vec::new();
     for kind in FaultKind::ALL {
@@ -41,7 +41,7 @@ fn streams() -> Vec<(String, ThrusterRun)> {
         (FaultKind::SpeedSensor, 0.5),
     ];
     for (seed, (kind, magnitude)) in faults.into_iter().enumerate() {
-        for rate_hz in [1000.0, 250.0] {
+        for rate_hz in [1000.0, 250.0, 100.0] {
             let seed = seed as u64 + 11;
             let params = fleetdiag_sim::scenario::small_thruster();
             let run = ThrusterRun {
