@@ -140,8 +140,8 @@ pub(super) fn interval_coefficients(
     f: &[[f64; 2]; 2],
     h: f64,
 ) -> IntervalCoefficients {
-    let channels = channel_tables(f, h);
-    interval_coefficients_with(m, f, h, &channels)
+    let channels = channel_tables(f, h, &IntervalSharing::default());
+    interval_coefficients_with(m, f, h, &channels, None)
 }
 
 /// Both channels' φ tables of f h for one interval, and the φ orders of
@@ -153,26 +153,77 @@ pub(super) struct ChannelTables {
     alpha_orders: usize,
 }
 
-/// The [`ChannelTables`] for an interval of `h` s.
+/// Which tables of an interval serve more than one purpose: computed once
+/// per design ([`IntervalSharing::of`]), exact because equal inputs give
+/// equal bits.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(super) struct IntervalSharing {
+    /// The earlier model identical to this one, whose coefficients it
+    /// takes (SO3's model is (17)'s when R* D_s = 0 holds for (17)).
+    pub(super) twin: [Option<usize>; 3],
+    /// The channel j with F_jj equal to the model's α: the channel's table
+    /// of f h is then the model's table of αh.
+    pub(super) alpha_channel: [Option<usize>; 3],
+}
+
+impl IntervalSharing {
+    pub(super) fn of(models: &[ScalarModel; 3], f: &[[f64; 2]; 2]) -> Self {
+        let mut sharing = Self::default();
+        for (i, m) in models.iter().enumerate() {
+            sharing.twin[i] = models[..i].iter().position(|earlier| earlier == m);
+            sharing.alpha_channel[i] = (0..2).find(|&j| f[j][j].to_bits() == m.alpha.to_bits());
+        }
+        sharing
+    }
+
+    /// Whether some model reads channel j's table as its table of αh.
+    fn serves_alpha(&self, j: usize) -> bool {
+        self.alpha_channel.contains(&Some(j))
+    }
+}
+
+/// The [`ChannelTables`] for an interval of `h` s; a channel whose table
+/// is also a model's table of αh ([`IntervalSharing`]) is filled to the
+/// orders of αh the weights read (its own weights read φ₁ and φ₂ only,
+/// which do not depend on how far the table goes).
 #[inline]
-pub(super) fn channel_tables(f: &[[f64; 2]; 2], h: f64) -> ChannelTables {
+pub(super) fn channel_tables(
+    f: &[[f64; 2]; 2],
+    h: f64,
+    sharing: &IntervalSharing,
+) -> ChannelTables {
     let fh = [f[0][0] * h, f[1][1] * h];
+    let alpha_orders = channel_orders(fh[0]).max(channel_orders(fh[1]));
+    let order = |j: usize| {
+        if sharing.serves_alpha(j) {
+            alpha_orders
+        } else {
+            2
+        }
+    };
     ChannelTables {
-        of_f: fh.map(|fh| PhiTable::new(fh, 2)),
-        alpha_orders: channel_orders(fh[0]).max(channel_orders(fh[1])),
+        of_f: [
+            PhiTable::new(fh[0], order(0)),
+            PhiTable::new(fh[1], order(1)),
+        ],
+        alpha_orders,
     }
 }
 
 /// The interval constants of model `m` from the channels' tables
-/// ([`channel_tables`]): each φ of αh evaluated once.
+/// ([`channel_tables`]): each φ of αh evaluated once; `alpha_channel` is
+/// the channel whose table is the model's table of αh, if any.
 pub(super) fn interval_coefficients_with(
     m: &ScalarModel,
     f: &[[f64; 2]; 2],
     h: f64,
     channels: &ChannelTables,
+    alpha_channel: Option<usize>,
 ) -> IntervalCoefficients {
-    let x = m.alpha * h;
-    let of_alpha = PhiTable::new(x, channels.alpha_orders);
+    let of_alpha = match alpha_channel {
+        Some(j) => channels.of_f[j],
+        None => PhiTable::new(m.alpha * h, channels.alpha_orders),
+    };
     let w0 = channel_weights_with(m.alpha, f[0][0], h, &of_alpha, &channels.of_f[0]);
     let w1 = channel_weights_with(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1]);
     let gamma = h * of_alpha.phi(1);

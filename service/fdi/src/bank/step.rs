@@ -58,9 +58,17 @@ impl Bank {
         let h = h_ns as f64 * 1e-9;
         if h_ns != self.cache_h_ns {
             let d = &*self.design;
-            let channels = channel_tables(&d.f, h);
+            let sharing = &d.interval_sharing;
+            let channels = channel_tables(&d.f, h, sharing);
             for (lane, m) in d.models.iter().enumerate() {
-                let coefficients = interval_coefficients_with(m, &d.f, h, &channels);
+                if let Some(twin) = sharing.twin[lane] {
+                    for term in self.cache_innovation.iter_mut() {
+                        term[lane] = term[twin];
+                    }
+                    continue;
+                }
+                let alpha_channel = sharing.alpha_channel[lane];
+                let coefficients = interval_coefficients_with(m, &d.f, h, &channels, alpha_channel);
                 let row = m.innovation_row(&coefficients, &d.g_input);
                 for (term, coefficient) in self.cache_innovation.iter_mut().zip(row) {
                     term[lane] = coefficient;

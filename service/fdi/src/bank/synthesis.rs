@@ -28,6 +28,8 @@ pub struct BankDesign {
     /// F and C of (1) for the inter-sample paths of the channels (u is held,
     /// so G adds no drift).
     pub(super) f: [[f64; 2]; 2],
+    /// Which of an interval's tables and models are shared.
+    pub(super) interval_sharing: IntervalSharing,
     /// G of (1): the input's entry in each channel.
     pub(super) g_input: [f64; 2],
     pub(super) input_path: InputPath,
@@ -111,6 +113,7 @@ impl BankDesign {
             relabel_ns: seconds_to_ns(det.relabel_s),
         };
         let f = &system.f;
+        let f_rows = [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]];
         let channel_model = [0, 1].map(|j| {
             models
                 .iter()
@@ -134,7 +137,8 @@ impl BankDesign {
             params,
             config,
             models,
-            f: [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]],
+            f: f_rows,
+            interval_sharing: IntervalSharing::of(&models, &f_rows),
             g_input: [system.g[(0, 0)], system.g[(1, 0)]],
             input_path: config.observers.input_path,
             cross_drift,

@@ -115,3 +115,50 @@ fn expanded_innovation_matches_the_nested_form() {
     }
     assert_eq!(compared, 4 * 4 * 3);
 }
+
+/// The bank's interval cache, which shares twin models and tables of equal
+/// arguments ([`IntervalSharing`]), holds what each model's coefficients
+/// computed on their own give, bit for bit: on the paper's thruster (where
+/// SO3's model is (17)'s and α of (17) is the current's F₂₂) and on a
+/// smaller one, over regular and jittered interval lengths.
+#[test]
+fn shared_interval_tables_give_each_models_own_coefficients() {
+    let small = ThrusterParams {
+        j: 0.004,
+        rm: 0.21,
+        lm: 0.00011,
+        kw: 0.041,
+        km: 0.041,
+        diameter: 0.09,
+        ..ThrusterParams::PAPER
+    };
+    let mut shared_somewhere = false;
+    for params in [ThrusterParams::PAPER, small] {
+        let design = BankDesign::new(params, BankConfig::default()).expect("design");
+        let sharing = design.interval_sharing;
+        shared_somewhere |= sharing != IntervalSharing::default();
+        let mut bank = Bank::from_design(design.clone());
+        for h_ns in [
+            100_000_i64,
+            997_311,
+            1_000_000,
+            1_093_777,
+            4_000_000,
+            20_000_000,
+        ] {
+            let h = bank.coefficients(h_ns);
+            for (lane, m) in design.models.iter().enumerate() {
+                let own = interval_coefficients(m, &design.f, h);
+                let row = m.innovation_row(&own, &design.g_input);
+                for (term, coefficient) in bank.cache_innovation.iter().zip(row) {
+                    assert_eq!(
+                        term[lane].to_bits(),
+                        coefficient.to_bits(),
+                        "model {lane} at {h_ns} ns"
+                    );
+                }
+            }
+        }
+    }
+    assert!(shared_somewhere, "the paper's design shares its tables");
+}
