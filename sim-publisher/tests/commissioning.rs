@@ -331,3 +331,48 @@ fn a_fault_starting_while_commissioning_ends_it_and_is_diagnosed_not_learned() {
         assert!((rm.learned - plant.rm).abs() < 0.01 * plant.rm, "{rm:?}");
     }
 }
+
+/// The data a fault cut commissioning short on are those before the fault
+/// began, not before it was found: the change test's rise to its threshold
+/// (blocks of faulty data) stays out of the fit. Two runs with the same
+/// noise whose different faults start at the same instant, one found in
+/// the electrical group and one in the mechanical, are found at different
+/// times but learn the same baseline, to the bit.
+#[test]
+fn a_fault_cutting_commissioning_short_leaves_the_baseline_of_the_data_before_it() {
+    let plant = five_percent_off(ThrusterParams::PAPER);
+    let baseline_after = |kind: FaultKind, magnitude: f64| {
+        let fault = FaultSpec {
+            kind,
+            shape: FaultShape::Step,
+            magnitude,
+            start_s: 5.0,
+            end_s: None,
+        };
+        let run = run(plant, true, vec![fault], 6.0);
+        let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
+        let mut ended = None;
+        run.simulate(|rec| {
+            let Ok(out) = bank.step(&rec.sample) else {
+                return;
+            };
+            if out
+                .transition
+                .is_some_and(|t| t.from == DiagnosisState::Commissioning)
+            {
+                ended = bank.baseline().map(|b| (rec.t_s, b.clone()));
+            }
+        });
+        ended.expect("commissioning ended")
+    };
+    // The torque is small enough to take several blocks to find.
+    let (torque_at_s, torque) = baseline_after(FaultKind::Torque, 0.02);
+    let (resistance_at_s, resistance) = baseline_after(FaultKind::Resistance, 0.01);
+    println!("ended at {torque_at_s:.3} s (torque), {resistance_at_s:.3} s (resistance)");
+    assert!(torque.ended_by_change && resistance.ended_by_change);
+    assert_ne!(torque_at_s, resistance_at_s, "found at the same instant");
+    assert_eq!(torque.window_s, resistance.window_s);
+    for (a, b) in torque.parameters.iter().zip(&resistance.parameters) {
+        assert_eq!(a.learned.to_bits(), b.learned.to_bits(), "{a:?} {b:?}");
+    }
+}

@@ -1,8 +1,12 @@
 //! The step's results must not move when its code is made faster: every
 //! output of the paper's three scenarios and of noisy, jittered, lossy
-//! streams of another thruster is compared against a trace recorded from
-//! the step before the performance work (`tests/data/step_trace.json`),
-//! values within 1e-12 relative and every transition exactly.
+//! streams of another thruster is compared against a recorded trace
+//! (`tests/data/step_trace.json`), values within 1e-12 relative and every
+//! transition exactly. It was recorded from the step before the
+//! performance work, and the faster step reproduced it; it was recorded
+//! again when commissioning stopped learning the blocks over which a
+//! fault's change test rose (`fleetdiag_fdi::commissioning`), which moved
+//! the streams whose faults begin during commissioning.
 //!
 //! `FLEETDIAG_WRITE_STEP_TRACE=1` rewrites the trace from the code as it is:
 //! only for a change that is meant to move the results (say why in the

@@ -49,6 +49,12 @@
 //! (after 1 s of data; reference 1σ, threshold 25σ) detects a change, such
 //! as a fault starting, and commissioning then concludes at once on the
 //! data before it (`ended_by_change`), so that the diagnosis sees the fault.
+//! "Before it" is before the change began, not before it was found: the
+//! blocks over which the CUSUM rose from zero to its threshold carry the
+//! fault too (a 3σ shift takes ~12 of them), and a fit of a few seconds
+//! is tight enough for them to move it by many standard errors. So the fits
+//! are kept at the last blocks where every CUSUM was at zero, and a change
+//! takes them back there.
 //! A learned value further than `datasheet_tolerance` from the datasheet is
 //! not used: the commissioned model keeps the datasheet value, so the
 //! diagnosis reports the deviation as the fault it is (Rm as a resistance
@@ -387,9 +393,24 @@ pub(crate) struct Learner {
     change: [[f64; 2]; 2],
     /// A change was detected: the data since are not the healthy baseline.
     pub changed: bool,
+    /// While commissioning: what the fits held at the last two blocks
+    /// after which no change test was under way (every CUSUM at zero),
+    /// older first. A change found later is undone back to the older one
+    /// (module docs).
+    clean: Option<Box<[Accumulated; 2]>>,
     /// Progress at the last check, and blocks added since.
     progress: f64,
     unchecked_blocks: u32,
+}
+
+/// What a [`Learner`]'s fits have accumulated.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Accumulated {
+    electrical: Normal<ELECTRICAL>,
+    mechanical: Normal<MECHANICAL>,
+    elapsed_s: f64,
+    scale_sums: [f64; 4],
+    scale_n: f64,
 }
 
 /// Blocks between two checks of whether commissioning concludes (each
@@ -452,11 +473,48 @@ impl Learner {
 }
 
 impl Learner {
-    /// A learner that forgets over `memory_s` of data (infinite: never).
+    /// A learner that forgets over `memory_s` of data (infinite: never,
+    /// and changes are tested).
     pub fn new(memory_s: f64) -> Self {
         Self {
             memory_s,
+            clean: memory_s
+                .is_infinite()
+                .then(|| Box::new([Accumulated::default(); 2])),
             ..Self::default()
+        }
+    }
+
+    fn accumulated(&self) -> Accumulated {
+        Accumulated {
+            electrical: self.electrical,
+            mechanical: self.mechanical,
+            elapsed_s: self.elapsed_s,
+            scale_sums: self.scale_sums,
+            scale_n: self.scale_n,
+        }
+    }
+
+    /// Keeps the fits as a clean point when no change test is under way.
+    fn note_clean_point(&mut self) {
+        let quiet = self.change.iter().flatten().all(|&cusum| cusum == 0.0);
+        let now = self.accumulated();
+        if let Some(clean) = self.clean.as_deref_mut().filter(|_| quiet) {
+            *clean = [clean[1], now];
+        }
+    }
+
+    /// A change was found: the blocks since the CUSUMs last left zero
+    /// (where the change began) leave the fits, and one block before them,
+    /// whose acceleration was taken across the change's first block.
+    fn undo_since_change_began(&mut self) {
+        if let Some(clean) = self.clean.as_deref() {
+            let before = clean[0];
+            self.electrical = before.electrical;
+            self.mechanical = before.mechanical;
+            self.elapsed_s = before.elapsed_s;
+            self.scale_sums = before.scale_sums;
+            self.scale_n = before.scale_n;
         }
     }
 
@@ -497,9 +555,10 @@ impl Learner {
         });
         let [ze, zm] = self.prediction_errors(d, electrical, mechanical);
         if self.test_change(0, ze) | self.test_change(1, zm) {
-            // A fault starting now is not learned: this block and what
-            // follows stay out of the fit.
+            // A fault starting is not learned: neither the blocks over which
+            // the test rose to it, nor this block, nor what follows.
             self.changed = true;
+            self.undo_since_change_began();
             return;
         }
         if let Some((x, y)) = electrical {
@@ -518,6 +577,7 @@ impl Learner {
         }
         self.scale_n = keep * self.scale_n + 1.0;
         self.elapsed_s += middle.duration_s;
+        self.note_clean_point();
     }
 
     /// The four parameters' estimated deviations (δRm, δkw, ε, s − 1) and
