@@ -124,6 +124,7 @@ async fn measure(
     prefix: &str,
     (batch, thrusters, rate, seconds): (usize, usize, f64, f64),
     service: bool,
+    telemetry: bool,
 ) -> (ClassCpu, bool, u64) {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut args: Vec<&str> = child_args.to_vec();
@@ -134,7 +135,11 @@ async fn measure(
         .await
         .expect("open");
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let payloads = Payloads::new(thrusters, batch, prefix);
+    let payloads = if telemetry {
+        Payloads::telemetry(thrusters, batch, prefix)
+    } else {
+        Payloads::new(thrusters, batch, prefix)
+    };
     let pubs = publishers(&session, &payloads.keys).await;
     let warmup = rounds(rate, 0.3, batch, thrusters);
     let sent_warmup = warmup * (batch * thrusters) as u64;
@@ -168,12 +173,21 @@ async fn measure(
     (per_class(&before, &after, sent), complete, sent)
 }
 
-/// The service, then the raw count-only subscriber, on the same paced stream.
-pub(super) async fn cpu_per_sample(batch: usize, thrusters: usize, rate: f64) -> CpuRun {
+/// The service, then the raw count-only subscriber, on the same paced
+/// stream: the bench's steady streams, or telemetry-like ones
+/// ([`Payloads::telemetry`]: jittered times, noise, the vehicle moving).
+pub(super) async fn cpu_per_sample(
+    batch: usize,
+    thrusters: usize,
+    rate: f64,
+    telemetry: bool,
+) -> CpuRun {
     let shape = (batch, thrusters, rate, 2.0);
-    let (service, service_lossless, samples) = measure(&["service"], "cpu-", shape, true).await;
+    let (service, service_lossless, samples) =
+        measure(&["service"], "cpu-", shape, true, telemetry).await;
     let count = thrusters.to_string();
-    let (raw, _, _) = measure(&["sink", "count", &count, "cpu-"], "cpu-", shape, false).await;
+    let sink = ["sink", "count", &count, "cpu-"];
+    let (raw, _, _) = measure(&sink, "cpu-", shape, false, telemetry).await;
     CpuRun {
         service,
         raw,

@@ -24,7 +24,8 @@
 //! as median [min–max]: this machine's figures move by tens of percent from
 //! run to run. Single figures: `core` (in-process step and decode;
 //! `core-loop RUNS [healthy|jitter]` for a profiler),
-//! `cpu BATCH THRUSTERS RATE` (CPU per sample by thread class),
+//! `cpu BATCH THRUSTERS RATE [telemetry]` (CPU per sample by thread
+//! class; `telemetry`: jittered sample times, noise, a moving vehicle),
 //! `latency RATE` (RATE background samples/s), `group BATCH THRUSTERS
 //! MEMBERS` (a service group through a router), `quota-memory [IDS]`
 //! (one vehicle naming new thruster ids beyond its quota),
@@ -311,6 +312,22 @@ struct Payloads {
     ids: Vec<ThrusterId>,
     batch: usize,
     point: (f64, f64),
+    /// As telemetry comes ([`Payloads::telemetry`]): sample times
+    /// jittered, sensor noise, the vehicle moving.
+    telemetry: bool,
+}
+
+/// Vehicle speed of the telemetry-like payloads, m/s.
+const TELEMETRY_ETA_M_S: f64 = 0.3;
+
+/// A uniform value in [−1, 1) from a stream index (splitmix64), for the
+/// telemetry-like payloads' jitter and noise.
+fn uniform(seed: u64) -> f64 {
+    let mut z = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
 }
 
 impl Payloads {
@@ -326,23 +343,63 @@ impl Payloads {
             ids,
             batch,
             point: ThrusterParams::PAPER.steady_state(5.0, 0.0),
+            telemetry: false,
+        }
+    }
+
+    /// The same streams as telemetry comes: every sample time jittered by
+    /// up to ±10% of the period (so every interval differs), sensor noise
+    /// of ±0.003 rad/s and ±0.02 A (uniform), the vehicle at 0.3 m/s.
+    fn telemetry(thrusters: usize, batch: usize, prefix: &str) -> Payloads {
+        Payloads {
+            point: ThrusterParams::PAPER.steady_state(5.0, TELEMETRY_ETA_M_S),
+            telemetry: true,
+            ..Payloads::new(thrusters, batch, prefix)
         }
     }
 
     fn encode(&self, k: usize, j: u64) -> Vec<u8> {
         let n = self.batch;
-        let t0 = EPOCH_NS + j as i64 * n as i64 * PERIOD_NS;
-        let b = MeasurementBatch {
+        let first = j * n as u64;
+        let t0 = EPOCH_NS + first as i64 * PERIOD_NS;
+        let (omega, current) = self.point;
+        let b = if self.telemetry {
+            // One seed per (thruster, sample, quantity).
+            let at = |i: usize, q: u64| uniform(((k as u64) << 40 ^ (first + i as u64)) * 4 + q);
+            MeasurementBatch {
+                t_ns: (0..n)
+                    .map(|i| {
+                        let jitter = 0.1 * PERIOD_NS as f64 * at(i, 0);
+                        t0 + i as i64 * PERIOD_NS + jitter as i64
+                    })
+                    .collect(),
+                input_v: vec![5.0; n],
+                omega_rad_s: (0..n).map(|i| omega + 0.003 * at(i, 1)).collect(),
+                current_a: (0..n).map(|i| current + 0.02 * at(i, 2)).collect(),
+                eta_m_s: vec![TELEMETRY_ETA_M_S; n],
+                ..self.header(k, j)
+            }
+        } else {
+            MeasurementBatch {
+                t_ns: (0..n as i64).map(|i| t0 + i * PERIOD_NS).collect(),
+                input_v: vec![5.0; n],
+                omega_rad_s: vec![omega; n],
+                current_a: vec![current; n],
+                eta_m_s: vec![0.0; n],
+                ..self.header(k, j)
+            }
+        };
+        codec::encode(&b)
+    }
+
+    /// Batch j of thruster k without samples.
+    fn header(&self, k: usize, j: u64) -> MeasurementBatch {
+        MeasurementBatch {
             vehicle_id: self.ids[k].vehicle.clone(),
             thruster_id: self.ids[k].thruster.clone(),
             sequence: j,
-            t_ns: (0..n as i64).map(|i| t0 + i * PERIOD_NS).collect(),
-            input_v: vec![5.0; n],
-            omega_rad_s: vec![self.point.0; n],
-            current_a: vec![self.point.1; n],
-            eta_m_s: vec![0.0; n],
-        };
-        codec::encode(&b)
+            ..Default::default()
+        }
     }
 
     /// Messages for `rounds` rounds starting at batch index `from`, round-robin over thrusters.
@@ -1099,7 +1156,7 @@ async fn orchestrate(quick: bool, repeat: usize, json: Option<String>) {
     let cpu_runs: Vec<cpu::CpuRun> = {
         let mut runs = Vec::new();
         for _ in 0..repeat {
-            let run = cpu::cpu_per_sample(100, 1000, cpu_rate).await;
+            let run = cpu::cpu_per_sample(100, 1000, cpu_rate, false).await;
             println!("  cpu run: {}", run.line());
             runs.push(run);
         }
@@ -1313,15 +1370,18 @@ fn main() {
                 run.bytes_per_sample
             );
         }),
-        // `cpu BATCH THRUSTERS RATE`: CPU per sample by thread class, the
-        // service and the raw count-only subscriber on the same paced stream.
+        // `cpu BATCH THRUSTERS RATE [telemetry]`: CPU per sample by thread
+        // class, the service and the raw count-only subscriber on the same
+        // paced stream (`telemetry`: as telemetry comes, `Payloads::telemetry`).
         Some("cpu") => rt.block_on(async {
             let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
             let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
             let rate: f64 = args.get(3).and_then(|r| r.parse().ok()).unwrap_or(6e6);
-            let run = cpu::cpu_per_sample(batch, thrusters, rate).await;
+            let telemetry = args.get(4).is_some_and(|a| a == "telemetry");
+            let run = cpu::cpu_per_sample(batch, thrusters, rate, telemetry).await;
             println!(
-                "CPU per sample at {rate:.0} samples/s, batch {batch}, {thrusters} thrusters: {}",
+                "CPU per sample at {rate:.0} samples/s, batch {batch}, {thrusters} thrusters{}: {}",
+                if telemetry { ", telemetry-like streams" } else { "" },
                 run.line()
             );
         }),
@@ -1432,5 +1492,62 @@ fn main() {
                 .and_then(|i| args.get(i + 1).cloned());
             rt.block_on(orchestrate(quick, repeat, json));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The telemetry-like streams are what they claim: every interval a
+    /// different length within ±20% of the period, in time order across
+    /// batches, noise within its bounds, the vehicle moving; and a bank on
+    /// them stays healthy (the bench measures the healthy path).
+    #[test]
+    fn telemetry_payloads_jitter_every_interval_and_stay_healthy() {
+        let p = Payloads::telemetry(2, 50, "test-");
+        let mut bank =
+            Bank::new(ThrusterParams::PAPER, BankConfig::default().datasheet()).expect("bank");
+        let (omega, current) = p.point;
+        let mut times = Vec::new();
+        for j in 0..60 {
+            let b = codec::decode_batch(&p.encode(1, j)).expect("decodes");
+            assert_eq!(b.sequence, j);
+            for i in 0..b.t_ns.len() {
+                assert!((b.omega_rad_s[i] - omega).abs() <= 0.003);
+                assert!((b.current_a[i] - current).abs() <= 0.02);
+                assert_eq!(b.eta_m_s[i], TELEMETRY_ETA_M_S);
+                times.push(b.t_ns[i]);
+            }
+            let mut samples = Vec::new();
+            fleetdiag::wire::samples_into(&b, &mut samples);
+            for s in &samples {
+                let out = bank.step(s).expect("accepted");
+                assert!(
+                    matches!(out.state, DiagnosisState::Healthy),
+                    "{:?} at {}",
+                    out.state,
+                    s.t_ns
+                );
+            }
+        }
+        let intervals: Vec<i64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+        assert!(
+            intervals
+                .iter()
+                .all(|&h| h > 8 * PERIOD_NS / 10 && h < 12 * PERIOD_NS / 10)
+        );
+        let distinct: std::collections::HashSet<i64> = intervals.iter().copied().collect();
+        assert!(
+            distinct.len() > intervals.len() * 9 / 10,
+            "{}",
+            distinct.len()
+        );
+        // The other thruster's stream is not this one's.
+        let other = codec::decode_batch(&p.encode(0, 0)).expect("decodes");
+        assert_ne!(
+            other.omega_rad_s[..5],
+            codec::decode_batch(&p.encode(1, 0)).unwrap().omega_rad_s[..5]
+        );
     }
 }
