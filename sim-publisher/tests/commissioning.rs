@@ -376,3 +376,98 @@ fn a_fault_cutting_commissioning_short_leaves_the_baseline_of_the_data_before_it
         assert_eq!(a.learned.to_bits(), b.learned.to_bits(), "{a:?} {b:?}");
     }
 }
+
+/// A fault that cuts commissioning short on a smaller thruster, under a
+/// moving input and vehicle speed, with noise, jitter and drops, and then
+/// ends: the baseline of the few seconds before it is the plant's (the
+/// current's noise leaves kw undetermined, and the load and inertia are
+/// then fitted with the datasheet's km, as the baseline uses it), so the
+/// fault is isolated as its own kind, cleared after it ends, and nothing
+/// else is reported.
+#[test]
+fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
+    let plant = fleetdiag_sim::scenario::small_thruster();
+    let cases = [
+        (FaultKind::Torque, 0.03, 1000.0),
+        (FaultKind::Torque, 0.03, 250.0),
+        (FaultKind::Resistance, 0.15, 1000.0),
+        (FaultKind::SpeedSensor, 0.5, 1000.0),
+        (FaultKind::SpeedSensor, 0.5, 250.0),
+    ];
+    for (kind, magnitude, rate_hz) in cases {
+        let fault = FaultSpec {
+            kind,
+            shape: FaultShape::Step,
+            magnitude,
+            start_s: 6.0,
+            end_s: Some(10.0),
+        };
+        let run = ThrusterRun {
+            params: plant,
+            input_v: Signal::RandomWalk {
+                start: 12.0,
+                step_std: 0.6,
+                min: 6.0,
+                max: 18.0,
+                interval_s: 0.5,
+                knots: Default::default(),
+            }
+            .realise(14.0, 12),
+            eta_m_s: Signal::Ramp {
+                from: 0.0,
+                to: 0.8,
+                start_s: 1.0,
+                end_s: 9.0,
+            },
+            faults: vec![fault],
+            rate_hz,
+            duration_s: 14.0,
+            noise: Noise {
+                jitter_fraction: 0.2,
+                drop_probability: 0.01,
+                ..Noise::LIGHT
+            },
+            seed: 12,
+            epoch_ns: 0,
+        };
+        let mut bank = Bank::new(plant, BankConfig::default()).expect("bank");
+        let (mut baseline, mut isolated_at, mut cleared_at) = (None, None, None);
+        let mut wrong = Vec::new();
+        run.simulate(|rec| {
+            let Ok(out) = bank.step(&rec.sample) else {
+                return;
+            };
+            if let Some(t) = out.transition {
+                match (t.from, t.to) {
+                    (DiagnosisState::Commissioning, _) => baseline = bank.baseline().cloned(),
+                    (_, DiagnosisState::Isolated(k)) if k == kind => {
+                        isolated_at.get_or_insert(rec.t_s);
+                    }
+                    (_, DiagnosisState::Cleared) => cleared_at = Some(rec.t_s),
+                    (_, to @ (DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_)))
+                    | (_, to @ DiagnosisState::Unisolable(_)) => wrong.push((rec.t_s, to)),
+                    _ => {}
+                }
+            }
+        });
+        let what = format!("{kind:?} at {rate_hz} Hz");
+        let baseline = baseline.expect("commissioned");
+        assert!(baseline.ended_by_change, "{what}");
+        let load = baseline.parameters[Parameter::LoadScale as usize];
+        let inertia = baseline.parameters[Parameter::Inertia as usize];
+        assert!((load.learned - 1.0).abs() < 1e-4, "{what}: {load:?}");
+        assert!(
+            (inertia.learned - plant.j).abs() < 5e-4 * plant.j,
+            "{what}: {inertia:?}"
+        );
+        assert!(wrong.is_empty(), "{what}: {wrong:?}");
+        assert!(
+            isolated_at.is_some_and(|t| t < 7.5),
+            "{what}: {isolated_at:?}"
+        );
+        assert!(
+            cleared_at.is_some_and(|t| (10.0..11.0).contains(&t)),
+            "{what}: {cleared_at:?}"
+        );
+    }
+}

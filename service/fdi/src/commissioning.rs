@@ -585,8 +585,17 @@ impl Learner {
     /// one-parameter fits (δRm with kw held, s − 1 with J held).
     fn fits(&self, d: &LearnerDesign) -> (Estimates4, Estimates4) {
         let electrical = solve(&self.electrical, [0, 1], &[]);
-        let kw_shift = electrical.map_or(0.0, |f| f.theta[1]);
-        // km follows kw: δkm = km δkw / kw.
+        // km follows kw: δkm = km δkw / kw. The mechanical fit holds δkm
+        // where the baseline will have it: at the full electrical fit's
+        // δkw only if that fit is the one used (both its parameters
+        // determined, as `conclude` chooses), else at the datasheet's kw.
+        // An undetermined δkw held here would move s and J to make up
+        // for the torque km·Ī it wrongly adds, and the baseline would
+        // then pair them with the datasheet's km.
+        let targets = self.targets(d);
+        let kw_shift = electrical
+            .filter(|f| f.se[0] <= targets[0] && f.se[1] <= targets[1])
+            .map_or(0.0, |f| f.theta[1]);
         let km_shift = d.params.km * kw_shift / d.params.kw;
         let mechanical = solve(&self.mechanical, [0, 1], &[(2, km_shift)]);
         let pick = |f: Option<Fit<2>>, i: usize| f.map(|f| (f.theta[i], f.se[i]));
