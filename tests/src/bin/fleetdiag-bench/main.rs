@@ -1544,10 +1544,11 @@ mod tests {
             distinct.len()
         );
         // The other thruster's stream is not this one's.
-        let other = codec::decode_batch(&p.encode(0, 0)).expect("decodes");
-        assert_ne!(
-            other.omega_rad_s[..5],
-            codec::decode_batch(&p.encode(1, 0)).unwrap().omega_rad_s[..5]
-        );
+        let first = |k| {
+            codec::decode_batch(&p.encode(k, 0))
+                .expect("decodes")
+                .omega_rad_s
+        };
+        assert_ne!(first(0)[..5], first(1)[..5]);
     }
 }
