@@ -107,6 +107,10 @@ pub(super) struct Cluster {
     handovers: HashMap<String, (Box<v1::Handover>, Instant)>,
     /// The first ranking is done (vehicles seen after it are new).
     settled: bool,
+    /// A member joined (started, or came back as a partition healed) and
+    /// its subscriptions may still be on their way here: until this
+    /// instant a handover waits for a remote subscriber before it is put.
+    joined_until: Option<Instant>,
 }
 
 /// A subscriber's failure to declare costs its vehicle, logged.
@@ -147,6 +151,7 @@ impl Cluster {
             replicas: HashMap::new(),
             handovers: HashMap::new(),
             settled: false,
+            joined_until: None,
         }
     }
 
@@ -222,6 +227,10 @@ impl Cluster {
                     for v in self.waiting.keys() {
                         self.probe(v);
                     }
+                }
+                if changed && alive {
+                    let wait = Duration::from_secs_f64(self.settings.handover_timeout_s);
+                    self.joined_until = Some(Instant::now() + wait);
                 }
                 if changed {
                     *self
@@ -516,16 +525,37 @@ impl Cluster {
             untake(&self.membership);
             return;
         };
-        let put = self
-            .session
-            .put(key, codec::encode(&handover))
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .await;
+        let put = self.put_handover(key, codec::encode(&handover)).await;
         untake(&self.membership);
         match put {
             Ok(()) => tracing::info!(vehicle, "vehicle handed over"),
             Err(e) => tracing::error!(vehicle, error = %e, "handover not put"),
         }
+    }
+
+    /// Puts a handover for the other members. Right after a member joined,
+    /// its handover subscription may not have reached this instance, and
+    /// a put before it would reach nobody (the member would then go on
+    /// from its own, older numbering after a healed partition): the put
+    /// first waits for a remote subscriber, until [`Self::joined_until`].
+    async fn put_handover(&self, key: String, payload: Vec<u8>) -> zenoh::Result<()> {
+        let publisher = self
+            .session
+            .declare_publisher(key)
+            .allowed_destination(zenoh::sample::Locality::Remote)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await?;
+        if let Some(until) = self.joined_until {
+            while Instant::now() < until
+                && !publisher
+                    .matching_status()
+                    .await
+                    .is_ok_and(|m| m.matching())
+            {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
+        publisher.put(payload).await
     }
 
     /// Waits until the journal has stored everything queued before now.
