@@ -376,16 +376,11 @@ const MECHANICAL: usize = 3;
 /// commissioning, and afterwards for the drift.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub(crate) struct Learner {
-    electrical: Normal<ELECTRICAL>,
-    mechanical: Normal<MECHANICAL>,
+    /// The fits' sums.
+    data: Accumulated,
     /// The last two blocks (the acceleration of the middle one needs the
     /// next).
     recent: [Option<BlockMeans>; 2],
-    /// Data learned from, s.
-    pub elapsed_s: f64,
-    /// Sums of a², I, |ω|, M² (for the adequacy scales), and their count.
-    scale_sums: [f64; 4],
-    scale_n: f64,
     /// Memory of the fit, s (infinite while commissioning).
     memory_s: f64,
     /// Two-sided CUSUMs of each group's standardised prediction error
@@ -408,7 +403,9 @@ pub(crate) struct Learner {
 struct Accumulated {
     electrical: Normal<ELECTRICAL>,
     mechanical: Normal<MECHANICAL>,
+    /// Data learned from, s.
     elapsed_s: f64,
+    /// Sums of a², I, |ω|, M² (for the adequacy scales), and their count.
     scale_sums: [f64; 4],
     scale_n: f64,
 }
@@ -454,17 +451,17 @@ impl Learner {
             (variance > 0.0).then(|| (y - value) / variance.sqrt())
         };
         let e = electrical
-            .filter(|_| self.electrical.n >= CHANGE_AFTER_BLOCKS)
+            .filter(|_| self.data.electrical.n >= CHANGE_AFTER_BLOCKS)
             .and_then(|(x, y)| {
-                let fit = solve(&self.electrical, [0, 1], &[])?;
+                let fit = solve(&self.data.electrical, [0, 1], &[])?;
                 z(fit.predict(x), y)
             });
         let m = mechanical
-            .filter(|_| self.mechanical.n >= CHANGE_AFTER_BLOCKS)
+            .filter(|_| self.data.mechanical.n >= CHANGE_AFTER_BLOCKS)
             .and_then(|(x, y)| {
-                let kw = solve(&self.electrical, [0, 1], &[]).map_or(0.0, |f| f.theta[1]);
+                let kw = solve(&self.data.electrical, [0, 1], &[]).map_or(0.0, |f| f.theta[1]);
                 let km = d.params.km * kw / d.params.kw;
-                let fit = solve(&self.mechanical, [0, 1], &[(2, km)])?;
+                let fit = solve(&self.data.mechanical, [0, 1], &[(2, km)])?;
                 let (value, variance) = fit.predict([x[0], x[1]]);
                 z((value + km * x[2], variance), y)
             });
@@ -485,22 +482,11 @@ impl Learner {
         }
     }
 
-    fn accumulated(&self) -> Accumulated {
-        Accumulated {
-            electrical: self.electrical,
-            mechanical: self.mechanical,
-            elapsed_s: self.elapsed_s,
-            scale_sums: self.scale_sums,
-            scale_n: self.scale_n,
-        }
-    }
-
     /// Keeps the fits as a clean point when no change test is under way.
     fn note_clean_point(&mut self) {
         let quiet = self.change.iter().flatten().all(|&cusum| cusum == 0.0);
-        let now = self.accumulated();
         if let Some(clean) = self.clean.as_deref_mut().filter(|_| quiet) {
-            *clean = [clean[1], now];
+            *clean = [clean[1], self.data];
         }
     }
 
@@ -509,12 +495,7 @@ impl Learner {
     /// whose acceleration was taken across the change's first block.
     fn undo_since_change_began(&mut self) {
         if let Some(clean) = self.clean.as_deref() {
-            let before = clean[0];
-            self.electrical = before.electrical;
-            self.mechanical = before.mechanical;
-            self.elapsed_s = before.elapsed_s;
-            self.scale_sums = before.scale_sums;
-            self.scale_n = before.scale_n;
+            self.data = clean[0];
         }
     }
 
@@ -562,12 +543,12 @@ impl Learner {
             return;
         }
         if let Some((x, y)) = electrical {
-            self.electrical.add(x, y, keep);
+            self.data.electrical.add(x, y, keep);
         }
         if let Some((x, y)) = mechanical {
-            self.mechanical.add(x, y, keep);
+            self.data.mechanical.add(x, y, keep);
         }
-        for (sum, v) in self.scale_sums.iter_mut().zip([
+        for (sum, v) in self.data.scale_sums.iter_mut().zip([
             a * a,
             middle.current.abs(),
             middle.speed.abs(),
@@ -575,16 +556,18 @@ impl Learner {
         ]) {
             *sum = keep * *sum + v;
         }
-        self.scale_n = keep * self.scale_n + 1.0;
-        self.elapsed_s += middle.duration_s;
+        self.data.scale_n = keep * self.data.scale_n + 1.0;
+        self.data.elapsed_s += middle.duration_s;
         self.note_clean_point();
     }
 
     /// The four parameters' estimated deviations (δRm, δkw, ε, s − 1) and
     /// standard errors, from the full fits, and the same from the
-    /// one-parameter fits (δRm with kw held, s − 1 with J held).
-    fn fits(&self, d: &LearnerDesign) -> (Estimates4, Estimates4) {
-        let electrical = solve(&self.electrical, [0, 1], &[]);
+    /// one-parameter fits (δRm with kw held, s − 1 with J held);
+    /// `targets` are the standard errors at which each is determined
+    /// ([`Self::targets`]).
+    fn fits(&self, d: &LearnerDesign, targets: &[f64; 4]) -> (Estimates4, Estimates4) {
+        let electrical = solve(&self.data.electrical, [0, 1], &[]);
         // km follows kw: δkm = km δkw / kw. The mechanical fit holds δkm
         // where the baseline will have it: at the full electrical fit's
         // δkw only if that fit is the one used (both its parameters
@@ -592,12 +575,11 @@ impl Learner {
         // An undetermined δkw held here would move s and J to make up
         // for the torque km·Ī it wrongly adds, and the baseline would
         // then pair them with the datasheet's km.
-        let targets = self.targets(d);
         let kw_shift = electrical
             .filter(|f| f.se[0] <= targets[0] && f.se[1] <= targets[1])
             .map_or(0.0, |f| f.theta[1]);
         let km_shift = d.params.km * kw_shift / d.params.kw;
-        let mechanical = solve(&self.mechanical, [0, 1], &[(2, km_shift)]);
+        let mechanical = solve(&self.data.mechanical, [0, 1], &[(2, km_shift)]);
         let pick = |f: Option<Fit<2>>, i: usize| f.map(|f| (f.theta[i], f.se[i]));
         let full = [
             pick(electrical, 0),
@@ -605,16 +587,16 @@ impl Learner {
             pick(mechanical, 0),
             pick(mechanical, 1),
         ];
-        let rm_only = solve(&self.electrical, [0], &[]).map(|f| (f.theta[0], f.se[0]));
-        let load_only = solve(&self.mechanical, [1], &[]).map(|f| (f.theta[0], f.se[0]));
+        let rm_only = solve(&self.data.electrical, [0], &[]).map(|f| (f.theta[0], f.se[0]));
+        let load_only = solve(&self.data.mechanical, [1], &[]).map(|f| (f.theta[0], f.se[0]));
         (full, [rm_only, None, None, load_only])
     }
 
     /// The standard error at which each parameter is adequate (module docs),
     /// in its own unit.
     fn adequate_se(&self, d: &LearnerDesign) -> [f64; 4] {
-        let n = self.scale_n.max(1.0);
-        let [a2, current, speed, load2] = self.scale_sums.map(|s| s / n);
+        let n = self.data.scale_n.max(1.0);
+        let [a2, current, speed, load2] = self.data.scale_sums.map(|s| s / n);
         let r = d.config.resolution;
         let min_r = d.min_resistance_ohm;
         let min_t = d.min_torque_nm;
@@ -645,8 +627,8 @@ impl Learner {
             return None;
         }
         self.unchecked_blocks = 0;
-        let (full, single) = self.fits(d);
         let targets = self.targets(d);
+        let (full, single) = self.fits(d, &targets);
         self.progress = self.measure_progress(d, &full, &targets);
         self.conclude(d, t_ns, &full, &single, &targets)
     }
@@ -655,7 +637,7 @@ impl Learner {
     /// parameters' target standard errors.
     fn measure_progress(&self, d: &LearnerDesign, full: &Estimates4, target: &[f64; 4]) -> f64 {
         let c = &d.config;
-        if self.elapsed_s >= c.max_window_s {
+        if self.data.elapsed_s >= c.max_window_s {
             return 1.0;
         }
         let data = full
@@ -663,7 +645,7 @@ impl Learner {
             .zip(target)
             .map(|(fit, t)| fit.map_or(0.0, |(_, se)| (t / se).powi(2).min(1.0)))
             .fold(1.0, f64::min);
-        (self.elapsed_s / c.min_window_s.max(1e-9))
+        (self.data.elapsed_s / c.min_window_s.max(1e-9))
             .min(1.0)
             .min(data)
     }
@@ -698,14 +680,14 @@ impl Learner {
     ) -> Option<Baseline> {
         let c = &d.config;
         if !self.changed {
-            if self.elapsed_s < c.min_window_s {
+            if self.data.elapsed_s < c.min_window_s {
                 return None;
             }
             let all_determined = full
                 .iter()
                 .zip(targets)
                 .all(|(f, t)| f.is_some_and(|(_, se)| se <= *t));
-            let timed_out = self.elapsed_s >= c.max_window_s;
+            let timed_out = self.data.elapsed_s >= c.max_window_s;
             if !all_determined && !timed_out {
                 return None;
             }
@@ -749,7 +731,7 @@ impl Learner {
                 drift_std_error: f64::INFINITY,
             }
         });
-        let mut baseline = Baseline::from_parameters(*p, parameters, t_ns, self.elapsed_s);
+        let mut baseline = Baseline::from_parameters(*p, parameters, t_ns, self.data.elapsed_s);
         baseline.ended_by_change = self.changed;
         Some(baseline)
     }
@@ -758,7 +740,7 @@ impl Learner {
     /// on (the commissioned one), in the parameter's unit, with standard
     /// errors (None until the fit is determined).
     pub fn drift(&self, d: &LearnerDesign) -> [Option<(f64, f64)>; 4] {
-        let (full, single) = self.fits(d);
+        let (full, single) = self.fits(d, &self.targets(d));
         let p = &d.params;
         Parameter::ALL.map(|parameter| {
             let i = parameter as usize;
