@@ -461,6 +461,42 @@ impl ThrusterRun {
         }
     }
 
+    /// [`small_thruster`] on a moving mission, 14 s: the input a random
+    /// walk of 0.6 V steps between knots 0.5 s apart within 6–18 V (from
+    /// 12 V), the vehicle speeding up from 0 to 0.8 m/s over 1–9 s, light
+    /// noise with sample times jittered by 20% and 1% of samples dropped.
+    pub fn small_moving(faults: Vec<FaultSpec>, rate_hz: f64, seed: u64) -> Self {
+        let duration_s = 14.0;
+        Self {
+            params: small_thruster(),
+            input_v: Signal::RandomWalk {
+                start: 12.0,
+                step_std: 0.6,
+                min: 6.0,
+                max: 18.0,
+                interval_s: 0.5,
+                knots: Default::default(),
+            }
+            .realise(duration_s, seed),
+            eta_m_s: Signal::Ramp {
+                from: 0.0,
+                to: 0.8,
+                start_s: 1.0,
+                end_s: 9.0,
+            },
+            faults,
+            rate_hz,
+            duration_s,
+            noise: Noise {
+                jitter_fraction: 0.2,
+                drop_probability: 0.01,
+                ..Noise::LIGHT
+            },
+            seed,
+            epoch_ns: 1_700_000_000_000_000_000,
+        }
+    }
+
     /// Simulates the run and calls `sink` with every sample in time order.
     pub fn simulate(&self, mut sink: impl FnMut(&Record)) {
         for record in self.sampler() {

@@ -4,7 +4,8 @@
 //! the paper's input and a dynamic one with steps and vehicle speed.
 
 use fleetdiag_fdi::{
-    Bank, BankConfig, DiagnosisState, FaultKind, LearnedParameter, Parameter, ThrusterParams,
+    Bank, BankConfig, Baseline, DiagnosisState, FaultKind, LearnedParameter, Output, Parameter,
+    ThrusterParams,
 };
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun};
 use fleetdiag_sim::telemetry::{OTHER_THRUSTER, dynamic_input, dynamic_vehicle_speed};
@@ -39,6 +40,18 @@ fn run(
     run
 }
 
+/// The baseline `bank` concluded commissioning with at the step that gave
+/// `out`, if it did then.
+fn concluded(bank: &Bank, out: &Output) -> Option<Baseline> {
+    out.transition
+        .filter(|t| t.from == DiagnosisState::Commissioning)
+        .map(|_| {
+            bank.baseline()
+                .cloned()
+                .expect("a concluded commissioning has a baseline")
+        })
+}
+
 /// What a bank did over a run.
 #[derive(Debug, Default)]
 struct Outcome {
@@ -62,11 +75,11 @@ fn diagnose(datasheet: ThrusterParams, run: &ThrusterRun, config: BankConfig) ->
         let Ok(out) = bank.step(&rec.sample) else {
             return;
         };
+        if let Some(b) = concluded(&bank, &out) {
+            o.commissioned_at_s = Some(rec.t_s);
+            o.parameters = b.parameters.to_vec();
+        }
         if let Some(t) = out.transition {
-            if t.from == DiagnosisState::Commissioning {
-                o.commissioned_at_s = Some(rec.t_s);
-                o.parameters = bank.baseline().expect("baseline").parameters.to_vec();
-            }
             let before_fault = fault.is_none_or(|f| rec.t_s < f.start_s);
             let alarm = matches!(t.from, DiagnosisState::Healthy | DiagnosisState::Cleared)
                 && t.to.is_active();
@@ -302,13 +315,8 @@ fn a_fault_starting_while_commissioning_ends_it_and_is_diagnosed_not_learned() {
             let Ok(out) = bank.step(&rec.sample) else {
                 return;
             };
-            if out
-                .transition
-                .is_some_and(|t| t.from == DiagnosisState::Commissioning)
-            {
-                ended = bank
-                    .baseline()
-                    .map(|b| (rec.t_s, b.ended_by_change, b.parameters));
+            if let Some(b) = concluded(&bank, &out) {
+                ended = Some((rec.t_s, b.ended_by_change, b.parameters));
             }
             match out.state {
                 DiagnosisState::Isolated(k) if k == kind => {
@@ -356,11 +364,8 @@ fn a_fault_cutting_commissioning_short_leaves_the_baseline_of_the_data_before_it
             let Ok(out) = bank.step(&rec.sample) else {
                 return;
             };
-            if out
-                .transition
-                .is_some_and(|t| t.from == DiagnosisState::Commissioning)
-            {
-                ended = bank.baseline().map(|b| (rec.t_s, b.clone()));
+            if let Some(b) = concluded(&bank, &out) {
+                ended = Some((rec.t_s, b));
             }
         });
         ended.expect("commissioning ended")
@@ -402,34 +407,7 @@ fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
             start_s: 6.0,
             end_s: Some(10.0),
         };
-        let run = ThrusterRun {
-            params: plant,
-            input_v: Signal::RandomWalk {
-                start: 12.0,
-                step_std: 0.6,
-                min: 6.0,
-                max: 18.0,
-                interval_s: 0.5,
-                knots: Default::default(),
-            }
-            .realise(14.0, 12),
-            eta_m_s: Signal::Ramp {
-                from: 0.0,
-                to: 0.8,
-                start_s: 1.0,
-                end_s: 9.0,
-            },
-            faults: vec![fault],
-            rate_hz,
-            duration_s: 14.0,
-            noise: Noise {
-                jitter_fraction: 0.2,
-                drop_probability: 0.01,
-                ..Noise::LIGHT
-            },
-            seed: 12,
-            epoch_ns: 0,
-        };
+        let run = ThrusterRun::small_moving(vec![fault], rate_hz, 12);
         let mut bank = Bank::new(plant, BankConfig::default()).expect("bank");
         let (mut baseline, mut isolated_at, mut cleared_at) = (None, None, None);
         let mut wrong = Vec::new();
@@ -439,7 +417,7 @@ fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
             };
             if let Some(t) = out.transition {
                 match (t.from, t.to) {
-                    (DiagnosisState::Commissioning, _) => baseline = bank.baseline().cloned(),
+                    (DiagnosisState::Commissioning, _) => baseline = concluded(&bank, &out),
                     (_, DiagnosisState::Isolated(k)) if k == kind => {
                         isolated_at.get_or_insert(rec.t_s);
                     }

@@ -13,7 +13,7 @@
 //! commit), or when the simulator's streams change.
 
 use fleetdiag_fdi::{Bank, BankConfig, FaultKind, Output, Sample};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
+use fleetdiag_sim::scenario::{FaultShape, FaultSpec, ThrusterRun, paper_fault};
 use serde_json::{Value, json};
 
 /// Every how many outputs a full output is kept (transitions: all of them).
@@ -34,11 +34,6 @@ fn streams() -> Vec<(String, ThrusterRun)> {
             ThrusterRun::paper(vec![paper_fault(kind)], 1000.0),
         ));
     }
-    let noisy = Noise {
-        jitter_fraction: 0.2,
-        drop_probability: 0.01,
-        ..Noise::LIGHT
-    };
     let faults = [
         (FaultKind::Torque, 0.03),
         (FaultKind::Resistance, 0.15),
@@ -47,37 +42,14 @@ fn streams() -> Vec<(String, ThrusterRun)> {
     for (seed, (kind, magnitude)) in faults.into_iter().enumerate() {
         for rate_hz in [1000.0, 250.0, 100.0] {
             let seed = seed as u64 + 11;
-            let params = fleetdiag_sim::scenario::small_thruster();
-            let run = ThrusterRun {
-                params,
-                input_v: Signal::RandomWalk {
-                    start: 12.0,
-                    step_std: 0.6,
-                    min: 6.0,
-                    max: 18.0,
-                    interval_s: 0.5,
-                    knots: Default::default(),
-                }
-                .realise(14.0, seed),
-                eta_m_s: Signal::Ramp {
-                    from: 0.0,
-                    to: 0.8,
-                    start_s: 1.0,
-                    end_s: 9.0,
-                },
-                faults: vec![FaultSpec {
-                    kind,
-                    shape: FaultShape::Step,
-                    magnitude,
-                    start_s: 6.0,
-                    end_s: Some(10.0),
-                }],
-                rate_hz,
-                duration_s: 14.0,
-                noise: noisy,
-                seed,
-                epoch_ns: 1_700_000_000_000_000_000,
+            let fault = FaultSpec {
+                kind,
+                shape: FaultShape::Step,
+                magnitude,
+                start_s: 6.0,
+                end_s: Some(10.0),
             };
+            let run = ThrusterRun::small_moving(vec![fault], rate_hz, seed);
             out.push((format!("small {kind:?} {rate_hz} Hz seed {seed}"), run));
         }
     }
