@@ -16,16 +16,13 @@
 //! mixer (`stable_hash.rs`): every build of fleetdiag, on every machine,
 //! ranks the same way.
 
-use crate::stable_hash::fnv1a;
+use crate::stable_hash::{fnv1a, splitmix64_mix};
 
 /// The weight of `member` for `vehicle`.
 pub fn weight(member: &str, vehicle: &str) -> u64 {
-    let mut h = fnv1a(member.bytes().chain([0u8]).chain(vehicle.bytes()));
-    // SplitMix64's finaliser: FNV alone clusters on ids that differ in the
-    // last character (auv-1, auv-2, …).
-    h = (h ^ (h >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    h = (h ^ (h >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    h ^ (h >> 31)
+    // The finaliser: FNV alone clusters on ids that differ in the last
+    // character (auv-1, auv-2, …).
+    splitmix64_mix(fnv1a(member.bytes().chain([0u8]).chain(vehicle.bytes())))
 }
 
 /// The members ranked for `vehicle`, highest weight first (ties by name):

@@ -323,10 +323,7 @@ const TELEMETRY_ETA_M_S: f64 = 0.3;
 /// A uniform value in [−1, 1) from a stream index (splitmix64), for the
 /// telemetry-like payloads' jitter and noise.
 fn uniform(seed: u64) -> f64 {
-    let mut z = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^= z >> 31;
+    let z = fleetdiag::stable_hash::splitmix64_mix(seed.wrapping_add(0x9e37_79b9_7f4a_7c15));
     (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
 }
 
