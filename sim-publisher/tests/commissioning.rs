@@ -392,14 +392,18 @@ fn a_fault_cutting_commissioning_short_leaves_the_baseline_of_the_data_before_it
 #[test]
 fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
     let plant = fleetdiag_sim::scenario::small_thruster();
+    // At 100 Hz a 10 ms block holds one sample and the inertia's own
+    // standard error is 0.13%: it is held to 0.3% there, to 0.05% above.
     let cases = [
-        (FaultKind::Torque, 0.03, 1000.0),
-        (FaultKind::Torque, 0.03, 250.0),
-        (FaultKind::Resistance, 0.15, 1000.0),
-        (FaultKind::SpeedSensor, 0.5, 1000.0),
-        (FaultKind::SpeedSensor, 0.5, 250.0),
+        (FaultKind::Torque, 0.03, 1000.0, 5e-4),
+        (FaultKind::Torque, 0.03, 250.0, 5e-4),
+        (FaultKind::Torque, 0.03, 100.0, 3e-3),
+        (FaultKind::Resistance, 0.15, 1000.0, 5e-4),
+        (FaultKind::SpeedSensor, 0.5, 1000.0, 5e-4),
+        (FaultKind::SpeedSensor, 0.5, 250.0, 5e-4),
+        (FaultKind::SpeedSensor, 0.5, 100.0, 3e-3),
     ];
-    for (kind, magnitude, rate_hz) in cases {
+    for (kind, magnitude, rate_hz, inertia_tolerance) in cases {
         let fault = FaultSpec {
             kind,
             shape: FaultShape::Step,
@@ -435,7 +439,7 @@ fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
         let inertia = baseline.parameters[Parameter::Inertia as usize];
         assert!((load.learned - 1.0).abs() < 1e-4, "{what}: {load:?}");
         assert!(
-            (inertia.learned - plant.j).abs() < 5e-4 * plant.j,
+            (inertia.learned - plant.j).abs() < inertia_tolerance * plant.j,
             "{what}: {inertia:?}"
         );
         assert!(wrong.is_empty(), "{what}: {wrong:?}");
