@@ -13,7 +13,7 @@
 //! diag/instances/{instance}                          liveliness token of a service instance
 //! fleet/{vehicle}/online                             liveliness token of a vehicle's gateway (presence)
 //! diag/cluster/{group}/members/{instance}            liveliness token of a member of a service group
-//! diag/cluster/{group}/handover/{vehicle}            Handover   (old owner → new owner, on a graceful move)
+//! diag/cluster/{group}/handover/{vehicle}            Handover   (queried by the old owner on a graceful move; the new owner acknowledges)
 //! diag/cluster/{group}/state/{vehicle}               Handover   (queryable of the owner: its replica for the runner-up)
 //! ```
 //!

@@ -4,14 +4,15 @@
 //! ```text
 //! liveliness diag/cluster/{group}/members/*  ─┐
 //! liveliness fleet/*/online                  ─┼─▶ cluster task: rank each vehicle's members (ownership.rs)
-//! put diag/cluster/{group}/handover/*        ─┘     owner:     subscribe fleet/{v}/thruster/*/{measurements,model}
+//! query diag/cluster/{group}/handover/*      ─┘     owner:     subscribe fleet/{v}/thruster/*/{measurements,model}
 //!                                                   runner-up: subscribe diag/{v}/thruster/*/{events,baseline} → replica
 //! ```
 //!
 //! A vehicle moves gracefully (a member joins, or stops) by a handover: the
 //! old owner unsubscribes, lets its workers step what is queued, commits
-//! its events, and puts everything it stores for the vehicle on the
-//! handover key; the new owner subscribes only then, continuing from it.
+//! its events, and sends everything it stores for the vehicle on the
+//! handover key until the new owner acknowledges it; the new owner
+//! subscribes only then, continuing from it.
 //! A member that vanishes without a handover (killed) is replaced by the
 //! runner-up from its replica. Without a group only presence is tracked.
 
@@ -24,6 +25,7 @@ use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::{codec, v1};
 use tokio::sync::{mpsc, oneshot};
 
+use super::cluster_io::deliver_handover;
 pub(super) use super::cluster_io::{Membership, declare_inputs, declare_state};
 use super::ingest::Router;
 use super::messages::{Adopted, Control, Work};
@@ -54,6 +56,11 @@ pub(super) enum Input {
         held: bool,
     },
     Replica(Journaled),
+    /// A handover's delivery ended (acknowledged or given up): the
+    /// vehicle's state key stops answering unless it was taken again.
+    HandedOver {
+        vehicle: String,
+    },
     /// Hand every vehicle over, then report.
     Stop(oneshot::Sender<()>),
 }
@@ -107,10 +114,8 @@ pub(super) struct Cluster {
     handovers: HashMap<String, (Box<v1::Handover>, Instant)>,
     /// The first ranking is done (vehicles seen after it are new).
     settled: bool,
-    /// A member joined (started, or came back as a partition healed) and
-    /// its subscriptions may still be on their way here: until this
-    /// instant a handover waits for a remote subscriber before it is put.
-    joined_until: Option<Instant>,
+    /// Handovers on their way to their new owners.
+    deliveries: tokio::task::JoinSet<()>,
 }
 
 /// A subscriber's failure to declare costs its vehicle, logged.
@@ -151,7 +156,7 @@ impl Cluster {
             replicas: HashMap::new(),
             handovers: HashMap::new(),
             settled: false,
-            joined_until: None,
+            deliveries: tokio::task::JoinSet::new(),
         }
     }
 
@@ -228,10 +233,6 @@ impl Cluster {
                         self.probe(v);
                     }
                 }
-                if changed && alive {
-                    let wait = Duration::from_secs_f64(self.settings.handover_timeout_s);
-                    self.joined_until = Some(Instant::now() + wait);
-                }
                 if changed {
                     *self
                         .membership
@@ -272,13 +273,16 @@ impl Cluster {
                 tracing::info!(vehicle, from = h.from_instance, "handover heard");
                 if self.owned.contains_key(&vehicle) {
                     // Both held it (a partition healed): merged, so that
-                    // the numbering continues after both.
+                    // the numbering continues after both. This side's banks
+                    // went on without the other's data and events: they
+                    // restart on the merged store, its active faults restored.
                     self.journaled(Journaled::Replace {
                         state: h,
                         keep_newer: true,
                     })
                     .await;
-                    self.adopt_stored(&vehicle).await;
+                    self.release(&vehicle, None).await;
+                    self.take(&vehicle).await;
                     return Change::None;
                 }
                 self.handovers.insert(vehicle.clone(), (h, Instant::now()));
@@ -303,6 +307,12 @@ impl Cluster {
             }
             Input::Replica(item) => {
                 self.journaled(item).await;
+                Change::None
+            }
+            Input::HandedOver { vehicle } => {
+                if !self.owned.contains_key(&vehicle) {
+                    self.untake(&vehicle);
+                }
                 Change::None
             }
             Input::Holder { vehicle, held } => {
@@ -358,7 +368,7 @@ impl Cluster {
                 self.acquire(v).await;
             } else if !mine && held {
                 self.waiting.remove(v);
-                self.release(v, true).await;
+                self.release(v, Some(owner)).await;
             }
             if runner_up.as_deref() == Some(self.me.as_str()) {
                 self.replicate(v, owner);
@@ -473,19 +483,11 @@ impl Cluster {
     }
 
     /// Lets `vehicle` go: unsubscribes, lets the workers step what is
-    /// queued and retire its banks, commits its events, and (if `hand_over`)
-    /// puts what the store holds for it on its handover key.
-    async fn release(&mut self, vehicle: &str, hand_over: bool) {
+    /// queued and retire its banks, commits its events, and (given the new
+    /// owner `to`) hands over what the store holds for it.
+    async fn release(&mut self, vehicle: &str, to: Option<&str>) {
         let Some(subscribers) = self.owned.remove(vehicle) else {
             return;
-        };
-        // Still `taken` (answering its state key) until the handover is
-        // out: a new owner's probe then waits for it.
-        let untake = |m: &Membership| {
-            m.taken
-                .write()
-                .unwrap_or_else(|e| e.into_inner())
-                .remove(vehicle);
         };
         for s in subscribers {
             let _ = s.undeclare().await;
@@ -505,57 +507,54 @@ impl Cluster {
             let _ = rx.await;
         }
         self.flush().await;
-        if !hand_over {
-            untake(&self.membership);
-            return;
+        // Still `taken` (answering its state key) until the handover is
+        // delivered: a new owner's probe then waits for it.
+        match to {
+            Some(to) => self.hand_over(vehicle, to).await,
+            None => self.untake(vehicle),
         }
+    }
+
+    fn untake(&self, vehicle: &str) {
+        self.membership
+            .taken
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(vehicle);
+    }
+
+    /// Sends what the store holds for `vehicle` to its new owner `to`, in
+    /// a task of its own ([`deliver_handover`]); [`Input::HandedOver`]
+    /// reports its end.
+    async fn hand_over(&mut self, vehicle: &str, to: &str) {
         let state = match self.stored_state(vehicle).await {
             Ok(state) => state,
             Err(why) => {
                 tracing::error!(vehicle, error = why, "no handover: the store was not read");
-                untake(&self.membership);
+                self.untake(vehicle);
                 return;
             }
+        };
+        let Ok(key) = keys::handover_key(self.group(), vehicle) else {
+            self.untake(vehicle);
+            return;
         };
         let handover = v1::Handover {
             from_instance: self.me.clone(),
             ..state
         };
-        let Ok(key) = keys::handover_key(self.group(), vehicle) else {
-            untake(&self.membership);
-            return;
-        };
-        let put = self.put_handover(key, codec::encode(&handover)).await;
-        untake(&self.membership);
-        match put {
-            Ok(()) => tracing::info!(vehicle, "vehicle handed over"),
-            Err(e) => tracing::error!(vehicle, error = %e, "handover not put"),
-        }
-    }
-
-    /// Puts a handover for the other members. Right after a member joined,
-    /// its handover subscription may not have reached this instance, and
-    /// a put before it would reach nobody (the member would then go on
-    /// from its own, older numbering after a healed partition): the put
-    /// first waits for a remote subscriber, until [`Self::joined_until`].
-    async fn put_handover(&self, key: String, payload: Vec<u8>) -> zenoh::Result<()> {
-        let publisher = self
-            .session
-            .declare_publisher(key)
-            .allowed_destination(zenoh::sample::Locality::Remote)
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .await?;
-        if let Some(until) = self.joined_until {
-            while Instant::now() < until
-                && !publisher
-                    .matching_status()
-                    .await
-                    .is_ok_and(|m| m.matching())
-            {
-                tokio::time::sleep(Duration::from_millis(10)).await;
+        let payload = zenoh::bytes::ZBytes::from(codec::encode(&handover));
+        let (session, inputs) = (self.session.clone(), self.inputs.clone());
+        let (vehicle, to) = (vehicle.to_string(), to.to_string());
+        let timeout = Duration::from_secs_f64(self.settings.handover_timeout_s);
+        self.deliveries.spawn(async move {
+            if deliver_handover(&session, &key, payload, &to, timeout).await {
+                tracing::info!(vehicle, to, "vehicle handed over");
+            } else {
+                tracing::warn!(vehicle, to, "handover not acknowledged in time");
             }
-        }
-        publisher.put(payload).await
+            let _ = inputs.send(Input::HandedOver { vehicle });
+        });
     }
 
     /// Waits until the journal has stored everything queued before now.
@@ -635,6 +634,7 @@ impl Cluster {
         }
         let keep = Duration::from_secs(10);
         self.handovers.retain(|_, (_, at)| at.elapsed() < keep);
+        while self.deliveries.try_join_next().is_some() {}
         let ask_again = Duration::from_secs(1);
         let unsynced: Vec<String> = self
             .replicas
@@ -659,13 +659,8 @@ impl Cluster {
             self.vehicles.remove(&v);
             self.replicas.remove(&v);
             self.waiting.remove(&v);
-            if let Some(subscribers) = self.owned.remove(&v) {
-                drop(subscribers);
-                self.membership
-                    .taken
-                    .write()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .remove(&v);
+            if self.owned.remove(&v).is_some() {
+                self.untake(&v);
             }
         }
         if reassign && self.settled {
@@ -695,13 +690,23 @@ impl Cluster {
         });
     }
 
-    /// At shutdown: every owned vehicle is handed over before the member
-    /// token goes, so that the next owner continues from the handover.
+    /// At shutdown: every owned vehicle is handed over (to its runner-up,
+    /// its owner once this member is gone) before the member token goes,
+    /// so that the next owner continues from the handover.
     async fn stop(&mut self) {
         let owned: Vec<String> = self.owned.keys().cloned().collect();
         for v in owned {
-            self.release(&v, true).await;
+            let runner_up = self
+                .membership
+                .assignment
+                .read()
+                .unwrap_or_else(|e| e.into_inner())
+                .roles
+                .get(&v)
+                .and_then(|(_, r)| r.clone());
+            self.release(&v, runner_up.as_deref()).await;
         }
+        while self.deliveries.join_next().await.is_some() {}
         self.replicas.clear();
     }
 }

@@ -4,6 +4,7 @@
 
 use std::collections::BTreeSet;
 use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
 
 use fleetdiag_proto::{codec, keys, v1};
 use tokio::sync::mpsc;
@@ -60,11 +61,13 @@ impl Membership {
     }
 }
 
-/// Declares the liveliness subscribers and the handover subscriber that
-/// feed the cluster task.
+/// Declares the liveliness subscribers and the handover queryable that
+/// feed the cluster task. A handover comes as a query carrying it, and is
+/// acknowledged with a reply naming this member (`me`).
 pub(super) async fn declare_inputs(
     session: &zenoh::Session,
     settings: &ClusterSettings,
+    me: &str,
     inputs: &mpsc::UnboundedSender<Input>,
 ) -> zenoh::Result<Vec<Box<dyn std::any::Any + Send>>> {
     let mut held: Vec<Box<dyn std::any::Any + Send>> = Vec::new();
@@ -102,17 +105,25 @@ pub(super) async fn declare_inputs(
         })
         .await?;
     held.push(Box::new(members));
-    let tx = inputs.clone();
+    let (tx, me) = (inputs.clone(), me.to_string());
     let handovers = session
-        .declare_subscriber(keys::handovers_of(&settings.group)?)
-        .callback(
-            move |s| match codec::decode_handover(&s.payload().to_bytes()) {
+        .declare_queryable(keys::handovers_of(&settings.group)?)
+        .callback(move |query| {
+            use zenoh::Wait;
+            let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
+            match codec::decode_handover(&bytes) {
                 Ok(h) => {
                     let _ = tx.send(Input::Handover(Box::new(h)));
+                    // The acknowledgement names this member: the sender
+                    // waits for the new owner's.
+                    let _ = query.reply(query.key_expr().clone(), me.as_bytes()).wait();
                 }
-                Err(e) => tracing::warn!(error = %e, "undecodable handover dropped"),
-            },
-        )
+                Err(e) => {
+                    tracing::warn!(error = %e, "undecodable handover dropped");
+                    let _ = query.reply_err(e.to_string()).wait();
+                }
+            }
+        })
         .await?;
     held.push(Box::new(handovers));
     Ok(held)
@@ -159,4 +170,174 @@ pub(super) async fn declare_state(
             });
         })
         .await
+}
+
+/// Sends `handover` to the members' handover queryables, again until
+/// `recipient` acknowledges it or `timeout` has passed; whether it did.
+/// Right after a member joined (or a partition healed) the routes to it
+/// may not be complete, and a handover sent once could reach nobody: the
+/// old owner's store is authoritative, so its delivery is confirmed.
+pub(super) async fn deliver_handover(
+    session: &zenoh::Session,
+    key: &str,
+    handover: zenoh::bytes::ZBytes,
+    recipient: &str,
+    timeout: Duration,
+) -> bool {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let attempt = deadline
+            .saturating_duration_since(Instant::now())
+            .clamp(Duration::from_millis(100), Duration::from_millis(250));
+        let replies = session
+            .get(key)
+            .payload(handover.clone())
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .allowed_destination(zenoh::sample::Locality::Remote)
+            .timeout(attempt)
+            .await;
+        if let Ok(replies) = replies {
+            while let Ok(reply) = replies.recv_async().await {
+                if reply
+                    .result()
+                    .is_ok_and(|ack| *ack.payload().to_bytes() == *recipient.as_bytes())
+                {
+                    return true;
+                }
+            }
+        }
+        if Instant::now() >= deadline {
+            return false;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::{Link, loopback_endpoint};
+
+    async fn open(mode: &str, listen: Option<&str>, connect: Option<&str>) -> zenoh::Session {
+        let config = Link::loopback(mode, listen, connect)
+            .zenoh_config()
+            .expect("config");
+        zenoh::open(config).await.expect("session")
+    }
+
+    fn settings() -> ClusterSettings {
+        ClusterSettings {
+            group: "g-delivery".into(),
+            ..ClusterSettings::default()
+        }
+    }
+
+    /// Polls `check` every 10 ms for up to 10 s.
+    async fn eventually(mut check: impl FnMut() -> bool) -> bool {
+        for _ in 0..1000 {
+            if check() {
+                return true;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        false
+    }
+
+    /// The partition-heal race: the old owner hands over before the new
+    /// owner's handover queryable is reachable. The delivery must wait for
+    /// the new owner's acknowledgement; another member's does not count.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_handover_reaches_a_new_owner_that_appears_after_it_was_sent() {
+        let endpoint = loopback_endpoint().expect("port");
+        let _router = open("router", Some(&endpoint), None).await;
+        let old_owner = open("client", None, Some(&endpoint)).await;
+        let bystander = open("client", None, Some(&endpoint)).await;
+        let new_owner = open("client", None, Some(&endpoint)).await;
+        let (by_tx, mut by_rx) = mpsc::unbounded_channel();
+        let _bystanding = declare_inputs(&bystander, &settings(), "svc-c", &by_tx)
+            .await
+            .expect("bystander's inputs");
+
+        let key = keys::handover_key("g-delivery", "auv-9").expect("key");
+        let handover = v1::Handover {
+            from_instance: "svc-a".into(),
+            vehicle_id: "auv-9".into(),
+            ..Default::default()
+        };
+        let payload = zenoh::bytes::ZBytes::from(codec::encode(&handover));
+        let delivery = tokio::spawn(async move {
+            let ok =
+                deliver_handover(&old_owner, &key, payload, "svc-b", Duration::from_secs(5)).await;
+            (ok, old_owner)
+        });
+
+        // The bystander heard it and acknowledged: the delivery goes on.
+        let mut heard = None;
+        assert!(
+            eventually(|| {
+                heard = heard.take().or_else(|| by_rx.try_recv().ok());
+                heard.is_some()
+            })
+            .await,
+            "the bystander never heard the handover"
+        );
+        assert!(matches!(heard, Some(Input::Handover(h)) if h.vehicle_id == "auv-9"));
+        assert!(
+            !delivery.is_finished(),
+            "the delivery ended on another member's acknowledgement"
+        );
+
+        // The new owner appears: it gets the handover and ends the delivery.
+        let (tx, mut rx) = mpsc::unbounded_channel();
+        let _inputs = declare_inputs(&new_owner, &settings(), "svc-b", &tx)
+            .await
+            .expect("new owner's inputs");
+        let (delivered, _old_owner) = delivery.await.expect("delivery task");
+        assert!(
+            delivered,
+            "the handover was not acknowledged by its new owner"
+        );
+        let mut got = None;
+        assert!(
+            eventually(|| {
+                got = got.take().or_else(|| rx.try_recv().ok());
+                got.is_some()
+            })
+            .await
+        );
+        match got {
+            Some(Input::Handover(h)) => {
+                assert_eq!(
+                    (h.vehicle_id.as_str(), h.from_instance.as_str()),
+                    ("auv-9", "svc-a")
+                );
+            }
+            other => panic!("the new owner heard {other:?}"),
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_handover_nobody_acknowledges_is_given_up_at_its_timeout() {
+        let endpoint = loopback_endpoint().expect("port");
+        let _router = open("router", Some(&endpoint), None).await;
+        let old_owner = open("client", None, Some(&endpoint)).await;
+        let key = keys::handover_key("g-delivery", "auv-9").expect("key");
+        let payload = zenoh::bytes::ZBytes::from(codec::encode(&v1::Handover::default()));
+        let started = Instant::now();
+        let delivered = deliver_handover(
+            &old_owner,
+            &key,
+            payload,
+            "svc-b",
+            Duration::from_millis(600),
+        )
+        .await;
+        let took = started.elapsed();
+        assert!(!delivered);
+        assert!(
+            took >= Duration::from_millis(600) && took < Duration::from_secs(3),
+            "gave up after {took:?}"
+        );
+    }
 }

@@ -285,7 +285,7 @@ struct Declared {
 struct ClusterRun {
     inputs: mpsc::UnboundedSender<Input>,
     task: tokio::task::JoinHandle<()>,
-    /// Its liveliness and handover subscribers.
+    /// Its liveliness subscribers and handover queryable.
     _inputs_declared: Vec<Box<dyn std::any::Any + Send>>,
     state: Option<zenoh::query::Queryable<()>>,
     member_token: Option<zenoh::liveliness::LivelinessToken>,
@@ -303,7 +303,7 @@ async fn start_cluster(
 ) -> Result<ClusterRun, ServiceError> {
     let settings = config.config.cluster.clone();
     let (tx, rx) = mpsc::unbounded_channel();
-    let inputs_declared = declare_inputs(session, &settings, &tx)
+    let inputs_declared = declare_inputs(session, &settings, instance, &tx)
         .await
         .map_err(declaring("the presence and membership subscribers"))?;
     let (mut state, mut member_token) = (None, None);
