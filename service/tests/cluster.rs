@@ -311,6 +311,22 @@ async fn assert_one_gapless_stream_each(
         sorted.sort_unstable();
         let expected: Vec<u64> = (1..=last).collect();
         assert_eq!(sorted, expected, "{}: events seen {live:?}", t.id);
+        // A bank that went on from a stale state (a member that held the
+        // thruster without its data) would clear a fault already cleared.
+        let mut states: Vec<(u64, i32)> = seen
+            .iter()
+            .filter(mine)
+            .map(|e| (e.event_sequence, e.to_state))
+            .collect();
+        states.sort_unstable();
+        let cleared = v1::DiagnosisState::Cleared as i32;
+        assert!(
+            !states
+                .windows(2)
+                .any(|w| w[0].1 == cleared && w[1].1 == cleared),
+            "{}: cleared twice in a row: {states:?}",
+            t.id
+        );
         let stored: Vec<u64> = history
             .iter()
             .filter(mine)

@@ -16,7 +16,7 @@
 //! A member that vanishes without a handover (killed) is replaced by the
 //! runner-up from its replica. Without a group only presence is tracked.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -116,6 +116,10 @@ pub(super) struct Cluster {
     settled: bool,
     /// Handovers on their way to their new owners.
     deliveries: tokio::task::JoinSet<()>,
+    /// Owned vehicles whose presence token vanished since they were taken:
+    /// another member may have diagnosed them meanwhile (a partition), so
+    /// their banks restart when they come back ([`Self::restart`]).
+    dark: HashSet<String>,
 }
 
 /// A subscriber's failure to declare costs its vehicle, logged.
@@ -157,6 +161,7 @@ impl Cluster {
             handovers: HashMap::new(),
             settled: false,
             deliveries: tokio::task::JoinSet::new(),
+            dark: HashSet::new(),
         }
     }
 
@@ -259,6 +264,11 @@ impl Cluster {
                 if was.map(|p| p.online) != Some(online) {
                     self.broadcast_presence(&vehicle, online).await;
                 }
+                if !online && self.owned.contains_key(&vehicle) {
+                    self.dark.insert(vehicle.clone());
+                } else if online && self.dark.contains(&vehicle) {
+                    self.restart(&vehicle).await;
+                }
                 if was.is_none() {
                     Change::Vehicles
                 } else {
@@ -273,16 +283,17 @@ impl Cluster {
                 tracing::info!(vehicle, from = h.from_instance, "handover heard");
                 if self.owned.contains_key(&vehicle) {
                     // Both held it (a partition healed): merged, so that
-                    // the numbering continues after both. This side's banks
-                    // went on without the other's data and events: they
-                    // restart on the merged store, its active faults restored.
+                    // the numbering continues after both.
                     self.journaled(Journaled::Replace {
                         state: h,
                         keep_newer: true,
                     })
                     .await;
-                    self.release(&vehicle, None).await;
-                    self.take(&vehicle).await;
+                    if self.dark.contains(&vehicle) {
+                        self.restart(&vehicle).await;
+                    } else {
+                        self.adopt_stored(&vehicle).await;
+                    }
                     return Change::None;
                 }
                 self.handovers.insert(vehicle.clone(), (h, Instant::now()));
@@ -474,6 +485,7 @@ impl Cluster {
             subscribers.extend(declared("measurement subscriber", &key, sub));
         }
         self.owned.insert(vehicle.to_string(), subscribers);
+        self.dark.remove(vehicle);
         self.membership
             .taken
             .write()
@@ -489,6 +501,7 @@ impl Cluster {
         let Some(subscribers) = self.owned.remove(vehicle) else {
             return;
         };
+        self.dark.remove(vehicle);
         for s in subscribers {
             let _ = s.undeclare().await;
         }
@@ -513,6 +526,17 @@ impl Cluster {
             Some(to) => self.hand_over(vehicle, to).await,
             None => self.untake(vehicle),
         }
+    }
+
+    /// Restarts `vehicle`'s banks on what the store holds (its active
+    /// faults restored): an owned vehicle back from dark, or one merged
+    /// with another member's log while dark. Its banks went on without the
+    /// data and events another member may have had; new ones stay silent
+    /// through their noise warm-up, by when that member's handover is in.
+    async fn restart(&mut self, vehicle: &str) {
+        tracing::info!(vehicle, "its banks restart on the stored state");
+        self.release(vehicle, None).await;
+        self.take(vehicle).await;
     }
 
     fn untake(&self, vehicle: &str) {
@@ -659,6 +683,7 @@ impl Cluster {
             self.vehicles.remove(&v);
             self.replicas.remove(&v);
             self.waiting.remove(&v);
+            self.dark.remove(&v);
             if self.owned.remove(&v).is_some() {
                 self.untake(&v);
             }
