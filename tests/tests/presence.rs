@@ -94,3 +94,123 @@ async fn a_site_instance_sees_only_its_vehicles_and_reports_a_gone_gateway_offli
     drop(tokens);
     service.stop().await;
 }
+
+/// In a group, a vehicle's banks restart when it comes back from the far
+/// side of a split (docs/cluster.md); a gateway that merely reconnects
+/// (no member vanished) keeps them: its active fault is not reported anew.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn in_a_group_a_reconnecting_gateway_keeps_its_thrusters_diagnosis() {
+    use fleetdiag_fdi::FaultKind;
+    use fleetdiag_proto::convert::is_active_state;
+    use fleetdiag_sim::publish::{Generator, declare_presence, measurement_publisher};
+    use fleetdiag_sim::scenario::{FaultShape, FaultSpec};
+
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"solo\"\n\n[cluster]\ngroup = \"g-reconnect\"\n\n\
+         [commissioning]\ncommission = \"off\"\n",
+    )
+    .await;
+    let session = service.peer().await;
+    let (_events_sub, events) = collect(&session, keys::ALL_EVENTS, codec::decode_event).await;
+    let torque = FaultSpec {
+        kind: FaultKind::Torque,
+        shape: FaultShape::Step,
+        magnitude: 0.03,
+        start_s: 3.0,
+        end_s: None,
+    };
+    let mut run = ThrusterRun::small_moving(vec![torque], 1000.0, 5);
+    run.duration_s = 9.0;
+    let fleet = vec![SimThruster {
+        id: ThrusterId::new("auv-44", "t0").expect("id"),
+        run,
+    }];
+    let publisher = measurement_publisher(&session, fleet[0].id.measurements_key())
+        .await
+        .expect("publisher");
+    let mut tokens = declare_presence(&session, &fleet).await;
+    poll_until_async(Duration::from_secs(10), || async {
+        publisher
+            .matching_status()
+            .await
+            .is_ok_and(|m| m.matching())
+            .then_some(())
+    })
+    .await
+    .expect("the service subscribed to the vehicle");
+    // The gateway announces its thruster's model (not the default one).
+    let model = codec::encode(&fleetdiag_sim::truth::model_announcement(&fleet[0]));
+    session
+        .put(fleet[0].id.model_key(), model)
+        .await
+        .expect("model put");
+
+    // Sample time 0–5 s, the fault isolated; then 0.5 s lost while the
+    // gateway is away; then the rest.
+    let mut generator = Generator::new(&fleet, 100, 0);
+    let mut sent = 0u64;
+    let mut reconnected = false;
+    loop {
+        let block = generator.next_block().expect("generated");
+        let Some(t_s) = block.iter().map(|e| e.last_t_s).reduce(f64::max) else {
+            break;
+        };
+        if t_s > 5.0 && !reconnected {
+            let isolated = poll_until_async(Duration::from_secs(20), || async {
+                snapshot(&events)
+                    .iter()
+                    .any(|e| e.to_state == v1::DiagnosisState::Isolated as i32)
+                    .then_some(())
+            })
+            .await;
+            assert!(isolated.is_some(), "not isolated before the reconnect");
+            tokens.clear();
+            wait_vehicle_offline(&session, true).await;
+            tokens = declare_presence(&session, &fleet).await;
+            wait_vehicle_offline(&session, false).await;
+            reconnected = true;
+        }
+        if reconnected || t_s <= 5.0 {
+            for e in block {
+                if t_s > 5.0 && t_s <= 5.5 {
+                    continue; // lost while away
+                }
+                sent += e.samples as u64;
+                publisher.put(e.payload).await.expect("put");
+            }
+        }
+    }
+    let st = wait_accepted(&session, keys::ALL_STATUS, sent).await;
+    let states: Vec<i32> = snapshot(&events).iter().map(|e| e.to_state).collect();
+    assert_eq!(
+        states,
+        [
+            v1::DiagnosisState::Detected as i32,
+            v1::DiagnosisState::Isolated as i32
+        ],
+        "the fault was reported anew after the reconnect"
+    );
+    assert_eq!(st.len(), 1);
+    assert!(!st[0].restored, "the fault was restored: {:?}", st[0]);
+    assert!(is_active_state(st[0].state), "{:?}", st[0]);
+    assert_eq!(st[0].model_source, v1::ModelSource::Announced as i32);
+    assert_eq!(st[0].samples_accepted, sent);
+    drop(tokens);
+    service.stop().await;
+}
+
+/// Waits until the one thruster's status says `offline`.
+async fn wait_vehicle_offline(session: &zenoh::Session, offline: bool) {
+    poll_until_async(Duration::from_secs(10), || async {
+        let st = fleetdiag::watch::query_status(session, keys::ALL_STATUS)
+            .await
+            .ok()?;
+        st.iter()
+            .all(|s| s.vehicle_offline == offline)
+            .then_some(())
+    })
+    .await
+    .unwrap_or_else(|| panic!("status never said vehicle_offline = {offline}"));
+}
