@@ -109,15 +109,37 @@ pub fn model_changed_event(
     instance: &str,
 ) -> v1::FaultEvent {
     v1::FaultEvent {
+        model_changed: true,
+        ..state_event(
+            id,
+            sequence,
+            state_to_wire(old_state) as i32,
+            v1::DiagnosisState::Healthy,
+            last_sample_ns,
+            instance,
+        )
+    }
+}
+
+/// An event of a change of state without a fault kind or size, the
+/// fields every event carries set.
+fn state_event(
+    id: &ThrusterId,
+    sequence: u64,
+    from_state: i32,
+    to_state: v1::DiagnosisState,
+    detection_ns: i64,
+    instance: &str,
+) -> v1::FaultEvent {
+    v1::FaultEvent {
         vehicle_id: id.vehicle.clone(),
         thruster_id: id.thruster.clone(),
         event_sequence: sequence,
-        from_state: state_to_wire(old_state) as i32,
-        to_state: v1::DiagnosisState::Healthy as i32,
+        from_state,
+        to_state: to_state as i32,
         kind: v1::FaultKind::None as i32,
-        detection_ns: last_sample_ns,
+        detection_ns,
         instance_id: instance.to_string(),
-        model_changed: true,
         ..Default::default()
     }
 }
@@ -164,26 +186,20 @@ pub fn restored_cleared_event(
     instance: &str,
 ) -> v1::FaultEvent {
     v1::FaultEvent {
-        vehicle_id: id.vehicle.clone(),
-        thruster_id: id.thruster.clone(),
-        event_sequence: sequence,
-        from_state: restored.to_state,
-        to_state: v1::DiagnosisState::Cleared as i32,
-        kind: v1::FaultKind::None as i32,
         onset_ns: restored.onset_ns,
-        detection_ns: out.t_ns,
         r1_a: finite(out.residuals[0]),
         r2_rad_s: finite(out.residuals[1]),
         r1_threshold_a: finite(out.thresholds[0]),
         r2_threshold_rad_s: finite(out.thresholds[1]),
         syndrome: vec![0; out.residuals.len()],
-        magnitude: 0.0,
-        magnitude_unit: String::new(),
-        instance_id: instance.to_string(),
-        magnitude_std_error: 0.0,
-        faults: Vec::new(),
-        candidates: Vec::new(),
-        model_changed: false,
+        ..state_event(
+            id,
+            sequence,
+            restored.to_state,
+            v1::DiagnosisState::Cleared,
+            out.t_ns,
+            instance,
+        )
     }
 }
 
