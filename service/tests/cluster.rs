@@ -16,7 +16,7 @@ use fleetdiag::proto::{codec, v1};
 use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::convert::is_active_state;
 use fleetdiag_sim::publish::{Pacing, SimThruster, publish_fleet_with};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, ThrusterRun};
+use fleetdiag_sim::scenario::{FaultSpec, Noise, ThrusterRun};
 use fleetdiag_testkit::partition::Partition;
 use fleetdiag_testkit::process::{Process, metric};
 use fleetdiag_testkit::{collect, loopback, poll_until_async, router, snapshot};
@@ -39,13 +39,7 @@ fn fleet(vehicles: u64, run_s: f64, ends: [f64; 2]) -> Vec<SimThruster> {
             let start_s = 4.0 + 0.13 * i as f64 + 0.4 * j as f64;
             // Half the faults end while the cluster changes, half at the end.
             let end_s = Some(ends[((i + j) % 2) as usize]);
-            let fault = |kind, magnitude| FaultSpec {
-                kind,
-                shape: FaultShape::Step,
-                magnitude,
-                start_s,
-                end_s,
-            };
+            let fault = |kind, magnitude| FaultSpec::step(kind, magnitude, start_s, end_s);
             let faults = match (i + j) % 4 {
                 0 => vec![fault(FaultKind::Torque, 0.25)],
                 1 => vec![fault(FaultKind::Resistance, 0.15)],

@@ -13,7 +13,7 @@ use fleetdiag::proto::keys::{self, ThrusterId};
 use fleetdiag::proto::v1;
 use fleetdiag_fdi::{FaultKind, ThrusterParams};
 use fleetdiag_sim::publish::batch;
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
+use fleetdiag_sim::scenario::{FaultSpec, Signal, ThrusterRun};
 use fleetdiag_testkit::loopback;
 use zenoh::qos::CongestionControl;
 
@@ -245,13 +245,7 @@ async fn overload(realtime_priority: u8) {
     let mut runs = Vec::new();
     for (i, s) in streams.iter().enumerate() {
         let faults = if i == 0 {
-            vec![FaultSpec {
-                kind: FaultKind::Torque,
-                shape: FaultShape::Step,
-                magnitude: 0.05,
-                start_s: 0.5,
-                end_s: None,
-            }]
+            vec![FaultSpec::step(FaultKind::Torque, 0.05, 0.5, None)]
         } else {
             vec![]
         };

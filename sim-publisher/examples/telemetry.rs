@@ -11,7 +11,7 @@
 
 use fleetdiag_fdi::{BankConfig, FaultKind, ThrusterParams};
 use fleetdiag_sim::paper::score_run;
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
+use fleetdiag_sim::scenario::{FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
 use fleetdiag_sim::telemetry::{
     AlarmCount, OTHER_THRUSTER, count_alarms, episodes, healthy_run, intermittent,
 };
@@ -83,13 +83,7 @@ fn faults(config: BankConfig) {
     ] {
         for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
             for (kind, magnitude) in sizes {
-                let fault = FaultSpec {
-                    kind,
-                    shape: FaultShape::Step,
-                    magnitude,
-                    start_s: 4.0,
-                    end_s: Some(9.0),
-                };
+                let fault = FaultSpec::step(kind, magnitude, 4.0, Some(9.0));
                 fault_case(label, name, params, rate, noise, fault, config);
             }
         }

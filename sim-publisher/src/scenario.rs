@@ -55,6 +55,18 @@ pub struct FaultSpec {
 }
 
 impl FaultSpec {
+    /// A fault of full `magnitude` (its kind's unit) from `start_s` to
+    /// `end_s` (None: to the end of the run).
+    pub fn step(kind: FaultKind, magnitude: f64, start_s: f64, end_s: Option<f64>) -> Self {
+        Self {
+            kind,
+            shape: FaultShape::Step,
+            magnitude,
+            start_s,
+            end_s,
+        }
+    }
+
     /// The fault's value at time t (0 outside [start, end)).
     pub fn value(&self, t_s: f64) -> f64 {
         if t_s < self.start_s || self.end_s.is_some_and(|end| t_s >= end) {
@@ -435,13 +447,7 @@ pub fn paper_fault(kind: FaultKind) -> FaultSpec {
             end_s: None,
         },
         // ω̃ = 0.2 rad/s on 4–10 s.
-        FaultKind::SpeedSensor => FaultSpec {
-            kind,
-            shape: FaultShape::Step,
-            magnitude: 0.2,
-            start_s: 4.0,
-            end_s: Some(10.0),
-        },
+        FaultKind::SpeedSensor => FaultSpec::step(kind, 0.2, 4.0, Some(10.0)),
     }
 }
 

@@ -166,13 +166,7 @@ fn faults_on_a_commissioned_baseline_are_isolated_and_sized_against_it() {
             (FaultKind::SpeedSensor, 0.2),
         ] {
             for dynamic in [false, true] {
-                let fault = FaultSpec {
-                    kind,
-                    shape: FaultShape::Step,
-                    magnitude,
-                    start_s: 32.0,
-                    end_s: Some(38.0),
-                };
+                let fault = FaultSpec::step(kind, magnitude, 32.0, Some(38.0));
                 let plant = five_percent_off(datasheet);
                 let o = diagnose(
                     datasheet,
@@ -235,13 +229,7 @@ fn without_commissioning_a_resistance_off_its_datasheet_is_a_resistance_fault() 
 
 #[test]
 fn a_thruster_faulty_from_the_start_is_not_learned_as_normal() {
-    let fault = FaultSpec {
-        kind: FaultKind::Resistance,
-        shape: FaultShape::Step,
-        magnitude: 0.1,
-        start_s: 0.0,
-        end_s: None,
-    };
+    let fault = FaultSpec::step(FaultKind::Resistance, 0.1, 0.0, None);
     let o = diagnose(
         ThrusterParams::PAPER,
         &run(ThrusterParams::PAPER, true, vec![fault], 30.0),
@@ -350,13 +338,7 @@ fn a_fault_starting_while_commissioning_ends_it_and_is_diagnosed_not_learned() {
 fn a_fault_cutting_commissioning_short_leaves_the_baseline_of_the_data_before_it() {
     let plant = five_percent_off(ThrusterParams::PAPER);
     let baseline_after = |kind: FaultKind, magnitude: f64| {
-        let fault = FaultSpec {
-            kind,
-            shape: FaultShape::Step,
-            magnitude,
-            start_s: 5.0,
-            end_s: None,
-        };
+        let fault = FaultSpec::step(kind, magnitude, 5.0, None);
         let run = run(plant, true, vec![fault], 6.0);
         let mut bank = Bank::new(ThrusterParams::PAPER, BankConfig::default()).expect("bank");
         let mut ended = None;
@@ -404,13 +386,7 @@ fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
         (FaultKind::SpeedSensor, 0.5, 100.0, 3e-3),
     ];
     for (kind, magnitude, rate_hz, inertia_tolerance) in cases {
-        let fault = FaultSpec {
-            kind,
-            shape: FaultShape::Step,
-            magnitude,
-            start_s: 6.0,
-            end_s: Some(10.0),
-        };
+        let fault = FaultSpec::step(kind, magnitude, 6.0, Some(10.0));
         let run = ThrusterRun::small_moving(vec![fault], rate_hz, 12);
         let mut bank = Bank::new(plant, BankConfig::default()).expect("bank");
         let (mut baseline, mut isolated_at, mut cleared_at) = (None, None, None);

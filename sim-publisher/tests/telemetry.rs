@@ -9,7 +9,7 @@
 
 use fleetdiag_fdi::{Bank, BankConfig, FaultKind, Sample, ThrusterParams};
 use fleetdiag_sim::paper::{FaultScore, Trace, score_run};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
+use fleetdiag_sim::scenario::{FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
 use fleetdiag_sim::telemetry::{
     AlarmCount, OTHER_THRUSTER, count_alarms, episodes, healthy_run, intermittent,
 };
@@ -69,13 +69,7 @@ fn score(run: &ThrusterRun, fault: &FaultSpec) -> (FaultScore, Trace) {
 }
 
 fn step(kind: FaultKind, magnitude: f64) -> FaultSpec {
-    FaultSpec {
-        kind,
-        shape: FaultShape::Step,
-        magnitude,
-        start_s: 4.0,
-        end_s: Some(9.0),
-    }
+    FaultSpec::step(kind, magnitude, 4.0, Some(9.0))
 }
 
 const PAPER_SIZE: [(FaultKind, f64); 3] = [

@@ -5,7 +5,7 @@
 //! datasheets, so commissioning is off.
 
 use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, ThrusterParams};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun};
+use fleetdiag_sim::scenario::{FaultSpec, Noise, Signal, ThrusterRun};
 use fleetdiag_sim::telemetry::OTHER_THRUSTER;
 
 const FIRST: (f64, f64) = (3.0, 9.0);
@@ -20,13 +20,7 @@ fn paper_size(kind: FaultKind) -> f64 {
 }
 
 fn step(kind: FaultKind, (start_s, end_s): (f64, f64)) -> FaultSpec {
-    FaultSpec {
-        kind,
-        shape: FaultShape::Step,
-        magnitude: paper_size(kind),
-        start_s,
-        end_s: Some(end_s),
-    }
+    FaultSpec::step(kind, paper_size(kind), start_s, Some(end_s))
 }
 
 /// What a run of two overlapping faults was labelled.

@@ -103,7 +103,7 @@ async fn in_a_group_a_reconnecting_gateway_keeps_its_thrusters_diagnosis() {
     use fleetdiag_fdi::FaultKind;
     use fleetdiag_proto::convert::is_active_state;
     use fleetdiag_sim::publish::{Generator, declare_presence, measurement_publisher};
-    use fleetdiag_sim::scenario::{FaultShape, FaultSpec};
+    use fleetdiag_sim::scenario::FaultSpec;
 
     let dir = tempfile::tempdir().expect("dir");
     let service = Service::start(
@@ -114,13 +114,7 @@ async fn in_a_group_a_reconnecting_gateway_keeps_its_thrusters_diagnosis() {
     .await;
     let session = service.peer().await;
     let (_events_sub, events) = collect(&session, keys::ALL_EVENTS, codec::decode_event).await;
-    let torque = FaultSpec {
-        kind: FaultKind::Torque,
-        shape: FaultShape::Step,
-        magnitude: 0.03,
-        start_s: 3.0,
-        end_s: None,
-    };
+    let torque = FaultSpec::step(FaultKind::Torque, 0.03, 3.0, None);
     let mut run = ThrusterRun::small_moving(vec![torque], 1000.0, 5);
     run.duration_s = 9.0;
     let fleet = vec![SimThruster {

@@ -15,7 +15,7 @@ use fleetdiag_fdi::FaultKind;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::{codec, v1};
 use fleetdiag_sim::publish::{SimThruster, publish_fleet};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, ThrusterRun};
+use fleetdiag_sim::scenario::{FaultSpec, Noise, ThrusterRun};
 use fleetdiag_testkit::process::Process;
 use fleetdiag_testkit::{Service, collect, snapshot, wait_accepted, wait_events};
 
@@ -78,13 +78,7 @@ fn venv() -> Result<PathBuf, bool> {
 
 fn run(thruster: &str, epoch_ns: i64) -> SimThruster {
     let mut run = ThrusterRun::paper(
-        vec![FaultSpec {
-            kind: FaultKind::Torque,
-            shape: FaultShape::Step,
-            magnitude: 0.2,
-            start_s: 2.0,
-            end_s: None,
-        }],
+        vec![FaultSpec::step(FaultKind::Torque, 0.2, 2.0, None)],
         1000.0,
     );
     run.noise = Noise::LIGHT;

@@ -63,13 +63,7 @@ async fn service_and_simulator_ride_out_a_router_restart() {
     let healthy = thruster("t0", vec![], 9.0);
     let faulty = thruster(
         "t1",
-        vec![FaultSpec {
-            kind: FaultKind::Torque,
-            shape: FaultShape::Step,
-            magnitude: 0.05,
-            start_s: 6.5,
-            end_s: None,
-        }],
+        vec![FaultSpec::step(FaultKind::Torque, 0.05, 6.5, None)],
         9.0,
     );
     let fleet = vec![healthy.clone(), faulty.clone()];

@@ -7,7 +7,7 @@ use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1;
 use fleetdiag_sim::publish::{SimThruster, batch, publish_fleet};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Record, ThrusterRun, paper_fault};
+use fleetdiag_sim::scenario::{FaultSpec, Record, ThrusterRun, paper_fault};
 use fleetdiag_testkit::{
     Collected, Service, TIMEOUT, collect, logs_from_env, snapshot, wait_accepted, wait_events,
 };
@@ -557,13 +557,7 @@ async fn an_announced_model_is_used_for_its_thruster() {
     let mut th = thruster(
         "rov-1",
         "port",
-        vec![FaultSpec {
-            kind: FaultKind::Torque,
-            shape: FaultShape::Step,
-            magnitude: 0.1,
-            start_s: 3.0,
-            end_s: Some(5.0),
-        }],
+        vec![FaultSpec::step(FaultKind::Torque, 0.1, 3.0, Some(5.0))],
     );
     th.run.params = params;
     th.run.duration_s = 6.0;

@@ -13,7 +13,7 @@
 //! commit), or when the simulator's streams change.
 
 use fleetdiag_fdi::{Bank, BankConfig, FaultKind, Output, Sample};
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, ThrusterRun, paper_fault};
+use fleetdiag_sim::scenario::{FaultSpec, ThrusterRun, paper_fault};
 use serde_json::{Value, json};
 
 /// Every how many outputs a full output is kept (transitions: all of them).
@@ -42,13 +42,7 @@ fn streams() -> Vec<(String, ThrusterRun)> {
     for (seed, (kind, magnitude)) in faults.into_iter().enumerate() {
         for rate_hz in [1000.0, 250.0, 100.0] {
             let seed = seed as u64 + 11;
-            let fault = FaultSpec {
-                kind,
-                shape: FaultShape::Step,
-                magnitude,
-                start_s: 6.0,
-                end_s: Some(10.0),
-            };
+            let fault = FaultSpec::step(kind, magnitude, 6.0, Some(10.0));
             let run = ThrusterRun::small_moving(vec![fault], rate_hz, seed);
             out.push((format!("small {kind:?} {rate_hz} Hz seed {seed}"), run));
         }

@@ -52,7 +52,7 @@ use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{self, ThrusterId};
 use fleetdiag_proto::v1::{self, MeasurementBatch};
 use fleetdiag_sim::publish::measurement_publisher;
-use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Signal, ThrusterRun};
+use fleetdiag_sim::scenario::{FaultSpec, Signal, ThrusterRun};
 use zenoh::pubsub::Publisher;
 
 /// The `service` child's `SCHED_FIFO` priority (0: normal), applied as
@@ -696,13 +696,7 @@ async fn latency(
     for k in 0..faulty {
         let onset = 1.0 + (k as f64 * 0.017) % 1.5;
         let mut run = ThrusterRun::paper(
-            vec![FaultSpec {
-                kind: FaultKind::Torque,
-                shape: FaultShape::Step,
-                magnitude: 0.1,
-                start_s: onset,
-                end_s: None,
-            }],
+            vec![FaultSpec::step(FaultKind::Torque, 0.1, onset, None)],
             1000.0,
         );
         run.input_v = Signal::constant(5.0);
