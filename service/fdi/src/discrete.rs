@@ -163,8 +163,18 @@ impl PhiTable {
 
     /// The table of x up to φ_{n_max} (n_max ≤ [`Self::MAX`]).
     pub fn new(x: f64, n_max: usize) -> Self {
+        let mut table = Self::without_exp(x, n_max);
+        if table.exp.is_nan() {
+            table.exp = x.exp();
+        }
+        table
+    }
+
+    /// [`Self::new`] for a table whose eˣ is not read: for |x| < ½, where
+    /// no φ needs it, `exp` is NaN (a channel's weights read only its φ₁, φ₂).
+    pub fn without_exp(x: f64, n_max: usize) -> Self {
         let n_max = n_max.clamp(1, Self::MAX);
-        let exp = x.exp();
+        let mut exp = f64::NAN;
         let mut phi = [f64::NAN; Self::MAX + 1];
         if x.abs() < 0.5 {
             // φ₁ and φ₂ by their own series (the channel weights cancel to
@@ -184,6 +194,7 @@ impl PhiTable {
         } else {
             // The recurrence of `phi`, step by step: after step k its value
             // is φₖ₊₁, so each entry is what `phi(k + 1, x)` returns.
+            exp = x.exp();
             let mut value = exp;
             let mut factorial = 1.0;
             for k in 0..n_max {
@@ -382,9 +393,12 @@ mod tests {
             for n_max in 1..=PhiTable::MAX {
                 let t = PhiTable::new(x, n_max);
                 assert_eq!(t.exp.to_bits(), x.exp().to_bits());
+                let lean = PhiTable::without_exp(x, n_max);
+                assert_eq!(lean.phi.map(f64::to_bits), t.phi.map(f64::to_bits));
+                assert_eq!(lean.exp.is_nan(), x.abs() < 0.5);
                 for n in 1..=n_max {
                     let direct = phi(n as u32, x);
-                    if x.abs() >= 0.5 || n <= 2 {
+                    if x.abs() >= 0.5 || n <= 2 || n == n_max {
                         assert_eq!(t.phi(n).to_bits(), direct.to_bits(), "φ{n}({x})");
                     } else {
                         assert!(

@@ -194,18 +194,17 @@ pub(super) fn channel_tables(
 ) -> ChannelTables {
     let fh = [f[0][0] * h, f[1][1] * h];
     let alpha_orders = channel_orders(fh[0]).max(channel_orders(fh[1]));
-    let order = |j: usize| {
+    // A channel's own weights read its φ₁ and φ₂ only; its eˣ and higher
+    // orders only where it is also a model's table of αh.
+    let table = |j: usize| {
         if sharing.serves_alpha(j) {
-            alpha_orders
+            PhiTable::new(fh[j], alpha_orders)
         } else {
-            2
+            PhiTable::without_exp(fh[j], 2)
         }
     };
     ChannelTables {
-        of_f: [
-            PhiTable::new(fh[0], order(0)),
-            PhiTable::new(fh[1], order(1)),
-        ],
+        of_f: [table(0), table(1)],
         alpha_orders,
     }
 }
