@@ -370,7 +370,11 @@ fn a_fault_cutting_commissioning_short_leaves_the_baseline_of_the_data_before_it
 /// current's noise leaves kw undetermined, and the load and inertia are
 /// then fitted with the datasheet's km, as the baseline uses it), so the
 /// fault is isolated as its own kind, cleared after it ends, and nothing
-/// else is reported.
+/// else is reported. The fault is in the data from the commissioned
+/// model's first sample, through its noise warm-up, where no test can flag
+/// it: the input path λ must not be learned there (a resistance fault's
+/// innovation level leaked into it as λ = 1 at 250 and 100 Hz, and the
+/// input path's error then flagged r₂ along the input's moves).
 #[test]
 fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
     let plant = fleetdiag_sim::scenario::small_thruster();
@@ -381,6 +385,8 @@ fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
         (FaultKind::Torque, 0.03, 250.0, 5e-4),
         (FaultKind::Torque, 0.03, 100.0, 3e-3),
         (FaultKind::Resistance, 0.15, 1000.0, 5e-4),
+        (FaultKind::Resistance, 0.15, 250.0, 5e-4),
+        (FaultKind::Resistance, 0.15, 100.0, 3e-3),
         (FaultKind::SpeedSensor, 0.5, 1000.0, 5e-4),
         (FaultKind::SpeedSensor, 0.5, 250.0, 5e-4),
         (FaultKind::SpeedSensor, 0.5, 100.0, 3e-3),
@@ -419,6 +425,8 @@ fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
             "{what}: {inertia:?}"
         );
         assert!(wrong.is_empty(), "{what}: {wrong:?}");
+        // The plant holds its input between samples.
+        assert_eq!(bank.input_ramp(), 0.0, "{what}: the input path");
         assert!(
             isolated_at.is_some_and(|t| t < 7.5),
             "{what}: {isolated_at:?}"

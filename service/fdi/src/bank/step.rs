@@ -234,10 +234,13 @@ impl Bank {
         if self.commissioning {
             return;
         }
-        // The noise warm-up counts as healthy, as it does for the noise;
-        // afterwards a block that surprises a residual (a fault starting
-        // before its test flags) is left out.
-        let healthy = !self.isolator.state().is_active()
+        // Not over the noise warm-up: the tests cannot flag a fault there,
+        // and a fault's innovation (a level) leaks into a fit without an
+        // intercept whenever the input moves. After it, a block that
+        // surprises a residual (a fault starting before its test flags) is
+        // left out too.
+        let healthy = self.evidence.established()
+            && !self.isolator.state().is_active()
             && !self.evidence.flags().iter().any(|&f| f)
             && self.evidence.surprise() < 4.0;
         if !healthy {
