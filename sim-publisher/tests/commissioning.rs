@@ -372,9 +372,10 @@ fn a_fault_cutting_commissioning_short_leaves_the_baseline_of_the_data_before_it
 /// fault is isolated as its own kind, cleared after it ends, and nothing
 /// else is reported. The fault is in the data from the commissioned
 /// model's first sample, through its noise warm-up, where no test can flag
-/// it: the input path λ must not be learned there (a resistance fault's
-/// innovation level leaked into it as λ = 1 at 250 and 100 Hz, and the
-/// input path's error then flagged r₂ along the input's moves).
+/// it: the input path λ must not be learned there after a change ended
+/// commissioning (a resistance fault's innovation level leaked into it as
+/// λ = 1 at 250 and 100 Hz, and the input path's error then flagged r₂
+/// along the input's moves).
 #[test]
 fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
     let plant = fleetdiag_sim::scenario::small_thruster();

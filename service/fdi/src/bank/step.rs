@@ -234,13 +234,18 @@ impl Bank {
         if self.commissioning {
             return;
         }
-        // Not over the noise warm-up: the tests cannot flag a fault there,
-        // and a fault's innovation (a level) leaks into a fit without an
-        // intercept whenever the input moves. After it, a block that
-        // surprises a residual (a fault starting before its test flags) is
-        // left out too.
-        let healthy = self.evidence.established()
-            && !self.isolator.state().is_active()
+        // The noise warm-up counts as healthy, as it does for the noise
+        // (a thinned stream needs λ before its tests start), except after
+        // a commissioning that a change ended: a fault is then in the data,
+        // no test can flag it yet, and its innovation (a level) leaks into
+        // a fit without an intercept whenever the input moves. After the
+        // warm-up, a block that surprises a residual (a fault starting
+        // before its test flags) is left out.
+        let warming = !self.evidence.established();
+        if warming && self.baseline.as_ref().is_some_and(|b| b.ended_by_change) {
+            return;
+        }
+        let healthy = !self.isolator.state().is_active()
             && !self.evidence.flags().iter().any(|&f| f)
             && self.evidence.surprise() < 4.0;
         if !healthy {
