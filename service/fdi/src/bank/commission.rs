@@ -64,9 +64,7 @@ impl Bank {
                 pattern: [0; RESIDUALS],
             });
         }
-        let quiet = !self.isolator.state().is_active()
-            && !self.evidence.flags().iter().any(|&f| f)
-            && self.evidence.surprise() < 4.0;
+        let quiet = self.block_was_quiet();
         let (Some(learner), Some(baseline)) = (self.learner.as_mut(), self.baseline.as_mut())
         else {
             return None;

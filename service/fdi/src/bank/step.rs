@@ -234,21 +234,19 @@ impl Bank {
         if self.commissioning {
             return;
         }
-        // The noise warm-up counts as healthy, as it does for the noise
-        // (a thinned stream needs λ before its tests start), except after
-        // a commissioning that a change ended: a fault is then in the data,
-        // no test can flag it yet, and its innovation (a level) leaks into
-        // a fit without an intercept whenever the input moves. After the
-        // warm-up, a block that surprises a residual (a fault starting
-        // before its test flags) is left out.
+        // A noise warm-up counts as healthy, as it does for the noise (a
+        // thinned stream needs λ before its tests start), except on a
+        // baseline that a change ended (the warm-up after commissioning,
+        // and any later one, restored or after a restart): a fault may then
+        // be in the data, no test can flag it yet, and its innovation (a
+        // level) leaks into a fit without an intercept whenever the input
+        // moves. After the warm-up, a block that surprises a residual (a
+        // fault starting before its test flags) is left out.
         let warming = !self.evidence.established();
         if warming && self.baseline.as_ref().is_some_and(|b| b.ended_by_change) {
             return;
         }
-        let healthy = !self.isolator.state().is_active()
-            && !self.evidence.flags().iter().any(|&f| f)
-            && self.evidence.surprise() < 4.0;
-        if !healthy {
+        if !self.block_was_quiet() {
             return;
         }
         const FORGET: f64 = 1.0 - 1e-3;
@@ -264,6 +262,15 @@ impl Bank {
             let error = (noise / sxx).sqrt();
             self.input_ramp = if fit < 3.0 * error { 0.0 } else { fit.min(1.0) };
         }
+    }
+
+    /// Whether the block just closed looked healthy: no fault episode, no
+    /// residual flagged, none surprised (what λ and the drift learn from).
+    #[inline]
+    pub(super) fn block_was_quiet(&self) -> bool {
+        !self.isolator.state().is_active()
+            && !self.evidence.flags().iter().any(|&f| f)
+            && self.evidence.surprise() < 4.0
     }
 
     /// Whether every observer state and output is a finite number.
