@@ -438,3 +438,49 @@ fn a_short_baseline_under_a_moving_input_diagnoses_a_fault_to_its_end() {
         );
     }
 }
+
+/// A thruster held at one input while the vehicle starts to move, sampled
+/// at 100 Hz (natively, and a 1 kHz loop thinned to every 10th sample):
+/// nothing changed, so commissioning must not end "by change". A block of
+/// one sample has its own current noise in both its regressor Ī and its
+/// innovation; ordinary least squares fitted it as δRm ≈ −Rm (δkw making
+/// up for it at the operating point), and the first speed change of the
+/// moving vehicle then broke that fit's prediction by 6σ (ended by change
+/// 0.12 s after the vehicle started). The instruments remove it.
+#[test]
+fn a_vehicle_starting_to_move_at_a_held_input_is_no_change() {
+    let plant = fleetdiag_sim::scenario::small_thruster();
+    for (rate_hz, decimation) in [(100.0, 1), (1000.0, 10)] {
+        let run = ThrusterRun {
+            input_v: Signal::constant(12.0),
+            eta_m_s: Signal::Ramp {
+                from: 0.0,
+                to: 0.8,
+                start_s: 3.0,
+                end_s: 11.0,
+            },
+            duration_s: 20.0,
+            noise: Noise {
+                decimation,
+                ..Noise::LIGHT
+            },
+            ..ThrusterRun::small_moving(vec![], rate_hz, 12)
+        };
+        let mut bank = Bank::new(plant, BankConfig::default()).expect("bank");
+        let mut ended = None;
+        run.simulate(|rec| {
+            if let Ok(out) = bank.step(&rec.sample) {
+                if ended.is_none() {
+                    ended = concluded(&bank, &out).map(|b| (rec.t_s, b));
+                }
+            }
+        });
+        let what = format!("{rate_hz} Hz thinned to 1/{decimation}");
+        if let Some((at_s, baseline)) = ended {
+            assert!(
+                !baseline.ended_by_change,
+                "{what}: ended by change at {at_s:.2} s"
+            );
+        }
+    }
+}

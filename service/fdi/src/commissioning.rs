@@ -1,5 +1,6 @@
 //! Commissioning: each thruster's own baseline of model (16), learned from
-//! its own data by least squares on the innovations of the bank's models.
+//! its own data by least squares on the innovations of the bank's models
+//! (with instruments for the block means, `instrumental`).
 //!
 //! # What the data determine
 //!
@@ -65,6 +66,9 @@
 
 use crate::config::{BankConfig, Commissioning as CommissioningConfig};
 use crate::model::ThrusterParams;
+use instrumental::{Fit, Moments, solve};
+
+mod instrumental;
 
 /// The learned parameters, in this order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -206,138 +210,6 @@ pub(crate) struct BlockMeans {
     pub duration_s: f64,
 }
 
-/// Least-squares normal equations of N regressors, with forgetting.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Normal<const N: usize> {
-    a: [[f64; N]; N],
-    b: [f64; N],
-    yy: f64,
-    n: f64,
-}
-
-impl<const N: usize> Default for Normal<N> {
-    fn default() -> Self {
-        Self {
-            a: [[0.0; N]; N],
-            b: [0.0; N],
-            yy: 0.0,
-            n: 0.0,
-        }
-    }
-}
-
-impl<const N: usize> Normal<N> {
-    fn add(&mut self, x: [f64; N], y: f64, keep: f64) {
-        for i in 0..N {
-            for j in 0..N {
-                self.a[i][j] = keep * self.a[i][j] + x[i] * x[j];
-            }
-            self.b[i] = keep * self.b[i] + x[i] * y;
-        }
-        self.yy = keep * self.yy + y * y;
-        self.n = keep * self.n + 1.0;
-    }
-}
-
-/// A least-squares fit: coefficients and standard errors.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Fit<const P: usize> {
-    theta: [f64; P],
-    se: [f64; P],
-    /// (XᵀX)⁻¹ of the fitted regressors and the residual variance.
-    inv: [[f64; P]; P],
-    sigma2: f64,
-}
-
-impl<const P: usize> Fit<P> {
-    /// The prediction of a new observation with regressors `x` (the fitted
-    /// ones) and its variance σ²(1 + xᵀ(XᵀX)⁻¹x).
-    fn predict(&self, x: [f64; P]) -> (f64, f64) {
-        let mut quadratic = 0.0;
-        for p in 0..P {
-            for q in 0..P {
-                quadratic += x[p] * self.inv[p][q] * x[q];
-            }
-        }
-        let value = (0..P).map(|p| self.theta[p] * x[p]).sum();
-        (value, self.sigma2 * (1.0 + quadratic))
-    }
-}
-
-/// Solves the 1- or 2-parameter problem on regressors `idx` of `normal`,
-/// the others' coefficients held at `held` (0 unless given).
-fn solve<const N: usize, const P: usize>(
-    normal: &Normal<N>,
-    idx: [usize; P],
-    held: &[(usize, f64)],
-) -> Option<Fit<P>> {
-    // y' = y − Σ c x_h: b' = b − Σ c a[.,h], yy' = yy − 2Σ c b_h + Σ c c' a_hh'.
-    let mut b = [0.0; P];
-    let mut a = [[0.0; P]; P];
-    for (p, &i) in idx.iter().enumerate() {
-        b[p] = normal.b[i] - held.iter().map(|&(h, c)| c * normal.a[i][h]).sum::<f64>();
-        for (q, &j) in idx.iter().enumerate() {
-            a[p][q] = normal.a[i][j];
-        }
-    }
-    let mut yy = normal.yy;
-    for &(h, c) in held {
-        yy -= 2.0 * c * normal.b[h];
-        for &(h2, c2) in held {
-            yy += c * c2 * normal.a[h][h2];
-        }
-    }
-    let inv: [[f64; P]; P] = match P {
-        1 => {
-            let mut m = [[0.0; P]; P];
-            if a[0][0].is_nan() || a[0][0] <= 0.0 {
-                return None;
-            }
-            m[0][0] = 1.0 / a[0][0];
-            m
-        }
-        2 => {
-            let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
-            // 1 − ρ² of the two regressors: below 10⁻⁹ they are one.
-            if det.is_nan() || det <= 1e-9 * a[0][0] * a[1][1] {
-                return None;
-            }
-            let mut m = [[0.0; P]; P];
-            m[0][0] = a[1][1] / det;
-            m[1][1] = a[0][0] / det;
-            m[0][1] = -a[0][1] / det;
-            m[1][0] = -a[1][0] / det;
-            m
-        }
-        _ => return None,
-    };
-    let mut theta = [0.0; P];
-    for p in 0..P {
-        theta[p] = (0..P).map(|q| inv[p][q] * b[q]).sum();
-    }
-    let dof = normal.n - P as f64;
-    if dof < 1.0 {
-        return None;
-    }
-    let explained: f64 = (0..P).map(|p| theta[p] * b[p]).sum();
-    let residual = yy - explained;
-    // A negative sum beyond rounding is an ill-conditioned solve.
-    if residual.is_nan() || residual < -1e-9 * yy {
-        return None;
-    }
-    let sigma2 = residual.max(0.0) / dof;
-    let mut se = [0.0; P];
-    for p in 0..P {
-        se[p] = (sigma2 * inv[p][p]).sqrt();
-    }
-    Some(Fit {
-        theta,
-        se,
-        inv,
-        sigma2,
-    })
-}
-
 /// What the learner needs of the bank's design.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct LearnerDesign {
@@ -401,8 +273,8 @@ pub(crate) struct Learner {
 /// What a [`Learner`]'s fits have accumulated.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct Accumulated {
-    electrical: Normal<ELECTRICAL>,
-    mechanical: Normal<MECHANICAL>,
+    electrical: Moments<ELECTRICAL>,
+    mechanical: Moments<MECHANICAL>,
     /// Data learned from, s.
     elapsed_s: f64,
     /// Sums of a², I, |ω|, M² (for the adequacy scales), and their count.
@@ -525,16 +397,31 @@ impl Learner {
         } else {
             1.0
         };
+        // Instruments for the middle block's own means of speed and
+        // current (`instrumental`): the same from its neighbours,
+        // interpolated to its centre.
+        let w = middle.center_ns.saturating_sub(older.center_ns) as f64 * 1e-9 / span;
+        let speed_z = older.speed + w * (block.speed - older.speed);
+        let current_z = older.current + w * (block.current - older.current);
         let load = p.load_torque(middle.speed, middle.eta);
+        let load_z = p.load_torque(speed_z, middle.eta);
+        let electrical_x =
+            |current: f64, speed: f64| [-current / p.lm, -speed / p.lm].map(|x| d.r17 * x);
+        let mechanical_x =
+            |load: f64, current: f64| [-a, -load / p.j, current / p.j].map(|x| d.r18 * x);
         let electrical = middle.fresh[0].then(|| {
-            let x = [-middle.current / p.lm, -middle.speed / p.lm].map(|x| d.r17 * x);
-            (x, middle.innovation[0])
+            let x = electrical_x(middle.current, middle.speed);
+            (electrical_x(current_z, speed_z), x, middle.innovation[0])
         });
         let mechanical = middle.fresh[1].then(|| {
-            let x = [-a, -load / p.j, middle.current / p.j].map(|x| d.r18 * x);
-            (x, middle.innovation[1])
+            let x = mechanical_x(load, middle.current);
+            (mechanical_x(load_z, current_z), x, middle.innovation[1])
         });
-        let [ze, zm] = self.prediction_errors(d, electrical, mechanical);
+        let [ze, zm] = self.prediction_errors(
+            d,
+            electrical.map(|(_, x, y)| (x, y)),
+            mechanical.map(|(_, x, y)| (x, y)),
+        );
         if self.test_change(0, ze) | self.test_change(1, zm) {
             // A fault starting is not learned: neither the blocks over which
             // the test rose to it, nor this block, nor what follows.
@@ -542,11 +429,11 @@ impl Learner {
             self.undo_since_change_began();
             return;
         }
-        if let Some((x, y)) = electrical {
-            self.data.electrical.add(x, y, keep);
+        if let Some((z, x, y)) = electrical {
+            self.data.electrical.add(z, x, y, keep);
         }
-        if let Some((x, y)) = mechanical {
-            self.data.mechanical.add(x, y, keep);
+        if let Some((z, x, y)) = mechanical {
+            self.data.mechanical.add(z, x, y, keep);
         }
         for (sum, v) in self.data.scale_sums.iter_mut().zip([
             a * a,
