@@ -484,3 +484,105 @@ fn a_vehicle_starting_to_move_at_a_held_input_is_no_change() {
         }
     }
 }
+
+/// A gateway that sends every 10th sample of a 1 kHz loop (100 Hz) while
+/// the input moves: between samples the input moved by λ ≈ 0.9 of the next
+/// sample's change, which the bank learns (`observers.input_path = "auto"`).
+/// Commissioning fits λ with the electrical parameters: without it, the
+/// input path's error entered both models' innovations along the input's
+/// moves and was learned as inertia (+9.5 % on the paper thruster) or
+/// taken for a change 1–2 s in, and the diagnosis then false-alarmed.
+/// Healthy for 50 s: no event but the baseline's, which is not cut by a
+/// change, and λ from the start. With a fault at 8 s (cutting
+/// commissioning short): isolated as its kind and cleared, nothing else.
+#[test]
+fn a_thinned_stream_under_a_moving_input_commissions_with_its_input_path() {
+    let small = fleetdiag_sim::scenario::small_thruster();
+    // The small thruster's mission (`ThrusterRun::small_moving`) over
+    // `duration_s`; the paper thruster's input walks over its own range.
+    let thinned = |params: ThrusterParams, faults: Vec<FaultSpec>, duration_s: f64| {
+        let (start, step_std, min, max) = if params == small {
+            (12.0, 0.6, 6.0, 18.0)
+        } else {
+            (5.0, 0.3, 2.0, 8.0)
+        };
+        ThrusterRun {
+            params,
+            input_v: Signal::RandomWalk {
+                start,
+                step_std,
+                min,
+                max,
+                interval_s: 0.5,
+                knots: Default::default(),
+            }
+            .realise(duration_s, 12),
+            duration_s,
+            noise: Noise {
+                decimation: 10,
+                ..Noise::LIGHT
+            },
+            ..ThrusterRun::small_moving(faults, 1000.0, 12)
+        }
+    };
+    for (name, params) in [("small", small), ("paper", ThrusterParams::PAPER)] {
+        let run = thinned(params, vec![], 50.0);
+        let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
+        let mut events = Vec::new();
+        let mut baseline = None;
+        run.simulate(|rec| {
+            let Ok(out) = bank.step(&rec.sample) else {
+                return;
+            };
+            if let Some(b) = concluded(&bank, &out) {
+                baseline = Some((rec.t_s, b, bank.input_ramp()));
+            } else if let Some(t) = out.transition {
+                events.push((rec.t_s, t.to));
+            }
+        });
+        let (at_s, b, lambda) = baseline.expect("commissioned");
+        println!("{name}: concluded at {at_s:.2} s, λ {lambda:.3}, events {events:?}");
+        assert!(!b.ended_by_change, "{name}: cut by a change at {at_s:.2} s");
+        assert!(
+            events
+                .iter()
+                .all(|(_, to)| *to == DiagnosisState::Commissioning),
+            "{name}: {events:?}"
+        );
+        assert!(
+            (0.8..=1.0).contains(&lambda),
+            "{name}: λ {lambda} at the baseline"
+        );
+        let j = b.parameters[Parameter::Inertia as usize];
+        assert!(j.deviation().abs() < 0.01, "{name}: {j:?}");
+    }
+    for (kind, magnitude) in [
+        (FaultKind::Torque, 0.03),
+        (FaultKind::Resistance, 0.15),
+        (FaultKind::SpeedSensor, 0.5),
+    ] {
+        let fault = FaultSpec::step(kind, magnitude, 8.0, Some(12.0));
+        let run = thinned(small, vec![fault], 16.0);
+        let mut bank = Bank::new(small, BankConfig::default()).expect("bank");
+        let mut states = Vec::new();
+        run.simulate(|rec| {
+            if let Ok(out) = bank.step(&rec.sample) {
+                if let Some(t) = out.transition {
+                    states.push((rec.t_s, t.to));
+                }
+            }
+        });
+        println!("{kind:?}: {states:?}");
+        let to: Vec<_> = states.iter().map(|(_, to)| *to).collect();
+        assert_eq!(
+            to[1..],
+            [
+                DiagnosisState::Healthy,
+                DiagnosisState::Detected,
+                DiagnosisState::Isolated(kind),
+                DiagnosisState::Cleared
+            ],
+            "{kind:?}: {states:?}"
+        );
+    }
+}

@@ -60,11 +60,17 @@
 //! not used: the commissioned model keeps the datasheet value, so the
 //! diagnosis reports the deviation as the fault it is (Rm as a resistance
 //! fault, the load as a torque), and the baseline reports it too.
+//! A thinned stream's input moves between samples by λ of the next
+//! sample's change (`observers.input_path = "auto"`), which enters q₁₇
+//! and q₁₈ as (λ_used − λ)·a·Δu: the electrical fit has λ as a third
+//! parameter, and the mechanical fit holds it there (one λ, seen best
+//! where u enters). The fits are instrumental-variable fits
+//! (`instrumental`): a block's own means carry its innovations' noise.
 //! After commissioning the same fit, with a memory of `drift_memory_s`,
 //! follows the parameters on healthy data relative to the commissioned
 //! model: their drift over the thruster's life.
 
-use crate::config::{BankConfig, Commissioning as CommissioningConfig};
+use crate::config::{BankConfig, Commissioning as CommissioningConfig, InputPath};
 use crate::model::ThrusterParams;
 use instrumental::{Fit, Moments, solve};
 
@@ -207,6 +213,9 @@ pub(crate) struct BlockMeans {
     pub speed: f64,
     pub current: f64,
     pub eta: f64,
+    /// Means of models (17) and (18)'s input path regressors a·Δu over
+    /// the block.
+    pub input_path: [f64; 2],
     pub duration_s: f64,
 }
 
@@ -221,6 +230,9 @@ pub(crate) struct LearnerDesign {
     /// The smallest torque and resistance faults, N·m and Ω.
     pub min_torque_nm: f64,
     pub min_resistance_ohm: f64,
+    /// The input path λ is learned ([`InputPath::Auto`]): the electrical
+    /// fit has it as a third parameter.
+    pub fit_input_path: bool,
 }
 
 impl LearnerDesign {
@@ -232,6 +244,7 @@ impl LearnerDesign {
             r18,
             min_torque_nm: config.detection.min_torque_nm,
             min_resistance_ohm: config.detection.min_resistance_ohm,
+            fit_input_path: config.observers.input_path == InputPath::Auto,
         }
     }
 }
@@ -239,10 +252,14 @@ impl LearnerDesign {
 /// Per parameter, an estimate and its standard error (None: no fit).
 type Estimates4 = [Option<(f64, f64)>; 4];
 
-/// Regressors of the electrical fit: δRm, δkw.
-const ELECTRICAL: usize = 2;
-/// Regressors of the mechanical fit: ε, s − 1, δkm.
-const MECHANICAL: usize = 3;
+/// Regressors of the electrical fit: δRm, δkw, and the input path's
+/// shift λ_used − λ (the innovation's input path term is (λ_used − λ)·a Δu
+/// when the bank runs with λ_used and the plant's is λ; 0 unless
+/// [`LearnerDesign::fit_input_path`]).
+const ELECTRICAL: usize = 3;
+/// Regressors of the mechanical fit: ε, s − 1, δkm, and the input path's
+/// shift (held at the electrical fit's: one λ, best seen where u enters).
+const MECHANICAL: usize = 4;
 
 /// The least-squares learner of one bank (module docs): during
 /// commissioning, and afterwards for the drift.
@@ -250,9 +267,10 @@ const MECHANICAL: usize = 3;
 pub(crate) struct Learner {
     /// The fits' sums.
     data: Accumulated,
-    /// The last two blocks (the acceleration of the middle one needs the
-    /// next).
-    recent: [Option<BlockMeans>; 2],
+    /// The last three blocks, older first: the newest of them is the one
+    /// whose observations join when the next block comes (its acceleration
+    /// needs the next; its instruments are the oldest's means).
+    recent: [Option<BlockMeans>; 3],
     /// Memory of the fit, s (infinite while commissioning).
     memory_s: f64,
     /// Two-sided CUSUMs of each group's standardised prediction error
@@ -313,8 +331,8 @@ impl Learner {
     fn prediction_errors(
         &self,
         d: &LearnerDesign,
-        electrical: Option<([f64; 2], f64)>,
-        mechanical: Option<([f64; 3], f64)>,
+        electrical: Option<([f64; 3], f64)>,
+        mechanical: Option<([f64; 4], f64)>,
     ) -> [Option<f64>; 2] {
         if self.memory_s.is_finite() {
             return [None; 2];
@@ -324,18 +342,17 @@ impl Learner {
         };
         let e = electrical
             .filter(|_| self.data.electrical.n >= CHANGE_AFTER_BLOCKS)
-            .and_then(|(x, y)| {
-                let fit = solve(&self.data.electrical, [0, 1], &[])?;
-                z(fit.predict(x), y)
-            });
+            .and_then(|(x, y)| z(self.electrical_fit(d)?.predict(x), y));
         let m = mechanical
             .filter(|_| self.data.mechanical.n >= CHANGE_AFTER_BLOCKS)
             .and_then(|(x, y)| {
-                let kw = solve(&self.data.electrical, [0, 1], &[]).map_or(0.0, |f| f.theta[1]);
+                let electrical = self.electrical_fit(d);
+                let kw = electrical.map_or(0.0, |f| f.theta[1]);
                 let km = d.params.km * kw / d.params.kw;
-                let fit = solve(&self.data.mechanical, [0, 1], &[(2, km)])?;
+                let shift = electrical.map_or(0.0, |f| f.theta[2]);
+                let fit = solve(&self.data.mechanical, [0, 1], &[(2, km), (3, shift)])?;
                 let (value, variance) = fit.predict([x[0], x[1]]);
-                z((value + km * x[2], variance), y)
+                z((value + km * x[2] + shift * x[3], variance), y)
             });
         [e, m]
     }
@@ -374,20 +391,22 @@ impl Learner {
     /// Forgets the last blocks: the next block starts a new sequence (a
     /// block left out).
     pub fn break_sequence(&mut self) {
-        self.recent = [None; 2];
+        self.recent = [None; 3];
     }
 
     /// Adds one block; blocks must come in time order.
     pub fn add(&mut self, d: &LearnerDesign, block: BlockMeans) {
-        let [older, middle] = self.recent;
-        self.recent = [middle, Some(block)];
-        let (Some(older), Some(middle)) = (older, middle) else {
+        let [oldest, older, middle] = self.recent;
+        self.recent = [older, middle, Some(block)];
+        let (Some(oldest), Some(older), Some(middle)) = (oldest, older, middle) else {
             return;
         };
-        // Three contiguous blocks: the middle one's acceleration from its
+        // Four contiguous blocks: the middle one's acceleration from its
         // neighbours (whose noise is independent of its own innovation).
         let span = block.center_ns.saturating_sub(older.center_ns) as f64 * 1e-9;
-        if !(span > 0.0 && span <= 3.0 * middle.duration_s.max(1e-9)) {
+        let back = older.center_ns.saturating_sub(oldest.center_ns) as f64 * 1e-9;
+        let limit = 3.0 * middle.duration_s.max(1e-9);
+        if !(span > 0.0 && span <= limit && back > 0.0 && back <= limit) {
             return;
         }
         let a = (block.speed - older.speed) / span;
@@ -398,17 +417,32 @@ impl Learner {
             1.0
         };
         // Instruments for the middle block's own means of speed and
-        // current (`instrumental`): the same from its neighbours,
-        // interpolated to its centre.
-        let w = middle.center_ns.saturating_sub(older.center_ns) as f64 * 1e-9 / span;
-        let speed_z = older.speed + w * (block.speed - older.speed);
-        let current_z = older.current + w * (block.current - older.current);
+        // current (`instrumental`): those of the block two before. Not the
+        // one before: its last sample starts the middle block's first
+        // interval, whose innovation carries that sample's speed noise
+        // (over h, on model (18)). Not the next one: its data may be a
+        // fault's first, which a change cut leaves out.
+        let (speed_z, current_z) = (oldest.speed, oldest.current);
         let load = p.load_torque(middle.speed, middle.eta);
         let load_z = p.load_torque(speed_z, middle.eta);
-        let electrical_x =
-            |current: f64, speed: f64| [-current / p.lm, -speed / p.lm].map(|x| d.r17 * x);
-        let mechanical_x =
-            |load: f64, current: f64| [-a, -load / p.j, current / p.j].map(|x| d.r18 * x);
+        let input_path = if d.fit_input_path {
+            middle.input_path
+        } else {
+            [0.0; 2]
+        };
+        let electrical_x = |current: f64, speed: f64| {
+            let r = d.r17;
+            [r * (-current / p.lm), r * (-speed / p.lm), input_path[0]]
+        };
+        let mechanical_x = |load: f64, current: f64| {
+            let r = d.r18;
+            [
+                r * -a,
+                r * (-load / p.j),
+                r * (current / p.j),
+                input_path[1],
+            ]
+        };
         let electrical = middle.fresh[0].then(|| {
             let x = electrical_x(middle.current, middle.speed);
             (electrical_x(current_z, speed_z), x, middle.innovation[0])
@@ -448,13 +482,31 @@ impl Learner {
         self.note_clean_point();
     }
 
+    /// The full electrical fit: δRm, δkw and, if learned, the input
+    /// path's shift (else held at 0: also when the input never moved, so
+    /// that its regressor is all zeros).
+    fn electrical_fit(&self, d: &LearnerDesign) -> Option<Fit<3>> {
+        let e = &self.data.electrical;
+        d.fit_input_path
+            .then(|| solve(e, [0, 1, 2], &[]))
+            .flatten()
+            .or_else(|| solve(e, [0, 1], &[]).map(|f| f.with_third_held()))
+    }
+
+    /// The input path's shift λ_used − λ with its standard error, from the
+    /// full electrical fit (None: not learned or no fit).
+    pub fn input_path_shift(&self, d: &LearnerDesign) -> Option<(f64, f64)> {
+        let fit = self.electrical_fit(d).filter(|_| d.fit_input_path)?;
+        Some((fit.theta[2], fit.se[2])).filter(|(v, se)| v.is_finite() && se.is_finite())
+    }
+
     /// The four parameters' estimated deviations (δRm, δkw, ε, s − 1) and
     /// standard errors, from the full fits, and the same from the
     /// one-parameter fits (δRm with kw held, s − 1 with J held);
     /// `targets` are the standard errors at which each is determined
     /// ([`Self::targets`]).
     fn fits(&self, d: &LearnerDesign, targets: &[f64; 4]) -> (Estimates4, Estimates4) {
-        let electrical = solve(&self.data.electrical, [0, 1], &[]);
+        let electrical = self.electrical_fit(d);
         // km follows kw: δkm = km δkw / kw. The mechanical fit holds δkm
         // where the baseline will have it: at the full electrical fit's
         // δkw only if that fit is the one used (both its parameters
@@ -466,16 +518,25 @@ impl Learner {
             .filter(|f| f.se[0] <= targets[0] && f.se[1] <= targets[1])
             .map_or(0.0, |f| f.theta[1]);
         let km_shift = d.params.km * kw_shift / d.params.kw;
-        let mechanical = solve(&self.data.mechanical, [0, 1], &[(2, km_shift)]);
+        let path_shift = electrical.map_or(0.0, |f| f.theta[2]);
+        let held = [(2, km_shift), (3, path_shift)];
+        let mechanical = solve(&self.data.mechanical, [0, 1], &held);
         let pick = |f: Option<Fit<2>>, i: usize| f.map(|f| (f.theta[i], f.se[i]));
+        let pick3 = |f: Option<Fit<3>>, i: usize| f.map(|f| (f.theta[i], f.se[i]));
         let full = [
-            pick(electrical, 0),
-            pick(electrical, 1),
+            pick3(electrical, 0),
+            pick3(electrical, 1),
             pick(mechanical, 0),
             pick(mechanical, 1),
         ];
-        let rm_only = solve(&self.data.electrical, [0], &[]).map(|f| (f.theta[0], f.se[0]));
-        let load_only = solve(&self.data.mechanical, [1], &[]).map(|f| (f.theta[0], f.se[0]));
+        let e = &self.data.electrical;
+        let rm_only = d
+            .fit_input_path
+            .then(|| solve(e, [0, 2], &[]).map(|f| (f.theta[0], f.se[0])))
+            .flatten()
+            .or_else(|| solve(e, [0], &[]).map(|f| (f.theta[0], f.se[0])));
+        let load_only =
+            solve(&self.data.mechanical, [1], &[(3, path_shift)]).map(|f| (f.theta[0], f.se[0]));
         (full, [rm_only, None, None, load_only])
     }
 

@@ -88,6 +88,10 @@ struct Block {
     speed: f64,
     current: f64,
     eta: f64,
+    /// The input path's regressor a·Δu of each residual's model times h,
+    /// over the intervals its innovation was counted (the commissioning
+    /// learner fits λ with it).
+    input_path: [f64; RESIDUALS],
 }
 
 /// The innovations of the two residuals' models as the sizes of the kinds
@@ -162,6 +166,9 @@ pub(crate) struct Evidence {
     /// The last closed block's means of ω, I, η, its duration (s) and end
     /// time (ns), for commissioning.
     last_means: [f64; 3],
+    /// The last closed block's means of the residuals' models' input path
+    /// regressors.
+    last_input_path: [f64; RESIDUALS],
     last_duration_s: f64,
     last_close_ns: i64,
     /// Changes at every close and restart: what [`Self::sizes_at`] reads.
@@ -180,6 +187,7 @@ impl Evidence {
             speed,
             current,
             eta,
+            input_path: self.last_input_path,
             duration_s: self.last_duration_s,
         }
     }
@@ -434,7 +442,8 @@ impl Evidence {
     }
 
     /// Adds one interval of `h_ns`; `size` holds each kind's scaled
-    /// injection (NaN where undefined: R̃ at |I| below the floor).
+    /// injection (NaN where undefined: R̃ at |I| below the floor), and
+    /// `input_path` the residuals' models' input path regressors a·Δu.
     /// Returns whether a block closed.
     #[inline]
     #[allow(clippy::too_many_arguments)]
@@ -449,6 +458,7 @@ impl Evidence {
         eta: f64,
         typical_h_ns: i64,
         counted: [bool; MODELS],
+        input_path: [f64; RESIDUALS],
     ) -> bool {
         let h = h_ns as f64 * 1e-9;
         let b = &mut self.block;
@@ -476,6 +486,16 @@ impl Evidence {
         b.speed += y[0] * h;
         b.current += y[1] * h;
         b.eta += eta * h;
+        for ((sum, x), &m) in b
+            .input_path
+            .iter_mut()
+            .zip(input_path)
+            .zip(&d.residual_model)
+        {
+            if counted[m] {
+                *sum += x * h;
+            }
+        }
         if b.duration_ns + typical_h_ns / 2 < d.block_ns {
             return false;
         }
@@ -524,6 +544,14 @@ impl Evidence {
         let current = block.current * inv;
         let eta = block.eta * inv;
         self.last_means = [speed, current, eta];
+        self.last_input_path = [0, 1].map(|i| {
+            let counted_s = block.innovation_s[d.residual_model[i]];
+            if counted_s > 0.0 {
+                block.input_path[i] / counted_s
+            } else {
+                0.0
+            }
+        });
         self.last_duration_s = t;
         self.last_close_ns = t_ns;
         let tracking = self.in_episode || self.flags().iter().any(|&f| f);

@@ -36,6 +36,23 @@ impl Bank {
         self.baseline_revision = self.baseline_revision.wrapping_add(1);
     }
 
+    /// λ as commissioning learned it ([`crate::commissioning`]'s
+    /// electrical fit), by the rule of the bank's own fit (used once its
+    /// standard error is below 0.05, 0 within 3 of them, at most 1), so
+    /// that a thinned stream's tests have it from their start. The bank's
+    /// fit refines it from there.
+    fn start_input_path_at(&mut self, shift: Option<(f64, f64)>) {
+        let Some((shift, se)) = shift.filter(|&(_, se)| se < 0.05) else {
+            return;
+        };
+        let lambda = self.input_ramp - shift;
+        self.input_ramp = if lambda < 3.0 * se {
+            0.0
+        } else {
+            lambda.min(1.0)
+        };
+    }
+
     /// Feeds the closed block to the learner: while commissioning, and on
     /// healthy quiet blocks after (the drift). Returns the end of
     /// commissioning when it concludes.
@@ -51,10 +68,12 @@ impl Bank {
             let learner = self.learner.as_mut()?;
             learner.add(&self.datasheet.learner, block);
             let baseline = learner.check(&self.datasheet.learner, t_ns)?;
+            let input_path_shift = learner.input_path_shift(&self.datasheet.learner);
             // A commissioned model the synthesis refuses leaves the datasheet's.
             let design = BankDesign::new(baseline.commissioned, self.datasheet.config)
                 .unwrap_or_else(|_| self.datasheet.clone());
             self.adopt(design, baseline);
+            self.start_input_path_at(input_path_shift);
             return Some(Transition {
                 from: DiagnosisState::Commissioning,
                 to: DiagnosisState::Healthy,

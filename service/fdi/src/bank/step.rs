@@ -350,6 +350,7 @@ impl Bank {
             eta,
             self.typical_h_ns,
             counted,
+            [MODEL_R1, MODEL_R2].map(|m| self.cache_innovation[RAMP_TERM][m] * du),
         )
     }
 

@@ -88,8 +88,25 @@ impl<const P: usize> Fit<P> {
     }
 }
 
-/// The inverse of a 1×1 or 2×2 block (None: singular). `scale` bounds
-/// the determinant's size (|ZᵀX|ᵢⱼ ≤ √(ZᵀZᵢᵢ XᵀXⱼⱼ)).
+impl Fit<2> {
+    /// As a fit of three regressors whose third is held at 0 (exactly
+    /// known, so with no error of its own).
+    pub fn with_third_held(&self) -> Fit<3> {
+        let mut scaled_cov = [[0.0; 3]; 3];
+        for (row, from) in scaled_cov.iter_mut().zip(&self.scaled_cov) {
+            row[..2].copy_from_slice(from);
+        }
+        Fit {
+            theta: [self.theta[0], self.theta[1], 0.0],
+            se: [self.se[0], self.se[1], 0.0],
+            scaled_cov,
+            sigma2: self.sigma2,
+        }
+    }
+}
+
+/// The inverse of a 1×1, 2×2 or 3×3 block (None: singular). `scale`
+/// bounds the determinant's size (|ZᵀX|ᵢⱼ ≤ √(ZᵀZᵢᵢ XᵀXⱼⱼ)).
 fn invert<const P: usize>(a: &[[f64; P]; P], scale: f64) -> Option<[[f64; P]; P]> {
     let mut m = [[0.0; P]; P];
     match P {
@@ -110,6 +127,23 @@ fn invert<const P: usize>(a: &[[f64; P]; P], scale: f64) -> Option<[[f64; P]; P]
             m[1][1] = a[0][0] / det;
             m[0][1] = -a[0][1] / det;
             m[1][0] = -a[1][0] / det;
+        }
+        3 => {
+            // The adjugate: m = cof(a)ᵀ / det.
+            let cof = |i: usize, j: usize| {
+                let (r0, r1) = ((i + 1) % 3, (i + 2) % 3);
+                let (c0, c1) = ((j + 1) % 3, (j + 2) % 3);
+                a[r0][c0] * a[r1][c1] - a[r0][c1] * a[r1][c0]
+            };
+            let det: f64 = (0..3).map(|j| a[0][j] * cof(0, j)).sum();
+            if det.is_nan() || det.abs() <= 1e-9 * scale {
+                return None;
+            }
+            for (j, row) in m.iter_mut().enumerate() {
+                for (i, v) in row.iter_mut().enumerate() {
+                    *v = cof(i, j) / det;
+                }
+            }
         }
         _ => return None,
     }
@@ -238,6 +272,25 @@ mod tests {
         // determined on a steady point, and it says so.
         let iv = steady(true);
         assert!(iv.is_none_or(|f| f.se[0] > 1.0), "{iv:?}");
+    }
+
+    #[test]
+    fn three_regressors_recover_their_coefficients() {
+        let mut sums = Moments::<3>::default();
+        let theta = [0.3, -1.2, 2.5];
+        for k in 0..50 {
+            let t = k as f64;
+            let x = [1.0 + 0.1 * t, (0.3 * t).sin(), (0.7 * t).cos() * 0.5];
+            let y: f64 = x.iter().zip(theta).map(|(x, c)| x * c).sum();
+            sums.add(x, x, y, 1.0);
+        }
+        let fit = solve(&sums, [0, 1, 2], &[]).expect("fit");
+        for (got, want) in fit.theta.iter().zip(theta) {
+            assert!((got - want).abs() < 1e-9, "{fit:?}");
+        }
+        let two = solve(&sums, [0, 2], &[(1, theta[1])]).expect("held");
+        assert!((two.theta[0] - theta[0]).abs() < 1e-9, "{two:?}");
+        assert!((two.theta[1] - theta[2]).abs() < 1e-9, "{two:?}");
     }
 
     #[test]
