@@ -164,6 +164,7 @@ pub fn baseline_to_wire(
             b.commissioned_ns = base.commissioned_at_ns;
             b.window_s = base.window_s;
             b.ended_by_change = base.ended_by_change;
+            b.input_ramp = base.input_ramp;
             b.commissioned = Some(params_to_wire(&base.commissioned));
             b.parameters = base
                 .parameters
@@ -215,6 +216,10 @@ pub fn baseline_from_wire(b: &v1::Baseline, datasheet: &ThrusterParams) -> Optio
     let mut baseline =
         Baseline::from_parameters(*datasheet, parameters, b.commissioned_ns, b.window_s);
     baseline.ended_by_change = b.ended_by_change;
+    // An out-of-range λ (another writer's) is not used.
+    baseline.input_ramp = Some(b.input_ramp)
+        .filter(|l| (0.0..=1.0).contains(l))
+        .unwrap_or(0.0);
     baseline.commissioned.validate().ok()?;
     Some(baseline)
 }
@@ -282,5 +287,36 @@ mod tests {
         assert_eq!(partial.max_speed_bias_rad_s, base.max_speed_bias_rad_s);
         assert_eq!(partial.max_input_v, base.max_input_v);
         assert_eq!(partial.max_current_a, base.max_current_a);
+    }
+
+    #[test]
+    fn a_stored_baseline_comes_back_with_its_input_path() {
+        use fleetdiag_fdi::{LearnedParameter, Parameter};
+        let id = ThrusterId::new("auv-1", "t0").expect("id");
+        let p = ThrusterParams::PAPER;
+        let parameters = Parameter::ALL.map(|parameter| LearnedParameter {
+            parameter,
+            datasheet: 1.0,
+            learned: 1.0,
+            std_error: 0.01,
+            determined: true,
+            beyond_tolerance: false,
+            drift: 0.0,
+            drift_std_error: f64::INFINITY,
+        });
+        let mut baseline = Baseline::from_parameters(p, parameters, 7, 12.5);
+        baseline.ended_by_change = true;
+        baseline.input_ramp = 0.93;
+        let view = BaselineView::Commissioned(&baseline);
+        let mut wire = baseline_to_wire(&id, "a", &p, view, 9);
+        let back = baseline_from_wire(&wire, &p).expect("restored");
+        assert!(back.ended_by_change);
+        assert_eq!(back.input_ramp, 0.93);
+        // Another writer's λ outside 0–1 is not used.
+        wire.input_ramp = 1.5;
+        assert_eq!(
+            baseline_from_wire(&wire, &p).expect("restored").input_ramp,
+            0.0
+        );
     }
 }

@@ -4,8 +4,8 @@
 //! the paper's input and a dynamic one with steps and vehicle speed.
 
 use fleetdiag_fdi::{
-    Bank, BankConfig, Baseline, DiagnosisState, FaultKind, LearnedParameter, Output, Parameter,
-    ThrusterParams,
+    Bank, BankConfig, BankDesign, Baseline, DiagnosisState, FaultKind, LearnedParameter, Output,
+    Parameter, ThrusterParams,
 };
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun};
 use fleetdiag_sim::telemetry::{OTHER_THRUSTER, dynamic_input, dynamic_vehicle_speed};
@@ -555,6 +555,11 @@ fn a_thinned_stream_under_a_moving_input_commissions_with_its_input_path() {
         );
         let j = b.parameters[Parameter::Inertia as usize];
         assert!(j.deviation().abs() < 0.01, "{name}: {j:?}");
+        // Stored with the baseline, and a restored bank resumes with it.
+        assert_eq!(b.input_ramp, lambda, "{name}");
+        let design = BankDesign::new(params, BankConfig::default()).expect("design");
+        let restored = Bank::with_baseline(design, b).expect("restored");
+        assert_eq!(restored.input_ramp(), lambda, "{name}");
     }
     for (kind, magnitude) in [
         (FaultKind::Torque, 0.03),

@@ -172,6 +172,9 @@ pub struct Baseline {
     /// Commissioning ended early at a change in the data (a fault
     /// starting): the baseline is what the data before it determined.
     pub ended_by_change: bool,
+    /// The input path λ commissioning learned, 0–1 (0: held, or not
+    /// learned); a bank on `observers.input_path = "auto"` starts from it.
+    pub input_ramp: f64,
 }
 
 impl Baseline {
@@ -197,6 +200,7 @@ impl Baseline {
             commissioned_at_ns,
             window_s,
             ended_by_change: false,
+            input_ramp: 0.0,
         }
     }
 }

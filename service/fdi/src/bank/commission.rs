@@ -2,6 +2,7 @@
 //! innovations, and adopting it.
 
 use crate::commissioning::{Baseline, Learner};
+use crate::config::InputPath;
 use crate::evidence::Evidence;
 use crate::isolation::{DiagnosisState, Isolator, RESIDUALS, Transition};
 use std::sync::Arc;
@@ -25,9 +26,13 @@ impl Bank {
         self.evidence.restart();
         self.estimates = Estimates::default();
         self.estimates_at = None;
-        // λ is learned afresh on the commissioned model.
+        // λ is refined afresh on the commissioned model, from what
+        // commissioning learned (a restored baseline too).
         self.ramp_fit = [0.0; 2];
         self.ramp_block = [0.0; 2];
+        if self.design.input_path == InputPath::Auto {
+            self.input_ramp = baseline.input_ramp;
+        }
         let memory = self.design.config.commissioning.drift_memory_s;
         self.learner = Some(Box::new(Learner::new(memory)));
         self.baseline = Some(Box::new(baseline));
@@ -36,21 +41,21 @@ impl Bank {
         self.baseline_revision = self.baseline_revision.wrapping_add(1);
     }
 
-    /// λ as commissioning learned it ([`crate::commissioning`]'s
+    /// The λ commissioning learned ([`crate::commissioning`]'s
     /// electrical fit), by the rule of the bank's own fit (used once its
     /// standard error is below 0.05, 0 within 3 of them, at most 1), so
     /// that a thinned stream's tests have it from their start. The bank's
     /// fit refines it from there.
-    fn start_input_path_at(&mut self, shift: Option<(f64, f64)>) {
+    fn input_path_from(&self, shift: Option<(f64, f64)>) -> f64 {
         let Some((shift, se)) = shift.filter(|&(_, se)| se < 0.05) else {
-            return;
+            return 0.0;
         };
         let lambda = self.input_ramp - shift;
-        self.input_ramp = if lambda < 3.0 * se {
+        if lambda < 3.0 * se {
             0.0
         } else {
             lambda.min(1.0)
-        };
+        }
     }
 
     /// Feeds the closed block to the learner: while commissioning, and on
@@ -67,13 +72,13 @@ impl Bank {
         if self.commissioning {
             let learner = self.learner.as_mut()?;
             learner.add(&self.datasheet.learner, block);
-            let baseline = learner.check(&self.datasheet.learner, t_ns)?;
-            let input_path_shift = learner.input_path_shift(&self.datasheet.learner);
+            let mut baseline = learner.check(&self.datasheet.learner, t_ns)?;
+            let shift = learner.input_path_shift(&self.datasheet.learner);
+            baseline.input_ramp = self.input_path_from(shift);
             // A commissioned model the synthesis refuses leaves the datasheet's.
             let design = BankDesign::new(baseline.commissioned, self.datasheet.config)
                 .unwrap_or_else(|_| self.datasheet.clone());
             self.adopt(design, baseline);
-            self.start_input_path_at(input_path_shift);
             return Some(Transition {
                 from: DiagnosisState::Commissioning,
                 to: DiagnosisState::Healthy,
