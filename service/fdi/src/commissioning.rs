@@ -344,20 +344,21 @@ impl Learner {
         let z = |(value, variance): (f64, f64), y: f64| {
             (variance > 0.0).then(|| (y - value) / variance.sqrt())
         };
-        let e = electrical
-            .filter(|_| self.data.electrical.n >= CHANGE_AFTER_BLOCKS)
-            .and_then(|(x, y)| z(self.electrical_fit(d)?.predict(x), y));
-        let m = mechanical
-            .filter(|_| self.data.mechanical.n >= CHANGE_AFTER_BLOCKS)
-            .and_then(|(x, y)| {
-                let electrical = self.electrical_fit(d);
-                let kw = electrical.map_or(0.0, |f| f.theta[1]);
-                let km = d.params.km * kw / d.params.kw;
-                let shift = electrical.map_or(0.0, |f| f.theta[2]);
-                let fit = solve(&self.data.mechanical, [0, 1], &[(2, km), (3, shift)])?;
-                let (value, variance) = fit.predict([x[0], x[1]]);
-                z((value + km * x[2] + shift * x[3], variance), y)
-            });
+        let electrical = electrical.filter(|_| self.data.electrical.n >= CHANGE_AFTER_BLOCKS);
+        let mechanical = mechanical.filter(|_| self.data.mechanical.n >= CHANGE_AFTER_BLOCKS);
+        // Both tests read the same electrical fit: solved once, if either runs.
+        let fit = (electrical.is_some() || mechanical.is_some())
+            .then(|| self.electrical_fit(d))
+            .flatten();
+        let e = electrical.and_then(|(x, y)| z(fit?.predict(x), y));
+        let m = mechanical.and_then(|(x, y)| {
+            let kw = fit.map_or(0.0, |f| f.theta[1]);
+            let km = d.params.km * kw / d.params.kw;
+            let shift = fit.map_or(0.0, |f| f.theta[2]);
+            let held = solve(&self.data.mechanical, [0, 1], &[(2, km), (3, shift)])?;
+            let (value, variance) = held.predict([x[0], x[1]]);
+            z((value + km * x[2] + shift * x[3], variance), y)
+        });
         [e, m]
     }
 }
@@ -506,7 +507,8 @@ impl Learner {
 
     /// The four parameters' estimated deviations (δRm, δkw, ε, s − 1) and
     /// standard errors, from the full fits, and the same from the
-    /// one-parameter fits (δRm with kw held, s − 1 with J held);
+    /// one-parameter fits (δRm with kw held, s − 1 with J held; each
+    /// beside λ where it is learned);
     /// `targets` are the standard errors at which each is determined
     /// ([`Self::targets`]).
     fn fits(&self, d: &LearnerDesign, targets: &[f64; 4]) -> (Estimates4, Estimates4) {

@@ -324,6 +324,12 @@ impl Bank {
         if hole {
             return false;
         }
+        // The input path's regressor a·Δu of the residuals' models: λ's
+        // own fit reads r₁'s, and the evidence keeps both for commissioning.
+        let input_path = [MODEL_R1, MODEL_R2].map(|m| self.cache_innovation[RAMP_TERM][m] * du);
+        if self.design.input_path == InputPath::Auto {
+            self.learn_input_ramp(q[MODEL_R1], input_path[0]);
+        }
         self.evidence.in_episode = self.isolator.state().is_active();
         self.evidence.commissioning = self.commissioning;
         self.evidence.isolated = self.isolator.base_kind();
@@ -350,7 +356,7 @@ impl Bank {
             eta,
             self.typical_h_ns,
             counted,
-            [MODEL_R1, MODEL_R2].map(|m| self.cache_innovation[RAMP_TERM][m] * du),
+            input_path,
         )
     }
 
@@ -405,7 +411,6 @@ impl Bank {
             q = self.evidence.last_innovation;
             self.innovation_change = [[0.0; 2]; 3];
         }
-        let learn_ramp = !hole && d.input_path == InputPath::Auto;
         // Diagnostic observers (19): r' = −K_D r + q, exact for held q.
         let (decay, gain) = self.cache_diag;
         for (r, &qi) in self.residuals.iter_mut().zip(&q) {
@@ -434,10 +439,6 @@ impl Bank {
                 *change = [value - *last, change[0]];
                 *last = value;
             }
-        }
-        if learn_ramp {
-            let ramp_coefficient = self.cache_innovation[RAMP_TERM][MODEL_R1];
-            self.learn_input_ramp(q[MODEL_R1], ramp_coefficient * du);
         }
         (q, injected)
     }

@@ -7,7 +7,7 @@
 //! hardly move but for their noise, it gives δRm ≈ −Rm with a small
 //! standard error, and δkw makes up for it. Instrumental variables remove
 //! this: each observation also carries instruments z (the same regressors
-//! taken from the neighbouring blocks, independent of its noise), and
+//! taken from an earlier block, independent of its noise), and
 //!
 //! ```text
 //! θ = (ZᵀX)⁻¹ Zᵀy,   Cov θ = σ² (ZᵀX)⁻¹ ZᵀZ (XᵀZ)⁻¹,   σ² = |y − Xθ|² / (n − P)
