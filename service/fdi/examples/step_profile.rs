@@ -1,12 +1,14 @@
 //! A bare loop of `Bank::step` on one healthy thruster, for instruction-level
 //! profiles (`valgrind --tool=callgrind`, `perf record`):
 //!
-//! `target/release/examples/step_profile [STEPS] [resting|quiet|driven]`
+//! `target/release/examples/step_profile [STEPS] [resting|quiet|driven|jitter]`
 //!
 //! `resting`: at its equilibrium under 5 V with ±0.05 rad/s and ±5 mA of
 //! deterministic noise; `quiet`: the same without noise (the bench's
 //! payloads). `driven`: the
-//! plant of model (16) integrated under a 5 ± 3 V, 0.5 Hz input. Prints ns
+//! plant of model (16) integrated under a 5 ± 3 V, 0.5 Hz input. `jitter`:
+//! `resting` with every sample time moved by up to ±10% of the period (a
+//! new interval length every sample). Prints ns
 //! per step (wall clock; compare only within one run).
 
 use fleetdiag_fdi::{Bank, BankConfig, Sample, ThrusterParams};
@@ -24,6 +26,7 @@ fn main() {
     let mode = args.next().unwrap_or_default();
     let driven = mode == "driven";
     let noise_scale = if mode == "quiet" { 0.0 } else { 1.0 };
+    let jitter = if mode == "jitter" { 0.2 } else { 0.0 };
     let params = ThrusterParams::PAPER;
     let (mut omega, mut current) = params.steady_state(5.0, 0.0);
     // A linear congruential sequence in [−0.5, 0.5).
@@ -44,7 +47,9 @@ fn main() {
             5.0
         };
         samples.push(Sample {
-            t_ns: 1_700_000_000_000_000_000 + k as i64 * PERIOD_NS,
+            t_ns: 1_700_000_000_000_000_000
+                + k as i64 * PERIOD_NS
+                + (jitter * PERIOD_NS as f64 * noise()) as i64,
             input_v,
             omega_rad_s: omega + 0.1 * noise_scale * noise(),
             current_a: current + 0.01 * noise_scale * noise(),

@@ -88,17 +88,20 @@
 /// the recurrence elsewhere.
 pub fn phi(n: u32, x: f64) -> f64 {
     if x.abs() < 0.5 {
-        let mut term = 1.0;
-        for k in 1..=n {
-            term /= f64::from(k);
-        }
+        let mut term = match SERIES_START.get(n as usize) {
+            Some(&start) => start,
+            None => (1..=n).fold(1.0, |term, k| term / f64::from(k)),
+        };
+        // The term's divisor k + n + 1 as a float, counted up exactly.
+        let mut divisor = f64::from(n) + 1.0;
         let mut sum = 0.0;
-        for k in 0..20 {
+        for _ in 0..20 {
             sum += term;
             if term.abs() <= f64::EPSILON * 0.25 * sum.abs() {
                 break;
             }
-            term *= x / f64::from(k + n + 1);
+            term *= x / divisor;
+            divisor += 1.0;
         }
         sum
     } else {
@@ -113,6 +116,18 @@ pub fn phi(n: u32, x: f64) -> f64 {
         value
     }
 }
+
+/// The first term 1/n! of φₙ's series for n = 0 … 7, by the divisions
+/// 1/1/2/…/n that [`phi`] made at every call (bit for bit the same).
+const SERIES_START: [f64; 8] = {
+    let mut start = [1.0; 8];
+    let mut n = 1;
+    while n < start.len() {
+        start[n] = start[n - 1] / n as f64;
+        n += 1;
+    }
+    start
+};
 
 /// φ₁(x) = (eˣ − 1)/x, with φ₁(0) = 1.
 #[inline]
@@ -361,6 +376,48 @@ mod tests {
                 rel(w_delta * dy + w_drift * c1, exact) < 1e-7,
                 "path at {alpha} {f} {h}"
             );
+        }
+    }
+
+    /// The series as it was first written (integer divisors converted at
+    /// every term, 1/n! by n divisions): the trace of every result was
+    /// recorded from it, so [`phi`] must keep its bits.
+    fn phi_series_as_first_written(n: u32, x: f64) -> f64 {
+        let mut term = 1.0;
+        for k in 1..=n {
+            term /= f64::from(k);
+        }
+        let mut sum = 0.0;
+        for k in 0..20 {
+            sum += term;
+            if term.abs() <= f64::EPSILON * 0.25 * sum.abs() {
+                break;
+            }
+            term *= x / f64::from(k + n + 1);
+        }
+        sum
+    }
+
+    #[test]
+    fn phi_keeps_the_bits_of_the_series_as_first_written() {
+        let mut lcg = 0x9e37_79b9_7f4a_7c15u64;
+        for i in 0..20_000 {
+            lcg = lcg.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            let unit = (lcg >> 11) as f64 / (1u64 << 53) as f64;
+            // Where the series is used: uniform over (−½, ½), and
+            // log-uniform towards 0.
+            let x = if i % 2 == 0 {
+                unit - 0.5
+            } else {
+                (unit - 0.5).signum() * 0.49 * 10f64.powf(-12.0 * unit)
+            };
+            for n in 0..=10 {
+                assert_eq!(
+                    phi(n, x).to_bits(),
+                    phi_series_as_first_written(n, x).to_bits(),
+                    "φ{n}({x})"
+                );
+            }
         }
     }
 
