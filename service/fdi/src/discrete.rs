@@ -117,6 +117,39 @@ pub fn phi(n: u32, x: f64) -> f64 {
     }
 }
 
+/// φ₁(x) and φ₂(x) of one |x| < ½ by their series together: the term
+/// ratio x/(k + 3) of φ₂ at term k is φ₁'s at term k + 1, so each quotient
+/// is divided once. Each series sums and stops exactly as [`phi`]'s own.
+#[inline]
+fn phi_series_1_2(x: f64) -> (f64, f64) {
+    const SMALL: f64 = f64::EPSILON * 0.25;
+    let (mut term1, mut term2) = (SERIES_START[1], SERIES_START[2]);
+    let (mut sum1, mut sum2) = (0.0_f64, 0.0_f64);
+    let (mut done1, mut done2) = (false, false);
+    let mut quotient = x / 2.0;
+    let mut divisor = 3.0;
+    for _ in 0..20 {
+        // x/(k + 3): φ₂'s ratio now, φ₁'s at the next term.
+        let next = x / divisor;
+        divisor += 1.0;
+        if !done1 {
+            sum1 += term1;
+            done1 = term1.abs() <= SMALL * sum1.abs();
+            term1 *= quotient;
+        }
+        if !done2 {
+            sum2 += term2;
+            done2 = term2.abs() <= SMALL * sum2.abs();
+            term2 *= next;
+        }
+        if done1 && done2 {
+            break;
+        }
+        quotient = next;
+    }
+    (sum1, sum2)
+}
+
 /// The first term 1/n! of φₙ's series for n = 0 … 7, by the divisions
 /// 1/1/2/…/n that [`phi`] made at every call (bit for bit the same).
 const SERIES_START: [f64; 8] = {
@@ -197,9 +230,7 @@ impl PhiTable {
             // by its series and the others down the recurrence
             // φₙ = 1/n! + x φₙ₊₁ (no cancellation for |x| < ½), within a few
             // ulp of their own series.
-            for (n, slot) in phi.iter_mut().enumerate().take(n_max.min(2) + 1).skip(1) {
-                *slot = self::phi(n as u32, x);
-            }
+            (phi[1], phi[2]) = phi_series_1_2(x);
             if n_max > 2 {
                 phi[n_max] = self::phi(n_max as u32, x);
                 for n in (3..n_max).rev() {
@@ -399,7 +430,7 @@ mod tests {
     }
 
     #[test]
-    fn phi_keeps_the_bits_of_the_series_as_first_written() {
+    fn phi_and_the_pair_keep_the_bits_of_the_series_as_first_written() {
         let mut lcg = 0x9e37_79b9_7f4a_7c15u64;
         for i in 0..20_000 {
             lcg = lcg.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
@@ -418,6 +449,9 @@ mod tests {
                     "φ{n}({x})"
                 );
             }
+            let (phi1, phi2) = phi_series_1_2(x);
+            assert_eq!(phi1.to_bits(), phi(1, x).to_bits(), "φ1({x}) of the pair");
+            assert_eq!(phi2.to_bits(), phi(2, x).to_bits(), "φ2({x}) of the pair");
         }
     }
 
