@@ -7,7 +7,7 @@
 //! The plants here are their datasheets, so commissioning is off
 //! (`BankConfig::datasheet`); it has its own tests in `commissioning.rs`.
 
-use fleetdiag_fdi::{Bank, BankConfig, FaultKind, Sample, ThrusterParams};
+use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Sample, ThrusterParams};
 use fleetdiag_sim::paper::{FaultScore, Trace, score_run};
 use fleetdiag_sim::scenario::{FaultSpec, Noise, Signal, ThrusterRun, paper_fault};
 use fleetdiag_sim::telemetry::{
@@ -217,6 +217,47 @@ fn jitter_drops_and_thinning_diagnose_as_regular_sampling() {
         let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank builds");
         assert_eq!(count.alarms, 0, "{noise:?}");
     }
+}
+
+/// A speed-sensor error that flagged only r₂ under 10× noise waits in
+/// Detected (its pattern is the torque's column, which the sizes do not
+/// support). When it ends, the measured speed steps back, and the impulse
+/// through the mechanical model is one block of a large torque that the
+/// sensor's slower tracker does not explain: that block alone must not
+/// make it a torque fault. Another thruster, moving, 20% jitter, 1% of
+/// samples dropped, three rates, six seeds.
+#[test]
+fn a_speed_sensor_error_ending_under_heavy_noise_is_never_called_another_kind() {
+    let mut isolated_right = 0;
+    for rate_hz in [1000.0, 250.0, 100.0] {
+        for seed in 11..17 {
+            let fault = FaultSpec::step(FaultKind::SpeedSensor, 0.5, 6.0, Some(10.0));
+            let mut run = ThrusterRun::small_moving(vec![fault], rate_hz, seed);
+            run.noise = Noise {
+                jitter_fraction: 0.2,
+                drop_probability: 0.01,
+                ..TEN_TIMES
+            };
+            let mut bank = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank");
+            run.simulate(|rec| {
+                let Ok(out) = bank.step(&rec.sample) else {
+                    return;
+                };
+                if let Some(DiagnosisState::Isolated(kind)) = out.transition.map(|tr| tr.to) {
+                    assert_eq!(
+                        kind,
+                        FaultKind::SpeedSensor,
+                        "{rate_hz} Hz seed {seed}: isolated at {:.3} s",
+                        rec.t_s
+                    );
+                    isolated_right += 1;
+                }
+            });
+        }
+    }
+    println!("isolated as the sensor in {isolated_right} of 18 runs");
+    // At 1 kHz r₁ sees the error: the test is not passed by never isolating.
+    assert!(isolated_right >= 4, "{isolated_right}");
 }
 
 /// A NaN sample is rejected and its hole moves no residual by more than

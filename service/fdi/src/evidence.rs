@@ -17,13 +17,18 @@
 //! sensor explains  ⇔  |T̂ − g ω̂| ≤ 4 √(s_T² + g² s_ω²) + 0.2 |g ω̂|
 //! credible(kind)   ⇔  |size| ≥ max(3 s, min/2)  and
 //!                     (sensor explains) for the sensor, (not) for the others,
+//!                     and the size rests on more than one block,
 //! ```
 //!
 //! where `min` is the kind's smallest fault (`detection.min_*`). A pattern
 //! is isolated as a kind only when that kind is credible
 //! ([`crate::isolation`]): a small sensor error that has so far flagged only
 //! r₁ is not called a resistance fault of 10⁻⁵ Ω, and a flag on r₁ from
-//! noise on top of a torque fault does not make it a sensor error.
+//! noise on top of a torque fault does not make it a sensor error. A size
+//! whose tracker restarted at the last block (a step) is one block's mean:
+//! a speed-sensor error that ends is a step of the measured speed, and its
+//! impulse through the mechanical model is a one-block torque several
+//! times the fault's, which the sensor's slower tracker does not explain.
 
 use crate::isolation::{DiagnosisState, FaultKind, FaultSet, RESIDUALS, SizeEvidence};
 use crate::model::ThrusterParams;
@@ -689,7 +694,7 @@ impl Evidence {
                 && se[k].is_finite()
                 && size >= (3.0 * se[k]).max(0.5 * d.min_size[k]);
             let consistent = if k == speed { explains } else { !explains };
-            large && consistent
+            large && consistent && !self.trackers[k].rests_on_one_block()
         });
         explains
     }

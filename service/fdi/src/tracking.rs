@@ -77,12 +77,22 @@ pub struct Tracker {
     /// Probability of the level model (the trend model has 1 − it).
     level_probability: f64,
     started: bool,
+    /// The filter started at the last block: its estimate is that block's
+    /// mean alone.
+    one_block: bool,
 }
 
 impl Tracker {
     /// Whether a first block has been seen since the last restart.
     pub fn started(&self) -> bool {
         self.started
+    }
+
+    /// Whether the estimate is the one block's mean the filter (re)started
+    /// at: a step seen in one block only (a sensor step's impulse through
+    /// the mechanical model is one) is not yet a size.
+    pub fn rests_on_one_block(&self) -> bool {
+        self.started && self.one_block
     }
 
     /// Forgets everything: the next block starts the filter.
@@ -107,6 +117,7 @@ impl Tracker {
         self.modes = [level, trend];
         self.level_probability = 0.5;
         self.started = true;
+        self.one_block = true;
     }
 
     /// The mixed estimate (level, slope) and the level's variance, at the
@@ -200,6 +211,7 @@ impl Tracker {
             predicted_mu[0]
         };
         self.modes = mixed;
+        self.one_block = false;
     }
 }
 
@@ -274,7 +286,14 @@ mod tests {
         for _ in 0..100 {
             t.update(0.0, 1e-4, 0.01, &tuning());
         }
+        assert!(!t.rests_on_one_block());
         t.update(1.0, 1e-4, 0.01, &tuning());
         assert!((t.estimate().0 - 1.0).abs() < 1e-9);
+        // The restart's estimate is that block alone, until the next.
+        assert!(t.rests_on_one_block());
+        t.update(1.0, 1e-4, 0.01, &tuning());
+        assert!(!t.rests_on_one_block());
+        t.restart();
+        assert!(!t.rests_on_one_block());
     }
 }
