@@ -295,8 +295,8 @@ pub(crate) struct Learner {
 /// What a [`Learner`]'s fits have accumulated.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct Accumulated {
-    electrical: Moments<ELECTRICAL>,
-    mechanical: Moments<MECHANICAL>,
+    electrical: Moments<ELECTRICAL, { ELECTRICAL * (ELECTRICAL + 1) / 2 }>,
+    mechanical: Moments<MECHANICAL, { MECHANICAL * (MECHANICAL + 1) / 2 }>,
     /// Data learned from, s.
     elapsed_s: f64,
     /// Sums of a², I, |ω|, M² (for the adequacy scales), and their count.

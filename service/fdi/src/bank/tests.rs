@@ -162,3 +162,12 @@ fn shared_interval_tables_give_each_models_own_coefficients() {
     }
     assert!(shared_somewhere, "the paper's design shares its tables");
 }
+
+#[test]
+fn the_commissioning_learner_is_small() {
+    // Boxed while a bank commissions and drifts: the instrumented sums of
+    // both fits (ZᵀZ and XᵀX packed as triangles), three blocks' means.
+    let size = std::mem::size_of::<crate::commissioning::Learner>();
+    println!("Learner: {size} bytes");
+    assert!(size <= 960, "Learner is {size} bytes");
+}

@@ -15,14 +15,33 @@
 //!
 //! With z = x it is ordinary least squares.
 
-/// Sums of N regressors x, their instruments z and the observation y,
-/// with forgetting.
+/// A symmetric N×N matrix by its upper triangle, row by row: T = N(N+1)/2
+/// entries (ZᵀZ and XᵀX are symmetric bit for bit: z_i z_j = z_j z_i).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) struct Moments<const N: usize> {
-    /// ZᵀX, ZᵀZ, XᵀX.
+struct Symmetric<const N: usize, const T: usize>([f64; T]);
+
+impl<const N: usize, const T: usize> Symmetric<N, T> {
+    /// Where entry (i, j) is kept.
+    #[inline]
+    fn index(i: usize, j: usize) -> usize {
+        let (i, j) = if i <= j { (i, j) } else { (j, i) };
+        i * N - i * i.saturating_sub(1) / 2 + (j - i)
+    }
+
+    #[inline]
+    fn get(&self, i: usize, j: usize) -> f64 {
+        self.0[Self::index(i, j)]
+    }
+}
+
+/// Sums of N regressors x, their instruments z and the observation y,
+/// with forgetting; T = N(N+1)/2 (the packed ZᵀZ and XᵀX).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Moments<const N: usize, const T: usize> {
+    /// ZᵀX (not symmetric), ZᵀZ, XᵀX.
     zx: [[f64; N]; N],
-    zz: [[f64; N]; N],
-    xx: [[f64; N]; N],
+    zz: Symmetric<N, T>,
+    xx: Symmetric<N, T>,
     /// Zᵀy, Xᵀy, yᵀy.
     zy: [f64; N],
     xy: [f64; N],
@@ -31,12 +50,13 @@ pub(super) struct Moments<const N: usize> {
     pub n: f64,
 }
 
-impl<const N: usize> Default for Moments<N> {
+impl<const N: usize, const T: usize> Default for Moments<N, T> {
     fn default() -> Self {
+        const { assert!(T == N * (N + 1) / 2, "T is N(N+1)/2") };
         Self {
             zx: [[0.0; N]; N],
-            zz: [[0.0; N]; N],
-            xx: [[0.0; N]; N],
+            zz: Symmetric([0.0; T]),
+            xx: Symmetric([0.0; T]),
             zy: [0.0; N],
             xy: [0.0; N],
             yy: 0.0,
@@ -45,15 +65,18 @@ impl<const N: usize> Default for Moments<N> {
     }
 }
 
-impl<const N: usize> Moments<N> {
+impl<const N: usize, const T: usize> Moments<N, T> {
     /// Adds one observation y of regressors x with instruments z, the sums
     /// so far weighted by `keep`.
     pub fn add(&mut self, z: [f64; N], x: [f64; N], y: f64, keep: f64) {
         for i in 0..N {
-            for j in 0..N {
-                self.zx[i][j] = keep * self.zx[i][j] + z[i] * x[j];
-                self.zz[i][j] = keep * self.zz[i][j] + z[i] * z[j];
-                self.xx[i][j] = keep * self.xx[i][j] + x[i] * x[j];
+            for (sum, &xj) in self.zx[i].iter_mut().zip(&x) {
+                *sum = keep * *sum + z[i] * xj;
+            }
+            for j in i..N {
+                let k = Symmetric::<N, T>::index(i, j);
+                self.zz.0[k] = keep * self.zz.0[k] + z[i] * z[j];
+                self.xx.0[k] = keep * self.xx.0[k] + x[i] * x[j];
             }
             self.zy[i] = keep * self.zy[i] + z[i] * y;
             self.xy[i] = keep * self.xy[i] + x[i] * y;
@@ -152,33 +175,33 @@ fn invert<const P: usize>(a: &[[f64; P]; P], scale: f64) -> Option<[[f64; P]; P]
 
 /// Solves the 1- or 2-parameter problem on regressors `idx` of `sums`,
 /// the others' coefficients held at `held` (0 unless given).
-pub(super) fn solve<const N: usize, const P: usize>(
-    sums: &Moments<N>,
+pub(super) fn solve<const N: usize, const T: usize, const P: usize>(
+    sums: &Moments<N, T>,
     idx: [usize; P],
     held: &[(usize, f64)],
 ) -> Option<Fit<P>> {
     // y' = y − Σ c x_h: Zᵀy' = Zᵀy − Σ c ZᵀX[., h], likewise Xᵀy', and
     // y'ᵀy' = yᵀy − 2Σ c Xᵀy_h + Σ c c' XᵀX_hh'.
-    let minus_held = |row: &[f64; N], i: usize, m: &[[f64; N]; N]| {
-        row[i] - held.iter().map(|&(h, c)| c * m[i][h]).sum::<f64>()
+    let minus_held = |row: &[f64; N], i: usize, m: &dyn Fn(usize, usize) -> f64| {
+        row[i] - held.iter().map(|&(h, c)| c * m(i, h)).sum::<f64>()
     };
     let mut zy = [0.0; P];
     let mut xy = [0.0; P];
     let (mut zx, mut zz, mut xx) = ([[0.0; P]; P], [[0.0; P]; P], [[0.0; P]; P]);
     for (p, &i) in idx.iter().enumerate() {
-        zy[p] = minus_held(&sums.zy, i, &sums.zx);
-        xy[p] = minus_held(&sums.xy, i, &sums.xx);
+        zy[p] = minus_held(&sums.zy, i, &|i, h| sums.zx[i][h]);
+        xy[p] = minus_held(&sums.xy, i, &|i, h| sums.xx.get(i, h));
         for (q, &j) in idx.iter().enumerate() {
             zx[p][q] = sums.zx[i][j];
-            zz[p][q] = sums.zz[i][j];
-            xx[p][q] = sums.xx[i][j];
+            zz[p][q] = sums.zz.get(i, j);
+            xx[p][q] = sums.xx.get(i, j);
         }
     }
     let mut yy = sums.yy;
     for &(h, c) in held {
         yy -= 2.0 * c * sums.xy[h];
         for &(h2, c2) in held {
-            yy += c * c2 * sums.xx[h][h2];
+            yy += c * c2 * sums.xx.get(h, h2);
         }
     }
     let scale = (0..P).map(|p| zz[p][p] * xx[p][p]).product::<f64>().sqrt();
@@ -237,7 +260,7 @@ mod tests {
     /// regressors whose only independent movement is the noise that is also
     /// in y, as in q₁₇ (y = Rm·noise + a level the parameters explain, x = −I).
     fn steady(instrumented: bool) -> Option<Fit<2>> {
-        let mut sums = Moments::<2>::default();
+        let mut sums = Moments::<2, 3>::default();
         let mut rng = 0x2545_f491_4f6c_dd1d_u64;
         let mut noise = || {
             rng ^= rng << 13;
@@ -275,8 +298,27 @@ mod tests {
     }
 
     #[test]
+    fn the_packed_triangle_holds_every_entry_once() {
+        let mut seen = [0; 10];
+        for i in 0..4 {
+            for j in 0..4 {
+                let k = Symmetric::<4, 10>::index(i, j);
+                assert_eq!(k, Symmetric::<4, 10>::index(j, i));
+                if i <= j {
+                    seen[k] += 1;
+                }
+            }
+        }
+        assert_eq!(seen, [1; 10]);
+        assert_eq!(Symmetric::<3, 6>::index(2, 2), 5);
+        // ZᵀX in full, the two triangles, Zᵀy, Xᵀy, yᵀy and n.
+        let words = 16 + 10 + 10 + 4 + 4 + 1 + 1;
+        assert_eq!(std::mem::size_of::<Moments<4, 10>>(), 8 * words);
+    }
+
+    #[test]
     fn three_regressors_recover_their_coefficients() {
-        let mut sums = Moments::<3>::default();
+        let mut sums = Moments::<3, 6>::default();
         let theta = [0.3, -1.2, 2.5];
         for k in 0..50 {
             let t = k as f64;
@@ -295,7 +337,7 @@ mod tests {
 
     #[test]
     fn with_the_regressors_as_instruments_it_is_ordinary_least_squares() {
-        let mut sums = Moments::<2>::default();
+        let mut sums = Moments::<2, 3>::default();
         let data = [
             (1.0, 2.0, 3.1),
             (2.0, 1.0, 3.9),
