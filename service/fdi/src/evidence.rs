@@ -626,14 +626,22 @@ impl Evidence {
                 .max(1e-300);
             let density = sigma * sigma * t;
             let k = d.reference[i] / sigma;
+            let fast_k = k.max(FAST_DRIFT_SIGMA);
             let [slow, fast] = &mut self.cusum[i];
             if self.established && self.fresh[m] {
                 let s = mean[m] / sigma;
                 self.surprise = self.surprise.max(s.abs());
                 slow.update(s, k, density, arl);
-                fast.update(s, k.max(FAST_DRIFT_SIGMA), density, arl);
+                fast.update(s, fast_k, density, arl);
             }
-            let shift = slow.detectable_shift(k, blocks_within) * sigma;
+            // Either test flags: the smaller of their shifts. Under noise
+            // far above the smallest fault the slow test's threshold grows
+            // as σ/k, so its shift as σ², and the fast one's (3σ) is the
+            // residual's detectable shift.
+            let shift = slow
+                .detectable_shift(k, blocks_within)
+                .min(fast.detectable_shift(fast_k, blocks_within))
+                * sigma;
             self.thresholds[i] = shift / d.diagnostic_gain_per_s;
             let signature = Self::kind_signatures(d, m, current, sensor[m]);
             for (j, s) in signature.iter().enumerate() {
