@@ -76,8 +76,9 @@ impl Bank {
             let shift = learner.input_path_shift(&self.datasheet.learner);
             baseline.input_ramp = self.input_path_from(shift);
             // A commissioned model the synthesis refuses leaves the datasheet's.
-            let design = BankDesign::new(baseline.commissioned, self.datasheet.config)
-                .unwrap_or_else(|_| self.datasheet.clone());
+            let design =
+                BankDesign::with_config(baseline.commissioned, self.datasheet.config.clone())
+                    .unwrap_or_else(|_| self.datasheet.clone());
             self.adopt(design, baseline);
             return Some(Transition {
                 from: DiagnosisState::Commissioning,

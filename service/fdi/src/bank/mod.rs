@@ -149,7 +149,7 @@ impl Bank {
     /// A bank on a baseline learned before (a stored one): it diagnoses
     /// against the commissioned model at once and follows its drift.
     pub fn with_baseline(design: Arc<BankDesign>, baseline: Baseline) -> Result<Self, BankError> {
-        let commissioned = BankDesign::new(baseline.commissioned, design.config)?;
+        let commissioned = BankDesign::with_config(baseline.commissioned, design.config.clone())?;
         let mut bank = Self::from_design(design);
         bank.adopt(commissioned, baseline);
         Ok(bank)

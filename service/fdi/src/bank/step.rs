@@ -12,7 +12,7 @@ use super::types::*;
 
 impl Bank {
     pub(super) fn validate(&self, s: &Sample) -> Result<(), SampleError> {
-        let lim = &self.design.config.limits;
+        let lim = &self.design.limits;
         let fields = [
             ("input_v", s.input_v, lim.max_input_v),
             ("omega_rad_s", s.omega_rad_s, lim.max_speed_rad_s),
@@ -338,7 +338,7 @@ impl Bank {
         let [torque, resistance, speed] = d.estimate_scale;
         let size = [
             torque * injected[SO2_TORQUE],
-            if current.abs() >= d.config.observers.min_current_a {
+            if current.abs() >= d.min_current_a {
                 resistance * injected[SO1_RESISTANCE] / current
             } else {
                 f64::NAN
@@ -416,7 +416,7 @@ impl Bank {
         for (r, &qi) in self.residuals.iter_mut().zip(&q) {
             *r = decay * *r + gain * qi;
         }
-        let min_i = d.config.observers.min_current_a;
+        let min_i = d.min_current_a;
         let current = next.y[1];
         // SO1's gain follows |I|, floored (module docs of the gain law).
         let gain_current = current.abs().max(min_i);

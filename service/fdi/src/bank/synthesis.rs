@@ -2,7 +2,7 @@
 //! the configuration, synthesised once per model (Sections 2–4).
 
 use crate::commissioning::LearnerDesign;
-use crate::config::{BankConfig, FixedGain, InputPath, SlidingGain};
+use crate::config::{BankConfig, FixedGain, InputPath, SampleLimits, SlidingGain};
 use crate::design::{FaultRef, RANK_TOLERANCE, SyndromeMatrix};
 use crate::evidence::{EvidenceDesign, ModelSignature};
 use crate::isolation::{IsolationTiming, RESIDUALS};
@@ -23,7 +23,11 @@ use super::types::*;
 #[derive(Debug)]
 pub struct BankDesign {
     pub(super) params: ThrusterParams,
-    pub(super) config: BankConfig,
+    pub(super) config: Arc<BankConfig>,
+    /// What the step reads of the configuration at every sample, kept here
+    /// (the configuration is shared, one pointer away).
+    pub(super) limits: SampleLimits,
+    pub(super) min_current_a: f64,
     pub(super) models: [ScalarModel; 3],
     /// F and C of (1) for the inter-sample paths of the channels (u is held,
     /// so G adds no drift).
@@ -63,6 +67,15 @@ impl BankDesign {
     /// thruster's matrices, checks the gains against the envelope and
     /// derives the thresholds.
     pub fn new(params: ThrusterParams, config: BankConfig) -> Result<Arc<Self>, BankError> {
+        Self::with_config(params, Arc::new(config))
+    }
+
+    /// [`Self::new`] on a configuration shared with other designs: a
+    /// commissioned model keeps its datasheet's (432 bytes per bank).
+    pub(crate) fn with_config(
+        params: ThrusterParams,
+        config: Arc<BankConfig>,
+    ) -> Result<Arc<Self>, BankError> {
         params.validate().map_err(BankError::Params)?;
         crate::config::validate_config(&config)?;
         let system = params.linear_system();
@@ -135,7 +148,6 @@ impl BankDesign {
         );
         Ok(Arc::new(Self {
             params,
-            config,
             models,
             f: f_rows,
             interval_sharing: IntervalSharing::of(&models, &f_rows),
@@ -159,6 +171,10 @@ impl BankDesign {
             max_gap_ns: seconds_to_ns(det.max_gap_s),
             warmup_ns: seconds_to_ns(det.warmup_s),
             learner: LearnerDesign::new(&params, &config, m17.r_star[1], m18.r_star[0]),
+            limits: config.limits,
+            min_current_a: config.observers.min_current_a,
+            // Last: the fields above read it.
+            config,
         }))
     }
 

@@ -171,3 +171,18 @@ fn the_commissioning_learner_is_small() {
     println!("Learner: {size} bytes");
     assert!(size <= 960, "Learner is {size} bytes");
 }
+
+#[test]
+fn designs_of_one_configuration_share_it_and_keep_what_the_step_reads() {
+    let config = Arc::new(BankConfig::default());
+    let datasheet = BankDesign::with_config(ThrusterParams::PAPER, config.clone()).expect("design");
+    let mut learned = ThrusterParams::PAPER;
+    learned.rm *= 1.05;
+    let commissioned = BankDesign::with_config(learned, datasheet.config.clone()).expect("design");
+    assert!(Arc::ptr_eq(&commissioned.config, &config));
+    assert_eq!(commissioned.limits, config.limits);
+    assert_eq!(
+        commissioned.min_current_a.to_bits(),
+        config.observers.min_current_a.to_bits()
+    );
+}
