@@ -222,46 +222,59 @@ fn jitter_drops_and_thinning_diagnose_as_regular_sampling() {
 /// What a bank reports it can detect is what it detects, also where the
 /// noise is far above the smallest fault (an encoder-grade speed reading,
 /// σ_ω 0.02 and 0.1 rad/s, on another thruster with a dynamic input and
-/// vehicle speed): the reported torque grows as the noise does, not as its
-/// square, and a torque step of 1.5 times it is flagged within
-/// `detection.detectable_within_s` (1 s).
+/// vehicle speed, 1% of samples dropped, at 1 kHz and 100 Hz): the reported
+/// torque grows as the noise does, not as its square, and a torque step of
+/// 1.5 times it is flagged within `detection.detectable_within_s` (1 s).
 #[test]
 fn the_detectable_torque_is_honest_under_noise_far_above_the_smallest_fault() {
     let noisy = |speed_rad_s: f64| Noise {
         speed_rad_s,
+        drop_probability: 0.01,
         ..TEN_TIMES
     };
-    let detectable = |noise: Noise| {
-        let run = healthy_run(OTHER_THRUSTER, 1000.0, 8.0, noise, 41);
-        let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank builds");
-        assert_eq!(count.alarms, 0, "{noise:?}");
-        count.detectable[0]
-    };
-    let (lower, higher) = (detectable(noisy(0.02)), detectable(noisy(0.1)));
-    println!("detectable torque: {lower:.3} N·m at σ_ω 0.02 rad/s, {higher:.3} at 0.1");
-    // Linear: ×5; the slow test alone gave ×19–25.
-    assert!(higher < 7.0 * lower, "{lower} -> {higher}");
-    for seed in [41, 42, 43] {
-        let size = 1.5 * higher;
-        let mut run = healthy_run(OTHER_THRUSTER, 1000.0, 9.0, noisy(0.1), seed);
-        run.faults = vec![FaultSpec::step(FaultKind::Torque, size, 6.0, None)];
-        let mut bank = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank");
-        let mut detected_s = None;
-        run.simulate(|rec| {
-            let Ok(out) = bank.step(&rec.sample) else {
-                return;
-            };
-            if out
-                .transition
-                .is_some_and(|tr| tr.to == DiagnosisState::Detected)
-            {
-                assert!(rec.t_s >= 6.0, "seed {seed}: detected at {:.3} s", rec.t_s);
-                detected_s.get_or_insert(rec.t_s - 6.0);
-            }
-        });
-        let delay = detected_s.unwrap_or(f64::INFINITY);
-        println!("seed {seed}: {size:.3} N·m detected after {delay:.3} s");
-        assert!(delay <= 1.0, "seed {seed}: {size} N·m after {delay} s");
+    for rate_hz in [1000.0, 100.0] {
+        let detectable = |noise: Noise| {
+            let run = healthy_run(OTHER_THRUSTER, rate_hz, 8.0, noise, 41);
+            let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank builds");
+            assert_eq!(count.alarms, 0, "{rate_hz} Hz {noise:?}");
+            count.detectable[0]
+        };
+        let (lower, higher) = (detectable(noisy(0.02)), detectable(noisy(0.1)));
+        println!(
+            "{rate_hz} Hz: detectable torque {lower:.3} N·m at σ_ω 0.02 rad/s, {higher:.3} at 0.1"
+        );
+        // Linear: ×5; the slow test alone gave ×19–25.
+        assert!(higher < 7.0 * lower, "{rate_hz} Hz: {lower} -> {higher}");
+        for seed in [41, 42, 43] {
+            let size = 1.5 * higher;
+            let mut run = healthy_run(OTHER_THRUSTER, rate_hz, 9.0, noisy(0.1), seed);
+            run.faults = vec![FaultSpec::step(FaultKind::Torque, size, 6.0, None)];
+            let mut bank = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank");
+            let mut detected_s = None;
+            run.simulate(|rec| {
+                let Ok(out) = bank.step(&rec.sample) else {
+                    return;
+                };
+                // The first transition out of healthy, whatever it goes to.
+                if out
+                    .transition
+                    .is_some_and(|tr| tr.from == DiagnosisState::Healthy)
+                {
+                    assert!(
+                        rec.t_s >= 6.0,
+                        "{rate_hz} Hz seed {seed}: flagged at {:.3} s",
+                        rec.t_s
+                    );
+                    detected_s.get_or_insert(rec.t_s - 6.0);
+                }
+            });
+            let delay = detected_s.unwrap_or(f64::INFINITY);
+            println!("{rate_hz} Hz seed {seed}: {size:.3} N·m flagged after {delay:.3} s");
+            assert!(
+                delay <= 1.0,
+                "{rate_hz} Hz seed {seed}: {size} N·m after {delay} s"
+            );
+        }
     }
 }
 
