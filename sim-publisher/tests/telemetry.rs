@@ -223,7 +223,7 @@ fn jitter_drops_and_thinning_diagnose_as_regular_sampling() {
 /// noise is far above the smallest fault (an encoder-grade speed reading,
 /// σ_ω 0.02 and 0.1 rad/s, on another thruster with a dynamic input and
 /// vehicle speed, 1% of samples dropped, at 1 kHz and 100 Hz): the reported
-/// torque grows as the noise does, not as its square, and a torque step of
+/// torque grows slower than the square of the noise, and a torque step of
 /// 1.5 times it is flagged within `detection.detectable_within_s` (1 s).
 #[test]
 fn the_detectable_torque_is_honest_under_noise_far_above_the_smallest_fault() {
@@ -243,8 +243,12 @@ fn the_detectable_torque_is_honest_under_noise_far_above_the_smallest_fault() {
         println!(
             "{rate_hz} Hz: detectable torque {lower:.3} N·m at σ_ω 0.02 rad/s, {higher:.3} at 0.1"
         );
-        // Linear: ×5; the slow test alone gave ×19–25.
-        assert!(higher < 7.0 * lower, "{rate_hz} Hz: {lower} -> {higher}");
+        // Not as the square (×25; the slow test alone gave ×19–25): with
+        // the middle test about as the 1.5th power (×11).
+        assert!(higher < 12.0 * lower, "{rate_hz} Hz: {lower} -> {higher}");
+        // The slow and fast tests alone reported 2.24–2.35 N·m here: a
+        // fault between their reach waited minutes for the slow test.
+        assert!(higher < 1.2, "{rate_hz} Hz: {higher} N·m");
         for seed in [41, 42, 43] {
             let size = 1.5 * higher;
             let mut run = healthy_run(OTHER_THRUSTER, rate_hz, 9.0, noisy(0.1), seed);
@@ -278,7 +282,48 @@ fn the_detectable_torque_is_honest_under_noise_far_above_the_smallest_fault() {
     }
 }
 
-/// A speed-sensor error that flagged only r₂ under 10× noise waits in
+/// A torque between the reach of a residual's fast test (3σ of a block) and
+/// that of its slow one (tuned to the 0.01 N·m smallest fault, a threshold
+/// of thousands of σ at this noise) is found by the middle test: about a fifth
+/// of the fast test's detectable size, at σ_ω 0.1 rad/s on another
+/// thruster, with a dynamic input and 1% of samples dropped, isolated as a
+/// torque within 4 s at 1 kHz and 100 Hz (the slow test took 13–18 s for
+/// twice this size, and did not flag this one within 24 s).
+#[test]
+fn a_torque_between_the_fast_and_slow_tests_reach_is_isolated_in_seconds() {
+    let noise = Noise {
+        speed_rad_s: 0.1,
+        drop_probability: 0.01,
+        ..TEN_TIMES
+    };
+    for rate_hz in [1000.0, 100.0] {
+        for seed in [41, 42] {
+            let mut run = healthy_run(OTHER_THRUSTER, rate_hz, 10.0, noise, seed);
+            run.faults = vec![FaultSpec::step(FaultKind::Torque, 0.5, 5.0, None)];
+            let mut bank = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank");
+            let mut isolated_s = None;
+            run.simulate(|rec| {
+                let Ok(out) = bank.step(&rec.sample) else {
+                    return;
+                };
+                if let Some(tr) = out.transition {
+                    assert!(rec.t_s >= 5.0, "{rate_hz} Hz seed {seed}: {tr:?}");
+                    if let DiagnosisState::Isolated(kind) = tr.to {
+                        assert_eq!(kind, FaultKind::Torque, "{rate_hz} Hz seed {seed}");
+                        isolated_s.get_or_insert(rec.t_s - 5.0);
+                    }
+                }
+            });
+            println!("{rate_hz} Hz seed {seed}: 0.5 N·m isolated after {isolated_s:?} s");
+            assert!(
+                isolated_s.is_some_and(|d| d <= 4.0),
+                "{rate_hz} Hz seed {seed}: {isolated_s:?}"
+            );
+        }
+    }
+}
+
+/// A speed-sensor error under 10× noise that has flagged only r₂ waits in
 /// Detected (its pattern is the torque's column, which the sizes do not
 /// support). When it ends, the measured speed steps back, and the impulse
 /// through the mechanical model is one block of a large torque that the
@@ -287,8 +332,8 @@ fn the_detectable_torque_is_honest_under_noise_far_above_the_smallest_fault() {
 /// samples dropped, three rates, six seeds.
 #[test]
 fn a_speed_sensor_error_ending_under_heavy_noise_is_never_called_another_kind() {
-    let mut isolated_right = 0;
     for rate_hz in [1000.0, 250.0, 100.0] {
+        let mut isolated_right = 0;
         for seed in 11..17 {
             let fault = FaultSpec::step(FaultKind::SpeedSensor, 0.5, 6.0, Some(10.0));
             let mut run = ThrusterRun::small_moving(vec![fault], rate_hz, seed);
@@ -313,10 +358,11 @@ fn a_speed_sensor_error_ending_under_heavy_noise_is_never_called_another_kind() 
                 }
             });
         }
+        println!("{rate_hz} Hz: isolated as the sensor in {isolated_right} of 6 runs");
+        // The test is not passed by never isolating: r₁'s middle CUSUM sees
+        // the error at every rate (without it, only at 1 kHz).
+        assert!(isolated_right >= 5, "{rate_hz} Hz: {isolated_right} of 6");
     }
-    println!("isolated as the sensor in {isolated_right} of 18 runs");
-    // At 1 kHz r₁ sees the error: the test is not passed by never isolating.
-    assert!(isolated_right >= 4, "{isolated_right}");
 }
 
 /// A NaN sample is rejected and its hole moves no residual by more than

@@ -6,7 +6,9 @@
 //! performance work, and the faster step reproduced it; it was recorded
 //! again when commissioning stopped learning the blocks over which a
 //! fault's change test rose (`fleetdiag_fdi::commissioning`), which moved
-//! the streams whose faults begin during commissioning.
+//! the streams whose faults begin during commissioning, and when the
+//! reported thresholds became the smallest shift of a residual's two, then
+//! three, tests (only those values moved).
 //!
 //! `FLEETDIAG_WRITE_STEP_TRACE=1` rewrites the trace from the code as it is:
 //! only for a change that is meant to move the results (say why in the

@@ -40,6 +40,13 @@ use crate::tracking::{Tracker, TrackerTuning};
 /// or two however small the smallest fault's drift is.
 const FAST_DRIFT_SIGMA: f64 = 3.0;
 
+/// A residual also runs a middle CUSUM, with the geometric mean of the slow
+/// and fast drifts, where the fast drift is at least this many times the
+/// slow one: under noise far above the smallest fault, a fault between the
+/// two tests' reach would otherwise wait for the slow test's threshold
+/// (σ/k standard deviations, minutes).
+const MIDDLE_TEST_GAP: f64 = 9.0;
+
 /// Models of the bank (lanes of the innovation).
 pub(crate) const MODELS: usize = 3;
 
@@ -119,9 +126,10 @@ pub(crate) struct Evidence {
     /// interval is given instead of its own innovation.
     pub last_innovation: [f64; MODELS],
     noise: [NoiseEstimate; MODELS],
-    /// Per residual: the CUSUM of the smallest fault, and one of a large
+    /// Per residual: the CUSUM of the smallest fault, a middle one (only
+    /// where the noise opens a gap, [`MIDDLE_TEST_GAP`]), and one of a large
     /// shift ([`FAST_DRIFT_SIGMA`]) that sees a large fault in a block.
-    cusum: [[Cusum; 2]; RESIDUALS],
+    cusum: [[Cusum; 3]; RESIDUALS],
     trackers: [Tracker; 3],
     /// Tracked (level, slope) per kind at `tracked_at_ns`, and variance.
     level: PerKind,
@@ -203,7 +211,7 @@ impl Evidence {
         // By reference: `map` on the array itself would copy every test.
         self.cusum
             .each_ref()
-            .map(|[slow, fast]| slow.flagged() || fast.flagged())
+            .map(|tests| tests.iter().any(Cusum::flagged))
     }
 
     /// What the identified sizes say for the isolation logic: which kinds
@@ -415,7 +423,7 @@ impl Evidence {
         self.test_levels = self
             .cusum
             .each_ref()
-            .map(|[slow, fast]| slow.level().max(fast.level()));
+            .map(|tests| tests.iter().map(Cusum::level).fold(0.0, f64::max));
     }
 
     /// Stops the trackers while the thruster is quiet.
@@ -609,39 +617,57 @@ impl Evidence {
         current: f64,
         sensor: &[f64; MODELS],
     ) {
-        // Eight one-sided tests (two residuals, two signs, two drifts)
-        // share the hourly false-alarm budget.
-        let arl = 8.0 * (3600.0 / t) / d.false_alarms_per_hour;
+        // Noise-free data has σ = 0: the test is then held to resolving a
+        // thousandth of the smallest fault in a block, which keeps its
+        // arithmetic finite.
+        let sigma = [0, 1].map(|i| {
+            self.noise[d.residual_model[i]]
+                .sigma_bound(t, d.memory_s / t)
+                .max(1e-3 * d.reference[i])
+                .max(1e-300)
+        });
+        let drifts = [0, 1].map(|i| {
+            let k = d.reference[i] / sigma[i];
+            let fast_k = k.max(FAST_DRIFT_SIGMA);
+            // A flagged middle test runs on until it releases.
+            let middle = (fast_k >= MIDDLE_TEST_GAP * k || self.cusum[i][1].flagged())
+                .then(|| (k * fast_k).sqrt());
+            (k, middle, fast_k)
+        });
+        // The one-sided tests (two residuals, two signs, two or three
+        // drifts) share the hourly false-alarm budget.
+        let tests = drifts
+            .iter()
+            .map(|(_, middle, _)| if middle.is_some() { 6.0 } else { 4.0 })
+            .sum::<f64>();
+        let arl = tests * (3600.0 / t) / d.false_alarms_per_hour;
         let blocks_within = d.detectable_within_s / t;
         let mut detectable = [0.0f64; 3];
         self.surprise = 0.0;
-        for i in 0..RESIDUALS {
+        for (i, &(k, middle_k, fast_k)) in drifts.iter().enumerate() {
             let m = d.residual_model[i];
-            // Noise-free data has σ = 0: the test is then held to resolving
-            // a thousandth of the smallest fault in a block, which keeps its
-            // arithmetic finite.
-            let sigma = self.noise[m]
-                .sigma_bound(t, d.memory_s / t)
-                .max(1e-3 * d.reference[i])
-                .max(1e-300);
-            let density = sigma * sigma * t;
-            let k = d.reference[i] / sigma;
-            let fast_k = k.max(FAST_DRIFT_SIGMA);
-            let [slow, fast] = &mut self.cusum[i];
+            let density = sigma[i] * sigma[i] * t;
+            let [slow, middle, fast] = &mut self.cusum[i];
             if self.established && self.fresh[m] {
-                let s = mean[m] / sigma;
+                let s = mean[m] / sigma[i];
                 self.surprise = self.surprise.max(s.abs());
                 slow.update(s, k, density, arl);
                 fast.update(s, fast_k, density, arl);
+                match middle_k {
+                    Some(middle_k) => _ = middle.update(s, middle_k, density, arl),
+                    None => middle.reset(),
+                }
             }
-            // Either test flags: the smaller of their shifts. Under noise
-            // far above the smallest fault the slow test's threshold grows
-            // as σ/k, so its shift as σ², and the fast one's (3σ) is the
-            // residual's detectable shift.
-            let shift = slow
+            // Any test flags: the smallest of their shifts. Under noise far
+            // above the smallest fault the slow test's threshold grows as
+            // σ/k, so its shift as σ².
+            let mut shift = slow
                 .detectable_shift(k, blocks_within)
-                .min(fast.detectable_shift(fast_k, blocks_within))
-                * sigma;
+                .min(fast.detectable_shift(fast_k, blocks_within));
+            if let Some(middle_k) = middle_k.filter(|_| middle.solved()) {
+                shift = shift.min(middle.detectable_shift(middle_k, blocks_within));
+            }
+            let shift = shift * sigma[i];
             self.thresholds[i] = shift / d.diagnostic_gain_per_s;
             let signature = Self::kind_signatures(d, m, current, sensor[m]);
             for (j, s) in signature.iter().enumerate() {

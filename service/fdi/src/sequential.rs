@@ -42,12 +42,18 @@
 //! ARL₀ = (e^{2k(h+1.166)} − 1 − 2k(h+1.166)) / (2k²),
 //! ```
 //!
-//! with ARL₀ = 8 × (blocks per hour) / `false_alarms_per_hour` per one-sided
-//! test (two residuals, two signs, and a second CUSUM per residual with a
-//! drift of 3σ, which catches a large fault in a block or two where the
-//! first, tuned to the smallest fault, would take longer). The mean delay to detect a shift μ (in σ_b) is (h + 1.166)/(μ − k) blocks,
-//! which inverted at `detectable_within_s` gives the smallest fault that is
-//! detectable at the current noise.
+//! with ARL₀ = n × (blocks per hour) / `false_alarms_per_hour` per one-sided
+//! test, n the number of one-sided tests: two residuals, two signs, and
+//! per residual a second CUSUM with a drift of 3σ, which catches a large
+//! fault in a block or two where the first, tuned to the smallest fault,
+//! would take longer. Where the noise is so far above the smallest fault
+//! that the two drifts are more than 9 times apart, a residual runs a third
+//! CUSUM with their geometric mean as its drift (n = 12 with both): the
+//! first test's threshold grows as σ/k, and a fault between the other two's
+//! reach would wait minutes for it. The mean delay to detect a shift μ (in
+//! σ_b) is (h + 1.166)/(μ − k) blocks, which inverted at
+//! `detectable_within_s` gives the smallest fault that is detectable at the
+//! current noise.
 
 /// Siegmund's correction of the CUSUM threshold for the overshoot.
 const OVERSHOOT: f64 = 1.166;
@@ -190,40 +196,67 @@ const SHIFT_MEMORY_BLOCKS: f64 = 500.0;
 /// released soon after it ends, a small one as slowly as it was detected.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Cusum {
-    up: f64,
-    down: f64,
     /// Threshold h in standard deviations, for the noise it was solved at.
     threshold: f64,
     /// The σ_b-density the threshold was solved at (0: not yet).
     solved_density: f64,
-    flagged: bool,
-    /// +1 or −1: the side that flagged.
-    side: f64,
-    shift: f64,
-    shift_blocks: f64,
-    release: f64,
-    /// The release threshold of the last flagged block, in σ.
-    release_at: f64,
     /// y of [`threshold_solution`] for the last release threshold solved:
     /// the next one's start (0: none yet).
     release_y: f64,
+    /// The run length the threshold was solved for (f32: only compared
+    /// for equality, with the same rounding).
+    solved_arl: f32,
+    state: CusumState,
+}
+
+/// The statistics of a test waiting for a shift, or of a flagged one
+/// waiting for its end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum CusumState {
+    /// g⁺ and g⁻.
+    Watching {
+        up: f64,
+        down: f64,
+    },
+    Flagged(Flag),
+}
+
+impl Default for CusumState {
+    fn default() -> Self {
+        Self::Watching { up: 0.0, down: 0.0 }
+    }
+}
+
+/// A flagged test's mirror statistic.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Flag {
+    /// Running mean μ̂ of the shift on the flagged side, σ.
+    shift: f64,
+    /// g_r.
+    release: f64,
+    /// The release threshold of the last flagged block, in σ (0: none yet).
+    release_at: f64,
+    /// Blocks in μ̂ (at most [`SHIFT_MEMORY_BLOCKS`], exact in f32).
+    shift_blocks: f32,
+    /// +1 or −1: the side that flagged.
+    side: f32,
 }
 
 impl Cusum {
     /// Whether the residual is flagged.
     #[inline]
     pub fn flagged(&self) -> bool {
-        self.flagged
+        matches!(self.state, CusumState::Flagged(_))
     }
 
     /// The statistic max(g⁺, g⁻) relative to the threshold (1 = flagged).
     pub fn level(&self) -> f64 {
-        if self.flagged {
-            1.0
-        } else if self.threshold > 0.0 {
-            self.up.max(self.down) / self.threshold
-        } else {
-            0.0
+        match self.state {
+            CusumState::Flagged(_) => 1.0,
+            CusumState::Watching { up, down } if self.threshold > 0.0 => {
+                up.max(down) / self.threshold
+            }
+            CusumState::Watching { .. } => 0.0,
         }
     }
 
@@ -231,19 +264,15 @@ impl Cusum {
     /// relative to its threshold (0 when just flagged or not flagged; the
     /// flag drops when it reaches 1).
     pub fn release_level(&self) -> f64 {
-        if self.flagged && self.release_at > 0.0 {
-            (self.release / self.release_at).min(1.0)
-        } else {
-            0.0
+        match self.state {
+            CusumState::Flagged(f) if f.release_at > 0.0 => (f.release / f.release_at).min(1.0),
+            _ => 0.0,
         }
     }
 
     /// Restarts the statistics and lowers the flag.
     pub fn reset(&mut self) {
-        self.up = 0.0;
-        self.down = 0.0;
-        self.flagged = false;
-        self.release = 0.0;
+        self.state = CusumState::default();
     }
 
     /// One block: `s` is the block mean in standard deviations, `k` the
@@ -251,41 +280,60 @@ impl Cusum {
     /// threshold is for, `arl` the run length it must give.
     pub fn update(&mut self, s: f64, k: f64, density: f64, arl: f64) -> bool {
         // Re-solve only when the noise moved by more than 1 % (in σ).
-        if self.solved_density <= 0.0 || (density / self.solved_density - 1.0).abs() > 0.02 {
+        if self.solved_density <= 0.0
+            || (density / self.solved_density - 1.0).abs() > 0.02
+            || arl as f32 != self.solved_arl
+        {
             self.threshold = cusum_threshold(k, arl);
             self.solved_density = density;
+            self.solved_arl = arl as f32;
         }
         let h = self.threshold;
-        if self.flagged {
-            let x = self.side * s;
-            self.shift_blocks = (self.shift_blocks + 1.0).min(SHIFT_MEMORY_BLOCKS);
-            self.shift += (x - self.shift) / self.shift_blocks;
-            let reference = (0.5 * self.shift).max(k);
-            self.release = (self.release + reference - x).max(0.0);
-            let release_at = if reference > k {
-                self.release_threshold(reference, arl)
-            } else {
-                h
-            };
-            self.release_at = release_at;
-            if self.release >= release_at {
-                self.reset();
+        match self.state {
+            CusumState::Flagged(mut flag) => {
+                if self.watch_release(&mut flag, s, k, arl) {
+                    self.reset();
+                } else {
+                    self.state = CusumState::Flagged(flag);
+                }
             }
-            return self.flagged;
+            CusumState::Watching { up, down } => {
+                // One block moves a statistic by at most 0.6 h: a single
+                // glitch (a spike in one sample) never flags; two blocks of
+                // evidence do.
+                let s = s.clamp(-(k + 0.6 * h), k + 0.6 * h);
+                let up = (up + s - k).max(0.0);
+                let down = (down - s - k).max(0.0);
+                self.state = if up >= h || down >= h {
+                    let side = if up >= down { 1.0 } else { -1.0 };
+                    CusumState::Flagged(Flag {
+                        shift: side * s,
+                        release: 0.0,
+                        release_at: 0.0,
+                        shift_blocks: 1.0,
+                        side: side as f32,
+                    })
+                } else {
+                    CusumState::Watching { up, down }
+                };
+            }
         }
-        // One block moves a statistic by at most 0.6 h: a single glitch
-        // (a spike in one sample) never flags; two blocks of evidence do.
-        let s = s.clamp(-(k + 0.6 * h), k + 0.6 * h);
-        self.up = (self.up + s - k).max(0.0);
-        self.down = (self.down - s - k).max(0.0);
-        if self.up >= h || self.down >= h {
-            self.flagged = true;
-            self.side = if self.up >= self.down { 1.0 } else { -1.0 };
-            self.shift = self.side * s;
-            self.shift_blocks = 1.0;
-            self.release = 0.0;
-        }
-        self.flagged
+        self.flagged()
+    }
+
+    /// The mirror test of a flagged block; returns whether the shift is gone.
+    fn watch_release(&mut self, flag: &mut Flag, s: f64, k: f64, arl: f64) -> bool {
+        let x = f64::from(flag.side) * s;
+        flag.shift_blocks = (flag.shift_blocks + 1.0).min(SHIFT_MEMORY_BLOCKS as f32);
+        flag.shift += (x - flag.shift) / f64::from(flag.shift_blocks);
+        let reference = (0.5 * flag.shift).max(k);
+        flag.release = (flag.release + reference - x).max(0.0);
+        flag.release_at = if reference > k {
+            self.release_threshold(reference, arl)
+        } else {
+            self.threshold
+        };
+        flag.release >= flag.release_at
     }
 
     /// [`cusum_threshold`] of the release test, by Newton from the last
@@ -294,6 +342,11 @@ impl Cusum {
         let (threshold, y) = threshold_solution(reference, arl, self.release_y);
         self.release_y = y;
         threshold
+    }
+
+    /// Whether a threshold has been solved (the test has seen a block).
+    pub fn solved(&self) -> bool {
+        self.solved_density > 0.0
     }
 
     /// The shift (in standard deviations) this test detects within
