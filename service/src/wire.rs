@@ -1,6 +1,6 @@
 //! Conversions between the core's types and the fleetdiag.v1 messages.
 
-use fleetdiag_fdi::{DiagnosisState, Estimates, Output, Sample, Transition};
+use fleetdiag_fdi::{DiagnosisState, Estimates, FaultKind, Output, Sample, Transition};
 use fleetdiag_proto::keys::ThrusterId;
 use fleetdiag_proto::v1;
 
@@ -155,23 +155,37 @@ pub fn model_hash(
     format!("{:016x}", crate::stable_hash::fnv1a(text.bytes()))
 }
 
-/// An estimate update from an output.
+/// `value` if the state identifies `kind` (or names it a candidate), else
+/// 0: the other observers' outputs are not sizes (a quiet thruster's are
+/// noise; under a resistance fault SO3's reads hundreds of rad/s).
+pub fn shown(state: DiagnosisState, kind: FaultKind, value: f64) -> f64 {
+    if state.faults().contains(kind) || state.candidates().contains(kind) {
+        value
+    } else {
+        0.0
+    }
+}
+
+/// An estimate update from an output: the sizes of the identified or
+/// candidate kinds ([`shown`]).
 pub fn estimate_update(id: &ThrusterId, out: &Output, instance: &str) -> v1::EstimateUpdate {
+    let (state, est) = (out.state, &out.estimates);
+    let sized = |kind, value: f64| shown(state, kind, finite(value));
     v1::EstimateUpdate {
         vehicle_id: id.vehicle.clone(),
         thruster_id: id.thruster.clone(),
         t_ns: out.t_ns,
         state: state_to_wire(out.state) as i32,
         kind: kind_to_wire(out.state.fault()) as i32,
-        torque_nm: finite(out.estimates.torque_nm),
-        resistance_ohm: finite(out.estimates.resistance_ohm),
-        speed_bias_rad_s: finite(out.estimates.speed_bias_rad_s),
+        torque_nm: sized(FaultKind::Torque, est.torque_nm),
+        resistance_ohm: sized(FaultKind::Resistance, est.resistance_ohm),
+        speed_bias_rad_s: sized(FaultKind::SpeedSensor, est.speed_bias_rad_s),
         r1_a: finite(out.residuals[0]),
         r2_rad_s: finite(out.residuals[1]),
         instance_id: instance.to_string(),
-        torque_std_error_nm: finite(out.estimates.torque_std_nm),
-        resistance_std_error_ohm: finite(out.estimates.resistance_std_ohm),
-        speed_bias_std_error_rad_s: finite(out.estimates.speed_bias_std_rad_s),
+        torque_std_error_nm: sized(FaultKind::Torque, est.torque_std_nm),
+        resistance_std_error_ohm: sized(FaultKind::Resistance, est.resistance_std_ohm),
+        speed_bias_std_error_rad_s: sized(FaultKind::SpeedSensor, est.speed_bias_std_rad_s),
         converged: false,
     }
 }
@@ -236,5 +250,39 @@ mod tests {
             })
             .collect();
         assert_eq!(out, expected);
+    }
+
+    /// Under an isolated resistance fault SO3's output is far from a size:
+    /// the estimate update carries the resistance and 0 for the others.
+    #[test]
+    fn an_estimate_update_carries_only_the_identified_kinds_sizes() {
+        use fleetdiag_fdi::{Bank, BankConfig, ThrusterParams};
+        use fleetdiag_sim::scenario::{FaultSpec, ThrusterRun};
+        let fault = FaultSpec::step(FaultKind::Resistance, 0.1, 2.0, None);
+        let run = ThrusterRun::paper(vec![fault], 1000.0);
+        let config = BankConfig::default().datasheet();
+        let mut bank = Bank::new(ThrusterParams::PAPER, config).expect("bank");
+        let id = ThrusterId::new("auv-1", "t0").expect("id");
+        let mut checked = 0;
+        run.simulate(|rec| {
+            let Ok(out) = bank.step(&rec.sample) else {
+                return;
+            };
+            let update = estimate_update(&id, &out, "test");
+            if out.state == DiagnosisState::Isolated(FaultKind::Resistance) {
+                checked += 1;
+                assert_eq!(update.resistance_ohm, out.estimates.resistance_ohm);
+                assert!(update.resistance_std_error_ohm > 0.0);
+                assert_eq!(
+                    [update.torque_nm, update.speed_bias_rad_s],
+                    [0.0, 0.0],
+                    "{out:?}"
+                );
+                assert_eq!(update.speed_bias_std_error_rad_s, 0.0);
+            } else if out.state == DiagnosisState::Healthy {
+                assert_eq!(update.resistance_ohm, 0.0);
+            }
+        });
+        assert!(checked > 1000, "isolated for {checked} samples");
     }
 }

@@ -12,7 +12,7 @@ use zenoh::key_expr::KeyExpr;
 use super::admission::{Admission, BatchStamp, StreamClock};
 use super::restore::Restored;
 use crate::observe::{self, Reason};
-use crate::wire;
+use crate::wire::{self, shown};
 
 /// One thruster on a worker.
 #[derive(Debug)]
@@ -214,16 +214,6 @@ impl Entry {
             Some(r) => r.overlay(status),
             None => status,
         }
-    }
-}
-
-/// `value` if the state identifies `kind` (or names it a candidate), else
-/// 0: a quiet thruster's observer outputs are noise, not sizes.
-fn shown(state: fleetdiag_fdi::DiagnosisState, kind: FaultKind, value: f64) -> f64 {
-    if state.faults().contains(kind) || state.candidates().contains(kind) {
-        value
-    } else {
-        0.0
     }
 }
 
