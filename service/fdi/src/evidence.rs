@@ -130,6 +130,13 @@ pub(crate) struct Evidence {
     /// where the noise opens a gap, [`MIDDLE_TEST_GAP`]), and one of a large
     /// shift ([`FAST_DRIFT_SIGMA`]) that sees a large fault in a block.
     cusum: [[Cusum; 3]; RESIDUALS],
+    /// Whether any test of each residual is flagged (they change only at a
+    /// block's close or a restart; the step reads them at every sample).
+    flags: [bool; RESIDUALS],
+    /// The one-sided tests the false-alarm budget was last shared by (8,
+    /// 10 or 12): a change re-solves every threshold. Otherwise thresholds
+    /// follow the noise only, not each block's length (jittered blocks).
+    budget_tests: u8,
     trackers: [Tracker; 3],
     /// Tracked (level, slope) per kind at `tracked_at_ns`, and variance.
     level: PerKind,
@@ -208,10 +215,7 @@ impl Evidence {
     /// The residual flags.
     #[inline]
     pub fn flags(&self) -> [bool; RESIDUALS] {
-        // By reference: `map` on the array itself would copy every test.
-        self.cusum
-            .each_ref()
-            .map(|tests| tests.iter().any(Cusum::flagged))
+        self.flags
     }
 
     /// What the identified sizes say for the isolation logic: which kinds
@@ -450,6 +454,7 @@ impl Evidence {
         for c in self.cusum.iter_mut().flatten() {
             c.reset();
         }
+        self.flags = [false; RESIDUALS];
         self.rest_trackers();
         self.publish();
     }
@@ -620,27 +625,31 @@ impl Evidence {
         // Noise-free data has σ = 0: the test is then held to resolving a
         // thousandth of the smallest fault in a block, which keeps its
         // arithmetic finite.
-        let sigma = [0, 1].map(|i| {
-            self.noise[d.residual_model[i]]
+        let mut sigma = [0.0; RESIDUALS];
+        let mut drifts = [(0.0, None, 0.0); RESIDUALS];
+        // The one-sided tests (two residuals, two signs, two or three
+        // drifts) share the hourly false-alarm budget.
+        let mut tests = 0u8;
+        for i in 0..RESIDUALS {
+            sigma[i] = self.noise[d.residual_model[i]]
                 .sigma_bound(t, d.memory_s / t)
                 .max(1e-3 * d.reference[i])
-                .max(1e-300)
-        });
-        let drifts = [0, 1].map(|i| {
+                .max(1e-300);
             let k = d.reference[i] / sigma[i];
             let fast_k = k.max(FAST_DRIFT_SIGMA);
             // A flagged middle test runs on until it releases.
             let middle = (fast_k >= MIDDLE_TEST_GAP * k || self.cusum[i][1].flagged())
                 .then(|| (k * fast_k).sqrt());
-            (k, middle, fast_k)
-        });
-        // The one-sided tests (two residuals, two signs, two or three
-        // drifts) share the hourly false-alarm budget.
-        let tests = drifts
-            .iter()
-            .map(|(_, middle, _)| if middle.is_some() { 6.0 } else { 4.0 })
-            .sum::<f64>();
-        let arl = tests * (3600.0 / t) / d.false_alarms_per_hour;
+            tests += if middle.is_some() { 6 } else { 4 };
+            drifts[i] = (k, middle, fast_k);
+        }
+        if tests != self.budget_tests {
+            self.budget_tests = tests;
+            for c in self.cusum.iter_mut().flatten() {
+                c.invalidate();
+            }
+        }
+        let arl = f64::from(tests) * (3600.0 / t) / d.false_alarms_per_hour;
         let blocks_within = d.detectable_within_s / t;
         let mut detectable = [0.0f64; 3];
         self.surprise = 0.0;
@@ -678,6 +687,9 @@ impl Evidence {
             }
         }
         self.detectable = [0, 1, 2].map(|j| detectable[j].max(d.min_size[j]));
+        for (flag, tests) in self.flags.iter_mut().zip(&self.cusum) {
+            *flag = tests.iter().any(Cusum::flagged);
+        }
     }
 
     /// The size trackers and the kinds' credibility; returns whether the

@@ -203,9 +203,6 @@ pub struct Cusum {
     /// y of [`threshold_solution`] for the last release threshold solved:
     /// the next one's start (0: none yet).
     release_y: f64,
-    /// The run length the threshold was solved for (f32: only compared
-    /// for equality, with the same rounding).
-    solved_arl: f32,
     state: CusumState,
 }
 
@@ -214,11 +211,15 @@ pub struct Cusum {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum CusumState {
     /// g⁺ and g⁻.
-    Watching {
-        up: f64,
-        down: f64,
+    Watching { up: f64, down: f64 },
+    /// Flagged on the upper side (`up`) or the lower; the small fields sit
+    /// beside the tag.
+    Flagged {
+        flag: Flag,
+        /// Blocks in μ̂ (at most [`SHIFT_MEMORY_BLOCKS`], exact in f32).
+        shift_blocks: f32,
+        up: bool,
     },
-    Flagged(Flag),
 }
 
 impl Default for CusumState {
@@ -236,23 +237,19 @@ struct Flag {
     release: f64,
     /// The release threshold of the last flagged block, in σ (0: none yet).
     release_at: f64,
-    /// Blocks in μ̂ (at most [`SHIFT_MEMORY_BLOCKS`], exact in f32).
-    shift_blocks: f32,
-    /// +1 or −1: the side that flagged.
-    side: f32,
 }
 
 impl Cusum {
     /// Whether the residual is flagged.
     #[inline]
     pub fn flagged(&self) -> bool {
-        matches!(self.state, CusumState::Flagged(_))
+        matches!(self.state, CusumState::Flagged { .. })
     }
 
     /// The statistic max(g⁺, g⁻) relative to the threshold (1 = flagged).
     pub fn level(&self) -> f64 {
         match self.state {
-            CusumState::Flagged(_) => 1.0,
+            CusumState::Flagged { .. } => 1.0,
             CusumState::Watching { up, down } if self.threshold > 0.0 => {
                 up.max(down) / self.threshold
             }
@@ -265,7 +262,9 @@ impl Cusum {
     /// flag drops when it reaches 1).
     pub fn release_level(&self) -> f64 {
         match self.state {
-            CusumState::Flagged(f) if f.release_at > 0.0 => (f.release / f.release_at).min(1.0),
+            CusumState::Flagged { flag: f, .. } if f.release_at > 0.0 => {
+                (f.release / f.release_at).min(1.0)
+            }
             _ => 0.0,
         }
     }
@@ -280,52 +279,58 @@ impl Cusum {
     /// threshold is for, `arl` the run length it must give.
     pub fn update(&mut self, s: f64, k: f64, density: f64, arl: f64) -> bool {
         // Re-solve only when the noise moved by more than 1 % (in σ).
-        if self.solved_density <= 0.0
-            || (density / self.solved_density - 1.0).abs() > 0.02
-            || arl as f32 != self.solved_arl
-        {
+        if self.solved_density <= 0.0 || (density / self.solved_density - 1.0).abs() > 0.02 {
             self.threshold = cusum_threshold(k, arl);
             self.solved_density = density;
-            self.solved_arl = arl as f32;
         }
         let h = self.threshold;
-        match self.state {
-            CusumState::Flagged(mut flag) => {
-                if self.watch_release(&mut flag, s, k, arl) {
+        match &mut self.state {
+            CusumState::Flagged {
+                flag,
+                shift_blocks,
+                up,
+            } => {
+                let (mut flag, up) = (*flag, *up);
+                *shift_blocks = (*shift_blocks + 1.0).min(SHIFT_MEMORY_BLOCKS as f32);
+                let blocks = f64::from(*shift_blocks);
+                let x = if up { s } else { -s };
+                if self.watch_release(&mut flag, x, blocks, k, arl) {
                     self.reset();
-                } else {
-                    self.state = CusumState::Flagged(flag);
+                } else if let CusumState::Flagged { flag: kept, .. } = &mut self.state {
+                    *kept = flag;
                 }
+                self.flagged()
             }
             CusumState::Watching { up, down } => {
                 // One block moves a statistic by at most 0.6 h: a single
                 // glitch (a spike in one sample) never flags; two blocks of
                 // evidence do.
                 let s = s.clamp(-(k + 0.6 * h), k + 0.6 * h);
-                let up = (up + s - k).max(0.0);
-                let down = (down - s - k).max(0.0);
-                self.state = if up >= h || down >= h {
-                    let side = if up >= down { 1.0 } else { -1.0 };
-                    CusumState::Flagged(Flag {
+                *up = (*up + s - k).max(0.0);
+                *down = (*down - s - k).max(0.0);
+                if *up < h && *down < h {
+                    return false;
+                }
+                let side = if *up >= *down { 1.0 } else { -1.0 };
+                self.state = CusumState::Flagged {
+                    flag: Flag {
                         shift: side * s,
                         release: 0.0,
                         release_at: 0.0,
-                        shift_blocks: 1.0,
-                        side: side as f32,
-                    })
-                } else {
-                    CusumState::Watching { up, down }
+                    },
+                    shift_blocks: 1.0,
+                    up: side > 0.0,
                 };
+                true
             }
         }
-        self.flagged()
     }
 
-    /// The mirror test of a flagged block; returns whether the shift is gone.
-    fn watch_release(&mut self, flag: &mut Flag, s: f64, k: f64, arl: f64) -> bool {
-        let x = f64::from(flag.side) * s;
-        flag.shift_blocks = (flag.shift_blocks + 1.0).min(SHIFT_MEMORY_BLOCKS as f32);
-        flag.shift += (x - flag.shift) / f64::from(flag.shift_blocks);
+    /// The mirror test of a flagged block, `x` the block mean on the
+    /// flagged side and `blocks` the blocks in μ̂; returns whether the shift
+    /// is gone.
+    fn watch_release(&mut self, flag: &mut Flag, x: f64, blocks: f64, k: f64, arl: f64) -> bool {
+        flag.shift += (x - flag.shift) / blocks;
         let reference = (0.5 * flag.shift).max(k);
         flag.release = (flag.release + reference - x).max(0.0);
         flag.release_at = if reference > k {
@@ -342,6 +347,12 @@ impl Cusum {
         let (threshold, y) = threshold_solution(reference, arl, self.release_y);
         self.release_y = y;
         threshold
+    }
+
+    /// The next update solves its threshold afresh (the run length it must
+    /// give changed).
+    pub fn invalidate(&mut self) {
+        self.solved_density = 0.0;
     }
 
     /// Whether a threshold has been solved (the test has seen a block).
@@ -361,6 +372,13 @@ mod tests {
     use super::*;
 
     use crate::test_noise::normals;
+
+    /// A bank holds six: the flag's side and block count sit beside the
+    /// enum's tag.
+    #[test]
+    fn a_cusum_is_seven_words() {
+        assert_eq!(std::mem::size_of::<Cusum>(), 56);
+    }
 
     #[test]
     fn threshold_solves_siegmund() {
