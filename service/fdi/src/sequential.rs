@@ -239,6 +239,35 @@ struct Flag {
     release_at: f64,
 }
 
+impl Flag {
+    /// The mirror test of a flagged block, `x` the block mean on the
+    /// flagged side, `blocks` the blocks in μ̂ and `h` the test's threshold;
+    /// `release_y` is the last release threshold's solution, the next one's
+    /// Newton start (the reference moves little from block to block).
+    /// Returns whether the shift is gone.
+    fn watch_release(
+        &mut self,
+        x: f64,
+        blocks: f64,
+        k: f64,
+        h: f64,
+        arl: f64,
+        release_y: &mut f64,
+    ) -> bool {
+        self.shift += (x - self.shift) / blocks;
+        let reference = (0.5 * self.shift).max(k);
+        self.release = (self.release + reference - x).max(0.0);
+        self.release_at = if reference > k {
+            let (threshold, y) = threshold_solution(reference, arl, *release_y);
+            *release_y = y;
+            threshold
+        } else {
+            h
+        };
+        self.release >= self.release_at
+    }
+}
+
 impl Cusum {
     /// Whether the residual is flagged.
     #[inline]
@@ -290,16 +319,14 @@ impl Cusum {
                 shift_blocks,
                 up,
             } => {
-                let (mut flag, up) = (*flag, *up);
                 *shift_blocks = (*shift_blocks + 1.0).min(SHIFT_MEMORY_BLOCKS as f32);
+                let x = if *up { s } else { -s };
                 let blocks = f64::from(*shift_blocks);
-                let x = if up { s } else { -s };
-                if self.watch_release(&mut flag, x, blocks, k, arl) {
+                let gone = flag.watch_release(x, blocks, k, h, arl, &mut self.release_y);
+                if gone {
                     self.reset();
-                } else if let CusumState::Flagged { flag: kept, .. } = &mut self.state {
-                    *kept = flag;
                 }
-                self.flagged()
+                !gone
             }
             CusumState::Watching { up, down } => {
                 // One block moves a statistic by at most 0.6 h: a single
@@ -324,29 +351,6 @@ impl Cusum {
                 true
             }
         }
-    }
-
-    /// The mirror test of a flagged block, `x` the block mean on the
-    /// flagged side and `blocks` the blocks in μ̂; returns whether the shift
-    /// is gone.
-    fn watch_release(&mut self, flag: &mut Flag, x: f64, blocks: f64, k: f64, arl: f64) -> bool {
-        flag.shift += (x - flag.shift) / blocks;
-        let reference = (0.5 * flag.shift).max(k);
-        flag.release = (flag.release + reference - x).max(0.0);
-        flag.release_at = if reference > k {
-            self.release_threshold(reference, arl)
-        } else {
-            self.threshold
-        };
-        flag.release >= flag.release_at
-    }
-
-    /// [`cusum_threshold`] of the release test, by Newton from the last
-    /// one's solution (the reference moves little from block to block).
-    fn release_threshold(&mut self, reference: f64, arl: f64) -> f64 {
-        let (threshold, y) = threshold_solution(reference, arl, self.release_y);
-        self.release_y = y;
-        threshold
     }
 
     /// The next update solves its threshold afresh (the run length it must
