@@ -359,9 +359,10 @@ impl Cusum {
         self.solved_density = 0.0;
     }
 
-    /// Whether a threshold has been solved (the test has seen a block).
+    /// Whether a threshold has been solved (the test has seen a block);
+    /// an invalidated one is kept until the next update re-solves it.
     pub fn solved(&self) -> bool {
-        self.solved_density > 0.0
+        self.threshold > 0.0
     }
 
     /// The shift (in standard deviations) this test detects within
