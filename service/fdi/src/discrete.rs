@@ -324,6 +324,54 @@ pub fn channel_weights_with(
     (k1 / (h * p1), k2 - k1 * p2 / p1)
 }
 
+/// Weights of a faster channel's path in the path of a slower one that it
+/// drives: the speed ω is driven by the current I through F_ωI, and the
+/// current settles towards its held forcing within its own time constant
+/// after every sample instead of jumping. With P(s) = ∫₀ˢ (I(σ) − I(0)) dσ
+/// and I on its path of [`channel_weights`] (f = F_II),
+///
+/// ```text
+/// P(s) = a s² φ₂(fs) + c₁ s³ φ₃(fs)/h,   a = (ΔI − h φ₂(fh) c₁)/(h φ₁(fh)),
+/// ```
+///
+/// returns (U_Δ, U_c) with
+/// ∫₀ʰ e^{α(h−s)} (P(s) − P(h) s/h) ds = U_Δ ΔI + U_c c₁: what the current's
+/// path adds to the slower channel's departure from its chord, per unit of
+/// F_ωI. The tables are of αh (to [`channel_orders`] + 1, and eˣ) and of
+/// f h (to 3).
+pub fn settling_weights_with(
+    alpha: f64,
+    f: f64,
+    h: f64,
+    of_alpha: &PhiTable,
+    of_f: &PhiTable,
+) -> (f64, f64) {
+    let fh = f * h;
+    let m = |n: u32| moment_from(n, h, of_alpha.phi(n as usize + 1));
+    // L₂ = ∫ e^{α(h−s)} s² φ₂(fs) ds and L₃ = ∫ e^{α(h−s)} s³ φ₃(fs)/h ds.
+    let (l2, l3) = if fh.abs() < 1e-3 {
+        // Taylor in f: s² φ₂(fs) = s²/2 + f s³/6 + f² s⁴/24 + …
+        (
+            m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0,
+            (m(3) / 6.0 + f * m(4) / 24.0) / h,
+        )
+    } else {
+        // ∫ e^{α(h−s)} e^{fs} ds = e^{αh} h φ₁((f−α)h), less the series' head.
+        let p0 = of_alpha.exp * h * phi1((f - alpha) * h);
+        let head = p0 - h * of_alpha.phi(1) - f * m(1);
+        (
+            head / (f * f),
+            (head - f * f * m(2) / 2.0) / (f * f * f * h),
+        )
+    };
+    let ramp = h * of_alpha.phi(2);
+    let h2 = h * h;
+    let (p1, p2, p3) = (of_f.phi(1), of_f.phi(2), of_f.phi(3));
+    let along_a = l2 - ramp * h2 * p2;
+    let along_c = l3 - ramp * h2 * p3;
+    (along_a / (h * p1), along_c - along_a * p2 / p1)
+}
+
 /// Exact discretisation of r' = −k r + q with q held over h:
 /// returns (e^{−kh}, (1 − e^{−kh})/k).
 #[inline]
@@ -406,6 +454,40 @@ mod tests {
             assert!(
                 rel(w_delta * dy + w_drift * c1, exact) < 1e-7,
                 "path at {alpha} {f} {h}"
+            );
+        }
+    }
+
+    #[test]
+    fn settling_weights_match_quadrature() {
+        for &(alpha, f, h) in &[
+            (-0.027, -2500.0, 1e-3),
+            (-0.027, -2500.0, 1e-4),
+            (-0.027, -2500.0, 2e-2),
+            (-20.0, -1800.0, 5e-2),
+            (-2500.0, -2500.0, 1e-3),
+            (-0.027, -0.5, 1e-3),
+            (3.0, -40.0, 0.05),
+        ] {
+            let (a, c1) = (3.0, -2.0);
+            // The current's path and its integral P(s) (closed forms above).
+            let current = |s: f64| s * phi1(f * s) * a + s * s / h * phi2(f * s) * c1;
+            let integral = |s: f64| a * s * s * phi(2, f * s) + c1 * s * s * s * phi(3, f * s) / h;
+            let delta = current(h);
+            let end = integral(h);
+            let exact = simpson(alpha, h, |s| integral(s) - end * s / h);
+            let orders = channel_orders(f * h) + 1;
+            let (u_delta, u_drift) = settling_weights_with(
+                alpha,
+                f,
+                h,
+                &PhiTable::new(alpha * h, orders),
+                &PhiTable::new(f * h, 3),
+            );
+            let got = u_delta * delta + u_drift * c1;
+            assert!(
+                (got - exact).abs() <= 1e-6 * exact.abs(),
+                "at {alpha} {f} {h}: {got} against {exact}"
             );
         }
     }

@@ -139,6 +139,31 @@ impl ThrusterParams {
         poly * self.rho * omega_rad_s.abs() * omega_rad_s * d2 * d2 * d
     }
 
+    /// ∂M/∂ω of [`Self::load_torque`] at (ω, η), N·m·s/rad: with
+    /// M = ρD⁵|ω|ω P(λ) and λ = η/(ωD), ∂M/∂ω = ρD⁵|ω|(2P − λP′) where λ is
+    /// inside its clamp, 2ρD⁵|ω|P where it is clamped (λ no longer moves).
+    #[inline]
+    pub fn load_slope(&self, omega_rad_s: f64, eta_m_s: f64) -> f64 {
+        let d = self.diameter;
+        let ratio = eta_m_s / (omega_rad_s * d);
+        let (lambda, moving) = if ratio.is_nan() {
+            (0.0, true)
+        } else if ratio.abs() > MAX_ADVANCE_RATIO {
+            (ratio.clamp(-MAX_ADVANCE_RATIO, MAX_ADVANCE_RATIO), false)
+        } else {
+            (ratio, true)
+        };
+        let [k1, k2, k3, k4] = self.k;
+        let poly = k1 + lambda * (k2 + lambda * (k3 + lambda * k4));
+        let slope = if moving {
+            k2 + lambda * (2.0 * k3 + lambda * 3.0 * k4)
+        } else {
+            0.0
+        };
+        let d2 = d * d;
+        (2.0 * poly - lambda * slope) * self.rho * omega_rad_s.abs() * d2 * d2 * d
+    }
+
     /// Right-hand side of model (16) for the plant state `(ω, I)`, with the
     /// physical faults: external torque `torque_nm` (M̃) and resistance
     /// deviation `resistance_ohm` (R̃). Returns `(ω', I')`.
@@ -258,6 +283,39 @@ mod tests {
         let file: File = toml::from_str(text).expect("parses");
         assert_eq!(file.thruster, ThrusterParams::PAPER);
         assert!(toml::from_str::<File>("[thruster]\nkv = 1.0\nbogus = 2.0").is_err());
+    }
+
+    #[test]
+    fn load_slope_is_the_derivative_of_the_load_in_speed() {
+        for p in [
+            ThrusterParams::PAPER,
+            ThrusterParams {
+                k: [0.012, 0.025, 0.004, -0.018],
+                diameter: 0.3,
+                ..ThrusterParams::PAPER
+            },
+        ] {
+            // Inside the clamp, both signs of ω and η, and clamped (|η| > |ω|D).
+            for (omega, eta) in [
+                (100.0_f64, 0.0),
+                (80.0, 1.5),
+                (-60.0, 2.0),
+                (40.0, -3.0),
+                (5.0, 2.0),
+                (-3.0, -1.0),
+            ] {
+                let step = 1e-5 * omega.abs();
+                let numeric = (p.load_torque(omega + step, eta) - p.load_torque(omega - step, eta))
+                    / (2.0 * step);
+                let analytic = p.load_slope(omega, eta);
+                assert!(
+                    (analytic - numeric).abs() <= 1e-6 * numeric.abs().max(1e-9),
+                    "ω {omega} η {eta}: {analytic} against {numeric}"
+                );
+            }
+        }
+        assert_eq!(ThrusterParams::PAPER.load_slope(0.0, 0.0), 0.0);
+        assert_eq!(ThrusterParams::PAPER.load_slope(0.0, 2.0), 0.0);
     }
 
     #[test]

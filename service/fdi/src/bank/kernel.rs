@@ -4,7 +4,7 @@
 
 use crate::config::BankConfig;
 use crate::design::ReducedModel;
-use crate::discrete::{PhiTable, channel_orders, channel_weights_with};
+use crate::discrete::{PhiTable, channel_orders, channel_weights_with, settling_weights_with};
 use crate::isolation::RESIDUALS;
 use crate::model::{ThrusterParams, seconds_to_ns};
 
@@ -45,6 +45,7 @@ impl ScalarModel {
         prev: &Point,
         next: &Point,
         drift: &[f64; 2],
+        psi_slope: f64,
     ) -> f64 {
         let z0 = self.r_star[0] * prev.y[0] + self.r_star[1] * prev.y[1];
         let z1 = self.r_star[0] * next.y[0] + self.r_star[1] * next.y[1];
@@ -56,7 +57,13 @@ impl ScalarModel {
             * (c.w_delta[0] * (next.y[0] - prev.y[0]) + c.w_drift[0] * drift[0])
             + self.j_perp[1] * (c.w_delta[1] * (next.y[1] - prev.y[1]) + c.w_drift[1] * drift[1]);
         let ramp = self.c_star * (next.psi - prev.psi) * c.gamma_ramp;
-        (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp) * c.inv_gamma
+        // Ψ follows the speed's path, not a straight line in time.
+        let curvature = self.c_star
+            * psi_slope
+            * (c.w_drift[0] * drift[0]
+                + c.w_settle[0] * (next.y[1] - prev.y[1])
+                + c.w_settle[1] * drift[1]);
+        (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp - curvature) * c.inv_gamma
     }
 }
 
@@ -77,6 +84,7 @@ impl ScalarModel {
         let g = c.gamma;
         let psi_ramp = self.c_star * c.gamma_ramp;
         // Γ q = z(h) − e^{αh} z(0) − Γ β(0) − Σ_j J⊥_j (W_Δ,j Δy_j + W_c,j c₁,j) − C* Γ₁ ΔΨ
+        //       − C* Ψ_ω (W_c,ω c₁,ω + F_ωI (U_Δ ΔI + U_c c₁,I))
         let row = [
             r0 - j0 * c.w_delta[0],
             r1 - j1 * c.w_delta[1],
@@ -92,16 +100,23 @@ impl ScalarModel {
             -(self.g_star * c.gamma_ramp
                 + j0 * c.w_drift[0] * input[0]
                 + j1 * c.w_drift[1] * input[1]),
+            // Ψ's departure from its chord along the speed's curved path.
+            -self.c_star * c.w_drift[0],
+            -self.c_star * c.w_settle[0],
+            -self.c_star * c.w_settle[1],
         ];
         row.map(|coefficient| coefficient * c.inv_gamma)
     }
 }
 
 /// Terms of the innovation's linear form, in this order: y(h) (2), y(0)
-/// (2), u(0), Ψ(0), Ψ(h), the channels' drifts c₁ (2), and λΔu, the part
+/// (2), u(0), Ψ(0), Ψ(h), the channels' drifts c₁ (2), λΔu, the part
 /// of the next sample's input change applied over the interval
-/// ([`InputPath`]).
-pub(super) const INNOVATION_TERMS: usize = 10;
+/// ([`InputPath`]), and Ψ_ω times c₁,ω, ΔI and c₁,I: the load's slope in
+/// the shaft speed times what bends the speed's path between the samples,
+/// which carries Ψ along that path instead of a chord in time (module docs
+/// of [`crate::discrete`]).
+pub(super) const INNOVATION_TERMS: usize = 13;
 
 /// Index of λΔu in [`innovation_terms`].
 pub(super) const RAMP_TERM: usize = 9;
@@ -113,10 +128,22 @@ pub(super) fn innovation_terms(
     next: &Point,
     drift: &[f64; 2],
     ramp: f64,
+    psi_slope: f64,
 ) -> [f64; INNOVATION_TERMS] {
     [
-        next.y[0], next.y[1], prev.y[0], prev.y[1], prev.u, prev.psi, next.psi, drift[0], drift[1],
+        next.y[0],
+        next.y[1],
+        prev.y[0],
+        prev.y[1],
+        prev.u,
+        prev.psi,
+        next.psi,
+        drift[0],
+        drift[1],
         ramp,
+        psi_slope * drift[0],
+        psi_slope * (next.y[1] - prev.y[1]),
+        psi_slope * drift[1],
     ]
 }
 
@@ -130,6 +157,10 @@ pub(super) struct IntervalCoefficients {
     /// [`channel_weights`] of both channels.
     pub(super) w_delta: [f64; 2],
     pub(super) w_drift: [f64; 2],
+    /// F_ωI (U_Δ, U_c) of [`settling_weights_with`]: the current's path in
+    /// the speed's, read by the load's term (0 for a model without C*, or
+    /// where the current is not the faster channel).
+    pub(super) w_settle: [f64; 2],
 }
 
 /// The interval constants of model `m` for an interval of `h` s; `f` is
@@ -182,10 +213,9 @@ impl IntervalSharing {
     }
 }
 
-/// The [`ChannelTables`] for an interval of `h` s; a channel whose table
-/// is also a model's table of αh ([`IntervalSharing`]) is filled to the
-/// orders of αh the weights read (its own weights read φ₁ and φ₂ only,
-/// which do not depend on how far the table goes).
+/// The [`ChannelTables`] for an interval of `h` s, each filled to the
+/// orders of αh the weights read; a channel whose table is also a model's
+/// table of αh ([`IntervalSharing`]) has its eˣ too.
 #[inline]
 pub(super) fn channel_tables(
     f: &[[f64; 2]; 2],
@@ -193,14 +223,16 @@ pub(super) fn channel_tables(
     sharing: &IntervalSharing,
 ) -> ChannelTables {
     let fh = [f[0][0] * h, f[1][1] * h];
-    let alpha_orders = channel_orders(fh[0]).max(channel_orders(fh[1]));
-    // A channel's own weights read its φ₁ and φ₂ only; its eˣ and higher
-    // orders only where it is also a model's table of αh.
+    // The settling weights read φ₃ of αh (to φ₅ in their Taylor form).
+    let alpha_orders = channel_orders(fh[0]).max(channel_orders(fh[1])).max(3);
+    // A channel's own weights read its φ₁ … φ₃; its eˣ only where it is
+    // also a model's table of αh. Every table goes to the same order, so
+    // that its φ₃ has the same bits whether it is shared or not.
     let table = |j: usize| {
         if sharing.serves_alpha(j) {
             PhiTable::new(fh[j], alpha_orders)
         } else {
-            PhiTable::without_exp(fh[j], 2)
+            PhiTable::without_exp(fh[j], alpha_orders)
         }
     };
     ChannelTables {
@@ -226,6 +258,14 @@ pub(super) fn interval_coefficients_with(
     let w0 = channel_weights_with(m.alpha, f[0][0], h, &of_alpha, &channels.of_f[0]);
     let w1 = channel_weights_with(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1]);
     let gamma = h * of_alpha.phi(1);
+    let current_faster = f[1][1].abs() > f[0][0].abs();
+    let w_settle = if m.c_star != 0.0 && current_faster {
+        let (u_delta, u_drift) =
+            settling_weights_with(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1]);
+        [f[0][1] * u_delta, f[0][1] * u_drift]
+    } else {
+        [0.0; 2]
+    };
     IntervalCoefficients {
         decay: of_alpha.exp,
         gamma,
@@ -233,6 +273,7 @@ pub(super) fn interval_coefficients_with(
         gamma_ramp: h * of_alpha.phi(2),
         w_delta: [w0.0, w1.0],
         w_drift: [w0.1, w1.1],
+        w_settle,
     }
 }
 

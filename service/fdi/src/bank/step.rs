@@ -320,7 +320,7 @@ impl Bank {
                 self.typical_h_ns + ((h_ns - self.typical_h_ns) >> 4)
             };
         }
-        let (q, injected) = self.advance(prev, next, h_ns, hole);
+        let (q, injected) = self.advance(prev, next, h_ns, hole, eta);
         if hole {
             return false;
         }
@@ -371,6 +371,7 @@ impl Bank {
         next: &Point,
         h_ns: i64,
         hole: bool,
+        eta: f64,
     ) -> ([f64; MODELS], [f64; 3]) {
         let h = self.coefficients(h_ns);
         let inv_h = self.cache_inv_h;
@@ -391,7 +392,10 @@ impl Bank {
             }
         }
         let du = next.u - prev.u;
-        let terms = innovation_terms(prev, next, &drift, self.input_ramp * du);
+        // The load's slope at the interval's middle speed (module docs of
+        // `discrete`: Ψ along the speed's path).
+        let psi_slope = d.params.load_slope(0.5 * (prev.y[0] + next.y[0]), eta);
+        let terms = innovation_terms(prev, next, &drift, self.input_ramp * du, psi_slope);
         let mut lanes = [0.0; 3];
         for (coefficients, x) in self.cache_innovation.iter().zip(terms) {
             for (lane, c) in lanes.iter_mut().zip(coefficients) {
