@@ -50,7 +50,19 @@
 //!   forcing. After a control step the current thus settles within 0.4 ms
 //!   instead of ramping over the interval, and the shaft speed, whose
 //!   forcing follows the settled current, moves almost linearly;
-//! * Ψ is interpolated linearly (first-order hold).
+//! * Ψ(y, η) follows the speed's path, not a straight line in time. Its
+//!   chord ΔΨ s/h is kept (it meets both samples), and its departure from
+//!   the chord is the load's slope Ψ_ω = ∂M/∂ω at the interval's middle times
+//!   the speed's departure from its own chord. That departure has two
+//!   causes: the load's own change, which bends the speed by C_ω ΔΨ over the
+//!   interval (the drift c₁ of the speed's channel above), and the current,
+//!   which settles after every sample instead of jumping, so the shaft's
+//!   torque km I rises over the first electrical time constant
+//!   ([`settling_weights_with`]). Below ~100 Hz the shaft's time constant
+//!   J/(kv + ∂M/∂ω) is a few intervals, and a chord in time misses
+//!   h² Ψ_ω ω''/12 per interval: on the paper's thruster at 50 Hz, under a
+//!   command moving at ~1 Hz, about a third of the smallest torque's
+//!   signature (what the first form, a chord, gave).
 //!
 //! The integral then has closed forms in terms of φ₁(x) = (eˣ−1)/x and
 //! φ₂(x) = (eˣ−1−x)/x²:
@@ -65,8 +77,13 @@
 //! interval,
 //!
 //! ```text
-//! q = [z(h) − e^{αh} z(0) − Γ β(0) − Σ_j (J*−αR*)_j (W_Δ,j Δy_j + W_c,j c₁,j) − C* ΔΨ Γ₁] / Γ,
+//! q = [z(h) − e^{αh} z(0) − Γ β(0) − Σ_j (J*−αR*)_j (W_Δ,j Δy_j + W_c,j c₁,j) − C* ΔΨ Γ₁
+//!      − C* Ψ_ω (W_c,ω c₁,ω + F_ωI (U_Δ ΔI + U_c c₁,I))] / Γ,
 //! ```
+//!
+//! (the last line is Ψ's departure from its chord; the speed's own pole
+//! F_ωω = −kv/J bends its path too, by kv/(∂M/∂ω) ≈ 0.1% of the load's
+//! bend, and is left out),
 //!
 //! which is exact for held faults and inputs and reduces to the continuous
 //! value as h → 0. Both kinds of observer are then scalar ODEs driven by q:
