@@ -55,7 +55,9 @@
 //!   the chord is the load's slope Ψ_ω = ∂M/∂ω at the interval's middle times
 //!   the speed's departure from its own chord. That departure has two
 //!   causes: the load's own change, which bends the speed by C_ω ΔΨ over the
-//!   interval (the drift c₁ of the speed's channel above), and the current,
+//!   interval (the drift c₁ of the speed's channel above, without the
+//!   extrapolated trend: a fault's innovation follows the input's steps,
+//!   not a ramp), and the current,
 //!   which settles after every sample instead of jumping, so the shaft's
 //!   torque km I rises over the first electrical time constant
 //!   ([`settling_weights_with`]). Below ~100 Hz the shaft's time constant

@@ -45,6 +45,7 @@ impl ScalarModel {
         prev: &Point,
         next: &Point,
         drift: &[f64; 2],
+        coupled: &[f64; 2],
         psi_slope: f64,
     ) -> f64 {
         let z0 = self.r_star[0] * prev.y[0] + self.r_star[1] * prev.y[1];
@@ -60,9 +61,9 @@ impl ScalarModel {
         // Ψ follows the speed's path, not a straight line in time.
         let curvature = self.c_star
             * psi_slope
-            * (c.w_drift[0] * drift[0]
+            * (c.w_drift[0] * coupled[0]
                 + c.w_settle[0] * (next.y[1] - prev.y[1])
-                + c.w_settle[1] * drift[1]);
+                + c.w_settle[1] * coupled[1]);
         (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp - curvature) * c.inv_gamma
     }
 }
@@ -115,7 +116,8 @@ impl ScalarModel {
 /// ([`InputPath`]), and Ψ_ω times c₁,ω, ΔI and c₁,I: the load's slope in
 /// the shaft speed times what bends the speed's path between the samples,
 /// which carries Ψ along that path instead of a chord in time (module docs
-/// of [`crate::discrete`]).
+/// of [`crate::discrete`]). These drifts are the coupled parts only, without
+/// the innovations' extrapolated trends.
 pub(super) const INNOVATION_TERMS: usize = 13;
 
 /// Index of λΔu in [`innovation_terms`].
@@ -127,6 +129,7 @@ pub(super) fn innovation_terms(
     prev: &Point,
     next: &Point,
     drift: &[f64; 2],
+    coupled: &[f64; 2],
     ramp: f64,
     psi_slope: f64,
 ) -> [f64; INNOVATION_TERMS] {
@@ -141,9 +144,9 @@ pub(super) fn innovation_terms(
         drift[0],
         drift[1],
         ramp,
-        psi_slope * drift[0],
+        psi_slope * coupled[0],
         psi_slope * (next.y[1] - prev.y[1]),
-        psi_slope * drift[1],
+        psi_slope * coupled[1],
     ]
 }
 

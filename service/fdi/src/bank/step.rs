@@ -380,12 +380,17 @@ impl Bank {
         // through F, and its own SO's identified trend (module docs of
         // `discrete`).
         let mut drift = [0.0; 2];
-        for (j, dj) in drift.iter_mut().enumerate() {
+        // The same without the trends: what bends the speed's path for Ψ's
+        // term, which an extrapolated trend (a fault's innovation following
+        // the input's steps) would falsify.
+        let mut coupled = [0.0; 2];
+        for ((j, dj), known) in drift.iter_mut().enumerate().zip(&mut coupled) {
             if let Some(f_ji) = d.cross_drift[j] {
                 let i = 1 - j;
                 *dj = f_ji * (next.y[i] - prev.y[i]);
             }
             *dj += d.c_psi[j] * (next.psi - prev.psi);
+            *known = *dj;
             if let Some(m) = d.channel_model[j] {
                 let [last, before] = self.innovation_change[m];
                 *dj += minmod(last, before);
@@ -395,7 +400,8 @@ impl Bank {
         // The load's slope at the interval's middle speed (module docs of
         // `discrete`: Ψ along the speed's path).
         let psi_slope = d.params.load_slope(0.5 * (prev.y[0] + next.y[0]), eta);
-        let terms = innovation_terms(prev, next, &drift, self.input_ramp * du, psi_slope);
+        let ramp = self.input_ramp * du;
+        let terms = innovation_terms(prev, next, &drift, &coupled, ramp, psi_slope);
         let mut lanes = [0.0; 3];
         for (coefficients, x) in self.cache_innovation.iter().zip(terms) {
             for (lane, c) in lanes.iter_mut().zip(coefficients) {

@@ -1,0 +1,51 @@
+//! Streams below 100 Hz: the shaft's time constant (50 ms on the paper's
+//! thruster) is then a few sample intervals, and the load's torque must
+//! follow the speed's bent path between samples (module docs of
+//! `fleetdiag_fdi::discrete`), or a moving command alone raises alarms.
+
+use fleetdiag_fdi::{BankConfig, FaultKind, ThrusterParams};
+use fleetdiag_sim::paper::score_run;
+use fleetdiag_sim::scenario::{FaultSpec, Noise};
+use fleetdiag_sim::telemetry::{OTHER_THRUSTER, count_alarms, healthy_run};
+
+/// Healthy runs of a minute on the dynamic input (sines, steps, vehicle
+/// speed) and the datasheet model: the chord of the load in time gave the
+/// paper's thruster 55 alarms at 50 Hz and 80 transitions at 20 Hz.
+#[test]
+fn a_moving_command_at_50_and_20_hz_raises_no_alarm() {
+    for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
+        for rate_hz in [50.0, 20.0] {
+            let run = healthy_run(params, rate_hz, 60.0, Noise::LIGHT, 5);
+            let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank");
+            println!(
+                "{name} at {rate_hz} Hz: {} alarms, worst level {:.2}",
+                count.alarms, count.worst_level
+            );
+            assert!(count.samples > (50.0 * rate_hz) as u64, "{name}: diagnosed");
+            assert_eq!(count.alarms, 0, "{name} at {rate_hz} Hz");
+        }
+    }
+}
+
+/// Torque and speed-sensor steps under the same input at 50 Hz and 20 Hz
+/// are isolated as their kind within a second, the torque within 5% RMS.
+#[test]
+fn faults_at_50_and_20_hz_are_isolated_as_their_kind() {
+    for rate_hz in [50.0, 20.0] {
+        for (kind, size) in [(FaultKind::Torque, 0.1), (FaultKind::SpeedSensor, 0.3)] {
+            let fault = FaultSpec::step(kind, size, 20.0, Some(30.0));
+            let mut run = healthy_run(ThrusterParams::PAPER, rate_hz, 34.0, Noise::LIGHT, 31);
+            run.faults = vec![fault];
+            let (score, _) =
+                score_run(&run, &fault, BankConfig::default().datasheet()).expect("bank");
+            println!("{kind:?} at {rate_hz} Hz: {score:?}");
+            assert_eq!(score.isolated_as, vec![kind], "{kind:?} at {rate_hz} Hz");
+            assert_eq!(score.early_events, 0);
+            let delay = score.isolation_delay_s.expect("isolated");
+            assert!(delay < 1.0, "{kind:?} at {rate_hz} Hz: {delay} s");
+            if kind == FaultKind::Torque {
+                assert!(score.rms_error_pct < 5.0, "{}", score.rms_error_pct);
+            }
+        }
+    }
+}
