@@ -27,12 +27,18 @@ fn a_moving_command_at_50_and_20_hz_raises_no_alarm() {
     }
 }
 
-/// Torque and speed-sensor steps under the same input at 50 Hz and 20 Hz
-/// are isolated as their kind within a second, the torque within 5% RMS.
+/// Steps of each kind under the same input at 50 Hz and 20 Hz are isolated
+/// as their kind, in one episode, within a second; the torque within 5%
+/// RMS. (The resistance episode broke into 10–25 while the current's
+/// innovation trend was extrapolated: module docs of `discrete`.)
 #[test]
-fn faults_at_50_and_20_hz_are_isolated_as_their_kind() {
+fn faults_at_50_and_20_hz_are_isolated_as_their_kind_in_one_episode() {
     for rate_hz in [50.0, 20.0] {
-        for (kind, size) in [(FaultKind::Torque, 0.1), (FaultKind::SpeedSensor, 0.3)] {
+        for (kind, size) in [
+            (FaultKind::Torque, 0.1),
+            (FaultKind::Resistance, 0.05),
+            (FaultKind::SpeedSensor, 0.3),
+        ] {
             let fault = FaultSpec::step(kind, size, 20.0, Some(30.0));
             let mut run = healthy_run(ThrusterParams::PAPER, rate_hz, 34.0, Noise::LIGHT, 31);
             run.faults = vec![fault];

@@ -41,11 +41,15 @@
 //!   sample. The drift c₁ collects what is known to ramp over the interval:
 //!   the coupling to channels *slower* than this one (F_ji Δy_i for
 //!   |F_ii| < |F_jj|: the back-EMF of the slow shaft speed in the current's
-//!   row), and the trend of the channel's unexplained forcing, which is the
-//!   innovation q of the model whose output is that channel (a fault that
-//!   grows, such as a heating winding),
-//!   extrapolated from the last two intervals through a minmod limiter so
-//!   that a step or noise is never extrapolated. Faster channels are not a ramp but a jump
+//!   row), and, for the slower channel, the trend of its unexplained
+//!   forcing, which is the innovation q of the model whose output is that
+//!   channel (a torque that grows), extrapolated from the last two intervals
+//!   through a minmod limiter so that a step or noise is never extrapolated.
+//!   The faster channel's unexplained forcing (a resistance fault's −R̃I/Lm)
+//!   jumps with the current at every sample instead of ramping, and a
+//!   sampled moving command makes those jumps agree in sign from one
+//!   interval to the next, which the limiter would extrapolate (at 50 Hz
+//!   that flickered r₂ during a resistance fault). Faster channels are not a ramp but a jump
 //!   that settles within their own time constant, so they stay in the held
 //!   forcing. After a control step the current thus settles within 0.4 ms
 //!   instead of ramping over the interval, and the shaft speed, whose

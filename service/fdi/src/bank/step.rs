@@ -377,8 +377,8 @@ impl Bank {
         let inv_h = self.cache_inv_h;
         let d = &*self.design;
         // Each channel's known forcing drift: slower channels' changes
-        // through F, and its own SO's identified trend (module docs of
-        // `discrete`).
+        // through F, and the slower channel's own innovation trend (module
+        // docs of `discrete`).
         let mut drift = [0.0; 2];
         // The same without the trends: what bends the speed's path for Ψ's
         // term, which an extrapolated trend (a fault's innovation following
@@ -391,7 +391,7 @@ impl Bank {
             }
             *dj += d.c_psi[j] * (next.psi - prev.psi);
             *known = *dj;
-            if let Some(m) = d.channel_model[j] {
+            if let Some(m) = d.trend_model[j] {
                 let [last, before] = self.innovation_change[m];
                 *dj += minmod(last, before);
             }
