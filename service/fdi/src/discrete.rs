@@ -328,6 +328,26 @@ pub fn channel_weights_with(
     of_alpha: &PhiTable,
     of_f: &PhiTable,
 ) -> (f64, f64) {
+    channel_weights_given(alpha, f, h, of_alpha, of_f, None)
+}
+
+/// ∫₀ʰ e^{α(h−s)} e^{fs} ds = e^{αh} h φ₁((f−α)h), which the closed forms of
+/// [`channel_weights_with`] and [`settling_weights_with`] share (one eˣ).
+#[inline]
+pub fn exp_integral(alpha: f64, f: f64, h: f64, of_alpha: &PhiTable) -> f64 {
+    of_alpha.exp * h * phi1((f - alpha) * h)
+}
+
+/// [`channel_weights_with`] given the [`exp_integral`] where it was
+/// already evaluated (read only where |f h| ≥ 10⁻³).
+pub fn channel_weights_given(
+    alpha: f64,
+    f: f64,
+    h: f64,
+    of_alpha: &PhiTable,
+    of_f: &PhiTable,
+    exp: Option<f64>,
+) -> (f64, f64) {
     let fh = f * h;
     let m = |n: u32| moment_from(n, h, of_alpha.phi(n as usize + 1));
     let (k1, k2) = if fh.abs() < 1e-3 {
@@ -337,8 +357,7 @@ pub fn channel_weights_with(
             (m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0) / h,
         )
     } else {
-        // ∫ e^{α(h−s)} e^{fs} ds = e^{αh} h φ₁((f−α)h).
-        let p0 = of_alpha.exp * h * phi1((f - alpha) * h);
+        let p0 = exp.unwrap_or_else(|| exp_integral(alpha, f, h, of_alpha));
         let gamma = h * of_alpha.phi(1);
         let m1 = m(1);
         ((p0 - gamma) / f, (p0 - gamma - f * m1) / (f * f * h))
@@ -362,12 +381,27 @@ pub fn channel_weights_with(
 /// path adds to the slower channel's departure from its chord, per unit of
 /// F_ωI. The tables are of αh (to [`channel_orders`] + 1, and eˣ) and of
 /// f h (to 3).
+// The bank evaluates it through `settling_weights_given`, sharing an eˣ.
+#[cfg_attr(not(test), allow(dead_code))]
 pub fn settling_weights_with(
     alpha: f64,
     f: f64,
     h: f64,
     of_alpha: &PhiTable,
     of_f: &PhiTable,
+) -> (f64, f64) {
+    settling_weights_given(alpha, f, h, of_alpha, of_f, None)
+}
+
+/// [`settling_weights_with`] given the [`exp_integral`] where it was
+/// already evaluated (read only where |f h| ≥ 10⁻³).
+pub fn settling_weights_given(
+    alpha: f64,
+    f: f64,
+    h: f64,
+    of_alpha: &PhiTable,
+    of_f: &PhiTable,
+    exp: Option<f64>,
 ) -> (f64, f64) {
     let fh = f * h;
     let m = |n: u32| moment_from(n, h, of_alpha.phi(n as usize + 1));
@@ -379,8 +413,8 @@ pub fn settling_weights_with(
             (m(3) / 6.0 + f * m(4) / 24.0) / h,
         )
     } else {
-        // ∫ e^{α(h−s)} e^{fs} ds = e^{αh} h φ₁((f−α)h), less the series' head.
-        let p0 = of_alpha.exp * h * phi1((f - alpha) * h);
+        // ∫ e^{α(h−s)} e^{fs} ds less its series' head.
+        let p0 = exp.unwrap_or_else(|| exp_integral(alpha, f, h, of_alpha));
         let head = p0 - h * of_alpha.phi(1) - f * m(1);
         (
             head / (f * f),

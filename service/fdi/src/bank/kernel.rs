@@ -4,7 +4,10 @@
 
 use crate::config::BankConfig;
 use crate::design::ReducedModel;
-use crate::discrete::{PhiTable, channel_orders, channel_weights_with, settling_weights_with};
+use crate::discrete::{
+    PhiTable, channel_orders, channel_weights_given, channel_weights_with, exp_integral,
+    settling_weights_given,
+};
 use crate::isolation::RESIDUALS;
 use crate::model::{ThrusterParams, seconds_to_ns};
 
@@ -259,12 +262,16 @@ pub(super) fn interval_coefficients_with(
         None => PhiTable::new(m.alpha * h, channels.alpha_orders),
     };
     let w0 = channel_weights_with(m.alpha, f[0][0], h, &of_alpha, &channels.of_f[0]);
-    let w1 = channel_weights_with(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1]);
-    let gamma = h * of_alpha.phi(1);
     let current_faster = f[1][1].abs() > f[0][0].abs();
-    let w_settle = if m.c_star != 0.0 && current_faster {
+    let settles = m.c_star != 0.0 && current_faster;
+    // The current's eˣ integral, shared by its weights and its settling's.
+    let exp = (settles && (f[1][1] * h).abs() >= 1e-3)
+        .then(|| exp_integral(m.alpha, f[1][1], h, &of_alpha));
+    let w1 = channel_weights_given(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1], exp);
+    let gamma = h * of_alpha.phi(1);
+    let w_settle = if settles {
         let (u_delta, u_drift) =
-            settling_weights_with(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1]);
+            settling_weights_given(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1], exp);
         [f[0][1] * u_delta, f[0][1] * u_drift]
     } else {
         [0.0; 2]
