@@ -64,7 +64,7 @@
 //!   not a ramp), and the current,
 //!   which settles after every sample instead of jumping, so the shaft's
 //!   torque km I rises over the first electrical time constant
-//!   ([`settling_weights_with`]). Below ~100 Hz the shaft's time constant
+//!   ([`PathIntegrals::settling_weights`]). Below ~100 Hz the shaft's time constant
 //!   J/(kv + ∂M/∂ω) is a few intervals, and a chord in time misses
 //!   h² Ψ_ω ω''/12 per interval: on the paper's thruster at 50 Hz, under a
 //!   command moving at ~1 Hz, about a third of the smallest torque's
@@ -328,105 +328,105 @@ pub fn channel_weights_with(
     of_alpha: &PhiTable,
     of_f: &PhiTable,
 ) -> (f64, f64) {
-    channel_weights_given(alpha, f, h, of_alpha, of_f, None)
+    PathIntegrals {
+        alpha,
+        f,
+        h,
+        of_alpha,
+        of_f,
+    }
+    .channel_weights(None)
 }
 
-/// ∫₀ʰ e^{α(h−s)} e^{fs} ds = e^{αh} h φ₁((f−α)h), which the closed forms of
-/// [`channel_weights_with`] and [`settling_weights_with`] share (one eˣ).
-#[inline]
-pub fn exp_integral(alpha: f64, f: f64, h: f64, of_alpha: &PhiTable) -> f64 {
-    of_alpha.exp * h * phi1((f - alpha) * h)
+/// The integrals of one channel's path (pole f) against a model's kernel
+/// e^{α(h−s)} over an interval of h s, from the tables of αh and of f h.
+#[derive(Debug, Clone, Copy)]
+pub struct PathIntegrals<'a> {
+    /// The model's α, 1/s.
+    pub alpha: f64,
+    /// The channel's pole F_jj, 1/s.
+    pub f: f64,
+    /// The interval, s.
+    pub h: f64,
+    /// φ table of αh (to [`channel_orders`], and eˣ where |f h| ≥ 10⁻³).
+    pub of_alpha: &'a PhiTable,
+    /// φ table of f h (to 2 for the channel's weights, 3 for its settling).
+    pub of_f: &'a PhiTable,
 }
 
-/// [`channel_weights_with`] given the [`exp_integral`] where it was
-/// already evaluated (read only where |f h| ≥ 10⁻³).
-pub fn channel_weights_given(
-    alpha: f64,
-    f: f64,
-    h: f64,
-    of_alpha: &PhiTable,
-    of_f: &PhiTable,
-    exp: Option<f64>,
-) -> (f64, f64) {
-    let fh = f * h;
-    let m = |n: u32| moment_from(n, h, of_alpha.phi(n as usize + 1));
-    let (k1, k2) = if fh.abs() < 1e-3 {
-        // Taylor in f: s φ₁(fs) = s + f s²/2 + f² s³/6 + …
-        (
-            m(1) + f * m(2) / 2.0 + f * f * m(3) / 6.0,
-            (m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0) / h,
-        )
-    } else {
-        let p0 = exp.unwrap_or_else(|| exp_integral(alpha, f, h, of_alpha));
-        let gamma = h * of_alpha.phi(1);
-        let m1 = m(1);
-        ((p0 - gamma) / f, (p0 - gamma - f * m1) / (f * f * h))
-    };
-    let (p1, p2) = (of_f.phi(1), of_f.phi(2));
-    (k1 / (h * p1), k2 - k1 * p2 / p1)
-}
+impl PathIntegrals<'_> {
+    /// ∫₀ʰ e^{α(h−s)} e^{fs} ds = e^{αh} h φ₁((f−α)h), which the closed
+    /// forms of both weights share (one eˣ); read only where |f h| ≥ 10⁻³.
+    #[inline]
+    pub fn exp_integral(&self) -> f64 {
+        self.of_alpha.exp * self.h * phi1((self.f - self.alpha) * self.h)
+    }
 
-/// Weights of a faster channel's path in the path of a slower one that it
-/// drives: the speed ω is driven by the current I through F_ωI, and the
-/// current settles towards its held forcing within its own time constant
-/// after every sample instead of jumping. With P(s) = ∫₀ˢ (I(σ) − I(0)) dσ
-/// and I on its path of [`channel_weights`] (f = F_II),
-///
-/// ```text
-/// P(s) = a s² φ₂(fs) + c₁ s³ φ₃(fs)/h,   a = (ΔI − h φ₂(fh) c₁)/(h φ₁(fh)),
-/// ```
-///
-/// returns (U_Δ, U_c) with
-/// ∫₀ʰ e^{α(h−s)} (P(s) − P(h) s/h) ds = U_Δ ΔI + U_c c₁: what the current's
-/// path adds to the slower channel's departure from its chord, per unit of
-/// F_ωI. The tables are of αh (to [`channel_orders`] + 1, and eˣ) and of
-/// f h (to 3).
-// The bank evaluates it through `settling_weights_given`, sharing an eˣ.
-#[cfg_attr(not(test), allow(dead_code))]
-pub fn settling_weights_with(
-    alpha: f64,
-    f: f64,
-    h: f64,
-    of_alpha: &PhiTable,
-    of_f: &PhiTable,
-) -> (f64, f64) {
-    settling_weights_given(alpha, f, h, of_alpha, of_f, None)
-}
+    /// [`channel_weights`], given the [`Self::exp_integral`] if it was
+    /// already evaluated.
+    pub fn channel_weights(&self, exp: Option<f64>) -> (f64, f64) {
+        let (f, h, of_alpha, of_f) = (self.f, self.h, self.of_alpha, self.of_f);
+        let fh = f * h;
+        let m = |n: u32| moment_from(n, h, of_alpha.phi(n as usize + 1));
+        let (k1, k2) = if fh.abs() < 1e-3 {
+            // Taylor in f: s φ₁(fs) = s + f s²/2 + f² s³/6 + …
+            (
+                m(1) + f * m(2) / 2.0 + f * f * m(3) / 6.0,
+                (m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0) / h,
+            )
+        } else {
+            let p0 = exp.unwrap_or_else(|| self.exp_integral());
+            let gamma = h * of_alpha.phi(1);
+            let m1 = m(1);
+            ((p0 - gamma) / f, (p0 - gamma - f * m1) / (f * f * h))
+        };
+        let (p1, p2) = (of_f.phi(1), of_f.phi(2));
+        (k1 / (h * p1), k2 - k1 * p2 / p1)
+    }
 
-/// [`settling_weights_with`] given the [`exp_integral`] where it was
-/// already evaluated (read only where |f h| ≥ 10⁻³).
-pub fn settling_weights_given(
-    alpha: f64,
-    f: f64,
-    h: f64,
-    of_alpha: &PhiTable,
-    of_f: &PhiTable,
-    exp: Option<f64>,
-) -> (f64, f64) {
-    let fh = f * h;
-    let m = |n: u32| moment_from(n, h, of_alpha.phi(n as usize + 1));
-    // L₂ = ∫ e^{α(h−s)} s² φ₂(fs) ds and L₃ = ∫ e^{α(h−s)} s³ φ₃(fs)/h ds.
-    let (l2, l3) = if fh.abs() < 1e-3 {
-        // Taylor in f: s² φ₂(fs) = s²/2 + f s³/6 + f² s⁴/24 + …
-        (
-            m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0,
-            (m(3) / 6.0 + f * m(4) / 24.0) / h,
-        )
-    } else {
-        // ∫ e^{α(h−s)} e^{fs} ds less its series' head.
-        let p0 = exp.unwrap_or_else(|| exp_integral(alpha, f, h, of_alpha));
-        let head = p0 - h * of_alpha.phi(1) - f * m(1);
-        (
-            head / (f * f),
-            (head - f * f * m(2) / 2.0) / (f * f * f * h),
-        )
-    };
-    let ramp = h * of_alpha.phi(2);
-    let h2 = h * h;
-    let (p1, p2, p3) = (of_f.phi(1), of_f.phi(2), of_f.phi(3));
-    let along_a = l2 - ramp * h2 * p2;
-    let along_c = l3 - ramp * h2 * p3;
-    (along_a / (h * p1), along_c - along_a * p2 / p1)
+    /// Weights of a faster channel's path in the path of a slower one that it
+    /// drives: the speed ω is driven by the current I through F_ωI, and the
+    /// current settles towards its held forcing within its own time constant
+    /// after every sample instead of jumping. With P(s) = ∫₀ˢ (I(σ) − I(0)) dσ
+    /// and I on its path of [`channel_weights`] (f = F_II),
+    ///
+    /// ```text
+    /// P(s) = a s² φ₂(fs) + c₁ s³ φ₃(fs)/h,   a = (ΔI − h φ₂(fh) c₁)/(h φ₁(fh)),
+    /// ```
+    ///
+    /// returns (U_Δ, U_c) with
+    /// ∫₀ʰ e^{α(h−s)} (P(s) − P(h) s/h) ds = U_Δ ΔI + U_c c₁: what the current's
+    /// path adds to the slower channel's departure from its chord, per unit of
+    /// F_ωI. The tables are of αh (to [`channel_orders`] + 1, and eˣ) and of
+    /// f h (to 3).
+    /// Given the [`Self::exp_integral`] if it was already evaluated.
+    pub fn settling_weights(&self, exp: Option<f64>) -> (f64, f64) {
+        let (f, h, of_alpha, of_f) = (self.f, self.h, self.of_alpha, self.of_f);
+        let fh = f * h;
+        let m = |n: u32| moment_from(n, h, of_alpha.phi(n as usize + 1));
+        // L₂ = ∫ e^{α(h−s)} s² φ₂(fs) ds and L₃ = ∫ e^{α(h−s)} s³ φ₃(fs)/h ds.
+        let (l2, l3) = if fh.abs() < 1e-3 {
+            // Taylor in f: s² φ₂(fs) = s²/2 + f s³/6 + f² s⁴/24 + …
+            (
+                m(2) / 2.0 + f * m(3) / 6.0 + f * f * m(4) / 24.0,
+                (m(3) / 6.0 + f * m(4) / 24.0) / h,
+            )
+        } else {
+            // ∫ e^{α(h−s)} e^{fs} ds less its series' head.
+            let p0 = exp.unwrap_or_else(|| self.exp_integral());
+            let head = p0 - h * of_alpha.phi(1) - f * m(1);
+            (
+                head / (f * f),
+                (head - f * f * m(2) / 2.0) / (f * f * f * h),
+            )
+        };
+        let ramp = h * of_alpha.phi(2);
+        let h2 = h * h;
+        let (p1, p2, p3) = (of_f.phi(1), of_f.phi(2), of_f.phi(3));
+        let along_a = l2 - ramp * h2 * p2;
+        let along_c = l3 - ramp * h2 * p3;
+        (along_a / (h * p1), along_c - along_a * p2 / p1)
+    }
 }
 
 /// Exact discretisation of r' = −k r + q with q held over h:
@@ -534,13 +534,14 @@ mod tests {
             let end = integral(h);
             let exact = simpson(alpha, h, |s| integral(s) - end * s / h);
             let orders = channel_orders(f * h) + 1;
-            let (u_delta, u_drift) = settling_weights_with(
+            let (u_delta, u_drift) = PathIntegrals {
                 alpha,
                 f,
                 h,
-                &PhiTable::new(alpha * h, orders),
-                &PhiTable::new(f * h, 3),
-            );
+                of_alpha: &PhiTable::new(alpha * h, orders),
+                of_f: &PhiTable::new(f * h, 3),
+            }
+            .settling_weights(None);
             let got = u_delta * delta + u_drift * c1;
             assert!(
                 (got - exact).abs() <= 1e-6 * exact.abs(),

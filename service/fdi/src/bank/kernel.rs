@@ -4,10 +4,7 @@
 
 use crate::config::BankConfig;
 use crate::design::ReducedModel;
-use crate::discrete::{
-    PhiTable, channel_orders, channel_weights_given, channel_weights_with, exp_integral,
-    settling_weights_given,
-};
+use crate::discrete::{PathIntegrals, PhiTable, channel_orders, channel_weights_with};
 use crate::isolation::RESIDUALS;
 use crate::model::{ThrusterParams, seconds_to_ns};
 
@@ -264,14 +261,19 @@ pub(super) fn interval_coefficients_with(
     let w0 = channel_weights_with(m.alpha, f[0][0], h, &of_alpha, &channels.of_f[0]);
     let current_faster = f[1][1].abs() > f[0][0].abs();
     let settles = m.c_star != 0.0 && current_faster;
+    let current = PathIntegrals {
+        alpha: m.alpha,
+        f: f[1][1],
+        h,
+        of_alpha: &of_alpha,
+        of_f: &channels.of_f[1],
+    };
     // The current's eˣ integral, shared by its weights and its settling's.
-    let exp = (settles && (f[1][1] * h).abs() >= 1e-3)
-        .then(|| exp_integral(m.alpha, f[1][1], h, &of_alpha));
-    let w1 = channel_weights_given(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1], exp);
+    let exp = (settles && (f[1][1] * h).abs() >= 1e-3).then(|| current.exp_integral());
+    let w1 = current.channel_weights(exp);
     let gamma = h * of_alpha.phi(1);
     let w_settle = if settles {
-        let (u_delta, u_drift) =
-            settling_weights_given(m.alpha, f[1][1], h, &of_alpha, &channels.of_f[1], exp);
+        let (u_delta, u_drift) = current.settling_weights(exp);
         [f[0][1] * u_delta, f[0][1] * u_drift]
     } else {
         [0.0; 2]
