@@ -113,7 +113,7 @@ impl ScalarModel {
 /// Terms of the innovation's linear form, in this order: y(h) (2), y(0)
 /// (2), u(0), Ψ(0), Ψ(h), the channels' drifts c₁ (2), λΔu, the part
 /// of the next sample's input change applied over the interval
-/// ([`InputPath`]), and Ψ_ω times c₁,ω, ΔI and c₁,I: the load's slope in
+/// ([`InputPath`](crate::config::InputPath)), and Ψ_ω times c₁,ω, ΔI and c₁,I: the load's slope in
 /// the shaft speed times what bends the speed's path between the samples,
 /// which carries Ψ along that path instead of a chord in time (module docs
 /// of [`crate::discrete`]). These drifts are the coupled parts only, without
@@ -157,10 +157,10 @@ pub(super) struct IntervalCoefficients {
     pub(super) gamma: f64,
     pub(super) inv_gamma: f64,
     pub(super) gamma_ramp: f64,
-    /// [`channel_weights`] of both channels.
+    /// [`channel_weights`](crate::discrete::channel_weights) of both channels.
     pub(super) w_delta: [f64; 2],
     pub(super) w_drift: [f64; 2],
-    /// F_ωI (U_Δ, U_c) of [`settling_weights_with`]: the current's path in
+    /// F_ωI (U_Δ, U_c) of [`PathIntegrals::settling_weights`]: the current's path in
     /// the speed's, read by the load's term (0 for a model without C*, or
     /// where the current is not the faster channel).
     pub(super) w_settle: [f64; 2],
