@@ -125,18 +125,34 @@ impl ThrusterParams {
     #[inline]
     pub fn load_torque(&self, omega_rad_s: f64, eta_m_s: f64) -> f64 {
         let d = self.diameter;
-        // ω·D can underflow to 0 for a denormal ω (found by the fuzzer):
-        // 0/0 is taken as λ = 0, x/0 clamps like any large advance ratio.
-        let ratio = eta_m_s / (omega_rad_s * d);
-        let lambda = if ratio.is_nan() {
-            0.0
-        } else {
-            ratio.clamp(-MAX_ADVANCE_RATIO, MAX_ADVANCE_RATIO)
-        };
-        let [k1, k2, k3, k4] = self.k;
-        let poly = k1 + lambda * (k2 + lambda * (k3 + lambda * k4));
+        let (lambda, _) = self.advance_ratio(omega_rad_s, eta_m_s);
+        let poly = self.load_polynomial(lambda);
         let d2 = d * d;
         poly * self.rho * omega_rad_s.abs() * omega_rad_s * d2 * d2 * d
+    }
+
+    /// The advance ratio λ = η/(ωD) clamped to ±[`MAX_ADVANCE_RATIO`], and
+    /// whether it is inside the clamp (so that it moves with ω).
+    #[inline]
+    fn advance_ratio(&self, omega_rad_s: f64, eta_m_s: f64) -> (f64, bool) {
+        // ω·D can underflow to 0 for a denormal ω (found by the fuzzer):
+        // 0/0 is taken as λ = 0, x/0 clamps like any large advance ratio.
+        let ratio = eta_m_s / (omega_rad_s * self.diameter);
+        if ratio.is_nan() {
+            (0.0, true)
+        } else {
+            (
+                ratio.clamp(-MAX_ADVANCE_RATIO, MAX_ADVANCE_RATIO),
+                ratio.abs() <= MAX_ADVANCE_RATIO,
+            )
+        }
+    }
+
+    /// P(λ) = k₁ + k₂λ + k₃λ² + k₄λ³ of the load.
+    #[inline]
+    fn load_polynomial(&self, lambda: f64) -> f64 {
+        let [k1, k2, k3, k4] = self.k;
+        k1 + lambda * (k2 + lambda * (k3 + lambda * k4))
     }
 
     /// ∂M/∂ω of [`Self::load_torque`] at (ω, η), N·m·s/rad: with
@@ -145,16 +161,9 @@ impl ThrusterParams {
     #[inline]
     pub fn load_slope(&self, omega_rad_s: f64, eta_m_s: f64) -> f64 {
         let d = self.diameter;
-        let ratio = eta_m_s / (omega_rad_s * d);
-        let (lambda, moving) = if ratio.is_nan() {
-            (0.0, true)
-        } else if ratio.abs() > MAX_ADVANCE_RATIO {
-            (ratio.clamp(-MAX_ADVANCE_RATIO, MAX_ADVANCE_RATIO), false)
-        } else {
-            (ratio, true)
-        };
-        let [k1, k2, k3, k4] = self.k;
-        let poly = k1 + lambda * (k2 + lambda * (k3 + lambda * k4));
+        let (lambda, moving) = self.advance_ratio(omega_rad_s, eta_m_s);
+        let poly = self.load_polynomial(lambda);
+        let [_, k2, k3, k4] = self.k;
         let slope = if moving {
             k2 + lambda * (2.0 * k3 + lambda * 3.0 * k4)
         } else {
