@@ -318,8 +318,11 @@ fn a_fault_starting_while_commissioning_ends_it_and_is_diagnosed_not_learned() {
         println!("{kind:?}: ended at {at_s:.3} s, isolated after {right_after_s:?} s");
         assert!(by_change && (5.0..5.5).contains(&at_s), "{kind:?}: {at_s}");
         assert_eq!(wrong, 0, "{kind:?}");
+        // The tests decide from the commissioned model's first blocks on,
+        // against the noise commissioning measured (they waited out a fresh
+        // 1 s warm-up before, and isolated after 1.1-2 s).
         assert!(
-            right_after_s.is_some_and(|s| s < 2.5),
+            right_after_s.is_some_and(|s| s < 0.8),
             "{kind:?}: {right_after_s:?}"
         );
         // What was learned before the fault is the plant's.

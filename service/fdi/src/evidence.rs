@@ -237,6 +237,34 @@ impl Evidence {
         self.established
     }
 
+    /// Whether the noise is being measured afresh: before it is
+    /// established, or while a carried estimate stands in ([`Self::renewed`]).
+    pub fn warming(&self) -> bool {
+        !self.established || self.noise.iter().any(NoiseEstimate::has_prior)
+    }
+
+    /// The evidence of a newly adopted baseline: everything starts afresh,
+    /// the noise with a new warm-up, but once this state's noise was
+    /// established its upper bound stands in until the fresh one is
+    /// ([`NoiseEstimate::carried`]), and the tests decide from the first
+    /// block. A fault that ends commissioning is then not left untested
+    /// through the warm-up; σ measured on the datasheet's model is larger
+    /// where its mismatch moved the innovations, so the stand-in errs on
+    /// the side of fewer alarms.
+    pub fn renewed(&self, d: &EvidenceDesign) -> Self {
+        let mut renewed = Self::default();
+        if self.established && self.last_duration_s > 0.0 {
+            let memory_blocks = d.memory_s / self.last_duration_s;
+            renewed.noise = self.noise.map(|n| n.carried(memory_blocks));
+            renewed.established = true;
+            // What they were until the first block's close re-solves them.
+            renewed.thresholds = self.thresholds;
+            renewed.detectable = self.detectable;
+        }
+        renewed.restart();
+        renewed
+    }
+
     /// The smallest fault of each kind detectable within
     /// `detection.detectable_within_s` at the measured noise.
     pub fn detectable(&self) -> PerKind {
@@ -537,7 +565,7 @@ impl Evidence {
         let fresh = block.innovation_s.map(|s| s > 0.5 * t);
         self.last_innovation = mean;
         let warmup_from = *self.warmup_from_ns.get_or_insert(t_ns);
-        let warming = !self.established;
+        let warming = self.warming();
         let memory = d.memory_s / t;
         // The noise is kept current while the thruster is quiet only: a
         // fault's own movement would otherwise be learned as noise.
@@ -551,12 +579,17 @@ impl Evidence {
             }
         }
         self.fresh = fresh;
-        if warming {
-            self.established = t_ns.saturating_sub(warmup_from) >= d.warmup_ns
-                && d.residual_model
-                    .iter()
-                    .chain(&d.kind_model)
-                    .all(|&m| self.noise[m].established());
+        if warming
+            && t_ns.saturating_sub(warmup_from) >= d.warmup_ns
+            && d.residual_model
+                .iter()
+                .chain(&d.kind_model)
+                .all(|&m| self.noise[m].established())
+        {
+            self.established = true;
+            for n in &mut self.noise {
+                n.drop_prior();
+            }
         }
         let speed = block.speed * inv;
         let current = block.current * inv;

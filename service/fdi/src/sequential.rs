@@ -109,11 +109,30 @@ fn threshold_solution(k: f64, arl: f64, near: f64) -> (f64, f64) {
 }
 
 /// The noise of one residual's block means, as a density σ²·T.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+///
+/// After a baseline is adopted the noise is measured afresh (a new warm-up)
+/// while the last estimate stands in, raised to its upper bound: the
+/// [`Self::carried`] prior. Until the fresh estimate is established, σ is
+/// the larger of the two, so that the tests can decide from the first block.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NoiseEstimate {
     density: f64,
+    /// The last block mean (NaN: none, the next difference would span a gap).
+    previous: f64,
+    /// The carried density's upper bound while the fresh one warms up (0: none).
+    prior_density: f64,
     terms: u32,
-    previous: Option<f64>,
+}
+
+impl Default for NoiseEstimate {
+    fn default() -> Self {
+        Self {
+            density: 0.0,
+            previous: f64::NAN,
+            prior_density: 0.0,
+            terms: 0,
+        }
+    }
 }
 
 impl NoiseEstimate {
@@ -122,35 +141,83 @@ impl NoiseEstimate {
         self.terms >= MIN_WARMUP_BLOCKS
     }
 
+    /// A fresh warm-up that `self`'s estimate, at its upper confidence
+    /// bound ([`Self::sigma_bound`]), stands in for until it is established.
+    pub fn carried(&self, memory_blocks: f64) -> Self {
+        let bound = self.bound_factor(memory_blocks);
+        Self {
+            prior_density: self.density.max(self.prior_density) * bound * bound,
+            ..Self::default()
+        }
+    }
+
+    /// Whether a carried estimate still stands in for this one.
+    pub fn has_prior(&self) -> bool {
+        self.prior_density > 0.0
+    }
+
+    /// Ends the carried estimate's stand-in (the fresh one is established).
+    pub fn drop_prior(&mut self) {
+        self.prior_density = 0.0;
+    }
+
+    /// 1 + 3 standard errors of the estimate relative, 3/√(2n) for n terms
+    /// (n capped at the memory).
+    #[inline]
+    fn bound_factor(&self, memory_blocks: f64) -> f64 {
+        let n = f64::from(self.terms.max(1)).min(memory_blocks.max(1.0));
+        1.0 + 3.0 / (2.0 * n).sqrt()
+    }
+
     /// σ of a block mean of `block_s` s raised to an upper confidence
     /// bound: by 3 standard errors of the estimate, 3/√(2n) relative for n
     /// terms (n capped at the memory). A threshold set in units of an
     /// estimated σ would otherwise false-alarm far more often than its run
-    /// length promises whenever the estimate is low.
+    /// length promises whenever the estimate is low. A carried prior
+    /// (already at its bound) is the floor until the estimate has a third
+    /// of its warm-up, then the larger of the two.
     #[inline]
     pub fn sigma_bound(&self, block_s: f64, memory_blocks: f64) -> f64 {
-        let n = f64::from(self.terms.max(1)).min(memory_blocks.max(1.0));
-        self.sigma(block_s) * (1.0 + 3.0 / (2.0 * n).sqrt())
+        let own = (self.density / block_s).sqrt() * self.bound_factor(memory_blocks);
+        self.with_prior(own, block_s)
     }
 
-    /// Whether at least `n` terms have been measured.
+    /// `own` σ of a block mean of `block_s` s, or with a carried prior as
+    /// [`Self::sigma_bound`] says.
+    #[inline]
+    fn with_prior(&self, own: f64, block_s: f64) -> f64 {
+        if !self.has_prior() {
+            return own;
+        }
+        let prior = (self.prior_density / block_s).sqrt();
+        if self.terms >= MIN_WARMUP_BLOCKS / 3 {
+            own.max(prior)
+        } else {
+            prior
+        }
+    }
+
+    /// Whether at least `n` terms have been measured, or a carried
+    /// estimate stands in.
     pub fn has_terms(&self, n: u32) -> bool {
-        self.terms >= n
+        self.terms >= n || self.has_prior()
     }
 
-    /// σ of a block mean of `block_s` s, in the residual's unit.
+    /// σ of a block mean of `block_s` s, in the residual's unit (with a
+    /// carried prior as [`Self::sigma_bound`] says).
     #[inline]
     pub fn sigma(&self, block_s: f64) -> f64 {
-        (self.density / block_s).sqrt()
+        self.with_prior((self.density / block_s).sqrt(), block_s)
     }
 
     /// Adds block mean `x` of a block `block_s` long; `memory_blocks` is the
     /// exponential memory once established. Returns whether the term was
     /// winsorised (a jump the noise does not explain).
     pub fn push(&mut self, x: f64, block_s: f64, memory_blocks: f64, warming: bool) -> bool {
-        let Some(previous) = self.previous.replace(x) else {
+        let previous = std::mem::replace(&mut self.previous, x);
+        if previous.is_nan() {
             return false;
-        };
+        }
         let d = x - previous;
         let mut term = 0.5 * d * d * block_s;
         let bound = WINSOR_SIGMA * WINSOR_SIGMA * self.density;
@@ -172,7 +239,7 @@ impl NoiseEstimate {
 
     /// Forgets the previous block (the next difference would span a gap).
     pub fn break_sequence(&mut self) {
-        self.previous = None;
+        self.previous = f64::NAN;
     }
 }
 
@@ -500,5 +567,39 @@ mod tests {
         }
         let sigma = n.sigma(0.01);
         assert!((sigma / 0.2 - 1.0).abs() < 0.15, "σ {sigma}");
+    }
+
+    /// A carried estimate stands in at its upper bound while the fresh one
+    /// has under a third of its warm-up, then the larger of the two, and
+    /// leaves the fresh one alone once dropped.
+    #[test]
+    fn a_carried_estimate_stands_in_until_the_fresh_one_is_established() {
+        let mut noise = normals(7);
+        let mut old = NoiseEstimate::default();
+        for i in 0..500 {
+            old.push(0.3 * noise.next().unwrap_or(0.0), 0.01, 500.0, i < 100);
+        }
+        let old_bound = old.sigma_bound(0.01, 500.0);
+        let mut fresh = old.carried(500.0);
+        assert!(fresh.has_prior() && fresh.has_terms(MIN_WARMUP_BLOCKS));
+        assert!(!fresh.established());
+        assert_eq!(fresh.sigma_bound(0.01, 500.0), old_bound);
+        // Fresh data with a tenth of the noise: the prior stays the floor
+        // (the first block has no difference).
+        for _ in 0..=MIN_WARMUP_BLOCKS {
+            fresh.push(0.03 * noise.next().unwrap_or(0.0), 0.01, 500.0, true);
+        }
+        assert!(fresh.established());
+        assert_eq!(fresh.sigma_bound(0.01, 500.0), old_bound);
+        // Fresh data with ten times the noise: the fresh estimate rules.
+        let mut louder = old.carried(500.0);
+        for _ in 0..=MIN_WARMUP_BLOCKS / 3 {
+            louder.push(3.0 * noise.next().unwrap_or(0.0), 0.01, 500.0, true);
+        }
+        assert!(louder.sigma_bound(0.01, 500.0) > 3.0 * old_bound);
+        fresh.drop_prior();
+        assert!(!fresh.has_prior());
+        let sigma = fresh.sigma(0.01);
+        assert!((sigma / 0.03 - 1.0).abs() < 0.5, "σ {sigma}");
     }
 }

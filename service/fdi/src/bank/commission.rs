@@ -3,7 +3,6 @@
 
 use crate::commissioning::{Baseline, Learner};
 use crate::config::InputPath;
-use crate::evidence::Evidence;
 use crate::isolation::{DiagnosisState, Isolator, RESIDUALS, Transition};
 use std::sync::Arc;
 
@@ -13,7 +12,8 @@ use super::types::*;
 
 impl Bank {
     /// Diagnoses against `design` (the commissioned model) from the next
-    /// sample on, after a new noise warm-up.
+    /// sample on; the noise is measured afresh while the last estimate
+    /// stands in ([`crate::evidence::Evidence::renewed`]).
     pub(super) fn adopt(&mut self, design: Arc<BankDesign>, baseline: Baseline) {
         self.isolator = Isolator::new(&design.syndrome, design.timing);
         self.design = design;
@@ -22,8 +22,7 @@ impl Bank {
         self.flags_before = [false; RESIDUALS];
         // The noise is measured afresh: the datasheet's mismatch moved the
         // innovations with the operating point.
-        self.evidence = Evidence::default();
-        self.evidence.restart();
+        self.evidence = self.evidence.renewed(&self.design.evidence);
         self.estimates = Estimates::default();
         self.estimates_at = None;
         // λ is refined afresh on the commissioned model, from what

@@ -242,7 +242,7 @@ impl Bank {
         // level) leaks into a fit without an intercept whenever the input
         // moves. After the warm-up, a block that surprises a residual (a
         // fault starting before its test flags) is left out.
-        let warming = !self.evidence.established();
+        let warming = self.evidence.warming();
         if warming && self.baseline.as_ref().is_some_and(|b| b.ended_by_change) {
             return;
         }
