@@ -633,8 +633,7 @@ impl Evidence {
             (d.params.load_torque(speed, eta) - d.params.load_torque(speed - tracked, eta))
                 / tracked
         } else {
-            (d.params.load_torque(speed + small, eta) - d.params.load_torque(speed - small, eta))
-                / (2.0 * small)
+            d.params.load_slope(speed, eta)
         };
         d.signatures.map(|s| -s.j_ds - s.c_star * slope)
     }
@@ -790,10 +789,7 @@ impl Evidence {
         eta: f64,
         explains: bool,
     ) {
-        let small = 1e-3 * (1.0 + speed.abs());
-        let slope = (d.params.load_torque(speed + small, eta)
-            - d.params.load_torque(speed - small, eta))
-            / (2.0 * small);
+        let slope = d.params.load_slope(speed, eta);
         for (i, sig) in self.residual_signature.iter_mut().enumerate() {
             let m = d.residual_model[i];
             let s = &d.signatures[m];

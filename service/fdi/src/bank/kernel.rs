@@ -357,9 +357,6 @@ pub(super) fn reference_drifts(
 /// point, ns (capped at 1 s).
 pub(super) fn mechanical_time_ns(params: &ThrusterParams, input_v: f64) -> i64 {
     let (omega, _) = params.steady_state(input_v, 0.0);
-    let step = 1e-3 * (1.0 + omega.abs());
-    let slope = (params.load_torque(omega + step, 0.0) - params.load_torque(omega - step, 0.0))
-        / (2.0 * step);
-    let tau = params.j / (params.kv + slope).max(1e-12);
+    let tau = params.j / (params.kv + params.load_slope(omega, 0.0)).max(1e-12);
     seconds_to_ns(tau.min(1.0))
 }
