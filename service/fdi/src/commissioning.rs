@@ -46,16 +46,17 @@
 //! # Faults are not learned
 //!
 //! While commissioning, each block's observations are first predicted by
-//! the fit so far: a two-sided CUSUM of the standardised prediction errors
-//! (after 1 s of data; reference 1σ, threshold 25σ) detects a change, such
-//! as a fault starting, and commissioning then concludes at once on the
-//! data before it (`ended_by_change`), so that the diagnosis sees the fault.
+//! the fit so far: two-sided CUSUMs of the standardised prediction errors
+//! (after 1 s of data), per block and over the sums of 10-block windows
+//! ([`crate::change`]), detect a change, such as a fault starting, and
+//! commissioning then concludes at once on the data before it
+//! (`ended_by_change`), so that the diagnosis sees the fault.
 //! "Before it" is before the change began, not before it was found: the
-//! blocks over which the CUSUM rose from zero to its threshold carry the
+//! blocks over which a CUSUM rose from zero to its threshold carry the
 //! fault too (a 3σ shift takes ~12 of them), and a fit of a few seconds
 //! is tight enough for them to move it by many standard errors. So the fits
-//! are kept at the last blocks where every CUSUM was at zero, and a change
-//! takes them back there.
+//! are kept at the last window's end where every CUSUM was at zero, and a
+//! change takes them back to the one before.
 //! A learned value further than `datasheet_tolerance` from the datasheet is
 //! not used: the commissioned model keeps the datasheet value, so the
 //! diagnosis reports the deviation as the fault it is (Rm as a resistance
@@ -70,6 +71,7 @@
 //! follows the parameters on healthy data relative to the commissioned
 //! model: their drift over the thruster's life.
 
+use crate::change::ChangeTests;
 use crate::config::{BankConfig, Commissioning as CommissioningConfig, InputPath};
 use crate::model::ThrusterParams;
 use instrumental::{Fit, Moments, solve};
@@ -277,9 +279,9 @@ pub(crate) struct Learner {
     recent: [Option<BlockMeans>; 3],
     /// Memory of the fit, s (infinite while commissioning).
     memory_s: f64,
-    /// Two-sided CUSUMs of each group's standardised prediction error
-    /// (electrical, mechanical) while commissioning (module docs).
-    change: [[f64; 2]; 2],
+    /// The change tests of each group's standardised prediction error
+    /// (electrical, mechanical) while commissioning ([`crate::change`]).
+    change: ChangeTests,
     /// A change was detected: the data since are not the healthy baseline.
     pub changed: bool,
     /// While commissioning: what the fits held at the last two blocks
@@ -311,25 +313,8 @@ const CHECK_EVERY_BLOCKS: u32 = 10;
 /// Blocks of data before the prediction errors are tested (the fit must
 /// have settled).
 const CHANGE_AFTER_BLOCKS: f64 = 100.0;
-/// Reference and threshold of the change CUSUM, in standard deviations of
-/// a prediction error: a shift of 3σ is found in ~12 blocks; with white
-/// errors a false alarm is rarer than e^(−2kh) ≈ 10⁻²¹ per block.
-const CHANGE_DRIFT: f64 = 1.0;
-const CHANGE_THRESHOLD: f64 = 25.0;
 
 impl Learner {
-    /// Tests one block's observation against the group's fit so far
-    /// (before it joins the fit); returns whether the group changed.
-    fn test_change(&mut self, group: usize, z: Option<f64>) -> bool {
-        let Some(z) = z.filter(|z| z.is_finite()) else {
-            return false;
-        };
-        let [up, down] = &mut self.change[group];
-        *up = (*up + z - CHANGE_DRIFT).max(0.0);
-        *down = (*down - z - CHANGE_DRIFT).max(0.0);
-        *up > CHANGE_THRESHOLD || *down > CHANGE_THRESHOLD
-    }
-
     /// The standardised prediction errors of a block's electrical and
     /// mechanical observations under the fits so far (None: not tested).
     fn prediction_errors(
@@ -378,7 +363,7 @@ impl Learner {
 
     /// Keeps the fits as a clean point when no change test is under way.
     fn note_clean_point(&mut self) {
-        let quiet = self.change.iter().flatten().all(|&cusum| cusum == 0.0);
+        let quiet = self.change.quiet();
         if let Some(clean) = self.clean.as_deref_mut().filter(|_| quiet) {
             *clean = [clean[1], self.data];
         }
@@ -461,7 +446,7 @@ impl Learner {
             electrical.map(|(_, x, y)| (x, y)),
             mechanical.map(|(_, x, y)| (x, y)),
         );
-        if self.test_change(0, ze) | self.test_change(1, zm) {
+        if self.change.test([ze, zm]) {
             // A fault starting is not learned: neither the blocks over which
             // the test rose to it, nor this block, nor what follows.
             self.changed = true;

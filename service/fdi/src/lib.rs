@@ -72,6 +72,7 @@
 #![warn(missing_docs)]
 
 mod bank;
+mod change;
 mod commissioning;
 mod config;
 pub mod design;

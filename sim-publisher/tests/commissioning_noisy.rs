@@ -1,0 +1,68 @@
+//! Commissioning under heavy sensor noise: ten times the light noise, where
+//! the data take more than a minute to determine the baseline, so that a
+//! fault in the first minute of a thruster's stream meets a bank that is
+//! still commissioning (default configuration, dynamic input and vehicle
+//! speed, the other thruster).
+
+use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind};
+use fleetdiag_sim::scenario::{FaultSpec, Noise};
+use fleetdiag_sim::telemetry::{OTHER_THRUSTER, healthy_run};
+
+const TEN_TIMES: Noise = Noise {
+    speed_rad_s: 0.02,
+    current_a: 0.1,
+    ..Noise::LIGHT
+};
+
+/// A 0.1 N·m torque and a 0.3 rad/s sensor error starting 20 s in, at
+/// 1 kHz and 100 Hz: each ends commissioning by change and is isolated as
+/// its own kind, nothing else. Their shift of the mechanical prediction
+/// error is below the per-block change test's reference (the torque's
+/// −0.76σ at 1 kHz); only the windows' sums find it (`change.rs`), and
+/// without them both were learned as part of the baseline and never
+/// reported.
+#[test]
+fn a_small_fault_while_commissioning_under_heavy_noise_is_not_learned() {
+    for (kind, magnitude) in [(FaultKind::Torque, 0.1), (FaultKind::SpeedSensor, 0.3)] {
+        for rate_hz in [1000.0, 100.0] {
+            let fault = FaultSpec::step(kind, magnitude, 20.0, Some(30.0));
+            let mut run = healthy_run(OTHER_THRUSTER, rate_hz, 30.0, TEN_TIMES, 31);
+            run.faults = vec![fault];
+            let mut bank = Bank::new(OTHER_THRUSTER, BankConfig::default()).expect("bank");
+            let (mut cut_at, mut isolated_at, mut wrong) = (None, None, Vec::new());
+            run.simulate(|rec| {
+                let Ok(out) = bank.step(&rec.sample) else {
+                    return;
+                };
+                let Some(t) = out.transition else {
+                    return;
+                };
+                match (t.from, t.to) {
+                    (DiagnosisState::Commissioning, _) => {
+                        let by_change = bank.baseline().is_some_and(|b| b.ended_by_change);
+                        cut_at = Some((rec.t_s, by_change));
+                    }
+                    (_, DiagnosisState::Isolated(k)) if k == kind => {
+                        isolated_at.get_or_insert(rec.t_s);
+                    }
+                    (_, to @ (DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_))) => {
+                        wrong.push((rec.t_s, to));
+                    }
+                    _ => {}
+                }
+            });
+            let what = format!("{kind:?} at {rate_hz} Hz");
+            println!("{what}: commissioning ended {cut_at:.2?}, isolated at {isolated_at:.2?}");
+            let (at_s, by_change) = cut_at.expect("commissioning ended");
+            assert!(
+                by_change && (20.0..23.0).contains(&at_s),
+                "{what}: {cut_at:?}"
+            );
+            assert!(
+                isolated_at.is_some_and(|t| t < 28.0),
+                "{what}: {isolated_at:?}"
+            );
+            assert!(wrong.is_empty(), "{what}: {wrong:?}");
+        }
+    }
+}
