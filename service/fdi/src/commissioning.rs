@@ -279,16 +279,10 @@ pub(crate) struct Learner {
     recent: [Option<BlockMeans>; 3],
     /// Memory of the fit, s (infinite while commissioning).
     memory_s: f64,
-    /// The change tests of each group's standardised prediction error
-    /// (electrical, mechanical) while commissioning ([`crate::change`]).
-    change: ChangeTests,
     /// A change was detected: the data since are not the healthy baseline.
     pub changed: bool,
-    /// While commissioning: what the fits held at the last two blocks
-    /// after which no change test was under way (every CUSUM at zero),
-    /// older first. A change found later is undone back to the older one
-    /// (module docs).
-    clean: Option<Box<[Accumulated; 2]>>,
+    /// The change tests and clean points, while commissioning only.
+    watch: Option<Box<ChangeWatch>>,
     /// Progress at the last check, and blocks added since.
     progress: f64,
     unchecked_blocks: u32,
@@ -348,33 +342,44 @@ impl Learner {
     }
 }
 
+/// What a commissioning learner watches for a change (module docs).
+#[derive(Debug, Clone, PartialEq, Default)]
+struct ChangeWatch {
+    /// The change tests of each group's standardised prediction error
+    /// (electrical, mechanical), [`crate::change`].
+    tests: ChangeTests,
+    /// What the fits held at the last two window ends after which no
+    /// change test was under way (every CUSUM at zero), older first. A
+    /// change found later is undone back to the older one.
+    clean: [Accumulated; 2],
+}
+
 impl Learner {
     /// A learner that forgets over `memory_s` of data (infinite: never,
     /// and changes are tested).
     pub fn new(memory_s: f64) -> Self {
         Self {
             memory_s,
-            clean: memory_s
+            watch: memory_s
                 .is_infinite()
-                .then(|| Box::new([Accumulated::default(); 2])),
+                .then(|| Box::new(ChangeWatch::default())),
             ..Self::default()
         }
     }
 
     /// Keeps the fits as a clean point when no change test is under way.
     fn note_clean_point(&mut self) {
-        let quiet = self.change.quiet();
-        if let Some(clean) = self.clean.as_deref_mut().filter(|_| quiet) {
-            *clean = [clean[1], self.data];
+        if let Some(watch) = self.watch.as_deref_mut().filter(|w| w.tests.quiet()) {
+            watch.clean = [watch.clean[1], self.data];
         }
     }
 
-    /// A change was found: the blocks since the CUSUMs last left zero
-    /// (where the change began) leave the fits, and one block before them,
-    /// whose acceleration was taken across the change's first block.
+    /// A change was found: the fits go back to the older clean point,
+    /// before the window in which the change began (and the block before
+    /// it, whose acceleration was taken across the change's first block).
     fn undo_since_change_began(&mut self) {
-        if let Some(clean) = self.clean.as_deref() {
-            self.data = clean[0];
+        if let Some(watch) = self.watch.as_deref() {
+            self.data = watch.clean[0];
         }
     }
 
@@ -446,7 +451,11 @@ impl Learner {
             electrical.map(|(_, x, y)| (x, y)),
             mechanical.map(|(_, x, y)| (x, y)),
         );
-        if self.change.test([ze, zm]) {
+        let changed = self
+            .watch
+            .as_deref_mut()
+            .is_some_and(|w| w.tests.test([ze, zm]));
+        if changed {
             // A fault starting is not learned: neither the blocks over which
             // the test rose to it, nor this block, nor what follows.
             self.changed = true;

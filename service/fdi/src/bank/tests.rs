@@ -169,10 +169,11 @@ fn shared_interval_tables_give_each_models_own_coefficients() {
 #[test]
 fn the_commissioning_learner_is_small() {
     // Boxed while a bank commissions and drifts: the instrumented sums of
-    // both fits (ZᵀZ and XᵀX packed as triangles), three blocks' means.
+    // both fits (ZᵀZ and XᵀX packed as triangles), three blocks' means; the
+    // change tests and clean points are boxed apart, while commissioning.
     let size = std::mem::size_of::<crate::commissioning::Learner>();
     println!("Learner: {size} bytes");
-    assert!(size <= 960, "Learner is {size} bytes");
+    assert!(size <= 928, "Learner is {size} bytes");
 }
 
 #[test]
