@@ -45,7 +45,9 @@ pub struct FaultScore {
     pub rate_hz: f64,
     /// Every fault kind the bank isolated during the run, in order.
     pub isolated_as: Vec<FaultKind>,
-    /// Transitions that happened before the onset.
+    /// Transitions into a fault state (detected, isolated, multiple,
+    /// unisolable) before the onset: false alarms. Commissioning's start
+    /// and end are not counted.
     pub early_events: usize,
     /// Delay from onset to the first detection, s.
     pub detection_delay_s: Option<f64>,
@@ -102,7 +104,8 @@ pub fn score_run(
         };
         let est = out.estimates.of(scored.kind).0;
         if let Some(tr) = out.transition {
-            if rec.t_s < scored.start_s {
+            // An alarm before the fault; commissioning's start and end are not.
+            if rec.t_s < scored.start_s && tr.to.is_active() {
                 early_events += 1;
             }
             match tr.to {

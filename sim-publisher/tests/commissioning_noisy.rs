@@ -5,6 +5,7 @@
 //! speed, the other thruster).
 
 use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind};
+use fleetdiag_sim::paper::score_run;
 use fleetdiag_sim::scenario::{FaultSpec, Noise};
 use fleetdiag_sim::telemetry::{OTHER_THRUSTER, healthy_run};
 
@@ -65,4 +66,19 @@ fn a_small_fault_while_commissioning_under_heavy_noise_is_not_learned() {
             assert!(wrong.is_empty(), "{what}: {wrong:?}");
         }
     }
+}
+
+/// The scorer counts alarms before a fault's onset, not commissioning's
+/// start and end: a commissioning bank scores no early event on a fault it
+/// then isolates (the start of commissioning at the first sample was
+/// counted as one).
+#[test]
+fn the_scorer_does_not_count_commissioning_as_an_early_event() {
+    let fault = FaultSpec::step(FaultKind::Torque, 0.3, 25.0, None);
+    let mut run = healthy_run(OTHER_THRUSTER, 1000.0, 28.0, Noise::LIGHT, 7);
+    run.faults = vec![fault];
+    let (score, trace) = score_run(&run, &fault, BankConfig::default()).expect("run");
+    assert_eq!(trace.states.first(), Some(&DiagnosisState::Commissioning));
+    assert_eq!(score.early_events, 0, "{score:?}");
+    assert!(score.correctly_isolated(), "{score:?}");
 }
