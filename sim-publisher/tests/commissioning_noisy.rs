@@ -82,3 +82,40 @@ fn the_scorer_does_not_count_commissioning_as_an_early_event() {
     assert_eq!(score.early_events, 0, "{score:?}");
     assert!(score.correctly_isolated(), "{score:?}");
 }
+
+/// The window sums do not take a healthy thruster's own misfit for a
+/// change: healthy runs of both thrusters at light and ten times the
+/// noise, 1 kHz and 100 Hz, 80 s each, never end commissioning by change
+/// and raise no alarm.
+#[test]
+fn healthy_noisy_commissioning_is_not_ended_by_change() {
+    let thrusters = [
+        ("paper", fleetdiag_fdi::ThrusterParams::PAPER),
+        ("other", OTHER_THRUSTER),
+    ];
+    for (name, params) in thrusters {
+        for (noise_name, noise) in [("light", Noise::LIGHT), ("ten times", TEN_TIMES)] {
+            for rate_hz in [1000.0, 100.0] {
+                let run = healthy_run(params, rate_hz, 80.0, noise, 701);
+                let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
+                let (mut by_change, mut alarms) = (false, Vec::new());
+                run.simulate(|rec| {
+                    let Ok(out) = bank.step(&rec.sample) else {
+                        return;
+                    };
+                    let Some(t) = out.transition else {
+                        return;
+                    };
+                    if t.from == DiagnosisState::Commissioning {
+                        by_change = bank.baseline().is_some_and(|b| b.ended_by_change);
+                    } else if t.to.is_active() {
+                        alarms.push((rec.t_s, t.to));
+                    }
+                });
+                let what = format!("{name} at {rate_hz} Hz, {noise_name} noise");
+                assert!(!by_change, "{what}: ended by change");
+                assert!(alarms.is_empty(), "{what}: {alarms:?}");
+            }
+        }
+    }
+}
