@@ -25,12 +25,14 @@
 //! [`crate::sequential::NoiseEstimate::sigma_bound`], and tested only
 //! after [`WINDOWS_BEFORE_TEST`] of them.
 
+use crate::sequential::upper_bound_factor;
+
 /// Reference and threshold of the change CUSUMs, in standard deviations of
 /// what they test.
 const CHANGE_DRIFT: f64 = 1.0;
 const CHANGE_THRESHOLD: f64 = 25.0;
 /// Blocks per window of the sum test: 100 ms at the default block.
-pub(crate) const WINDOW_BLOCKS: u32 = 10;
+const WINDOW_BLOCKS: u32 = 10;
 /// Windows whose variance is measured before the sum test decides.
 const WINDOWS_BEFORE_TEST: u32 = 20;
 /// A window's square joins the variance at most this many times the
@@ -80,8 +82,7 @@ impl WindowSum {
         let square = sum * sum / n;
         let mut changed = false;
         if self.windows >= WINDOWS_BEFORE_TEST {
-            let bound = 1.0 + 3.0 / (2.0 * f64::from(self.windows)).sqrt();
-            let sigma = (n * self.variance).sqrt() * bound;
+            let sigma = (n * self.variance).sqrt() * upper_bound_factor(f64::from(self.windows));
             if sigma > 0.0 {
                 let k = (0.5 * WINDOW_SHIFT * n / sigma).max(CHANGE_DRIFT);
                 changed = cusum(&mut self.cusum, sum / sigma, k);

@@ -108,6 +108,13 @@ fn threshold_solution(k: f64, arl: f64, near: f64) -> (f64, f64) {
     ((y / (2.0 * k) - OVERSHOOT).max(0.5), y)
 }
 
+/// 1 + 3 standard errors relative of a σ estimated from `n` squared
+/// terms (3/√(2n)): the factor that raises it to an upper confidence bound.
+#[inline]
+pub(crate) fn upper_bound_factor(n: f64) -> f64 {
+    1.0 + 3.0 / (2.0 * n).sqrt()
+}
+
 /// The noise of one residual's block means, as a density σ²·T.
 ///
 /// After a baseline is adopted the noise is measured afresh (a new warm-up)
@@ -161,12 +168,10 @@ impl NoiseEstimate {
         self.prior_density = 0.0;
     }
 
-    /// 1 + 3 standard errors of the estimate relative, 3/√(2n) for n terms
-    /// (n capped at the memory).
+    /// [`upper_bound_factor`] of the terms (capped at the memory).
     #[inline]
     fn bound_factor(&self, memory_blocks: f64) -> f64 {
-        let n = f64::from(self.terms.max(1)).min(memory_blocks.max(1.0));
-        1.0 + 3.0 / (2.0 * n).sqrt()
+        upper_bound_factor(f64::from(self.terms.max(1)).min(memory_blocks.max(1.0)))
     }
 
     /// σ of a block mean of `block_s` s raised to an upper confidence
