@@ -3,7 +3,7 @@
 
 use fleetdiag_fdi::FaultEnvelope;
 use fleetdiag_fdi::{
-    Baseline, DiagnosisState, FaultKind, LearnedParameter, Parameter, ThrusterParams,
+    Baseline, DiagnosisState, FaultKind, LearnedParameter, PARAMETERS, Parameter, ThrusterParams,
 };
 
 use crate::keys::ThrusterId;
@@ -197,10 +197,22 @@ pub fn baseline_from_wire(b: &v1::Baseline, datasheet: &ThrusterParams) -> Optio
     if stored != *datasheet {
         return None;
     }
-    let mut parameters = Vec::with_capacity(4);
+    let mut parameters = Vec::with_capacity(Parameter::ALL.len());
     for parameter in Parameter::ALL {
-        let w = b.parameters.iter().find(|w| w.name == parameter.as_str())?;
         let known = |x: f64| if x > 0.0 { x } else { f64::INFINITY };
+        let Some(w) = b.parameters.iter().find(|w| w.name == parameter.as_str()) else {
+            // A baseline stored before s_λ was learned on its own: its one
+            // load scale was all of k₁..k₄'s.
+            let fixed: &LearnedParameter = parameters.last()?;
+            if parameter != Parameter::AdvanceLoadScale {
+                return None;
+            }
+            parameters.push(LearnedParameter {
+                parameter,
+                ..*fixed
+            });
+            continue;
+        };
         parameters.push(LearnedParameter {
             parameter,
             datasheet: w.datasheet,
@@ -212,7 +224,7 @@ pub fn baseline_from_wire(b: &v1::Baseline, datasheet: &ThrusterParams) -> Optio
             drift_std_error: known(w.drift_std_error),
         });
     }
-    let parameters: [LearnedParameter; 4] = parameters.try_into().ok()?;
+    let parameters: [LearnedParameter; PARAMETERS] = parameters.try_into().ok()?;
     let mut baseline =
         Baseline::from_parameters(*datasheet, parameters, b.commissioned_ns, b.window_s);
     baseline.ended_by_change = b.ended_by_change;
@@ -318,5 +330,49 @@ mod tests {
             baseline_from_wire(&wire, &p).expect("restored").input_ramp,
             0.0
         );
+    }
+
+    #[test]
+    fn a_baseline_stored_with_one_load_scale_keeps_it_on_all_of_the_load() {
+        use fleetdiag_fdi::{LearnedParameter, Parameter};
+        let id = ThrusterId::new("auv-1", "t0").expect("id");
+        let p = ThrusterParams::PAPER;
+        let parameters = Parameter::ALL.map(|parameter| {
+            let datasheet = match parameter {
+                Parameter::ArmatureResistance => p.rm,
+                Parameter::BackEmf => p.kw,
+                Parameter::Inertia => p.j,
+                _ => 1.0,
+            };
+            let learned = if parameter == Parameter::LoadScale {
+                1.04
+            } else {
+                datasheet
+            };
+            LearnedParameter {
+                parameter,
+                datasheet,
+                learned,
+                std_error: 0.01,
+                determined: true,
+                beyond_tolerance: false,
+                drift: 0.0,
+                drift_std_error: f64::INFINITY,
+            }
+        });
+        let baseline = Baseline::from_parameters(p, parameters, 7, 12.5);
+        let mut wire = baseline_to_wire(&id, "a", &p, BaselineView::Commissioned(&baseline), 9);
+        // What a writer before "advance_load_scale" stored.
+        wire.parameters.retain(|w| w.name != "advance_load_scale");
+        let back = baseline_from_wire(&wire, &p).expect("restored");
+        for (k, datasheet) in back.commissioned.k.iter().zip(p.k) {
+            assert!((k - 1.04 * datasheet).abs() <= 1e-15, "{k} against {datasheet}");
+        }
+        let advance = back.parameters[Parameter::AdvanceLoadScale as usize];
+        assert_eq!(advance.parameter, Parameter::AdvanceLoadScale);
+        assert_eq!(advance.learned, 1.04);
+        // Without the load's own scale it is no baseline.
+        wire.parameters.retain(|w| w.name != "load_scale");
+        assert!(baseline_from_wire(&wire, &p).is_none());
     }
 }

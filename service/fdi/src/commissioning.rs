@@ -74,9 +74,10 @@
 use crate::change::ChangeTests;
 use crate::config::{BankConfig, Commissioning as CommissioningConfig, InputPath};
 use crate::model::ThrusterParams;
-use instrumental::{Fit, Moments, solve};
+use instrumental::{Moments, solve};
 
 mod instrumental;
+mod selection;
 
 /// The learned parameters, in this order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -87,17 +88,22 @@ pub enum Parameter {
     BackEmf,
     /// Moment of inertia J, kg·m².
     Inertia,
-    /// Scale s of the load polynomial k₁..k₄, dimensionless (datasheet 1).
+    /// Scale s₀ of the load's k₁ (the load at zero advance ratio),
+    /// dimensionless (datasheet 1).
     LoadScale,
+    /// Scale s_λ of the load's advance-ratio terms k₂..k₄, dimensionless
+    /// (datasheet 1).
+    AdvanceLoadScale,
 }
 
 impl Parameter {
     /// All parameters in order.
-    pub const ALL: [Parameter; 4] = [
+    pub const ALL: [Parameter; PARAMETERS] = [
         Parameter::ArmatureResistance,
         Parameter::BackEmf,
         Parameter::Inertia,
         Parameter::LoadScale,
+        Parameter::AdvanceLoadScale,
     ];
 
     /// Stable name with its unit, as on the wire.
@@ -107,6 +113,7 @@ impl Parameter {
             Parameter::BackEmf => "kw_v_s_per_rad",
             Parameter::Inertia => "j_kg_m2",
             Parameter::LoadScale => "load_scale",
+            Parameter::AdvanceLoadScale => "advance_load_scale",
         }
     }
 
@@ -115,10 +122,19 @@ impl Parameter {
             Parameter::ArmatureResistance => p.rm,
             Parameter::BackEmf => p.kw,
             Parameter::Inertia => p.j,
-            Parameter::LoadScale => 1.0,
+            Parameter::LoadScale | Parameter::AdvanceLoadScale => 1.0,
         }
     }
+
+    /// Learned as a relative deviation (J and the load scales), not in its
+    /// own unit.
+    fn relative(self) -> bool {
+        (self as usize) >= Parameter::Inertia as usize
+    }
 }
+
+/// How many parameters are learned.
+pub const PARAMETERS: usize = 5;
 
 /// One learned parameter of a baseline.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -166,7 +182,7 @@ pub struct Baseline {
     /// The model the diagnosis runs against.
     pub commissioned: ThrusterParams,
     /// The learned parameters, in [`Parameter::ALL`] order.
-    pub parameters: [LearnedParameter; 4],
+    pub parameters: [LearnedParameter; PARAMETERS],
     /// Sample time at which commissioning concluded, ns.
     pub commissioned_at_ns: i64,
     /// Data it was learned from, s.
@@ -184,17 +200,23 @@ impl Baseline {
     /// commissioned model follows from them and the datasheet.
     pub fn from_parameters(
         datasheet: ThrusterParams,
-        parameters: [LearnedParameter; 4],
+        parameters: [LearnedParameter; PARAMETERS],
         commissioned_at_ns: i64,
         window_s: f64,
     ) -> Self {
         let mut p = datasheet;
-        let [rm, kw, j, load] = parameters.map(|l| l.in_use());
+        let [rm, kw, j, fixed_load, advance_load] = parameters.map(|l| l.in_use());
         p.rm = rm;
         p.km = datasheet.km * kw / datasheet.kw;
         p.kw = kw;
         p.j = j;
-        p.k = datasheet.k.map(|k| k * load);
+        let [k1, k2, k3, k4] = datasheet.k;
+        p.k = [
+            k1 * fixed_load,
+            k2 * advance_load,
+            k3 * advance_load,
+            k4 * advance_load,
+        ];
         Self {
             datasheet,
             commissioned: p,
@@ -255,17 +277,15 @@ impl LearnerDesign {
     }
 }
 
-/// Per parameter, an estimate and its standard error (None: no fit).
-type Estimates4 = [Option<(f64, f64)>; 4];
-
 /// Regressors of the electrical fit: δRm, δkw, and the input path's
 /// shift λ_used − λ (the innovation's input path term is (λ_used − λ)·a Δu
 /// when the bank runs with λ_used and the plant's is λ; 0 unless
 /// [`LearnerDesign::fit_input_path`]).
 const ELECTRICAL: usize = 3;
-/// Regressors of the mechanical fit: ε, s − 1, δkm, and the input path's
-/// shift (held at the electrical fit's: one λ, best seen where u enters).
-const MECHANICAL: usize = 4;
+/// Regressors of the mechanical fit: ε, s₀ − 1, s_λ − 1, δkm, and the
+/// input path's shift (held at the electrical fit's: one λ, best seen
+/// where u enters).
+const MECHANICAL: usize = 5;
 
 /// The least-squares learner of one bank (module docs): during
 /// commissioning, and afterwards for the drift.
@@ -295,8 +315,10 @@ struct Accumulated {
     mechanical: Moments<MECHANICAL, { MECHANICAL * (MECHANICAL + 1) / 2 }>,
     /// Data learned from, s.
     elapsed_s: f64,
-    /// Sums of a², I, |ω|, M² (for the adequacy scales), and their count.
-    scale_sums: [f64; 4],
+    /// Sums of a², I, |ω|, and the squares of the load's two parts
+    /// (ThrusterParams::load_torque_parts), for the adequacy scales; and
+    /// their count.
+    scale_sums: [f64; 5],
     scale_n: f64,
 }
 
@@ -314,8 +336,8 @@ impl Learner {
     fn prediction_errors(
         &self,
         d: &LearnerDesign,
-        electrical: Option<([f64; 3], f64)>,
-        mechanical: Option<([f64; 4], f64)>,
+        electrical: Option<([f64; ELECTRICAL], f64)>,
+        mechanical: Option<([f64; MECHANICAL], f64)>,
     ) -> [Option<f64>; 2] {
         if self.memory_s.is_finite() {
             return [None; 2];
@@ -334,9 +356,16 @@ impl Learner {
             let kw = fit.map_or(0.0, |f| f.theta[1]);
             let km = d.params.km * kw / d.params.kw;
             let shift = fit.map_or(0.0, |f| f.theta[2]);
-            let held = solve(&self.data.mechanical, [0, 1], &[(2, km), (3, shift)])?;
-            let (value, variance) = held.predict([x[0], x[1]]);
-            z((value + km * x[2] + shift * x[3], variance), y)
+            let held = [(3, km), (4, shift)];
+            let sums = &self.data.mechanical;
+            // s_λ where it matters and the data have it, else held at 1.
+            let (value, variance) = self
+                .advance_load_matters(d)
+                .then(|| solve(sums, [0, 1, 2], &held))
+                .flatten()
+                .map(|f| f.predict([x[0], x[1], x[2]]))
+                .or_else(|| Some(solve(sums, [0, 1], &held)?.predict([x[0], x[1]])))?;
+            z((value + km * x[3] + shift * x[4], variance), y)
         });
         [e, m]
     }
@@ -418,8 +447,8 @@ impl Learner {
         // (over h, on model (18)). Not the next one: its data may be a
         // fault's first, which a change cut leaves out.
         let (speed_z, current_z) = (oldest.speed, oldest.current);
-        let load = p.load_torque(middle.speed, middle.eta);
-        let load_z = p.load_torque(speed_z, middle.eta);
+        let load = p.load_torque_parts(middle.speed, middle.eta);
+        let load_z = p.load_torque_parts(speed_z, middle.eta);
         let input_path = if d.fit_input_path {
             middle.input_path
         } else {
@@ -429,11 +458,12 @@ impl Learner {
             let r = d.r17;
             [r * (-current / p.lm), r * (-speed / p.lm), input_path[0]]
         };
-        let mechanical_x = |load: f64, current: f64| {
+        let mechanical_x = |[fixed, advance]: [f64; 2], current: f64| {
             let r = d.r18;
             [
                 r * -a,
-                r * (-load / p.j),
+                r * (-fixed / p.j),
+                r * (-advance / p.j),
                 r * (current / p.j),
                 input_path[1],
             ]
@@ -472,231 +502,13 @@ impl Learner {
             a * a,
             middle.current.abs(),
             middle.speed.abs(),
-            load * load,
+            load[0] * load[0],
+            load[1] * load[1],
         ]) {
             *sum = keep * *sum + v;
         }
         self.data.scale_n = keep * self.data.scale_n + 1.0;
         self.data.elapsed_s += middle.duration_s;
         self.note_clean_point();
-    }
-
-    /// The full electrical fit: δRm, δkw and, if learned, the input
-    /// path's shift (else held at 0: also when the input never moved, so
-    /// that its regressor is all zeros).
-    fn electrical_fit(&self, d: &LearnerDesign) -> Option<Fit<3>> {
-        let e = &self.data.electrical;
-        d.fit_input_path
-            .then(|| solve(e, [0, 1, 2], &[]))
-            .flatten()
-            .or_else(|| solve(e, [0, 1], &[]).map(|f| f.with_third_held()))
-    }
-
-    /// The input path's shift λ_used − λ with its standard error, from the
-    /// full electrical fit (None: not learned or no fit).
-    pub fn input_path_shift(&self, d: &LearnerDesign) -> Option<(f64, f64)> {
-        let fit = self.electrical_fit(d).filter(|_| d.fit_input_path)?;
-        Some((fit.theta[2], fit.se[2])).filter(|(v, se)| v.is_finite() && se.is_finite())
-    }
-
-    /// The four parameters' estimated deviations (δRm, δkw, ε, s − 1) and
-    /// standard errors, from the full fits, and the same from the
-    /// one-parameter fits (δRm with kw held, s − 1 with J held; each
-    /// beside λ where it is learned);
-    /// `targets` are the standard errors at which each is determined
-    /// ([`Self::targets`]).
-    fn fits(&self, d: &LearnerDesign, targets: &[f64; 4]) -> (Estimates4, Estimates4) {
-        let electrical = self.electrical_fit(d);
-        // km follows kw: δkm = km δkw / kw. The mechanical fit holds δkm
-        // where the baseline will have it: at the full electrical fit's
-        // δkw only if that fit is the one used (both its parameters
-        // determined, as `conclude` chooses), else at the datasheet's kw.
-        // An undetermined δkw held here would move s and J to make up
-        // for the torque km·Ī it wrongly adds, and the baseline would
-        // then pair them with the datasheet's km.
-        let kw_shift = electrical
-            .filter(|f| f.se[0] <= targets[0] && f.se[1] <= targets[1])
-            .map_or(0.0, |f| f.theta[1]);
-        let km_shift = d.params.km * kw_shift / d.params.kw;
-        let path_shift = electrical.map_or(0.0, |f| f.theta[2]);
-        let held = [(2, km_shift), (3, path_shift)];
-        let mechanical = solve(&self.data.mechanical, [0, 1], &held);
-        let pick = |f: Option<Fit<2>>, i: usize| f.map(|f| (f.theta[i], f.se[i]));
-        let pick3 = |f: Option<Fit<3>>, i: usize| f.map(|f| (f.theta[i], f.se[i]));
-        let full = [
-            pick3(electrical, 0),
-            pick3(electrical, 1),
-            pick(mechanical, 0),
-            pick(mechanical, 1),
-        ];
-        let e = &self.data.electrical;
-        let rm_only = d
-            .fit_input_path
-            .then(|| solve(e, [0, 2], &[]).map(|f| (f.theta[0], f.se[0])))
-            .flatten()
-            .or_else(|| solve(e, [0], &[]).map(|f| (f.theta[0], f.se[0])));
-        let load_only =
-            solve(&self.data.mechanical, [1], &[(3, path_shift)]).map(|f| (f.theta[0], f.se[0]));
-        (full, [rm_only, None, None, load_only])
-    }
-
-    /// The standard error at which each parameter is adequate (module docs),
-    /// in its own unit.
-    fn adequate_se(&self, d: &LearnerDesign) -> [f64; 4] {
-        let n = self.data.scale_n.max(1.0);
-        let [a2, current, speed, load2] = self.data.scale_sums.map(|s| s / n);
-        let r = d.config.resolution;
-        let min_r = d.min_resistance_ohm;
-        let min_t = d.min_torque_nm;
-        let p = &d.params;
-        [
-            r * min_r,
-            // kw moves km with it: its error is a resistance-like one on
-            // (17) and a torque km/kw·δkw·I on (18).
-            (r * min_r * current / speed.max(1e-9))
-                .min(r * min_t * p.kw / (p.km * current).max(1e-12)),
-            // ε and s − 1 are relative: J ε a_rms and (s − 1) M_rms are the
-            // torques they hide.
-            r * min_t / (d.params.j * a2.sqrt()).max(1e-12),
-            r * min_t / load2.sqrt().max(1e-12),
-        ]
-    }
-
-    /// Progress of commissioning in [0, 1] at the last check.
-    pub fn progress(&self) -> f64 {
-        self.progress
-    }
-
-    /// Every [`CHECK_EVERY_BLOCKS`] blocks (and at once after a change):
-    /// the progress, and the baseline if commissioning concludes now.
-    pub fn check(&mut self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
-        self.unchecked_blocks += 1;
-        if self.unchecked_blocks < CHECK_EVERY_BLOCKS && !self.changed {
-            return None;
-        }
-        self.unchecked_blocks = 0;
-        let targets = self.targets(d);
-        let (full, single) = self.fits(d, &targets);
-        self.progress = self.measure_progress(d, &full, &targets);
-        self.conclude(d, t_ns, &full, &single, &targets)
-    }
-
-    /// Progress of commissioning in [0, 1], from the full fits and the
-    /// parameters' target standard errors.
-    fn measure_progress(&self, d: &LearnerDesign, full: &Estimates4, target: &[f64; 4]) -> f64 {
-        let c = &d.config;
-        if self.data.elapsed_s >= c.max_window_s {
-            return 1.0;
-        }
-        let data = full
-            .iter()
-            .zip(target)
-            .map(|(fit, t)| fit.map_or(0.0, |(_, se)| (t / se).powi(2).min(1.0)))
-            .fold(1.0, f64::min);
-        (self.data.elapsed_s / c.min_window_s.max(1e-9))
-            .min(1.0)
-            .min(data)
-    }
-
-    /// The standard error at which each parameter is determined.
-    fn targets(&self, d: &LearnerDesign) -> [f64; 4] {
-        let adequate = self.adequate_se(d);
-        let mut out = adequate;
-        for (i, (t, a)) in out.iter_mut().zip(adequate).enumerate() {
-            // Rm and kw in their units; ε and s − 1 relative already.
-            let unit = if i < 2 {
-                Parameter::ALL[i].datasheet(&d.params)
-            } else {
-                1.0
-            };
-            *t = a.min(d.config.precision * unit);
-        }
-        out
-    }
-
-    /// The baseline if commissioning concludes now (module docs), at sample
-    /// time `t_ns`, from the full and one-parameter fits and the targets.
-    /// After a change ([`Self::changed`]) it concludes at once, on the data
-    /// before it.
-    fn conclude(
-        &self,
-        d: &LearnerDesign,
-        t_ns: i64,
-        full: &Estimates4,
-        single: &Estimates4,
-        targets: &[f64; 4],
-    ) -> Option<Baseline> {
-        let c = &d.config;
-        if !self.changed {
-            if self.data.elapsed_s < c.min_window_s {
-                return None;
-            }
-            let all_determined = full
-                .iter()
-                .zip(targets)
-                .all(|(f, t)| f.is_some_and(|(_, se)| se <= *t));
-            let timed_out = self.data.elapsed_s >= c.max_window_s;
-            if !all_determined && !timed_out {
-                return None;
-            }
-        }
-        let ok = |f: Option<(f64, f64)>, i: usize| f.filter(|(_, se)| *se <= targets[i]);
-        // Each group: its full fit if adequate, else its one-parameter fit.
-        let mut chosen: [Option<(f64, f64)>; 4] = [None; 4];
-        for group in [[0usize, 1], [2, 3]] {
-            if group.iter().all(|&i| ok(full[i], i).is_some()) {
-                for i in group {
-                    chosen[i] = full[i];
-                }
-            } else {
-                for i in group {
-                    chosen[i] = ok(single[i], i);
-                }
-            }
-        }
-        let p = &d.params;
-        let parameters = Parameter::ALL.map(|parameter| {
-            let i = parameter as usize;
-            let datasheet = parameter.datasheet(p);
-            let (learned, std_error, determined) = match chosen[i] {
-                Some((shift, se)) => {
-                    // ε and s − 1 are relative deviations.
-                    let scale = if i >= 2 { datasheet } else { 1.0 };
-                    (datasheet + shift * scale, se * scale, true)
-                }
-                None => (datasheet, f64::INFINITY, false),
-            };
-            let beyond =
-                determined && ((learned - datasheet) / datasheet).abs() > c.datasheet_tolerance;
-            LearnedParameter {
-                parameter,
-                datasheet,
-                learned,
-                std_error,
-                determined,
-                beyond_tolerance: beyond,
-                drift: 0.0,
-                drift_std_error: f64::INFINITY,
-            }
-        });
-        let mut baseline = Baseline::from_parameters(*p, parameters, t_ns, self.data.elapsed_s);
-        baseline.ended_by_change = self.changed;
-        Some(baseline)
-    }
-
-    /// The drift of each parameter relative to the model the learner runs
-    /// on (the commissioned one), in the parameter's unit, with standard
-    /// errors (None until the fit is determined).
-    pub fn drift(&self, d: &LearnerDesign) -> [Option<(f64, f64)>; 4] {
-        let (full, single) = self.fits(d, &self.targets(d));
-        let p = &d.params;
-        Parameter::ALL.map(|parameter| {
-            let i = parameter as usize;
-            let scale = if i >= 2 { parameter.datasheet(p) } else { 1.0 };
-            full[i]
-                .or(single[i])
-                .filter(|(v, se)| v.is_finite() && se.is_finite())
-                .map(|(v, se)| (v * scale, se * scale))
-        })
     }
 }

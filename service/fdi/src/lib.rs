@@ -88,7 +88,7 @@ mod tracking;
 pub use bank::{
     Bank, BankDesign, BankError, Detectable, Estimates, Output, RejectReason, Sample, SampleError,
 };
-pub use commissioning::{Baseline, LearnedParameter, Parameter};
+pub use commissioning::{Baseline, LearnedParameter, PARAMETERS, Parameter};
 pub use config::{
     BankConfig, CommissionMode, Commissioning, Detection, FaultEnvelope, FixedGain, Identification,
     InputPath, ObserverGains, SampleLimits, SlidingGain,

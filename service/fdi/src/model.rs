@@ -131,6 +131,19 @@ impl ThrusterParams {
         poly * self.rho * omega_rad_s.abs() * omega_rad_s * d2 * d2 * d
     }
 
+    /// The load torque's two parts, N·m: ρD⁵|ω|ω·k₁ (the load at zero
+    /// advance ratio) and ρD⁵|ω|ω·(k₂λ + k₃λ² + k₄λ³) (the advance ratio's
+    /// share). They sum to [`Self::load_torque`] up to rounding.
+    #[inline]
+    pub fn load_torque_parts(&self, omega_rad_s: f64, eta_m_s: f64) -> [f64; 2] {
+        let d = self.diameter;
+        let (lambda, _) = self.advance_ratio(omega_rad_s, eta_m_s);
+        let [k1, k2, k3, k4] = self.k;
+        let d2 = d * d;
+        let scale = self.rho * omega_rad_s.abs() * omega_rad_s * d2 * d2 * d;
+        [k1 * scale, lambda * (k2 + lambda * (k3 + lambda * k4)) * scale]
+    }
+
     /// The advance ratio λ = η/(ωD) clamped to ±[`MAX_ADVANCE_RATIO`], and
     /// whether it is inside the clamp (so that it moves with ω).
     #[inline]
@@ -292,6 +305,23 @@ mod tests {
         let file: File = toml::from_str(text).expect("parses");
         assert_eq!(file.thruster, ThrusterParams::PAPER);
         assert!(toml::from_str::<File>("[thruster]\nkv = 1.0\nbogus = 2.0").is_err());
+    }
+
+    #[test]
+    fn the_load_parts_sum_to_the_load_and_the_first_is_k1s() {
+        let p = ThrusterParams::PAPER;
+        for (omega, eta) in [(100.0_f64, 0.0), (80.0, 1.5), (-60.0, 2.0), (3.0, 2.0)] {
+            let [fixed, advance] = p.load_torque_parts(omega, eta);
+            let total = p.load_torque(omega, eta);
+            assert!((fixed + advance - total).abs() <= 1e-12 * total.abs(), "{omega} {eta}");
+            let only_k1 = ThrusterParams {
+                k: [p.k[0], 0.0, 0.0, 0.0],
+                ..p
+            };
+            let k1_load = only_k1.load_torque(omega, eta);
+            assert!((fixed - k1_load).abs() <= 1e-14 * k1_load.abs(), "{omega} {eta}");
+        }
+        assert_eq!(p.load_torque_parts(50.0, 0.0)[1], 0.0);
     }
 
     #[test]

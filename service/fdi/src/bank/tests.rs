@@ -173,7 +173,7 @@ fn the_commissioning_learner_is_small() {
     // change tests and clean points are boxed apart, while commissioning.
     let size = std::mem::size_of::<crate::commissioning::Learner>();
     println!("Learner: {size} bytes");
-    assert!(size <= 928, "Learner is {size} bytes");
+    assert!(size <= 1104, "Learner is {size} bytes");
 }
 
 #[test]

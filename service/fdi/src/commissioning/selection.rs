@@ -1,0 +1,280 @@
+//! Which fit of each group a baseline takes, and when commissioning
+//! concludes (the parent module's docs: excitation).
+
+use super::instrumental::{Fit, solve};
+use super::{Baseline, LearnedParameter, Learner, LearnerDesign, PARAMETERS, Parameter};
+
+/// A fit of one group's G parameters: the estimate and standard error of
+/// each free one, None for each held at the datasheet's (None as a whole:
+/// no fit).
+type GroupFit<const G: usize> = Option<[Option<(f64, f64)>; G]>;
+
+/// The electrical group's fits, preferred first: Rm and kw; Rm with kw
+/// held.
+type ElectricalFits = [GroupFit<2>; 2];
+
+/// The mechanical group's fits (ε, s₀ − 1, s_λ − 1), preferred first:
+/// all three; the load's two scales with J held; J and s₀ with s_λ held;
+/// s₀ alone. Where s_λ does not matter ([`Learner::advance_load_matters`])
+/// it is always held, and only the last two are tried.
+type MechanicalFits = [GroupFit<3>; 4];
+
+/// Copies a fit of regressors `free` into a group's estimates (a
+/// regressor past the group's, the input path's shift, is left out).
+fn spread<const P: usize, const G: usize>(fit: Option<Fit<P>>, free: [usize; P]) -> GroupFit<G> {
+    let fit = fit?;
+    let mut out = [None; G];
+    for (k, i) in free.into_iter().enumerate() {
+        if let Some(slot) = out.get_mut(i) {
+            *slot = Some((fit.theta[k], fit.se[k]));
+        }
+    }
+    Some(out)
+}
+
+/// A group's fit is used when every free parameter is determined.
+fn acceptable<const G: usize>(fit: &GroupFit<G>, targets: &[f64]) -> bool {
+    fit.is_some_and(|f| {
+        f.iter().any(Option::is_some)
+            && f.iter()
+                .zip(targets)
+                .all(|(e, t)| e.is_none_or(|(_, se)| se <= *t))
+    })
+}
+
+impl Learner {
+    /// The full electrical fit: δRm, δkw and, if learned, the input
+    /// path's shift (else held at 0: also when the input never moved, so
+    /// that its regressor is all zeros).
+    pub(super) fn electrical_fit(&self, d: &LearnerDesign) -> Option<Fit<3>> {
+        let e = &self.data.electrical;
+        d.fit_input_path
+            .then(|| solve(e, [0, 1, 2], &[]))
+            .flatten()
+            .or_else(|| solve(e, [0, 1], &[]).map(|f| f.with_third_held()))
+    }
+
+    /// The input path's shift λ_used − λ with its standard error, from the
+    /// full electrical fit (None: not learned or no fit).
+    pub fn input_path_shift(&self, d: &LearnerDesign) -> Option<(f64, f64)> {
+        let fit = self.electrical_fit(d).filter(|_| d.fit_input_path)?;
+        Some((fit.theta[2], fit.se[2])).filter(|(v, se)| v.is_finite() && se.is_finite())
+    }
+
+    /// Means of a², I, |ω| and the squares of the load's two parts.
+    fn scales(&self) -> [f64; 5] {
+        let n = self.data.scale_n.max(1.0);
+        self.data.scale_sums.map(|s| s / n)
+    }
+
+    /// The advance ratio's share of the load is large enough on these
+    /// data that an error of its scale within `datasheet_tolerance` could
+    /// hide `resolution` smallest torques; else s_λ is not learned (at a
+    /// vehicle held still its regressor is all zeros).
+    pub(super) fn advance_load_matters(&self, d: &LearnerDesign) -> bool {
+        let advance_rms = self.scales()[4].sqrt();
+        let c = &d.config;
+        c.datasheet_tolerance * advance_rms > c.resolution * d.min_torque_nm
+    }
+
+    /// Both groups' fits (module docs), with `targets` the standard errors
+    /// at which each parameter is determined ([`Self::targets`]).
+    fn fits(&self, d: &LearnerDesign, targets: &[f64; PARAMETERS]) -> (ElectricalFits, MechanicalFits) {
+        let electrical = self.electrical_fit(d);
+        let e = &self.data.electrical;
+        let rm_only = d
+            .fit_input_path
+            .then(|| spread(solve(e, [0, 2], &[]), [0, 2]))
+            .flatten()
+            .or_else(|| spread(solve(e, [0], &[]), [0]));
+        let electrical_fits = [spread(electrical, [0, 1, 2]), rm_only];
+        // km follows kw: δkm = km δkw / kw. The mechanical fit holds δkm
+        // where the baseline will have it: at the full electrical fit's
+        // δkw only if that fit is the one used (both its parameters
+        // determined, as `conclude` chooses), else at the datasheet's kw.
+        // An undetermined δkw held here would move the load and J to make
+        // up for the torque km·Ī it wrongly adds, and the baseline would
+        // then pair them with the datasheet's km.
+        let kw_shift = if acceptable(&electrical_fits[0], &targets[..2]) {
+            electrical.map_or(0.0, |f| f.theta[1])
+        } else {
+            0.0
+        };
+        let km_shift = d.params.km * kw_shift / d.params.kw;
+        let path_shift = electrical.map_or(0.0, |f| f.theta[2]);
+        let held = [(3, km_shift), (4, path_shift)];
+        let m = &self.data.mechanical;
+        let mechanical_fits = if self.advance_load_matters(d) {
+            [
+                spread(solve(m, [0, 1, 2], &held), [0, 1, 2]),
+                spread(solve(m, [1, 2], &held), [1, 2]),
+                spread(solve(m, [0, 1], &held), [0, 1]),
+                spread(solve(m, [1], &held), [1]),
+            ]
+        } else {
+            [
+                spread(solve(m, [0, 1], &held), [0, 1]),
+                spread(solve(m, [1], &held), [1]),
+                None,
+                None,
+            ]
+        };
+        (electrical_fits, mechanical_fits)
+    }
+
+    /// The standard error at which each parameter is determined (module
+    /// docs), in its own unit (relative for J and the load scales): the
+    /// smaller of what would hide `resolution` smallest faults and
+    /// `precision` of its value (of the load at zero advance ratio, for
+    /// the load's scales).
+    fn targets(&self, d: &LearnerDesign) -> [f64; PARAMETERS] {
+        let [a2, current, speed, fixed2, advance2] = self.scales();
+        let c = &d.config;
+        let (min_r, min_t) = (c.resolution * d.min_resistance_ohm, c.resolution * d.min_torque_nm);
+        let p = &d.params;
+        let fixed = fixed2.sqrt();
+        [
+            min_r.min(c.precision * p.rm),
+            // kw moves km with it: its error is a resistance-like one on
+            // (17) and a torque km/kw·δkw·I on (18).
+            (min_r * current / speed.max(1e-9))
+                .min(min_t * p.kw / (p.km * current).max(1e-12))
+                .min(c.precision * p.kw),
+            // ε and the scales are relative: J ε a_rms and (s − 1) M_rms
+            // are the torques they hide.
+            (min_t / (p.j * a2.sqrt()).max(1e-12)).min(c.precision),
+            (min_t / fixed.max(1e-12)).min(c.precision),
+            min_t.min(c.precision * fixed) / advance2.sqrt().max(1e-12),
+        ]
+    }
+
+    /// Progress of commissioning in [0, 1] at the last check.
+    pub fn progress(&self) -> f64 {
+        self.progress
+    }
+
+    /// Every [`super::CHECK_EVERY_BLOCKS`] blocks (and at once after a
+    /// change): the progress, and the baseline if commissioning concludes
+    /// now.
+    pub fn check(&mut self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
+        self.unchecked_blocks += 1;
+        if self.unchecked_blocks < super::CHECK_EVERY_BLOCKS && !self.changed {
+            return None;
+        }
+        self.unchecked_blocks = 0;
+        let targets = self.targets(d);
+        let (electrical, mechanical) = self.fits(d, &targets);
+        self.progress = self.measure_progress(d, &electrical[0], &mechanical[0], &targets);
+        self.conclude(d, t_ns, &electrical, &mechanical, &targets)
+    }
+
+    /// Progress of commissioning in [0, 1], from each group's preferred
+    /// fit and the parameters' target standard errors.
+    fn measure_progress(
+        &self,
+        d: &LearnerDesign,
+        electrical: &GroupFit<2>,
+        mechanical: &GroupFit<3>,
+        targets: &[f64; PARAMETERS],
+    ) -> f64 {
+        let c = &d.config;
+        if self.data.elapsed_s >= c.max_window_s {
+            return 1.0;
+        }
+        let group = |fit: Option<&[Option<(f64, f64)>]>, targets: &[f64]| {
+            fit.map_or(0.0, |f| {
+                f.iter()
+                    .zip(targets)
+                    .filter_map(|(e, t)| e.map(|(_, se)| (t / se).powi(2).min(1.0)))
+                    .fold(1.0, f64::min)
+            })
+        };
+        let data = group(electrical.as_ref().map(|f| &f[..]), &targets[..2])
+            .min(group(mechanical.as_ref().map(|f| &f[..]), &targets[2..]));
+        (self.data.elapsed_s / c.min_window_s.max(1e-9))
+            .min(1.0)
+            .min(data)
+    }
+
+    /// The baseline if commissioning concludes now (module docs), at sample
+    /// time `t_ns`, from the groups' fits and the targets. After a change
+    /// ([`Self::changed`]) it concludes at once, on the data before it.
+    fn conclude(
+        &self,
+        d: &LearnerDesign,
+        t_ns: i64,
+        electrical: &ElectricalFits,
+        mechanical: &MechanicalFits,
+        targets: &[f64; PARAMETERS],
+    ) -> Option<Baseline> {
+        let c = &d.config;
+        if !self.changed {
+            if self.data.elapsed_s < c.min_window_s {
+                return None;
+            }
+            let preferred = acceptable(&electrical[0], &targets[..2])
+                && acceptable(&mechanical[0], &targets[2..]);
+            if !preferred && self.data.elapsed_s < c.max_window_s {
+                return None;
+            }
+        }
+        // Each group: its first fit whose free parameters are determined.
+        let first = |fits: &[GroupFit<2>]| fits.iter().find(|f| acceptable(f, &targets[..2])).copied().flatten();
+        let [rm, kw] = first(electrical).unwrap_or([None; 2]);
+        let [j, fixed, advance] = mechanical
+            .iter()
+            .find(|f| acceptable(f, &targets[2..]))
+            .copied()
+            .flatten()
+            .unwrap_or([None; 3]);
+        let chosen = [rm, kw, j, fixed, advance];
+        let p = &d.params;
+        let parameters = Parameter::ALL.map(|parameter| {
+            let datasheet = parameter.datasheet(p);
+            let (learned, std_error, determined) = match chosen[parameter as usize] {
+                Some((shift, se)) => {
+                    let scale = if parameter.relative() { datasheet } else { 1.0 };
+                    (datasheet + shift * scale, se * scale, true)
+                }
+                None => (datasheet, f64::INFINITY, false),
+            };
+            let beyond =
+                determined && ((learned - datasheet) / datasheet).abs() > c.datasheet_tolerance;
+            LearnedParameter {
+                parameter,
+                datasheet,
+                learned,
+                std_error,
+                determined,
+                beyond_tolerance: beyond,
+                drift: 0.0,
+                drift_std_error: f64::INFINITY,
+            }
+        });
+        let mut baseline = Baseline::from_parameters(*p, parameters, t_ns, self.data.elapsed_s);
+        baseline.ended_by_change = self.changed;
+        Some(baseline)
+    }
+
+    /// The drift of each parameter relative to the model the learner runs
+    /// on (the commissioned one), in the parameter's unit, with standard
+    /// errors (None until a fit has it): from its group's first fit that
+    /// has it free.
+    pub fn drift(&self, d: &LearnerDesign) -> [Option<(f64, f64)>; PARAMETERS] {
+        let (electrical, mechanical) = self.fits(d, &self.targets(d));
+        let estimates: [Option<(f64, f64)>; PARAMETERS] = std::array::from_fn(|i| {
+            if i < 2 {
+                electrical.iter().flatten().find_map(|f| f[i])
+            } else {
+                mechanical.iter().flatten().find_map(|f| f[i - 2])
+            }
+        });
+        let p = &d.params;
+        Parameter::ALL.map(|parameter| {
+            let scale = if parameter.relative() { parameter.datasheet(p) } else { 1.0 };
+            estimates[parameter as usize]
+                .filter(|(v, se)| v.is_finite() && se.is_finite())
+                .map(|(v, se)| (v * scale, se * scale))
+        })
+    }
+}
