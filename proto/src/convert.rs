@@ -366,7 +366,10 @@ mod tests {
         wire.parameters.retain(|w| w.name != "advance_load_scale");
         let back = baseline_from_wire(&wire, &p).expect("restored");
         for (k, datasheet) in back.commissioned.k.iter().zip(p.k) {
-            assert!((k - 1.04 * datasheet).abs() <= 1e-15, "{k} against {datasheet}");
+            assert!(
+                (k - 1.04 * datasheet).abs() <= 1e-15,
+                "{k} against {datasheet}"
+            );
         }
         let advance = back.parameters[Parameter::AdvanceLoadScale as usize];
         assert_eq!(advance.parameter, Parameter::AdvanceLoadScale);

@@ -353,19 +353,19 @@ impl Learner {
             .flatten();
         let e = electrical.and_then(|(x, y)| z(fit?.predict(x), y));
         let m = mechanical.and_then(|(x, y)| {
-            let kw = fit.map_or(0.0, |f| f.theta[1]);
-            let km = d.params.km * kw / d.params.kw;
-            let shift = fit.map_or(0.0, |f| f.theta[2]);
-            let held = [(3, km), (4, shift)];
+            let held = selection::held_in_mechanical(d, fit, &self.targets(d));
             let sums = &self.data.mechanical;
-            // s_λ where it matters and the data have it, else held at 1.
+            // s_λ where it matters and the data have it to within the
+            // tolerance, else held at 1 (a weakly instrumented fit's
+            // errors are not its standard errors).
             let (value, variance) = self
                 .advance_load_matters(d)
                 .then(|| solve(sums, [0, 1, 2], &held))
                 .flatten()
+                .filter(|f| f.se[2] <= d.config.datasheet_tolerance)
                 .map(|f| f.predict([x[0], x[1], x[2]]))
                 .or_else(|| Some(solve(sums, [0, 1], &held)?.predict([x[0], x[1]])))?;
-            z((value + km * x[3] + shift * x[4], variance), y)
+            z((value + held[0].1 * x[3] + held[1].1 * x[4], variance), y)
         });
         [e, m]
     }
@@ -434,6 +434,11 @@ impl Learner {
             return;
         }
         let a = (block.speed - older.speed) / span;
+        // Its instrument skips the block before: that block's last sample
+        // starts the middle block's first interval, so its speed noise is
+        // in both a and the innovation (at one sample per block, J's fit
+        // was that shared noise: ε ≈ −0.9 on a steady input).
+        let a_z = (block.speed - oldest.speed) / (span + back);
         let p = &d.params;
         let keep = if self.memory_s.is_finite() {
             (-middle.duration_s / self.memory_s).exp()
@@ -458,7 +463,7 @@ impl Learner {
             let r = d.r17;
             [r * (-current / p.lm), r * (-speed / p.lm), input_path[0]]
         };
-        let mechanical_x = |[fixed, advance]: [f64; 2], current: f64| {
+        let mechanical_x = |a: f64, [fixed, advance]: [f64; 2], current: f64| {
             let r = d.r18;
             [
                 r * -a,
@@ -473,8 +478,12 @@ impl Learner {
             (electrical_x(current_z, speed_z), x, middle.innovation[0])
         });
         let mechanical = middle.fresh[1].then(|| {
-            let x = mechanical_x(load, middle.current);
-            (mechanical_x(load_z, current_z), x, middle.innovation[1])
+            let x = mechanical_x(a, load, middle.current);
+            (
+                mechanical_x(a_z, load_z, current_z),
+                x,
+                middle.innovation[1],
+            )
         });
         let [ze, zm] = self.prediction_errors(
             d,

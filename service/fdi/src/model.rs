@@ -141,7 +141,10 @@ impl ThrusterParams {
         let [k1, k2, k3, k4] = self.k;
         let d2 = d * d;
         let scale = self.rho * omega_rad_s.abs() * omega_rad_s * d2 * d2 * d;
-        [k1 * scale, lambda * (k2 + lambda * (k3 + lambda * k4)) * scale]
+        [
+            k1 * scale,
+            lambda * (k2 + lambda * (k3 + lambda * k4)) * scale,
+        ]
     }
 
     /// The advance ratio λ = η/(ωD) clamped to ±[`MAX_ADVANCE_RATIO`], and
@@ -313,13 +316,19 @@ mod tests {
         for (omega, eta) in [(100.0_f64, 0.0), (80.0, 1.5), (-60.0, 2.0), (3.0, 2.0)] {
             let [fixed, advance] = p.load_torque_parts(omega, eta);
             let total = p.load_torque(omega, eta);
-            assert!((fixed + advance - total).abs() <= 1e-12 * total.abs(), "{omega} {eta}");
+            assert!(
+                (fixed + advance - total).abs() <= 1e-12 * total.abs(),
+                "{omega} {eta}"
+            );
             let only_k1 = ThrusterParams {
                 k: [p.k[0], 0.0, 0.0, 0.0],
                 ..p
             };
             let k1_load = only_k1.load_torque(omega, eta);
-            assert!((fixed - k1_load).abs() <= 1e-14 * k1_load.abs(), "{omega} {eta}");
+            assert!(
+                (fixed - k1_load).abs() <= 1e-14 * k1_load.abs(),
+                "{omega} {eta}"
+            );
         }
         assert_eq!(p.load_torque_parts(50.0, 0.0)[1], 0.0);
     }

@@ -42,6 +42,27 @@ fn acceptable<const G: usize>(fit: &GroupFit<G>, targets: &[f64]) -> bool {
     })
 }
 
+/// What the mechanical fit holds, from the full electrical fit: δkm
+/// (regressor 3) and the input path's shift (4). km follows kw:
+/// δkm = km δkw / kw, held where the baseline will have it: at the fit's
+/// δkw only if that fit is the one used (both its parameters determined,
+/// as `conclude` chooses), else at the datasheet's kw. An undetermined δkw
+/// held here would move the load and J to make up for the torque km·Ī it
+/// wrongly adds (and the change test would see the vehicle's speed
+/// changing as a change of the data).
+pub(super) fn held_in_mechanical(
+    d: &LearnerDesign,
+    electrical: Option<Fit<3>>,
+    targets: &[f64; PARAMETERS],
+) -> [(usize, f64); 2] {
+    let kw_shift = electrical
+        .filter(|f| f.se[0] <= targets[0] && f.se[1] <= targets[1])
+        .map_or(0.0, |f| f.theta[1]);
+    let km_shift = d.params.km * kw_shift / d.params.kw;
+    let path_shift = electrical.map_or(0.0, |f| f.theta[2]);
+    [(3, km_shift), (4, path_shift)]
+}
+
 impl Learner {
     /// The full electrical fit: δRm, δkw and, if learned, the input
     /// path's shift (else held at 0: also when the input never moved, so
@@ -79,7 +100,11 @@ impl Learner {
 
     /// Both groups' fits (module docs), with `targets` the standard errors
     /// at which each parameter is determined ([`Self::targets`]).
-    fn fits(&self, d: &LearnerDesign, targets: &[f64; PARAMETERS]) -> (ElectricalFits, MechanicalFits) {
+    fn fits(
+        &self,
+        d: &LearnerDesign,
+        targets: &[f64; PARAMETERS],
+    ) -> (ElectricalFits, MechanicalFits) {
         let electrical = self.electrical_fit(d);
         let e = &self.data.electrical;
         let rm_only = d
@@ -88,21 +113,7 @@ impl Learner {
             .flatten()
             .or_else(|| spread(solve(e, [0], &[]), [0]));
         let electrical_fits = [spread(electrical, [0, 1, 2]), rm_only];
-        // km follows kw: δkm = km δkw / kw. The mechanical fit holds δkm
-        // where the baseline will have it: at the full electrical fit's
-        // δkw only if that fit is the one used (both its parameters
-        // determined, as `conclude` chooses), else at the datasheet's kw.
-        // An undetermined δkw held here would move the load and J to make
-        // up for the torque km·Ī it wrongly adds, and the baseline would
-        // then pair them with the datasheet's km.
-        let kw_shift = if acceptable(&electrical_fits[0], &targets[..2]) {
-            electrical.map_or(0.0, |f| f.theta[1])
-        } else {
-            0.0
-        };
-        let km_shift = d.params.km * kw_shift / d.params.kw;
-        let path_shift = electrical.map_or(0.0, |f| f.theta[2]);
-        let held = [(3, km_shift), (4, path_shift)];
+        let held = held_in_mechanical(d, electrical, targets);
         let m = &self.data.mechanical;
         let mechanical_fits = if self.advance_load_matters(d) {
             [
@@ -127,10 +138,13 @@ impl Learner {
     /// smaller of what would hide `resolution` smallest faults and
     /// `precision` of its value (of the load at zero advance ratio, for
     /// the load's scales).
-    fn targets(&self, d: &LearnerDesign) -> [f64; PARAMETERS] {
+    pub(super) fn targets(&self, d: &LearnerDesign) -> [f64; PARAMETERS] {
         let [a2, current, speed, fixed2, advance2] = self.scales();
         let c = &d.config;
-        let (min_r, min_t) = (c.resolution * d.min_resistance_ohm, c.resolution * d.min_torque_nm);
+        let (min_r, min_t) = (
+            c.resolution * d.min_resistance_ohm,
+            c.resolution * d.min_torque_nm,
+        );
         let p = &d.params;
         let fixed = fixed2.sqrt();
         [
@@ -219,7 +233,12 @@ impl Learner {
             }
         }
         // Each group: its first fit whose free parameters are determined.
-        let first = |fits: &[GroupFit<2>]| fits.iter().find(|f| acceptable(f, &targets[..2])).copied().flatten();
+        let first = |fits: &[GroupFit<2>]| {
+            fits.iter()
+                .find(|f| acceptable(f, &targets[..2]))
+                .copied()
+                .flatten()
+        };
         let [rm, kw] = first(electrical).unwrap_or([None; 2]);
         let [j, fixed, advance] = mechanical
             .iter()
@@ -271,7 +290,11 @@ impl Learner {
         });
         let p = &d.params;
         Parameter::ALL.map(|parameter| {
-            let scale = if parameter.relative() { parameter.datasheet(p) } else { 1.0 };
+            let scale = if parameter.relative() {
+                parameter.datasheet(p)
+            } else {
+                1.0
+            };
             estimates[parameter as usize]
                 .filter(|(v, se)| v.is_finite() && se.is_finite())
                 .map(|(v, se)| (v * scale, se * scale))
