@@ -275,7 +275,7 @@ vehicles = []                 # only these vehicle ids or globs, e.g. ["auv-1*"]
 lease_s = 3.0                 # in a group: this instance's link lease; silent for this long, it is taken as gone
 handover_timeout_s = 2.0      # a new owner waits this long for the old one's handover, then uses its replica
 
-# Each bank first learns its thruster's own baseline (Rm, kw, J, load scale)
+# Each bank first learns its thruster's own baseline (Rm, kw, J, two load scales)
 # from its data, then diagnoses against it. A model file's own
 # [commissioning] section wins over this one.
 [commissioning]

@@ -5,14 +5,16 @@
 //! # What the data determine
 //!
 //! The bank runs on the datasheet model. If the plant's parameters differ
-//! (Rm + δRm, kw + δkw, J(1 + ε), a load s·M(ω, η), km + δkm), model (17)'s
+//! (Rm + δRm, kw + δkw, J(1 + ε), a load s₀·M₀ + s_λ·M_λ, km + δkm),
+//! with M₀ = ρD⁵|ω|ω k₁ and M_λ = ρD⁵|ω|ω (k₂λ + k₃λ² + k₄λ³) the two
+//! parts of the load M(ω, η) of (16) at the advance ratio λ, model (17)'s
 //! innovation is the weighted mean over the interval of the forcing the
 //! model misses, so that over a block (bars: block means, a the shaft's
 //! acceleration)
 //!
 //! ```text
 //! q₁₇ = r*₁ · (−δRm Ī − δkw ω̄) / Lm
-//! q₁₈ = r*₀ · (−ε a − (s − 1) M̄/J + δkm Ī/J)
+//! q₁₈ = r*₀ · (−ε a − (s₀ − 1) M̄₀/J − (s_λ − 1) M̄_λ/J + δkm Ī/J)
 //! ```
 //!
 //! with r* the models' R* entries. Of model (16) the data determine ratios
@@ -23,25 +25,30 @@
 //! * **Rm** and **kw** (ku anchors the scale; Lm is not learned: the
 //!   electrical time constant Lm/Rm ≈ 0.4 ms is below the sample interval,
 //!   so Lm İ hardly enters the data);
-//! * **J** and the **load scale** s (all of k₁..k₄ times s: the data cannot
-//!   tell the polynomial's terms apart at the small advance ratios of
-//!   normal running); km follows kw (both are the motor's flux,
+//! * **J** and the **load scales** s₀ (of k₁) and s_λ (of k₂..k₄: M₀ goes
+//!   as ω², M_λ as |ω|η, so a moving vehicle tells them apart, but not
+//!   k₂..k₄ from each other at the small advance ratios of normal running;
+//!   s_λ is learned only where M_λ matters,
+//!   `Learner::advance_load_matters`); km follows kw (both are the motor's flux,
 //!   km/kw stays as in the datasheet); kv is not learned (kv ω is ~0.3 % of
-//!   the load at speed, inseparable from it).
+//!   the load at speed).
 //!
 //! # Excitation
 //!
 //! A parameter is *determined* when its standard error is at most
 //! `resolution` smallest faults of the kind it could hide (Rm: R̃; kw: the
 //! R̃ with the same effect at the mean operating point, and the torque
-//! km/kw·δkw·I its km carries; J: the torque J·a_rms; s: the torque M_rms) and its relative error at most
-//! `precision`. Commissioning concludes after `min_window_s` once every
-//! parameter is determined, or at `max_window_s` with each group
-//! (electrical, mechanical) from its full fit if both are determined, else
-//! from a one-parameter fit (Rm with kw held; s with J held) if that is,
-//! else the datasheet's: a steady input determines Rm·I + kw·ω only (Rm
-//! then carries kw's share at that point), and a steady speed no
-//! acceleration (J stays the datasheet's).
+//! km/kw·δkw·I its km carries; J: the torque J·a_rms; s₀ and s_λ: the
+//! torques M₀,rms and M_λ,rms) and its relative error at most `precision`
+//! (of the load at zero advance ratio, for both scales). Commissioning
+//! concludes after `min_window_s` once every parameter is determined, or
+//! at `max_window_s` with each group from its first fit whose free
+//! parameters are all determined (`selection`): electrical, Rm and kw,
+//! else Rm with kw held; mechanical, J, s₀ and s_λ, else the two scales
+//! with J held, else J and s₀ with s_λ held, else s₀ alone. What no fit
+//! determines keeps the datasheet's value: a steady input determines
+//! Rm·I + kw·ω only (Rm then carries kw's share at that point), and a
+//! steady speed no acceleration (J stays the datasheet's).
 //!
 //! # Faults are not learned
 //!
