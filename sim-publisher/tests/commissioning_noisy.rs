@@ -4,7 +4,7 @@
 //! still commissioning (default configuration, dynamic input and vehicle
 //! speed, the other thruster).
 
-use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind};
+use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Parameter};
 use fleetdiag_sim::paper::score_run;
 use fleetdiag_sim::scenario::{FaultSpec, Noise};
 use fleetdiag_sim::telemetry::{OTHER_THRUSTER, healthy_run};
@@ -117,5 +117,50 @@ fn healthy_noisy_commissioning_is_not_ended_by_change() {
                 assert!(alarms.is_empty(), "{what}: {alarms:?}");
             }
         }
+    }
+}
+
+/// A motor whose flux is 5% above its datasheet (kw and km), with J and Rm
+/// 5% high, under ten times the light noise: after the longest window kw's
+/// standard error is still above its target (about 2.5 times at 1 kHz), but
+/// its estimate is hundreds of standard errors from the datasheet's. It is
+/// used, not the datasheet's value the data refute: with kw held at the
+/// datasheet, Rm took kw's share at the mean operating point, and the same
+/// runs raised 7 (1 kHz) and 3 (100 Hz) `detected` states in 25 s.
+#[test]
+fn a_significant_estimate_beats_the_datasheet_at_the_longest_window() {
+    let datasheet = fleetdiag_fdi::ThrusterParams::PAPER;
+    let mut plant = datasheet;
+    plant.kw *= 1.05;
+    plant.km *= 1.05;
+    plant.j *= 1.05;
+    plant.rm *= 1.05;
+    for rate_hz in [1000.0, 100.0] {
+        let mut run = healthy_run(plant, rate_hz, 90.0, TEN_TIMES, 800);
+        run.params = plant;
+        let mut bank = Bank::new(datasheet, BankConfig::default()).expect("bank");
+        let (mut ended, mut alarms) = (None, Vec::new());
+        run.simulate(|rec| {
+            let Ok(out) = bank.step(&rec.sample) else {
+                return;
+            };
+            let Some(t) = out.transition else {
+                return;
+            };
+            if t.from == DiagnosisState::Commissioning {
+                ended = bank.baseline().map(|b| (rec.t_s, b.parameters));
+            } else if t.to.is_active() {
+                alarms.push((rec.t_s, t.to));
+            }
+        });
+        let what = format!("{rate_hz} Hz");
+        let (at_s, parameters) = ended.expect("commissioning ended in 90 s");
+        let kw = parameters[Parameter::BackEmf as usize];
+        let rm = parameters[Parameter::ArmatureResistance as usize];
+        println!("{what}: ended at {at_s:.2} s, kw {kw:?}, alarms {alarms:?}");
+        assert!(kw.determined, "{what}: {kw:?}");
+        assert!((kw.deviation() - 0.05).abs() < 0.002, "{what}: {kw:?}");
+        assert!((rm.deviation() - 0.05).abs() < 0.002, "{what}: {rm:?}");
+        assert!(alarms.is_empty(), "{what}: {alarms:?}");
     }
 }

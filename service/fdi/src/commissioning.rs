@@ -48,7 +48,15 @@
 //! with J held, else J and s₀ with s_λ held, else s₀ alone. What no fit
 //! determines keeps the datasheet's value: a steady input determines
 //! Rm·I + kw·ω only (Rm then carries kw's share at that point), and a
-//! steady speed no acceleration (J stays the datasheet's).
+//! steady speed no acceleration (J stays the datasheet's). At that end
+//! (`max_window_s`, or a change) a full fit's estimate also counts as
+//! determined when it lies at least 4 standard errors from the datasheet's
+//! value and its standard error is within a tenth of `datasheet_tolerance`:
+//! the data then show the datasheet to be further off than the estimate
+//! can be (under ten times the light noise kw's standard error stayed
+//! above its target after 60 s, while a 5% flux error was 240 of them).
+//! Only a full fit: one that holds a parameter the data do not determine
+//! is biased by it beyond its standard errors.
 //!
 //! # Faults are not learned
 //!
@@ -360,7 +368,7 @@ impl Learner {
             .flatten();
         let e = electrical.and_then(|(x, y)| z(fit?.predict(x), y));
         let m = mechanical.and_then(|(x, y)| {
-            let held = selection::held_in_mechanical(d, fit, &self.targets(d));
+            let held = selection::held_in_mechanical(d, fit, &self.determination(d));
             let sums = &self.data.mechanical;
             // s_λ where it matters and the data have it to within the
             // tolerance, else held at 1 (a weakly instrumented fit's

@@ -32,13 +32,51 @@ fn spread<const P: usize, const G: usize>(fit: Option<Fit<P>>, free: [usize; P])
     Some(out)
 }
 
-/// A group's fit is used when every free parameter is determined.
-fn acceptable<const G: usize>(fit: &GroupFit<G>, targets: &[f64]) -> bool {
+/// An estimate this many standard errors from the datasheet's value is
+/// significant.
+const SIGNIFICANT: f64 = 4.0;
+
+/// When the data determine a parameter (module docs: excitation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Determination {
+    /// The standard error at which each parameter is determined.
+    pub targets: [f64; PARAMETERS],
+    /// At the end of commissioning (its longest window, or a change): the
+    /// standard error below which an estimate [`SIGNIFICANT`] of its own
+    /// standard errors from the datasheet's value is used all the same
+    /// (the data show the datasheet to be off by more than the estimate
+    /// is). None while commissioning runs.
+    significant_within: Option<[f64; PARAMETERS]>,
+}
+
+impl Determination {
+    /// Its targets alone: for a fit that holds a parameter the data do not
+    /// determine (what it holds biases the others by more than their
+    /// standard errors say, so their significance means nothing).
+    fn strict(&self) -> Self {
+        Self {
+            significant_within: None,
+            ..*self
+        }
+    }
+
+    /// Whether estimate `(deviation, se)` of parameter `i` is determined.
+    fn determines(&self, i: usize, (deviation, se): (f64, f64)) -> bool {
+        se <= self.targets[i]
+            || self
+                .significant_within
+                .is_some_and(|within| se <= within[i] && deviation.abs() >= SIGNIFICANT * se)
+    }
+}
+
+/// A group's fit is used when every free parameter is determined; the
+/// group's first parameter is `first` of [`Parameter::ALL`].
+fn acceptable<const G: usize>(fit: &GroupFit<G>, det: &Determination, first: usize) -> bool {
     fit.is_some_and(|f| {
         f.iter().any(Option::is_some)
             && f.iter()
-                .zip(targets)
-                .all(|(e, t)| e.is_none_or(|(_, se)| se <= *t))
+                .enumerate()
+                .all(|(k, e)| e.is_none_or(|e| det.determines(first + k, e)))
     })
 }
 
@@ -53,10 +91,10 @@ fn acceptable<const G: usize>(fit: &GroupFit<G>, targets: &[f64]) -> bool {
 pub(super) fn held_in_mechanical(
     d: &LearnerDesign,
     electrical: Option<Fit<3>>,
-    targets: &[f64; PARAMETERS],
+    det: &Determination,
 ) -> [(usize, f64); 2] {
     let kw_shift = electrical
-        .filter(|f| f.se[0] <= targets[0] && f.se[1] <= targets[1])
+        .filter(|f| acceptable::<2>(&spread(Some(*f), [0, 1, 2]), det, 0))
         .map_or(0.0, |f| f.theta[1]);
     let km_shift = d.params.km * kw_shift / d.params.kw;
     let path_shift = electrical.map_or(0.0, |f| f.theta[2]);
@@ -98,13 +136,9 @@ impl Learner {
         c.datasheet_tolerance * advance_rms > c.resolution * d.min_torque_nm
     }
 
-    /// Both groups' fits (module docs), with `targets` the standard errors
-    /// at which each parameter is determined ([`Self::targets`]).
-    fn fits(
-        &self,
-        d: &LearnerDesign,
-        targets: &[f64; PARAMETERS],
-    ) -> (ElectricalFits, MechanicalFits) {
+    /// Both groups' fits (module docs), with `det` what determines a
+    /// parameter ([`Self::determination`]).
+    fn fits(&self, d: &LearnerDesign, det: &Determination) -> (ElectricalFits, MechanicalFits) {
         let electrical = self.electrical_fit(d);
         let e = &self.data.electrical;
         let rm_only = d
@@ -113,7 +147,7 @@ impl Learner {
             .flatten()
             .or_else(|| spread(solve(e, [0], &[]), [0]));
         let electrical_fits = [spread(electrical, [0, 1, 2]), rm_only];
-        let held = held_in_mechanical(d, electrical, targets);
+        let held = held_in_mechanical(d, electrical, det);
         let m = &self.data.mechanical;
         let mechanical_fits = if self.advance_load_matters(d) {
             [
@@ -138,7 +172,7 @@ impl Learner {
     /// smaller of what would hide `resolution` smallest faults and
     /// `precision` of its value (of the load at zero advance ratio, for
     /// the load's scales).
-    pub(super) fn targets(&self, d: &LearnerDesign) -> [f64; PARAMETERS] {
+    fn targets(&self, d: &LearnerDesign) -> [f64; PARAMETERS] {
         let [a2, current, speed, fixed2, advance2] = self.scales();
         let c = &d.config;
         let (min_r, min_t) = (
@@ -162,6 +196,28 @@ impl Learner {
         ]
     }
 
+    /// What determines a parameter now: its target standard error, and at
+    /// the end of commissioning ([`Self::changed`], or `max_window_s` of
+    /// data) also a significant estimate within a tenth of
+    /// `datasheet_tolerance`.
+    pub(super) fn determination(&self, d: &LearnerDesign) -> Determination {
+        let c = &d.config;
+        let ending = self.changed || self.data.elapsed_s >= c.max_window_s;
+        Determination {
+            targets: self.targets(d),
+            significant_within: ending.then(|| {
+                Parameter::ALL.map(|p| {
+                    let unit = if p.relative() {
+                        1.0
+                    } else {
+                        p.datasheet(&d.params)
+                    };
+                    0.1 * c.datasheet_tolerance * unit
+                })
+            }),
+        }
+    }
+
     /// Progress of commissioning in [0, 1] at the last check.
     pub fn progress(&self) -> f64 {
         self.progress
@@ -176,10 +232,10 @@ impl Learner {
             return None;
         }
         self.unchecked_blocks = 0;
-        let targets = self.targets(d);
-        let (electrical, mechanical) = self.fits(d, &targets);
-        self.progress = self.measure_progress(d, &electrical[0], &mechanical[0], &targets);
-        self.conclude(d, t_ns, &electrical, &mechanical, &targets)
+        let det = self.determination(d);
+        let (electrical, mechanical) = self.fits(d, &det);
+        self.progress = self.measure_progress(d, &electrical[0], &mechanical[0], &det.targets);
+        self.conclude(d, t_ns, &electrical, &mechanical, &det)
     }
 
     /// Progress of commissioning in [0, 1], from each group's preferred
@@ -219,32 +275,30 @@ impl Learner {
         t_ns: i64,
         electrical: &ElectricalFits,
         mechanical: &MechanicalFits,
-        targets: &[f64; PARAMETERS],
+        det: &Determination,
     ) -> Option<Baseline> {
         let c = &d.config;
         if !self.changed {
             if self.data.elapsed_s < c.min_window_s {
                 return None;
             }
-            let preferred = acceptable(&electrical[0], &targets[..2])
-                && acceptable(&mechanical[0], &targets[2..]);
+            let preferred =
+                acceptable(&electrical[0], det, 0) && acceptable(&mechanical[0], det, 2);
             if !preferred && self.data.elapsed_s < c.max_window_s {
                 return None;
             }
         }
-        // Each group: its first fit whose free parameters are determined.
-        let first = |fits: &[GroupFit<2>]| {
-            fits.iter()
-                .find(|f| acceptable(f, &targets[..2]))
-                .copied()
-                .flatten()
-        };
-        let [rm, kw] = first(electrical).unwrap_or([None; 2]);
-        let [j, fixed, advance] = mechanical
-            .iter()
-            .find(|f| acceptable(f, &targets[2..]))
-            .copied()
-            .flatten()
+        // Each group: its first fit whose free parameters are determined
+        // (a significant estimate counts in its full fit only).
+        let strict = det.strict();
+        let judge = |k: usize| if k == 0 { det } else { &strict };
+        let [rm, kw] = (electrical.iter().enumerate())
+            .find(|(k, f)| acceptable(f, judge(*k), 0))
+            .and_then(|(_, f)| *f)
+            .unwrap_or([None; 2]);
+        let [j, fixed, advance] = (mechanical.iter().enumerate())
+            .find(|(k, f)| acceptable(f, judge(*k), 2))
+            .and_then(|(_, f)| *f)
             .unwrap_or([None; 3]);
         let chosen = [rm, kw, j, fixed, advance];
         let p = &d.params;
@@ -280,7 +334,7 @@ impl Learner {
     /// errors (None until a fit has it): from its group's first fit that
     /// has it free.
     pub fn drift(&self, d: &LearnerDesign) -> [Option<(f64, f64)>; PARAMETERS] {
-        let (electrical, mechanical) = self.fits(d, &self.targets(d));
+        let (electrical, mechanical) = self.fits(d, &self.determination(d));
         let estimates: [Option<(f64, f64)>; PARAMETERS] = std::array::from_fn(|i| {
             if i < 2 {
                 electrical.iter().flatten().find_map(|f| f[i])
