@@ -141,10 +141,15 @@ impl Parameter {
         }
     }
 
-    /// Learned as a relative deviation (J and the load scales), not in its
-    /// own unit.
-    fn relative(self) -> bool {
-        (self as usize) >= Parameter::Inertia as usize
+    /// One unit of the deviation it is learned as, in its own unit: the
+    /// datasheet's value for J and the load scales (learned relative),
+    /// 1 for Rm and kw (learned in their units).
+    fn deviation_unit(self, p: &ThrusterParams) -> f64 {
+        if (self as usize) >= Parameter::Inertia as usize {
+            self.datasheet(p)
+        } else {
+            1.0
+        }
     }
 }
 

@@ -19,6 +19,10 @@ type ElectricalFits = [GroupFit<2>; 2];
 /// it is always held, and only the last two are tried.
 type MechanicalFits = [GroupFit<3>; 4];
 
+/// Where the mechanical group (ε, s₀, s_λ) starts in [`Parameter::ALL`];
+/// the electrical group (Rm, kw) comes before it.
+const MECHANICAL_FIRST: usize = Parameter::Inertia as usize;
+
 /// Copies a fit of regressors `free` into a group's estimates (a
 /// regressor past the group's, the input path's shift, is left out).
 fn spread<const P: usize, const G: usize>(fit: Option<Fit<P>>, free: [usize; P]) -> GroupFit<G> {
@@ -207,12 +211,9 @@ impl Learner {
             targets: self.targets(d),
             significant_within: ending.then(|| {
                 Parameter::ALL.map(|p| {
-                    let unit = if p.relative() {
-                        1.0
-                    } else {
-                        p.datasheet(&d.params)
-                    };
-                    0.1 * c.datasheet_tolerance * unit
+                    // The datasheet's value in deviation units (x/x is 1 exactly).
+                    let value = p.datasheet(&d.params) / p.deviation_unit(&d.params);
+                    0.1 * c.datasheet_tolerance * value
                 })
             }),
         }
@@ -259,8 +260,9 @@ impl Learner {
                     .fold(1.0, f64::min)
             })
         };
-        let data = group(electrical.as_ref().map(|f| &f[..]), &targets[..2])
-            .min(group(mechanical.as_ref().map(|f| &f[..]), &targets[2..]));
+        let m = MECHANICAL_FIRST;
+        let data = group(electrical.as_ref().map(|f| &f[..]), &targets[..m])
+            .min(group(mechanical.as_ref().map(|f| &f[..]), &targets[m..]));
         (self.data.elapsed_s / c.min_window_s.max(1e-9))
             .min(1.0)
             .min(data)
@@ -282,8 +284,8 @@ impl Learner {
             if self.data.elapsed_s < c.min_window_s {
                 return None;
             }
-            let preferred =
-                acceptable(&electrical[0], det, 0) && acceptable(&mechanical[0], det, 2);
+            let preferred = acceptable(&electrical[0], det, 0)
+                && acceptable(&mechanical[0], det, MECHANICAL_FIRST);
             if !preferred && self.data.elapsed_s < c.max_window_s {
                 return None;
             }
@@ -297,7 +299,7 @@ impl Learner {
             .and_then(|(_, f)| *f)
             .unwrap_or([None; 2]);
         let [j, fixed, advance] = (mechanical.iter().enumerate())
-            .find(|(k, f)| acceptable(f, judge(*k), 2))
+            .find(|(k, f)| acceptable(f, judge(*k), MECHANICAL_FIRST))
             .and_then(|(_, f)| *f)
             .unwrap_or([None; 3]);
         let chosen = [rm, kw, j, fixed, advance];
@@ -306,8 +308,8 @@ impl Learner {
             let datasheet = parameter.datasheet(p);
             let (learned, std_error, determined) = match chosen[parameter as usize] {
                 Some((shift, se)) => {
-                    let scale = if parameter.relative() { datasheet } else { 1.0 };
-                    (datasheet + shift * scale, se * scale, true)
+                    let unit = parameter.deviation_unit(p);
+                    (datasheet + shift * unit, se * unit, true)
                 }
                 None => (datasheet, f64::INFINITY, false),
             };
@@ -336,22 +338,19 @@ impl Learner {
     pub fn drift(&self, d: &LearnerDesign) -> [Option<(f64, f64)>; PARAMETERS] {
         let (electrical, mechanical) = self.fits(d, &self.determination(d));
         let estimates: [Option<(f64, f64)>; PARAMETERS] = std::array::from_fn(|i| {
-            if i < 2 {
+            if i < MECHANICAL_FIRST {
                 electrical.iter().flatten().find_map(|f| f[i])
             } else {
-                mechanical.iter().flatten().find_map(|f| f[i - 2])
+                let k = i - MECHANICAL_FIRST;
+                mechanical.iter().flatten().find_map(|f| f[k])
             }
         });
         let p = &d.params;
         Parameter::ALL.map(|parameter| {
-            let scale = if parameter.relative() {
-                parameter.datasheet(p)
-            } else {
-                1.0
-            };
+            let unit = parameter.deviation_unit(p);
             estimates[parameter as usize]
                 .filter(|(v, se)| v.is_finite() && se.is_finite())
-                .map(|(v, se)| (v * scale, se * scale))
+                .map(|(v, se)| (v * unit, se * unit))
         })
     }
 }
