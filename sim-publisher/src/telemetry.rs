@@ -5,7 +5,9 @@
 //! The tests of the core on real-looking data and the `telemetry` bench
 //! both build their runs here, so that they score the same thing.
 
-use fleetdiag_fdi::{Bank, BankConfig, BankError, DiagnosisState, FaultKind, ThrusterParams};
+use fleetdiag_fdi::{
+    Bank, BankConfig, BankError, Baseline, DiagnosisState, FaultKind, ThrusterParams,
+};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -150,6 +152,39 @@ impl AlarmCount {
         self.worst_level = self.worst_level.max(other.worst_level);
         self.detectable = other.detectable;
     }
+}
+
+/// What a commissioning bank made of a run.
+#[derive(Debug, Clone, Default)]
+pub struct Commissioned {
+    /// Sample time at which commissioning ended, s, and the baseline it
+    /// left (None: it had not ended).
+    pub ended: Option<(f64, Baseline)>,
+    /// Every other transition into a reported fault (detected, isolated,
+    /// multiple, unisolable), with its sample time, s.
+    pub alarms: Vec<(f64, DiagnosisState)>,
+}
+
+/// Runs a bank on the model `datasheet` (the plant is `run.params`) over
+/// `run`: when commissioning ended and with what, and the alarms.
+pub fn commission(
+    run: &ThrusterRun,
+    datasheet: ThrusterParams,
+    config: BankConfig,
+) -> Result<Commissioned, BankError> {
+    let mut bank = Bank::new(datasheet, config)?;
+    let mut seen = Commissioned::default();
+    run.simulate(|rec| {
+        let Some(t) = bank.step(&rec.sample).ok().and_then(|out| out.transition) else {
+            return;
+        };
+        if t.from == DiagnosisState::Commissioning {
+            seen.ended = bank.baseline().map(|b| (rec.t_s, b.clone()));
+        } else if t.to.is_active() {
+            seen.alarms.push((rec.t_s, t.to));
+        }
+    });
+    Ok(seen)
 }
 
 /// Runs a healthy run through a fresh bank and counts its alarms.

@@ -3,11 +3,9 @@
 //! 0.2 m/s, light noise): its J and Rm 5% high, and its load polynomial off
 //! within `datasheet_tolerance` in one of two shapes.
 
-use fleetdiag_fdi::{
-    Bank, BankConfig, DiagnosisState, LearnedParameter, Parameter, ThrusterParams,
-};
+use fleetdiag_fdi::{BankConfig, DiagnosisState, LearnedParameter, Parameter, ThrusterParams};
 use fleetdiag_sim::scenario::Noise;
-use fleetdiag_sim::telemetry::{OTHER_THRUSTER, healthy_run};
+use fleetdiag_sim::telemetry::{self, OTHER_THRUSTER, healthy_run};
 
 /// What one run's commissioning learned, and the alarms after it.
 struct Outcome {
@@ -20,34 +18,13 @@ struct Outcome {
 fn commission(datasheet: ThrusterParams, plant: ThrusterParams, rate_hz: f64) -> Outcome {
     let mut run = healthy_run(plant, rate_hz, 90.0, Noise::LIGHT, 800);
     run.params = plant;
-    let mut bank = Bank::new(datasheet, BankConfig::default()).expect("bank");
-    let mut ended = None;
-    let mut alarms = Vec::new();
-    run.simulate(|rec| {
-        let Ok(out) = bank.step(&rec.sample) else {
-            return;
-        };
-        let Some(t) = out.transition else {
-            return;
-        };
-        if t.from == DiagnosisState::Commissioning {
-            let b = bank
-                .baseline()
-                .expect("a baseline at the end of commissioning");
-            ended = Some((rec.t_s, b.ended_by_change, b.parameters.to_vec()));
-        } else if !matches!(
-            t.to,
-            DiagnosisState::Healthy | DiagnosisState::Cleared | DiagnosisState::Commissioning
-        ) {
-            alarms.push((rec.t_s, t.to));
-        }
-    });
-    let (ended_at_s, ended_by_change, parameters) = ended.expect("commissioning ended in 90 s");
+    let seen = telemetry::commission(&run, datasheet, BankConfig::default()).expect("bank");
+    let (ended_at_s, baseline) = seen.ended.expect("commissioning ended in 90 s");
     Outcome {
         ended_at_s,
-        ended_by_change,
-        parameters,
-        alarms,
+        ended_by_change: baseline.ended_by_change,
+        parameters: baseline.parameters.to_vec(),
+        alarms: seen.alarms,
     }
 }
 

@@ -7,7 +7,7 @@
 use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Parameter};
 use fleetdiag_sim::paper::score_run;
 use fleetdiag_sim::scenario::{FaultSpec, Noise};
-use fleetdiag_sim::telemetry::{OTHER_THRUSTER, healthy_run};
+use fleetdiag_sim::telemetry::{OTHER_THRUSTER, commission, healthy_run};
 
 const TEN_TIMES: Noise = Noise {
     speed_rad_s: 0.02,
@@ -97,24 +97,11 @@ fn healthy_noisy_commissioning_is_not_ended_by_change() {
         for (noise_name, noise) in [("light", Noise::LIGHT), ("ten times", TEN_TIMES)] {
             for rate_hz in [1000.0, 100.0] {
                 let run = healthy_run(params, rate_hz, 80.0, noise, 701);
-                let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
-                let (mut by_change, mut alarms) = (false, Vec::new());
-                run.simulate(|rec| {
-                    let Ok(out) = bank.step(&rec.sample) else {
-                        return;
-                    };
-                    let Some(t) = out.transition else {
-                        return;
-                    };
-                    if t.from == DiagnosisState::Commissioning {
-                        by_change = bank.baseline().is_some_and(|b| b.ended_by_change);
-                    } else if t.to.is_active() {
-                        alarms.push((rec.t_s, t.to));
-                    }
-                });
+                let seen = commission(&run, params, BankConfig::default()).expect("bank");
+                let by_change = seen.ended.is_some_and(|(_, b)| b.ended_by_change);
                 let what = format!("{name} at {rate_hz} Hz, {noise_name} noise");
                 assert!(!by_change, "{what}: ended by change");
-                assert!(alarms.is_empty(), "{what}: {alarms:?}");
+                assert!(seen.alarms.is_empty(), "{what}: {:?}", seen.alarms);
             }
         }
     }
@@ -138,23 +125,11 @@ fn a_significant_estimate_beats_the_datasheet_at_the_longest_window() {
     for rate_hz in [1000.0, 100.0] {
         let mut run = healthy_run(plant, rate_hz, 90.0, TEN_TIMES, 800);
         run.params = plant;
-        let mut bank = Bank::new(datasheet, BankConfig::default()).expect("bank");
-        let (mut ended, mut alarms) = (None, Vec::new());
-        run.simulate(|rec| {
-            let Ok(out) = bank.step(&rec.sample) else {
-                return;
-            };
-            let Some(t) = out.transition else {
-                return;
-            };
-            if t.from == DiagnosisState::Commissioning {
-                ended = bank.baseline().map(|b| (rec.t_s, b.parameters));
-            } else if t.to.is_active() {
-                alarms.push((rec.t_s, t.to));
-            }
-        });
+        let seen = commission(&run, datasheet, BankConfig::default()).expect("bank");
+        let alarms = seen.alarms;
         let what = format!("{rate_hz} Hz");
-        let (at_s, parameters) = ended.expect("commissioning ended in 90 s");
+        let (at_s, baseline) = seen.ended.expect("commissioning ended in 90 s");
+        let parameters = baseline.parameters;
         let kw = parameters[Parameter::BackEmf as usize];
         let rm = parameters[Parameter::ArmatureResistance as usize];
         println!("{what}: ended at {at_s:.2} s, kw {kw:?}, alarms {alarms:?}");
