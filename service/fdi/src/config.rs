@@ -185,6 +185,12 @@ pub struct Detection {
     /// An interval longer than this many typical intervals is a hole: it
     /// carries no evidence, and its innovation is not fed to the observers.
     pub hole_factor: f64,
+    /// Relative uncertainty of the armature inductance Lm (and so of the
+    /// current's response to an input step). Right after an input step,
+    /// the intervals whose innovation an Lm this far off would move enough
+    /// to show in a block mean of an electrical model carry no evidence for
+    /// it (at 1 kHz and up: the first few samples of the transient).
+    pub inductance_tolerance: f64,
     /// A gap between samples longer than this re-initialises the observers, s.
     pub max_gap_s: f64,
     /// After (re-)initialisation no new fault is declared for this long, s.
@@ -207,6 +213,7 @@ impl Default for Detection {
             relabel_s: 0.2,
             clear_after_s: 0.3,
             hole_factor: 1.5,
+            inductance_tolerance: 0.3,
             max_gap_s: 0.1,
             warmup_s: 0.2,
         }
@@ -525,6 +532,14 @@ fn check_gains_and_windows(c: &BankConfig) -> Result<(), BankError> {
             key: "commissioning.max_window_s",
             value: k.max_window_s,
             must: "finite and >= commissioning.min_window_s",
+        });
+    }
+    let tolerance = c.detection.inductance_tolerance;
+    if !(0.0..1.0).contains(&tolerance) {
+        return Err(BankError::Config {
+            key: "detection.inductance_tolerance",
+            value: tolerance,
+            must: ">= 0 and < 1",
         });
     }
     if c.detection.hole_factor <= 1.0 {

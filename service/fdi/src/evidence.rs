@@ -104,6 +104,10 @@ struct Block {
     /// over the intervals its innovation was counted (the commissioning
     /// learner fits λ with it).
     input_path: [f64; RESIDUALS],
+    /// Each model's innovation weight of the current times the steady
+    /// current's change, over the intervals its innovation was counted: h
+    /// times the regressor of an inductance error (the bank's fit).
+    current_path: [f64; MODELS],
 }
 
 /// The innovations of the two residuals' models as the sizes of the kinds
@@ -189,6 +193,13 @@ pub(crate) struct Evidence {
     /// The last closed block's means of the residuals' models' input path
     /// regressors.
     last_input_path: [f64; RESIDUALS],
+    /// The last closed block's mean of each model's inductance regressor,
+    /// in the innovation's unit.
+    last_current_path: [f64; MODELS],
+    /// Each model's innovation per unit of that regressor (set by the
+    /// bank's fit): what an inductance off its model adds to a block mean,
+    /// removed before the tests.
+    pub inductance_fit: [f64; MODELS],
     last_duration_s: f64,
     last_close_ns: i64,
     /// Changes at every close and restart: what [`Self::sizes_at`] reads.
@@ -210,6 +221,14 @@ impl Evidence {
             input_path: self.last_input_path,
             duration_s: self.last_duration_s,
         }
+    }
+
+    /// The last closed block's means of each model's innovation before the
+    /// inductance correction, and of its inductance regressor.
+    pub fn inductance_evidence(&self) -> ([f64; MODELS], [f64; MODELS]) {
+        let x = self.last_current_path;
+        let raw = [0, 1, 2].map(|m| self.last_innovation[m] + self.inductance_fit[m] * x[m]);
+        (raw, x)
     }
 
     /// The residual flags.
@@ -305,6 +324,28 @@ impl Evidence {
         }
         let s = self.noise[m].sigma(h_ns as f64 * 1e-9);
         s * s
+    }
+
+    /// σ of a block mean of model `m` over `block_s`, floored as the tests
+    /// floor a residual's (noise-free data); infinite before a first third
+    /// of the warm-up.
+    pub fn block_sigma(&self, d: &EvidenceDesign, m: usize, block_s: f64) -> f64 {
+        if !self.noise[m].has_terms(crate::sequential::MIN_WARMUP_BLOCKS / 3) || block_s <= 0.0 {
+            return f64::INFINITY;
+        }
+        let floor = d
+            .residual_model
+            .iter()
+            .zip(&d.reference)
+            .filter(|&(&model, _)| model == m)
+            .map(|(_, &reference)| 1e-3 * reference)
+            .fold(0.0, f64::max);
+        self.noise[m].sigma(block_s).max(floor)
+    }
+
+    /// The last closed block's duration, s.
+    pub fn last_duration_s(&self) -> f64 {
+        self.last_duration_s
     }
 
     /// Changes whenever what [`Self::sizes_at`] reads changes.
@@ -505,20 +546,23 @@ impl Evidence {
         typical_h_ns: i64,
         counted: [bool; MODELS],
         input_path: [f64; RESIDUALS],
+        current_path: [f64; MODELS],
     ) -> bool {
         let h = h_ns as f64 * 1e-9;
         let b = &mut self.block;
         b.duration_ns += h_ns;
-        for (((sum, span), q), &c) in b
+        for ((((sum, span), path), q), (&c, x)) in b
             .innovation
             .iter_mut()
             .zip(&mut b.innovation_s)
+            .zip(&mut b.current_path)
             .zip(innovation)
-            .zip(&counted)
+            .zip(counted.iter().zip(current_path))
         {
             if c {
                 *sum += q * h;
                 *span += h;
+                *path += x;
             }
         }
         // Only R̃ can be undefined (|I| below the floor).
@@ -554,9 +598,18 @@ impl Evidence {
         let block = std::mem::take(&mut self.block);
         let t = block.duration_ns as f64 * 1e-9;
         let inv = 1.0 / t;
+        let current_path = [0, 1, 2].map(|m| {
+            if block.innovation_s[m] > 0.0 {
+                block.current_path[m] / block.innovation_s[m]
+            } else {
+                0.0
+            }
+        });
+        self.last_current_path = current_path;
         let mean = [0, 1, 2].map(|m| {
             if block.innovation_s[m] > 0.0 {
                 block.innovation[m] / block.innovation_s[m]
+                    - self.inductance_fit[m] * current_path[m]
             } else {
                 // No evidence this block: the last block's mean stands in.
                 self.last_innovation[m]

@@ -29,6 +29,8 @@ impl Bank {
         // commissioning learned (a restored baseline too).
         self.ramp_fit = [0.0; 2];
         self.ramp_block = [0.0; 2];
+        // So is the inductance's (the evidence's correction starts at 0).
+        self.inductance_sums = [[0.0; 2]; 3];
         if self.design.input_path == InputPath::Auto {
             self.input_ramp = baseline.input_ramp;
         }

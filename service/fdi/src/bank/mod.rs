@@ -17,6 +17,7 @@ mod step;
 mod synthesis;
 #[cfg(test)]
 mod tests;
+mod transient;
 mod types;
 
 pub use synthesis::BankDesign;
@@ -54,6 +55,21 @@ pub struct Bank {
     input_change_ms: f64,
     /// Until this sample time the mechanical models carry no evidence, ns.
     mechanical_quiet_until_ns: i64,
+    /// The current's departure from its path that the input steps since
+    /// the interval's start left, bounded (ku/Rm |Δu| decaying with Lm/Rm), A.
+    step_transient_a: f64,
+    /// The steady current's change (ku Δu − kw Δω)/Rm over the last
+    /// interval, A: what drives the next interval's current.
+    steady_current_change_a: f64,
+    /// Each model's largest [`Self::step_transient_a`] times the cached
+    /// transient allowance that still counts as evidence, A (∞: no limit).
+    transient_limit_a: [f64; 3],
+    /// For the cached interval: e^{−hRm/Lm}, and the allowance
+    /// tol·x e^{−x}/(1 − e^{−x}) (x = hRm/Lm) of the transient's whole tail.
+    cache_transient: (f64, f64),
+    /// Least-squares sums of each electrical model's inductance fit
+    /// (forgetting) over quiet blocks: Σ x q and Σ x².
+    inductance_sums: [[f64; 2]; 3],
     prev: Option<Point>,
     cache_h_ns: i64,
     /// [`ScalarModel::innovation_row`] of the three models for the cached
@@ -132,6 +148,10 @@ impl Bank {
             ramp_block: [0.0; 2],
             input_change_ms: 0.0,
             mechanical_quiet_until_ns: i64::MIN,
+            step_transient_a: 0.0,
+            steady_current_change_a: 0.0,
+            transient_limit_a: [f64::INFINITY; 3],
+            inductance_sums: [[0.0; 2]; 3],
             prev: None,
             cache_h_ns: 0,
             cache_innovation: [[0.0; 3]; INNOVATION_TERMS],
@@ -139,6 +159,7 @@ impl Bank {
             cache_two_a: 0.0,
             cache_diag: (0.0, 0.0),
             cache_inv_h: 0.0,
+            cache_transient: (0.0, 0.0),
             warm_until_ns: i64::MIN,
             estimates: Estimates::default(),
             estimates_at: None,

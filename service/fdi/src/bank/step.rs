@@ -81,6 +81,7 @@ impl Bank {
             self.cache_two_a = 2.0 * (1.0 + h * k);
             self.cache_diag = first_order_hold(d.config.observers.diagnostic_gain_per_s, h);
             self.cache_inv_h = 1.0 / h;
+            self.cache_transient = super::transient::step_transient_allowance(h, d);
             self.cache_h_ns = h_ns;
         }
         h
@@ -93,6 +94,8 @@ impl Bank {
         self.sliding_error = [0.0; 3];
         self.innovation = [0.0; 3];
         self.innovation_change = [[0.0; 2]; 3];
+        self.step_transient_a = 0.0;
+        self.steady_current_change_a = 0.0;
         self.warm_until_ns = point.t_ns.saturating_add(self.design.warmup_ns);
         self.evidence.restart();
         self.estimates = Estimates::default();
@@ -124,6 +127,8 @@ impl Bank {
                 if self.state_is_finite() {
                     closed_block = closed;
                     if closed {
+                        self.update_transient_limits();
+                        self.learn_inductance();
                         self.raise_trackers();
                         if self.design.input_path == InputPath::Auto {
                             self.close_input_ramp();
@@ -230,23 +235,7 @@ impl Bank {
     /// Folds the closed block's λ sums into the fit if it was healthy.
     pub(super) fn close_input_ramp(&mut self) {
         let block = std::mem::take(&mut self.ramp_block);
-        // The datasheet's mismatch would be learned as an input path.
-        if self.commissioning {
-            return;
-        }
-        // A noise warm-up counts as healthy, as it does for the noise (a
-        // thinned stream needs λ before its tests start), except on a
-        // baseline that a change ended (the warm-up after commissioning,
-        // and any later one, restored or after a restart): a fault may then
-        // be in the data, no test can flag it yet, and its innovation (a
-        // level) leaks into a fit without an intercept whenever the input
-        // moves. After the warm-up, a block that surprises a residual (a
-        // fault starting before its test flags) is left out.
-        let warming = self.evidence.warming();
-        if warming && self.baseline.as_ref().is_some_and(|b| b.ended_by_change) {
-            return;
-        }
-        if !self.block_was_quiet() {
+        if !self.block_teaches() {
             return;
         }
         const FORGET: f64 = 1.0 - 1e-3;
@@ -262,6 +251,27 @@ impl Bank {
             let error = (noise / sxx).sqrt();
             self.input_ramp = if fit < 3.0 * error { 0.0 } else { fit.min(1.0) };
         }
+    }
+
+    /// Whether the block just closed may teach the bank's own fits (λ, the
+    /// inductance). Not while commissioning: the datasheet's mismatch would
+    /// be learned. A noise warm-up counts as healthy, as it does for the
+    /// noise (a thinned stream needs λ before its tests start), except on a
+    /// baseline that a change ended (the warm-up after commissioning, and
+    /// any later one, restored or after a restart): a fault may then be in
+    /// the data, no test can flag it yet, and its innovation (a level)
+    /// leaks into a fit without an intercept whenever the input moves.
+    /// After the warm-up, a block that surprises a residual (a fault
+    /// starting before its test flags) is left out.
+    pub(super) fn block_teaches(&self) -> bool {
+        if self.commissioning {
+            return false;
+        }
+        let warming = self.evidence.warming();
+        if warming && self.baseline.as_ref().is_some_and(|b| b.ended_by_change) {
+            return false;
+        }
+        self.block_was_quiet()
     }
 
     /// Whether the block just closed looked healthy: no fault episode, no
@@ -321,13 +331,30 @@ impl Bank {
             };
         }
         let (q, injected) = self.advance(prev, next, h_ns, hole, eta);
+        // The input steps' current transient over this interval, then what
+        // is left of it at its end plus the step at `next`.
+        let (transient_decay, transient_tail) = self.cache_transient;
+        let transient = self.step_transient_a * transient_tail;
+        // Only steps: a smoothly moving input's current is the fit's.
+        self.step_transient_a *= transient_decay;
+        if step {
+            self.step_transient_a += self.design.step_current_a_per_v * du.abs();
+        }
+        // The steady current's change that drives this interval's current
+        // (the input applied at `prev`): the inductance fit's regressor, from
+        // the noise-free input and the slow speed, not the measured current
+        // (whose noise is also in the innovation).
+        let steady_change = self.steady_current_change_a;
+        self.steady_current_change_a = self.design.step_current_a_per_v * du
+            - self.design.current_per_speed_a_s * (next.y[0] - prev.y[0]);
         if hole {
             return false;
         }
+        let electrical_counted = self.transient_limit_a.map(|limit| transient <= limit);
         // The input path's regressor a·Δu of the residuals' models: λ's
         // own fit reads r₁'s, and the evidence keeps both for commissioning.
         let input_path = [MODEL_R1, MODEL_R2].map(|m| self.cache_innovation[RAMP_TERM][m] * du);
-        if self.design.input_path == InputPath::Auto {
+        if self.design.input_path == InputPath::Auto && electrical_counted[MODEL_R1] {
             self.learn_input_ramp(q[MODEL_R1], input_path[0]);
         }
         self.evidence.in_episode = self.isolator.state().is_active();
@@ -345,7 +372,20 @@ impl Bank {
             },
             speed * injected[SO3_SPEED],
         ];
-        let counted = d.mechanical.map(|m| !m || mechanical_counted);
+        let current_path = [0, 1, 2].map(|m| {
+            if d.mechanical[m] {
+                0.0
+            } else {
+                self.cache_innovation[1][m] * steady_change
+            }
+        });
+        let counted = [0, 1, 2].map(|m| {
+            if d.mechanical[m] {
+                mechanical_counted
+            } else {
+                electrical_counted[m]
+            }
+        });
         self.evidence.add(
             &d.evidence,
             next.t_ns,
@@ -357,6 +397,7 @@ impl Bank {
             self.typical_h_ns,
             counted,
             input_path,
+            current_path,
         )
     }
 

@@ -61,6 +61,13 @@ pub struct BankDesign {
     pub(super) mechanical: [bool; 3],
     /// The shaft's time constant J/(kv + ∂M/∂ω) at the nominal point, ns.
     pub(super) mechanical_time_ns: i64,
+    /// The current's response to an input step, ku/Rm, A/V, and its time
+    /// constant Lm/Rm, s: the transient an Lm error falsifies.
+    pub(super) step_current_a_per_v: f64,
+    /// kw/Rm: the steady current's change per rad/s of speed, A·s/rad.
+    pub(super) current_per_speed_a_s: f64,
+    pub(super) electrical_time_s: f64,
+    pub(super) inductance_tolerance: f64,
     pub(super) max_gap_ns: i64,
     pub(super) warmup_ns: i64,
     pub(super) learner: LearnerDesign,
@@ -174,6 +181,10 @@ impl BankDesign {
                 m.g_star.abs() <= 1e-9 * input && m.c_star.abs() > 0.0
             }),
             mechanical_time_ns: mechanical_time_ns(&params, det.nominal_input_v),
+            step_current_a_per_v: params.ku / params.rm,
+            current_per_speed_a_s: params.kw / params.rm,
+            electrical_time_s: params.lm / params.rm,
+            inductance_tolerance: det.inductance_tolerance,
             max_gap_ns: seconds_to_ns(det.max_gap_s),
             warmup_ns: seconds_to_ns(det.warmup_s),
             learner: LearnerDesign::new(&params, &config, m17.r_star[1], m18.r_star[0]),
