@@ -2,7 +2,9 @@
 //! fault at a time, diagnosed by the core's [`Bank`], scored against the
 //! injected truth.
 
-use fleetdiag_fdi::{Bank, BankConfig, BankError, DiagnosisState, FaultKind, SampleError};
+use fleetdiag_fdi::{
+    Bank, BankConfig, BankError, DiagnosisState, FaultKind, SampleError, ThrusterParams,
+};
 
 use crate::scenario::{FaultSpec, ThrusterRun, paper_fault};
 use crate::score::ErrorStats;
@@ -74,7 +76,18 @@ pub fn score_run(
     scored: &FaultSpec,
     config: BankConfig,
 ) -> Result<(FaultScore, Trace), PaperError> {
-    let mut bank = Bank::new(run.params, config)?;
+    score_run_on(run.params, run, scored, config)
+}
+
+/// [`score_run`] with a bank on `model`, which may differ from the plant
+/// the run simulates (`run.params`): a datasheet off its thruster.
+pub fn score_run_on(
+    model: ThrusterParams,
+    run: &ThrusterRun,
+    scored: &FaultSpec,
+    config: BankConfig,
+) -> Result<(FaultScore, Trace), PaperError> {
+    let mut bank = Bank::new(model, config)?;
     let mut trace = Trace::default();
     let mut isolated_as = Vec::new();
     let mut early_events = 0;

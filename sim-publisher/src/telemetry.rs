@@ -189,7 +189,17 @@ pub fn commission(
 
 /// Runs a healthy run through a fresh bank and counts its alarms.
 pub fn count_alarms(run: &ThrusterRun, config: BankConfig) -> Result<AlarmCount, BankError> {
-    let mut bank = Bank::new(run.params, config)?;
+    count_alarms_on(run.params, run, config)
+}
+
+/// [`count_alarms`] with a bank on `model`, which may differ from the
+/// plant the run simulates (`run.params`).
+pub fn count_alarms_on(
+    model: ThrusterParams,
+    run: &ThrusterRun,
+    config: BankConfig,
+) -> Result<AlarmCount, BankError> {
+    let mut bank = Bank::new(model, config)?;
     let mut count = AlarmCount::default();
     run.simulate(|rec| {
         let Ok(out) = bank.step(&rec.sample) else {

@@ -104,10 +104,10 @@ struct Block {
     /// over the intervals its innovation was counted (the commissioning
     /// learner fits λ with it).
     input_path: [f64; RESIDUALS],
-    /// Each model's innovation weight of the current times the steady
+    /// r₁'s model's innovation weight of the current times the steady
     /// current's change, over the intervals its innovation was counted: h
     /// times the regressor of an inductance error (the bank's fit).
-    current_path: [f64; MODELS],
+    current_path: f64,
 }
 
 /// The innovations of the two residuals' models as the sizes of the kinds
@@ -193,13 +193,13 @@ pub(crate) struct Evidence {
     /// The last closed block's means of the residuals' models' input path
     /// regressors.
     last_input_path: [f64; RESIDUALS],
-    /// The last closed block's mean of each model's inductance regressor,
-    /// in the innovation's unit.
-    last_current_path: [f64; MODELS],
-    /// Each model's innovation per unit of that regressor (set by the
-    /// bank's fit): what an inductance off its model adds to a block mean,
-    /// removed before the tests.
-    pub inductance_fit: [f64; MODELS],
+    /// The last closed block's mean of r₁'s inductance regressor, in the
+    /// innovation's unit.
+    last_current_path: f64,
+    /// r₁'s model's innovation per unit of that regressor (set by the
+    /// bank's fit): what an inductance off its model adds to the innovation,
+    /// removed from every interval's before the observers and the tests.
+    pub inductance_fit: f64,
     last_duration_s: f64,
     last_close_ns: i64,
     /// Changes at every close and restart: what [`Self::sizes_at`] reads.
@@ -223,12 +223,12 @@ impl Evidence {
         }
     }
 
-    /// The last closed block's means of each model's innovation before the
+    /// The last closed block's means of r₁'s model's innovation before the
     /// inductance correction, and of its inductance regressor.
-    pub fn inductance_evidence(&self) -> ([f64; MODELS], [f64; MODELS]) {
+    pub fn inductance_evidence(&self, d: &EvidenceDesign) -> (f64, f64) {
         let x = self.last_current_path;
-        let raw = [0, 1, 2].map(|m| self.last_innovation[m] + self.inductance_fit[m] * x[m]);
-        (raw, x)
+        let m = d.residual_model[0];
+        (self.last_innovation[m] + self.inductance_fit * x, x)
     }
 
     /// The residual flags.
@@ -546,24 +546,25 @@ impl Evidence {
         typical_h_ns: i64,
         counted: [bool; MODELS],
         input_path: [f64; RESIDUALS],
-        current_path: [f64; MODELS],
+        current_path: f64,
     ) -> bool {
         let h = h_ns as f64 * 1e-9;
         let b = &mut self.block;
         b.duration_ns += h_ns;
-        for ((((sum, span), path), q), (&c, x)) in b
+        for (((sum, span), q), &c) in b
             .innovation
             .iter_mut()
             .zip(&mut b.innovation_s)
-            .zip(&mut b.current_path)
             .zip(innovation)
-            .zip(counted.iter().zip(current_path))
+            .zip(&counted)
         {
             if c {
                 *sum += q * h;
                 *span += h;
-                *path += x;
             }
+        }
+        if counted[d.residual_model[0]] {
+            b.current_path += current_path;
         }
         // Only R̃ can be undefined (|I| below the floor).
         for k in [0, 2] {
@@ -598,18 +599,15 @@ impl Evidence {
         let block = std::mem::take(&mut self.block);
         let t = block.duration_ns as f64 * 1e-9;
         let inv = 1.0 / t;
-        let current_path = [0, 1, 2].map(|m| {
-            if block.innovation_s[m] > 0.0 {
-                block.current_path[m] / block.innovation_s[m]
-            } else {
-                0.0
-            }
-        });
-        self.last_current_path = current_path;
+        let r1 = d.residual_model[0];
+        self.last_current_path = if block.innovation_s[r1] > 0.0 {
+            block.current_path / block.innovation_s[r1]
+        } else {
+            0.0
+        };
         let mean = [0, 1, 2].map(|m| {
             if block.innovation_s[m] > 0.0 {
                 block.innovation[m] / block.innovation_s[m]
-                    - self.inductance_fit[m] * current_path[m]
             } else {
                 // No evidence this block: the last block's mean stands in.
                 self.last_innovation[m]

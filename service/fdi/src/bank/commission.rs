@@ -30,7 +30,7 @@ impl Bank {
         self.ramp_fit = [0.0; 2];
         self.ramp_block = [0.0; 2];
         // So is the inductance's (the evidence's correction starts at 0).
-        self.inductance_sums = [[0.0; 2]; 3];
+        self.inductance_sums = [0.0; 2];
         if self.design.input_path == InputPath::Auto {
             self.input_ramp = baseline.input_ramp;
         }

@@ -61,15 +61,15 @@ pub struct Bank {
     /// The steady current's change (ku Δu − kw Δω)/Rm over the last
     /// interval, A: what drives the next interval's current.
     steady_current_change_a: f64,
-    /// Each model's largest [`Self::step_transient_a`] times the cached
-    /// transient allowance that still counts as evidence, A (∞: no limit).
-    transient_limit_a: [f64; 3],
+    /// The largest [`Self::step_transient_a`] times the cached transient
+    /// allowance that still counts as evidence for r₁'s model, A (∞: none).
+    transient_limit_a: f64,
     /// For the cached interval: e^{−hRm/Lm}, and the allowance
     /// tol·x e^{−x}/(1 − e^{−x}) (x = hRm/Lm) of the transient's whole tail.
     cache_transient: (f64, f64),
-    /// Least-squares sums of each electrical model's inductance fit
-    /// (forgetting) over quiet blocks: Σ x q and Σ x².
-    inductance_sums: [[f64; 2]; 3],
+    /// Least-squares sums of r₁'s inductance fit (forgetting) over quiet
+    /// blocks: Σ x q and Σ x².
+    inductance_sums: [f64; 2],
     prev: Option<Point>,
     cache_h_ns: i64,
     /// [`ScalarModel::innovation_row`] of the three models for the cached
@@ -150,8 +150,8 @@ impl Bank {
             mechanical_quiet_until_ns: i64::MIN,
             step_transient_a: 0.0,
             steady_current_change_a: 0.0,
-            transient_limit_a: [f64::INFINITY; 3],
-            inductance_sums: [[0.0; 2]; 3],
+            transient_limit_a: f64::INFINITY,
+            inductance_sums: [0.0; 2],
             prev: None,
             cache_h_ns: 0,
             cache_innovation: [[0.0; 3]; INNOVATION_TERMS],

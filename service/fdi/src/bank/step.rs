@@ -330,31 +330,23 @@ impl Bank {
                 self.typical_h_ns + ((h_ns - self.typical_h_ns) >> 4)
             };
         }
-        let (q, injected) = self.advance(prev, next, h_ns, hole, eta);
-        // The input steps' current transient over this interval, then what
-        // is left of it at its end plus the step at `next`.
-        let (transient_decay, transient_tail) = self.cache_transient;
-        let transient = self.step_transient_a * transient_tail;
-        // Only steps: a smoothly moving input's current is the fit's.
-        self.step_transient_a *= transient_decay;
-        if step {
-            self.step_transient_a += self.design.step_current_a_per_v * du.abs();
-        }
-        // The steady current's change that drives this interval's current
-        // (the input applied at `prev`): the inductance fit's regressor, from
-        // the noise-free input and the slow speed, not the measured current
-        // (whose noise is also in the innovation).
-        let steady_change = self.steady_current_change_a;
-        self.steady_current_change_a = self.design.step_current_a_per_v * du
-            - self.design.current_per_speed_a_s * (next.y[0] - prev.y[0]);
+        let (electrical_counted, steady_change) =
+            self.transient_interval(h_ns, prev, next, du, step);
+        let (q, injected) = self.advance(
+            prev,
+            next,
+            h_ns,
+            hole,
+            (electrical_counted, steady_change),
+            eta,
+        );
         if hole {
             return false;
         }
-        let electrical_counted = self.transient_limit_a.map(|limit| transient <= limit);
         // The input path's regressor a·Δu of the residuals' models: λ's
         // own fit reads r₁'s, and the evidence keeps both for commissioning.
         let input_path = [MODEL_R1, MODEL_R2].map(|m| self.cache_innovation[RAMP_TERM][m] * du);
-        if self.design.input_path == InputPath::Auto && electrical_counted[MODEL_R1] {
+        if self.design.input_path == InputPath::Auto && electrical_counted {
             self.learn_input_ramp(q[MODEL_R1], input_path[0]);
         }
         self.evidence.in_episode = self.isolator.state().is_active();
@@ -372,18 +364,12 @@ impl Bank {
             },
             speed * injected[SO3_SPEED],
         ];
-        let current_path = [0, 1, 2].map(|m| {
-            if d.mechanical[m] {
-                0.0
-            } else {
-                self.cache_innovation[1][m] * steady_change
-            }
-        });
-        let counted = [0, 1, 2].map(|m| {
-            if d.mechanical[m] {
+        let current_path = self.cache_innovation[1][MODEL_R1] * steady_change;
+        let counted = d.mechanical.map(|m| {
+            if m {
                 mechanical_counted
             } else {
-                electrical_counted[m]
+                electrical_counted
             }
         });
         self.evidence.add(
@@ -404,7 +390,9 @@ impl Bank {
     /// One interval of every observer; returns the models' innovations and
     /// the sliding mode observers' v_eq − Ke. A hole's interval (samples
     /// missing) is given the last block's mean innovations instead of its
-    /// own, which the unknown inputs in between would falsify.
+    /// own, which the unknown inputs in between would falsify; so are the
+    /// current's models over an input step's transient (not `counted`,
+    /// module `transient`), which the inductance's error would.
     #[inline]
     pub(super) fn advance(
         &mut self,
@@ -412,6 +400,7 @@ impl Bank {
         next: &Point,
         h_ns: i64,
         hole: bool,
+        (counted, steady_change): (bool, f64),
         eta: f64,
     ) -> ([f64; MODELS], [f64; 3]) {
         let h = self.coefficients(h_ns);
@@ -458,9 +447,25 @@ impl Bank {
                 0.0
             },
         ];
+        // What the inductance's error adds to the current's model (module
+        // `transient`): the fit's θ times this interval's regressor.
+        q[MODEL_R1] -= self.evidence.inductance_fit
+            * self.cache_innovation[1][MODEL_R1]
+            * steady_change
+            * inv_h;
         if hole {
             q = self.evidence.last_innovation;
             self.innovation_change = [[0.0; 2]; 3];
+        } else if !counted {
+            for ((lane, &mechanical), &last) in q
+                .iter_mut()
+                .zip(&d.mechanical)
+                .zip(&self.evidence.last_innovation)
+            {
+                if !mechanical {
+                    *lane = last;
+                }
+            }
         }
         // Diagnostic observers (19): r' = −K_D r + q, exact for held q.
         let (decay, gain) = self.cache_diag;
