@@ -54,9 +54,20 @@ impl Bank {
         Ok(())
     }
 
+    #[inline]
     pub(super) fn coefficients(&mut self, h_ns: i64) -> f64 {
-        let h = h_ns as f64 * 1e-9;
         if h_ns != self.cache_h_ns {
+            self.recompute_coefficients(h_ns);
+        }
+        h_ns as f64 * 1e-9
+    }
+
+    /// The interval constants for a new interval length (a jittered stream:
+    /// every sample).
+    #[inline(never)]
+    fn recompute_coefficients(&mut self, h_ns: i64) {
+        let h = h_ns as f64 * 1e-9;
+        {
             let d = &*self.design;
             let sharing = &d.interval_sharing;
             let channels = channel_tables(&d.f, h, sharing);
@@ -84,7 +95,6 @@ impl Bank {
             self.cache_transient = super::transient::step_transient_allowance(h, d);
             self.cache_h_ns = h_ns;
         }
-        h
     }
 
     pub(super) fn reinitialise(&mut self, point: Point) {

@@ -62,6 +62,7 @@ impl Bank {
     /// (what drives this one's current), from the noise-free input and the
     /// slow speed rather than the measured current, whose noise is in the
     /// innovation too and would bias the fit.
+    #[inline]
     pub(super) fn transient_interval(
         &mut self,
         h_ns: i64,
@@ -143,14 +144,23 @@ impl Bank {
         };
     }
 
-    /// As [`Self::block_teaches`], but a block that surprises a residual
-    /// counts ([`Self::learn_inductance`] bounds what it adds): a mismatch
-    /// large against the noise surprises the blocks it must be learned from.
+    /// Whether the block just closed may teach the inductance fit: a quiet
+    /// one, outside commissioning. Unlike λ's
+    /// ([`Self::block_teaches`]), a block that surprises a residual counts
+    /// ([`Self::learn_inductance`] bounds what it adds): a mismatch large
+    /// against the noise surprises the blocks it must be learned from.
     fn block_may_teach_inductance(&self) -> bool {
         if self.commissioning {
             return false;
         }
-        if self.evidence.warming() && self.baseline.as_ref().is_some_and(|b| b.ended_by_change) {
+        // A warm-up teaches (the tests run from its first block on the
+        // carried noise, and need θ), except where commissioning saw a
+        // fault: its level would leak into θ before a test can flag it.
+        let fault_seen = self
+            .baseline
+            .as_ref()
+            .is_some_and(|b| b.ended_by_change || b.parameters.iter().any(|p| p.beyond_tolerance));
+        if self.evidence.warming() && fault_seen {
             return false;
         }
         !self.isolator.state().is_active() && !self.evidence.flags().iter().any(|&f| f)
