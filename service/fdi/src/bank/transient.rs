@@ -40,16 +40,17 @@ pub(super) fn step_transient_allowance(h: f64, d: &BankDesign) -> (f64, f64) {
     let x = h / d.electrical_time_s;
     let tolerance = d.inductance_tolerance;
     let model = (-x).exp();
-    let tail = |epsilon: f64| {
-        let plant = (-x / (1.0 + epsilon)).exp();
+    let tail = |plant: f64, epsilon: f64| {
         if plant < 1.0 {
             (plant - model).abs() / (1.0 - plant)
         } else {
-            epsilon.abs()
+            epsilon
         }
     };
-    let allowance = tail(tolerance).max(tail(-tolerance));
-    ((-x / (1.0 + tolerance)).exp(), allowance)
+    let slowest = (-x / (1.0 + tolerance)).exp();
+    let fastest = (-x / (1.0 - tolerance)).exp();
+    let allowance = tail(slowest, tolerance).max(tail(fastest, tolerance));
+    (slowest, allowance)
 }
 
 impl Bank {
