@@ -1,15 +1,16 @@
 //! The current's response to an input step when the armature inductance
 //! Lm is not exactly the model's: the first intervals of a step's
-//! transient carry no evidence for the electrical models, and a bank's own
-//! fit removes what a smoothly moving current adds to their block means.
+//! transient are a hole for the current's model (r₁'s), and a bank's own
+//! fit removes what a smoothly moving current adds to its innovation.
 //!
 //! The current relaxes after a step as I_ss + D e^{−t/τ}, τ = Lm/Rm. An
 //! inductance off by the relative ε moves the current at an interval's end
 //! by about ε D x e^{−x} (x = h/τ): at 1 kHz on the paper's thruster
 //! (x = 2.5) that is 2% of D per 10% of ε, where D = ku Δu / Rm is 43 A per
-//! volt, far above the current's noise. Between steps the current lags its steady
-//! value by τ İ, and the model's innovation carries ε τ İ: a level while
-//! the input moves, which a block mean shows at 1 kHz and light noise.
+//! volt, far above the current's noise. Between steps the current lags its
+//! steady value by τ İ, and the model's innovation carries ε τ İ: a level
+//! while the input moves, which a block mean shows at 1 kHz and light noise
+//! (`docs/method.md` has the measurements).
 
 use super::Bank;
 use super::kernel::MODEL_R1;
