@@ -47,6 +47,10 @@ const FAST_DRIFT_SIGMA: f64 = 3.0;
 /// (σ/k standard deviations, minutes).
 const MIDDLE_TEST_GAP: f64 = 9.0;
 
+/// A residual's block σ is never taken below this fraction of its
+/// reference (half the smallest fault's innovation): noise-free data.
+const NOISE_FREE_FLOOR: f64 = 1e-3;
+
 /// Models of the bank (lanes of the innovation).
 pub(crate) const MODELS: usize = 3;
 
@@ -319,7 +323,7 @@ impl Evidence {
     /// interval of `h_ns` (white-noise reading of the measured density;
     /// infinite before a first third of the warm-up).
     pub fn per_sample_variance(&self, m: usize, h_ns: i64) -> f64 {
-        if !self.noise[m].has_terms(crate::sequential::MIN_WARMUP_BLOCKS / 3) || h_ns <= 0 {
+        if !self.noise_known(m) || h_ns <= 0 {
             return f64::INFINITY;
         }
         let s = self.noise[m].sigma(h_ns as f64 * 1e-9);
@@ -330,7 +334,7 @@ impl Evidence {
     /// floor a residual's (noise-free data); infinite before a first third
     /// of the warm-up.
     pub fn block_sigma(&self, d: &EvidenceDesign, m: usize, block_s: f64) -> f64 {
-        if !self.noise[m].has_terms(crate::sequential::MIN_WARMUP_BLOCKS / 3) || block_s <= 0.0 {
+        if !self.noise_known(m) || block_s <= 0.0 {
             return f64::INFINITY;
         }
         let floor = d
@@ -338,9 +342,15 @@ impl Evidence {
             .iter()
             .zip(&d.reference)
             .filter(|&(&model, _)| model == m)
-            .map(|(_, &reference)| 1e-3 * reference)
+            .map(|(_, &reference)| NOISE_FREE_FLOOR * reference)
             .fold(0.0, f64::max);
         self.noise[m].sigma(block_s).max(floor)
+    }
+
+    /// Whether model `m`'s noise has been measured over a first third of
+    /// the warm-up.
+    fn noise_known(&self, m: usize) -> bool {
+        self.noise[m].has_terms(crate::sequential::MIN_WARMUP_BLOCKS / 3)
     }
 
     /// The last closed block's duration, s.
@@ -705,8 +715,8 @@ impl Evidence {
         current: f64,
         sensor: &[f64; MODELS],
     ) {
-        // Noise-free data has σ = 0: the test is then held to resolving a
-        // thousandth of the smallest fault in a block, which keeps its
+        // Noise-free data has σ = 0: the test is then held to resolving
+        // NOISE_FREE_FLOOR of the smallest fault in a block, which keeps its
         // arithmetic finite.
         let mut sigma = [0.0; RESIDUALS];
         let mut drifts = [(0.0, None, 0.0); RESIDUALS];
@@ -716,7 +726,7 @@ impl Evidence {
         for i in 0..RESIDUALS {
             sigma[i] = self.noise[d.residual_model[i]]
                 .sigma_bound(t, d.memory_s / t)
-                .max(1e-3 * d.reference[i])
+                .max(NOISE_FREE_FLOOR * d.reference[i])
                 .max(1e-300);
             let k = d.reference[i] / sigma[i];
             let fast_k = k.max(FAST_DRIFT_SIGMA);

@@ -55,8 +55,9 @@ pub struct Bank {
     input_change_ms: f64,
     /// Until this sample time the mechanical models carry no evidence, ns.
     mechanical_quiet_until_ns: i64,
-    /// The current's departure from its path that the input steps since
-    /// the interval's start left, bounded (ku/Rm |Δu| decaying with Lm/Rm), A.
+    /// A bound on the current's departure from its path that the input
+    /// steps left at the interval's start: ku/Rm |Δu| per step, decaying as
+    /// the slowest current within `detection.inductance_tolerance`, A.
     step_transient_a: f64,
     /// The steady current's change (ku Δu − kw Δω)/Rm over the last
     /// interval, A: what drives the next interval's current.
@@ -64,8 +65,8 @@ pub struct Bank {
     /// The largest [`Self::step_transient_a`] times the cached transient
     /// allowance that still counts as evidence for r₁'s model, A (∞: none).
     transient_limit_a: f64,
-    /// For the cached interval: e^{−hRm/Lm}, and the allowance
-    /// tol·x e^{−x}/(1 − e^{−x}) (x = hRm/Lm) of the transient's whole tail.
+    /// For the cached interval: the bound's decay and the allowance on it
+    /// (`transient::step_transient_allowance`).
     cache_transient: (f64, f64),
     /// Least-squares sums of r₁'s inductance fit (forgetting) over quiet
     /// blocks: Σ x q and Σ x².

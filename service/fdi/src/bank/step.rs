@@ -274,14 +274,18 @@ impl Bank {
     /// After the warm-up, a block that surprises a residual (a fault
     /// starting before its test flags) is left out.
     pub(super) fn block_teaches(&self) -> bool {
-        if self.commissioning {
-            return false;
-        }
-        let warming = self.evidence.warming();
-        if warming && self.baseline.as_ref().is_some_and(|b| b.ended_by_change) {
-            return false;
-        }
-        self.block_was_quiet()
+        let ended_by_change = self.baseline.as_ref().is_some_and(|b| b.ended_by_change);
+        self.block_may_teach(ended_by_change) && self.evidence.surprise() < 4.0
+    }
+
+    /// The part of [`Self::block_teaches`] the bank's fits share: not
+    /// while commissioning, not in a warm-up where a fault may be in the
+    /// data (`fault_seen`), and no fault episode or flag.
+    pub(super) fn block_may_teach(&self, fault_seen: bool) -> bool {
+        let barred = self.commissioning
+            || fault_seen && self.evidence.warming()
+            || self.isolator.state().is_active();
+        !barred && !self.evidence.flags().iter().any(|&f| f)
     }
 
     /// Whether the block just closed looked healthy: no fault episode, no
@@ -340,12 +344,12 @@ impl Bank {
                 self.typical_h_ns + ((h_ns - self.typical_h_ns) >> 4)
             };
         }
-        let (electrical_counted, steady_change) =
-            self.transient_interval(h_ns, prev, next, du, step);
+        let h = self.coefficients(h_ns);
+        let (electrical_counted, steady_change) = self.transient_interval(prev, next, du, step);
         let (q, injected) = self.advance(
             prev,
             next,
-            h_ns,
+            h,
             hole,
             (electrical_counted, steady_change),
             eta,
@@ -397,7 +401,8 @@ impl Bank {
         )
     }
 
-    /// One interval of every observer; returns the models' innovations and
+    /// One interval of every observer (its constants cached for `h`, s, by
+    /// [`Self::coefficients`]); returns the models' innovations and
     /// the sliding mode observers' v_eq − Ke. A hole's interval (samples
     /// missing) is given the last block's mean innovations instead of its
     /// own, which the unknown inputs in between would falsify; so are the
@@ -408,12 +413,11 @@ impl Bank {
         &mut self,
         prev: &Point,
         next: &Point,
-        h_ns: i64,
+        h: f64,
         hole: bool,
         (counted, steady_change): (bool, f64),
         eta: f64,
     ) -> ([f64; MODELS], [f64; 3]) {
-        let h = self.coefficients(h_ns);
         let inv_h = self.cache_inv_h;
         let d = &*self.design;
         // Each channel's known forcing drift: slower channels' changes

@@ -64,16 +64,15 @@ impl Bank {
     /// (what drives this one's current), from the noise-free input and the
     /// slow speed rather than the measured current, whose noise is in the
     /// innovation too and would bias the fit.
+    /// Reads the interval's constants, which [`Self::coefficients`] cached.
     #[inline]
     pub(super) fn transient_interval(
         &mut self,
-        h_ns: i64,
         prev: &Point,
         next: &Point,
         du: f64,
         step: bool,
     ) -> (bool, f64) {
-        self.coefficients(h_ns);
         let (decay, allowance) = self.cache_transient;
         let counted = self.step_transient_a * allowance <= self.transient_limit_a;
         self.step_transient_a *= decay;
@@ -108,8 +107,9 @@ impl Bank {
     /// block mean q̄ is q̄₀ + θ x̄, with x̄ the block mean of its current
     /// weight times the steady current's change, so θ is the least-squares
     /// fit of q̄ on x̄ over quiet blocks (forgetting over about 10³ blocks),
-    /// used where it lies [`SIGNIFICANT_ERRORS`] standard errors from 0; the
-    /// evidence removes θ x̄ before the tests.
+    /// used where it lies [`SIGNIFICANT_ERRORS`] standard errors from 0.
+    /// [`Self::advance`] removes θ times each interval's regressor from
+    /// that interval's innovation.
     pub(super) fn learn_inductance(&mut self) {
         if self.design.mechanical[MODEL_R1] || !self.block_may_teach_inductance() {
             return;
@@ -152,9 +152,6 @@ impl Bank {
     /// ([`Self::learn_inductance`] bounds what it adds): a mismatch large
     /// against the noise surprises the blocks it must be learned from.
     fn block_may_teach_inductance(&self) -> bool {
-        if self.commissioning {
-            return false;
-        }
         // A warm-up teaches (the tests run from its first block on the
         // carried noise, and need θ), except where commissioning saw a
         // fault: its level would leak into θ before a test can flag it.
@@ -162,10 +159,7 @@ impl Bank {
             .baseline
             .as_ref()
             .is_some_and(|b| b.ended_by_change || b.parameters.iter().any(|p| p.beyond_tolerance));
-        if self.evidence.warming() && fault_seen {
-            return false;
-        }
-        !self.isolator.state().is_active() && !self.evidence.flags().iter().any(|&f| f)
+        self.block_may_teach(fault_seen)
     }
 }
 
