@@ -1,21 +1,20 @@
 //! A bare loop of `Bank::step` on one healthy thruster, for instruction-level
 //! profiles (`valgrind --tool=callgrind`, `perf record`):
 //!
-//! `target/release/examples/step_profile [STEPS] [resting|quiet|driven|jitter]`
+//! `target/release/examples/step_profile [STEPS] [resting|quiet|driven|jitter] [PERIOD_NS]`
 //!
 //! `resting`: at its equilibrium under 5 V with ±0.05 rad/s and ±5 mA of
 //! deterministic noise; `quiet`: the same without noise (the bench's
 //! payloads). `driven`: the
 //! plant of model (16) integrated under a 5 ± 3 V, 0.5 Hz input. `jitter`:
 //! `resting` with every sample time moved by up to ±10% of the period (a
-//! new interval length every sample). Prints ns
+//! new interval length every sample). `PERIOD_NS`: the sample period
+//! (default 1 ms; at 10 ms every sample closes an evidence block). Prints ns
 //! per step (wall clock; compare only within one run).
 
 use fleetdiag_fdi::{Bank, BankConfig, Sample, ThrusterParams};
 use std::hint::black_box;
 use std::time::Instant;
-
-const PERIOD_NS: i64 = 1_000_000;
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -24,6 +23,11 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(2_000_000);
     let mode = args.next().unwrap_or_default();
+    let period_ns: i64 = args
+        .next()
+        .and_then(|a| a.parse().ok())
+        .filter(|&p| p > 0)
+        .unwrap_or(1_000_000);
     let driven = mode == "driven";
     let noise_scale = if mode == "quiet" { 0.0 } else { 1.0 };
     let jitter = if mode == "jitter" { 0.2 } else { 0.0 };
@@ -38,9 +42,9 @@ fn main() {
     let pool = steps.min(100_000);
     let mut samples = Vec::with_capacity(pool);
     let substeps = 100;
-    let dt = PERIOD_NS as f64 * 1e-9 / substeps as f64;
+    let dt = period_ns as f64 * 1e-9 / substeps as f64;
     for k in 0..pool {
-        let t = k as f64 * PERIOD_NS as f64 * 1e-9;
+        let t = k as f64 * period_ns as f64 * 1e-9;
         let input_v = if driven {
             5.0 + 3.0 * (std::f64::consts::TAU * 0.5 * t).sin()
         } else {
@@ -48,8 +52,8 @@ fn main() {
         };
         samples.push(Sample {
             t_ns: 1_700_000_000_000_000_000
-                + k as i64 * PERIOD_NS
-                + (jitter * PERIOD_NS as f64 * noise()) as i64,
+                + k as i64 * period_ns
+                + (jitter * period_ns as f64 * noise()) as i64,
             input_v,
             omega_rad_s: omega + 0.1 * noise_scale * noise(),
             current_a: current + 0.01 * noise_scale * noise(),
@@ -73,7 +77,7 @@ fn main() {
         }
         done += n;
         for s in &mut samples {
-            s.t_ns += pool as i64 * PERIOD_NS;
+            s.t_ns += pool as i64 * period_ns;
         }
     }
     let ns = start.elapsed().as_secs_f64() * 1e9 / steps as f64;

@@ -61,6 +61,8 @@ pub(crate) struct ModelSignature {
     pub r_star: [f64; 2],
     pub j_ds: f64,
     pub c_star: f64,
+    /// The innovation of 1 N·m of shaft torque, −r*₁/J (read every block).
+    pub per_torque: f64,
 }
 
 /// Everything about the evidence that follows from the design.
@@ -184,7 +186,6 @@ pub(crate) struct Evidence {
     standard_error: PerKind,
     /// ω̃ fused with SO2's g ω̃ (level, slope, standard error).
     fused_speed: [f64; 3],
-    test_levels: [f64; RESIDUALS],
     /// Whether each model's innovation was counted over most of the last block.
     fresh: [bool; MODELS],
     /// The largest |block mean| of the residuals in the last block, in σ.
@@ -294,10 +295,12 @@ impl Evidence {
         self.detectable
     }
 
-    /// Each residual's statistic relative to its threshold (≥ 1: flagged).
-    #[inline]
+    /// Each residual's statistic relative to its threshold (≥ 1: flagged),
+    /// of its tests the highest (read by status queries, not per block).
     pub fn levels(&self) -> [f64; RESIDUALS] {
-        self.test_levels
+        self.cusum
+            .each_ref()
+            .map(|tests| tests.iter().map(Cusum::level).fold(0.0, f64::max))
     }
 
     /// Each flagged residual's progress towards its release (0–1; 0 when
@@ -503,10 +506,6 @@ impl Evidence {
                 ];
             }
         }
-        self.test_levels = self
-            .cusum
-            .each_ref()
-            .map(|tests| tests.iter().map(Cusum::level).fold(0.0, f64::max));
     }
 
     /// Stops the trackers while the thruster is quiet.
@@ -628,13 +627,15 @@ impl Evidence {
         let warmup_from = *self.warmup_from_ns.get_or_insert(t_ns);
         let warming = self.warming();
         let memory = d.memory_s / t;
+        // One division for the three estimates (only read once established).
+        let memory_weight = if warming { 0.0 } else { 1.0 / memory.max(1.0) };
         // The noise is kept current while the thruster is quiet only: a
         // fault's own movement would otherwise be learned as noise.
         // While commissioning the flags only say that the datasheet is off.
         let quiet = self.commissioning || !self.in_episode && !self.flags().iter().any(|&f| f);
         for ((n, &x), &f) in self.noise.iter_mut().zip(&mean).zip(&fresh) {
             if f && (quiet || warming) {
-                n.push(x, t, memory, warming);
+                n.push(x, t, memory_weight, warming);
             } else {
                 n.break_sequence();
             }
@@ -703,7 +704,7 @@ impl Evidence {
     fn kind_signatures(d: &EvidenceDesign, m: usize, current: f64, sensor: f64) -> PerKind {
         let s = &d.signatures[m];
         let p = &d.params;
-        [-s.r_star[0] / p.j, -s.r_star[1] * current / p.lm, sensor]
+        [s.per_torque, -s.r_star[1] * current / p.lm, sensor]
     }
 
     /// The residuals' sequential tests and the detectable sizes.

@@ -215,10 +215,12 @@ impl NoiseEstimate {
         self.with_prior((self.density / block_s).sqrt(), block_s)
     }
 
-    /// Adds block mean `x` of a block `block_s` long; `memory_blocks` is the
-    /// exponential memory once established. Returns whether the term was
-    /// winsorised (a jump the noise does not explain).
-    pub fn push(&mut self, x: f64, block_s: f64, memory_blocks: f64, warming: bool) -> bool {
+    /// Adds block mean `x` of a block `block_s` long; `memory_weight` is
+    /// 1/max(1, memory in blocks), the exponential memory's weight once
+    /// established (unused while `warming`: the mean of the terms so far).
+    /// Returns whether the term was winsorised (a jump the noise does not
+    /// explain).
+    pub fn push(&mut self, x: f64, block_s: f64, memory_weight: f64, warming: bool) -> bool {
         let previous = std::mem::replace(&mut self.previous, x);
         if previous.is_nan() {
             return false;
@@ -236,7 +238,7 @@ impl NoiseEstimate {
         let weight = if warming {
             1.0 / f64::from(self.terms)
         } else {
-            1.0 / memory_blocks.max(1.0)
+            memory_weight
         };
         self.density += weight * (term - self.density);
         clipped
@@ -380,7 +382,9 @@ impl Cusum {
     /// threshold is for, `arl` the run length it must give.
     pub fn update(&mut self, s: f64, k: f64, density: f64, arl: f64) -> bool {
         // Re-solve only when the noise moved by more than 1 % (in σ).
-        if self.solved_density <= 0.0 || (density / self.solved_density - 1.0).abs() > 0.02 {
+        if self.solved_density <= 0.0
+            || (density - self.solved_density).abs() > 0.02 * self.solved_density
+        {
             self.threshold = cusum_threshold(k, arl);
             self.solved_density = density;
         }
@@ -566,7 +570,7 @@ mod tests {
             n.push(
                 offset + 0.2 * noise.next().unwrap_or(0.0),
                 0.01,
-                500.0,
+                1.0 / 500.0,
                 i < 100,
             );
         }
@@ -582,7 +586,12 @@ mod tests {
         let mut noise = normals(7);
         let mut old = NoiseEstimate::default();
         for i in 0..500 {
-            old.push(0.3 * noise.next().unwrap_or(0.0), 0.01, 500.0, i < 100);
+            old.push(
+                0.3 * noise.next().unwrap_or(0.0),
+                0.01,
+                1.0 / 500.0,
+                i < 100,
+            );
         }
         let old_bound = old.sigma_bound(0.01, 500.0);
         let mut fresh = old.carried(500.0);
@@ -592,14 +601,14 @@ mod tests {
         // Fresh data with a tenth of the noise: the prior stays the floor
         // (the first block has no difference).
         for _ in 0..=MIN_WARMUP_BLOCKS {
-            fresh.push(0.03 * noise.next().unwrap_or(0.0), 0.01, 500.0, true);
+            fresh.push(0.03 * noise.next().unwrap_or(0.0), 0.01, 1.0 / 500.0, true);
         }
         assert!(fresh.established());
         assert_eq!(fresh.sigma_bound(0.01, 500.0), old_bound);
         // Fresh data with ten times the noise: the fresh estimate rules.
         let mut louder = old.carried(500.0);
         for _ in 0..=MIN_WARMUP_BLOCKS / 3 {
-            louder.push(3.0 * noise.next().unwrap_or(0.0), 0.01, 500.0, true);
+            louder.push(3.0 * noise.next().unwrap_or(0.0), 0.01, 1.0 / 500.0, true);
         }
         assert!(louder.sigma_bound(0.01, 500.0) > 3.0 * old_bound);
         fresh.drop_prior();

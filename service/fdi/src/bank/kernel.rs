@@ -322,6 +322,13 @@ pub(super) fn minmod(a: f64, b: f64) -> f64 {
     }
 }
 
+/// R* with entries at the synthesis's rounding level (|x| < 10⁻⁹ of a
+/// row normalised to a unit entry) as the structural zeros they are: a
+/// model invariant to a fault has R*D = 0 for it, not 2·10⁻¹⁶.
+pub(super) fn structural_r_star(r_star: [f64; 2]) -> [f64; 2] {
+    r_star.map(|x| if x.abs() < 1e-9 { 0.0 } else { x })
+}
+
 /// Half the innovation of the smallest fault each residual must see, at
 /// the nominal operating point (steady state at the nominal input): the
 /// reference drift of each residual's CUSUM (`sequential.rs`).
@@ -335,10 +342,13 @@ pub(super) fn reference_drifts(
     let mut out = [f64::INFINITY; RESIDUALS];
     for (i, m) in models.iter().take(RESIDUALS).enumerate() {
         // q of each fault at its minimum size: actuator faults enter as R*D d.
+        // The invariant model's rounding-level entry would otherwise be its
+        // smallest fault wherever I₀/Lm is large (R̃I/Lm times 2·10⁻¹⁶).
         let d1 = -det.min_torque_nm / params.j;
         let d2 = -det.min_resistance_ohm * current0 / params.lm;
-        let torque = m.r_star[0] * d1;
-        let resistance = m.r_star[1] * d2;
+        let r_star = structural_r_star(m.r_star);
+        let torque = r_star[0] * d1;
+        let resistance = r_star[1] * d2;
         // A sensor error ω̃ shifts y₁: q = −J*D_s ω̃ − C*(Ψ(ω+ω̃) − Ψ(ω)).
         let w = det.min_speed_bias_rad_s;
         let j_ds = m.alpha * m.r_star[0] + m.j_perp[0];

@@ -358,11 +358,14 @@ pub(super) fn evidence_design(
         block_ns: seconds_to_ns(det.block_s),
         residual_model: [MODEL_R1, MODEL_R2],
         kind_model,
-        signatures: models.map(|m| ModelSignature {
-            // An entry at rounding level of the synthesis is a structural zero.
-            r_star: m.r_star.map(|x| if x.abs() < 1e-9 { 0.0 } else { x }),
-            j_ds: m.alpha * m.r_star[0] + m.j_perp[0],
-            c_star: m.c_star,
+        signatures: models.map(|m| {
+            let r_star = structural_r_star(m.r_star);
+            ModelSignature {
+                r_star,
+                j_ds: m.alpha * m.r_star[0] + m.j_perp[0],
+                c_star: m.c_star,
+                per_torque: -r_star[0] / params.j,
+            }
         }),
         reference,
         min_size,

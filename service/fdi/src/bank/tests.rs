@@ -190,3 +190,33 @@ fn designs_of_one_configuration_share_it_and_keep_what_the_step_reads() {
         config.observers.min_current_a.to_bits()
     );
 }
+
+/// The speed's model (18) is invariant to the resistance: its reference
+/// drift is the torque's or the sensor's, whatever I₀/Lm is. The
+/// synthesis leaves a rounding-level R*₂ on it (2·10⁻¹⁶), which times the
+/// resistance's R̃I₀/Lm became r₂'s smallest fault on a thruster with a
+/// fifth lower Rm than the paper's: r₂'s tests were then set for a shift
+/// of 10⁻¹², and its detectable torque was 7× the paper thruster's.
+#[test]
+fn the_reference_drifts_do_not_follow_rounding() {
+    let reference = |rm_scale: f64, lm_scale: f64| {
+        let params = ThrusterParams {
+            rm: ThrusterParams::PAPER.rm * rm_scale,
+            lm: ThrusterParams::PAPER.lm * lm_scale,
+            ..ThrusterParams::PAPER
+        };
+        let design = BankDesign::new(params, BankConfig::default().datasheet()).expect("design");
+        reference_drifts(&params, &design.config, &design.models)
+    };
+    let paper = reference(1.0, 1.0);
+    for (rm_scale, lm_scale) in [(0.8, 1.0), (0.5, 1.0), (1.0, 0.5), (0.6, 0.2), (1.5, 1.0)] {
+        let other = reference(rm_scale, lm_scale);
+        let ratio = other[1] / paper[1];
+        assert!(
+            (0.5..2.0).contains(&ratio),
+            "Rm ×{rm_scale}, Lm ×{lm_scale}: r₂'s reference {} against the paper's {}",
+            other[1],
+            paper[1]
+        );
+    }
+}
