@@ -41,15 +41,15 @@
 //!   sample. The drift c₁ collects what is known to ramp over the interval:
 //!   the coupling to channels *slower* than this one (F_ji Δy_i for
 //!   |F_ii| < |F_jj|: the back-EMF of the slow shaft speed in the current's
-//!   row), and, for the slower channel, the trend of its unexplained
-//!   forcing, which is the innovation q of the model whose output is that
-//!   channel (a torque that grows), extrapolated from the last two intervals
-//!   through a minmod limiter so that a step or noise is never extrapolated.
-//!   The faster channel's unexplained forcing (a resistance fault's −R̃I/Lm)
+//!   row) and the load's chord. A fault's unexplained forcing is not
+//!   extrapolated. The faster channel's (a resistance fault's −R̃I/Lm)
 //!   jumps with the current at every sample instead of ramping, and a
 //!   sampled moving command makes those jumps agree in sign from one
-//!   interval to the next, which the limiter would extrapolate (at 50 Hz
-//!   that flickered r₂ during a resistance fault). Faster channels are not a ramp but a jump
+//!   interval to the next, which a trend through a minmod limiter
+//!   extrapolates (at 50 Hz that flickered r₂ during a resistance fault).
+//!   The slower channel's (a torque that grows) changes by a small part of
+//!   itself per interval: its trend, extrapolated so, moved the accuracy
+//!   tests' figures in their sixth digit. Faster channels are not a ramp but a jump
 //!   that settles within their own time constant, so they stay in the held
 //!   forcing. After a control step the current thus settles within 0.4 ms
 //!   instead of ramping over the interval, and the shaft speed, whose
@@ -59,9 +59,7 @@
 //!   the chord is the load's slope Ψ_ω = ∂M/∂ω at the interval's middle times
 //!   the speed's departure from its own chord. That departure has two
 //!   causes: the load's own change, which bends the speed by C_ω ΔΨ over the
-//!   interval (the drift c₁ of the speed's channel above, without the
-//!   extrapolated trend: a fault's innovation follows the input's steps,
-//!   not a ramp), and the current,
+//!   interval (the drift c₁ of the speed's channel above), and the current,
 //!   which settles after every sample instead of jumping, so the shaft's
 //!   torque km I rises over the first electrical time constant
 //!   ([`PathIntegrals::settling_weights`]). Below ~100 Hz the shaft's time constant

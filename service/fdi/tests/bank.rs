@@ -136,10 +136,11 @@ fn a_bank_is_small() {
     // The model-derived part (BankDesign) is shared; a bank is its state:
     // the observers, and the evidence (noise, tests, trackers, two-fault
     // snapshots), ~2 KB; the commissioning learner is boxed. The
-    // inductance's transient bound and fit add 80 bytes.
+    // inductance's transient bound and fit add 80 bytes; the test levels
+    // (read when queried) and the innovations' trend state are gone.
     let size = std::mem::size_of::<Bank>();
     println!("Bank: {size} bytes");
-    assert!(size <= 2368, "Bank is {size} bytes");
+    assert!(size <= 2280, "Bank is {size} bytes");
 }
 
 #[test]

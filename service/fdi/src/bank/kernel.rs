@@ -45,7 +45,6 @@ impl ScalarModel {
         prev: &Point,
         next: &Point,
         drift: &[f64; 2],
-        coupled: &[f64; 2],
         psi_slope: f64,
     ) -> f64 {
         let z0 = self.r_star[0] * prev.y[0] + self.r_star[1] * prev.y[1];
@@ -61,9 +60,9 @@ impl ScalarModel {
         // Ψ follows the speed's path, not a straight line in time.
         let curvature = self.c_star
             * psi_slope
-            * (c.w_drift[0] * coupled[0]
+            * (c.w_drift[0] * drift[0]
                 + c.w_settle[0] * (next.y[1] - prev.y[1])
-                + c.w_settle[1] * coupled[1]);
+                + c.w_settle[1] * drift[1]);
         (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp - curvature) * c.inv_gamma
     }
 }
@@ -116,8 +115,7 @@ impl ScalarModel {
 /// ([`InputPath`](crate::config::InputPath)), and Ψ_ω times c₁,ω, ΔI and c₁,I: the load's slope in
 /// the shaft speed times what bends the speed's path between the samples,
 /// which carries Ψ along that path instead of a chord in time (module docs
-/// of [`crate::discrete`]). These drifts are the coupled parts only, without
-/// the innovations' extrapolated trends.
+/// of [`crate::discrete`]).
 pub(super) const INNOVATION_TERMS: usize = 13;
 
 /// Index of λΔu in [`innovation_terms`].
@@ -129,7 +127,6 @@ pub(super) fn innovation_terms(
     prev: &Point,
     next: &Point,
     drift: &[f64; 2],
-    coupled: &[f64; 2],
     ramp: f64,
     psi_slope: f64,
 ) -> [f64; INNOVATION_TERMS] {
@@ -144,9 +141,9 @@ pub(super) fn innovation_terms(
         drift[0],
         drift[1],
         ramp,
-        psi_slope * coupled[0],
+        psi_slope * drift[0],
         psi_slope * (next.y[1] - prev.y[1]),
-        psi_slope * coupled[1],
+        psi_slope * drift[1],
     ]
 }
 
@@ -308,19 +305,6 @@ pub(super) const MODEL_SO3: usize = 2;
 pub(super) const SO2_TORQUE: usize = 0;
 pub(super) const SO1_RESISTANCE: usize = 1;
 pub(super) const SO3_SPEED: usize = 2;
-
-/// The smaller of two slopes when they agree in sign, else 0: a trend is
-/// only extrapolated where it is smooth, never across a step or noise.
-#[inline]
-pub(super) fn minmod(a: f64, b: f64) -> f64 {
-    if a * b <= 0.0 {
-        0.0
-    } else if a.abs() < b.abs() {
-        a
-    } else {
-        b
-    }
-}
 
 /// R* with entries at the synthesis's rounding level (|x| < 10⁻⁹ of a
 /// row normalised to a unit entry) as the structural zeros they are: a

@@ -31,10 +31,6 @@ use sliding::*;
 #[derive(Debug, Clone)]
 pub struct Bank {
     design: Arc<BankDesign>,
-    /// Innovation q of every model on the last interval.
-    innovation: [f64; 3],
-    /// Its change over the last two intervals, for the minmod trend.
-    innovation_change: [[f64; 2]; 3],
     /// Sliding variables (errors) of SO2, SO1, SO3.
     sliding_error: [f64; 3],
     residuals: [f64; RESIDUALS],
@@ -133,8 +129,6 @@ impl Bank {
             drift_blocks: 0,
             learn_quiet_until_ns: i64::MIN,
             reinit_pending: false,
-            innovation: [0.0; 3],
-            innovation_change: [[0.0; 2]; 3],
             sliding_error: [0.0; 3],
             residuals: [0.0; RESIDUALS],
             evidence,

@@ -102,8 +102,6 @@ impl Bank {
         self.reinit_pending = false;
         self.residuals = [0.0; RESIDUALS];
         self.sliding_error = [0.0; 3];
-        self.innovation = [0.0; 3];
-        self.innovation_change = [[0.0; 2]; 3];
         self.step_transient_a = 0.0;
         self.steady_current_change_a = 0.0;
         self.warm_until_ns = point.t_ns.saturating_add(self.design.warmup_ns);
@@ -421,31 +419,21 @@ impl Bank {
         let inv_h = self.cache_inv_h;
         let d = &*self.design;
         // Each channel's known forcing drift: slower channels' changes
-        // through F, and the slower channel's own innovation trend (module
-        // docs of `discrete`).
+        // through F, and the load's (module docs of `discrete`).
         let mut drift = [0.0; 2];
-        // The same without the trends: what bends the speed's path for Ψ's
-        // term, which an extrapolated trend (a fault's innovation following
-        // the input's steps) would falsify.
-        let mut coupled = [0.0; 2];
-        for ((j, dj), known) in drift.iter_mut().enumerate().zip(&mut coupled) {
+        for (j, dj) in drift.iter_mut().enumerate() {
             if let Some(f_ji) = d.cross_drift[j] {
                 let i = 1 - j;
                 *dj = f_ji * (next.y[i] - prev.y[i]);
             }
             *dj += d.c_psi[j] * (next.psi - prev.psi);
-            *known = *dj;
-            if let Some(m) = d.trend_model[j] {
-                let [last, before] = self.innovation_change[m];
-                *dj += minmod(last, before);
-            }
         }
         let du = next.u - prev.u;
         // The load's slope at the interval's middle speed (module docs of
         // `discrete`: Ψ along the speed's path).
         let psi_slope = d.params.load_slope(0.5 * (prev.y[0] + next.y[0]), eta);
         let ramp = self.input_ramp * du;
-        let terms = innovation_terms(prev, next, &drift, &coupled, ramp, psi_slope);
+        let terms = innovation_terms(prev, next, &drift, ramp, psi_slope);
         let mut lanes = [0.0; 3];
         for (coefficients, x) in self.cache_innovation.iter().zip(terms) {
             for (lane, c) in lanes.iter_mut().zip(coefficients) {
@@ -469,7 +457,6 @@ impl Bank {
             * inv_h;
         if hole {
             q = self.evidence.last_innovation;
-            self.innovation_change = [[0.0; 2]; 3];
         } else if !counted {
             for ((lane, &mechanical), &last) in q
                 .iter_mut()
@@ -498,17 +485,6 @@ impl Bank {
             .zip(&mut self.sliding_error)
         {
             *out = interval.step(error, q[so.model], h, inv_h, self.cache_two_a, gain_current);
-        }
-        if !hole {
-            for ((last, change), &value) in self
-                .innovation
-                .iter_mut()
-                .zip(&mut self.innovation_change)
-                .zip(&q)
-            {
-                *change = [value - *last, change[0]];
-                *last = value;
-            }
         }
         (q, injected)
     }

@@ -41,13 +41,6 @@ pub struct BankDesign {
     /// (only when i is the slower channel, module docs of `discrete`).
     pub(super) cross_drift: [Option<f64>; 2],
     pub(super) c_psi: [f64; 2],
-    /// The model whose output is channel j, if any, for the slower channel
-    /// only: the trend of its innovation is the trend of the channel's
-    /// unexplained forcing. The faster channel's (a resistance fault's
-    /// −R̃I/Lm in the current's row) moves with the channel's own jump at
-    /// every sample, not as a ramp, and extrapolated it bends every model's
-    /// current path wrongly where the jumps are large (below 100 Hz).
-    pub(super) trend_model: [Option<usize>; 2],
     /// SO2 (torque), SO1 (resistance), SO3 (speed bias).
     pub(super) sliding: [SlidingObserver; 3],
     /// From v_eq − Ke to the physical estimate: −J/D*₁ (torque),
@@ -142,13 +135,6 @@ impl BankDesign {
             let i = 1 - j;
             (f[(i, i)].abs() < f[(j, j)].abs()).then_some(f[(j, i)])
         });
-        let trend_model = [0, 1].map(|j| {
-            let slower = cross_drift[j].is_none();
-            models
-                .iter()
-                .position(|m| m.r_star[j] == 1.0 && m.r_star[1 - j] == 0.0)
-                .filter(|_| slower)
-        });
         let c = &system.nonlinear[0].c;
         let estimate_scale = [-params.j / d_torque, -params.lm / d_resistance, -1.0 / jd_s];
         let evidence = evidence_design(
@@ -168,7 +154,6 @@ impl BankDesign {
             input_path: config.observers.input_path,
             cross_drift,
             c_psi: [c[0], c[1]],
-            trend_model,
             sliding,
             estimate_scale,
             syndrome,

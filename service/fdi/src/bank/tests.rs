@@ -99,12 +99,10 @@ fn expanded_innovation_matches_the_nested_form() {
         for (prev, drift, (ky0, ky1, u1, eta1)) in cases {
             let next = point(h_ns, prev.y[0] * ky0, prev.y[1] * ky1, u1, eta1);
             let psi_slope = params.load_slope(0.5 * (prev.y[0] + next.y[0]), eta1);
-            // The drifts without their trends: some other part of each.
-            let coupled = [0.5 * drift[0], 0.25 * drift[1]];
-            let terms = innovation_terms(&prev, &next, &drift, &coupled, 0.0, psi_slope);
+            let terms = innovation_terms(&prev, &next, &drift, 0.0, psi_slope);
             for m in &design.models {
                 let c = interval_coefficients(m, &design.f, h);
-                let nested = m.innovation(&c, &prev, &next, &drift, &coupled, psi_slope);
+                let nested = m.innovation(&c, &prev, &next, &drift, psi_slope);
                 let row = m.innovation_row(&c, &design.g_input);
                 let expanded: f64 = row.iter().zip(terms).map(|(a, x)| a * x).sum();
                 let size: f64 = row.iter().zip(terms).map(|(a, x)| (a * x).abs()).sum();
