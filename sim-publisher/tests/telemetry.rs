@@ -282,6 +282,33 @@ fn the_detectable_torque_is_honest_under_noise_far_above_the_smallest_fault() {
     }
 }
 
+/// The detectable torque includes what isolating it takes: ruling out a
+/// speed-sensor error (whose signature on the speed's model is a torque)
+/// needs the torque beyond 4 standard errors of both trackers. Before, at
+/// 100 Hz under ten times the noise, twice the reported size took 1.5–2.5 s
+/// to isolate on most of 16 random thrusters, and one never was.
+#[test]
+fn a_torque_twice_the_detectable_size_is_isolated_within_a_second() {
+    for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
+        for rate_hz in [1000.0, 100.0] {
+            let healthy = healthy_run(params, rate_hz, 8.0, TEN_TIMES, 61);
+            let count = count_alarms(&healthy, BankConfig::default().datasheet()).expect("bank");
+            let size = 2.0 * count.detectable[0];
+            for seed in [62, 63] {
+                let fault = FaultSpec::step(FaultKind::Torque, size, 8.0, Some(14.0));
+                let mut run = healthy_run(params, rate_hz, 20.0, TEN_TIMES, seed);
+                run.faults = vec![fault];
+                let (score, _) = score(&run, &fault);
+                let case = format!("{name} {rate_hz} Hz seed {seed}, {size:.3} N·m: {score:?}");
+                println!("{case}");
+                assert_eq!(score.early_events, 0, "{case}");
+                assert!(score.correctly_isolated(), "{case}");
+                assert!(score.isolation_delay_s.is_some_and(|d| d <= 1.0), "{case}");
+            }
+        }
+    }
+}
+
 /// A torque between the reach of a residual's fast test (3σ of a block) and
 /// that of its slow one (tuned to the 0.01 N·m smallest fault, a threshold
 /// of thousands of σ at this noise) is found by the middle test: about a fifth

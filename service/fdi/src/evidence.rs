@@ -780,10 +780,38 @@ impl Evidence {
                 }
             }
         }
+        let torque = FaultKind::Torque.column();
+        detectable[torque] =
+            detectable[torque].max(self.torque_isolable(d, t, blocks_within, sensor));
         self.detectable = [0, 1, 2].map(|j| detectable[j].max(d.min_size[j]));
         for (flag, tests) in self.flags.iter_mut().zip(&self.cusum) {
             *flag = tests.iter().any(Cusum::flagged);
         }
+    }
+
+    /// The smallest torque isolated within `blocks_within` blocks of `t` s:
+    /// isolating it rules out the sensor's explanation (`track`), which
+    /// needs T̂ beyond 4√(s_T² + g² s_ω²) of g ω̂ = 0, with the trackers'
+    /// standard errors after the half of the window that detection leaves.
+    fn torque_isolable(
+        &self,
+        d: &EvidenceDesign,
+        t: f64,
+        blocks_within: f64,
+        sensor: &[f64; MODELS],
+    ) -> f64 {
+        let torque = FaultKind::Torque.column();
+        let speed = FaultKind::SpeedSensor.column();
+        let per_block = |k: usize| {
+            let m = d.kind_model[k];
+            if !self.noise_known(m) {
+                return 0.0;
+            }
+            (d.estimate_scale[k] * self.noise[m].sigma(t)).powi(2)
+        };
+        let g = d.estimate_scale[torque] * sensor[d.kind_model[torque]];
+        let blocks = (0.5 * blocks_within).max(1.0);
+        4.0 * ((per_block(torque) + g * g * per_block(speed)) / blocks).sqrt()
     }
 
     /// The size trackers and the kinds' credibility; returns whether the
