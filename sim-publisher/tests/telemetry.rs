@@ -282,25 +282,37 @@ fn the_detectable_torque_is_honest_under_noise_far_above_the_smallest_fault() {
     }
 }
 
-/// The detectable torque includes what isolating it takes: ruling out a
-/// speed-sensor error (whose signature on the speed's model is a torque)
-/// needs the torque beyond 4 standard errors of both trackers. Before, at
-/// 100 Hz under ten times the noise, twice the reported size took 1.5–2.5 s
-/// to isolate on most of 16 random thrusters, and one never was.
+/// The detectable sizes include what isolating a fault takes: ruling out a
+/// speed-sensor error, whose signature is a torque on the speed's model
+/// and moves SO3's estimate like a resistance on the current's, needs the
+/// size beyond 4–5 standard errors of both trackers. Before, at 100 Hz
+/// under ten times the noise, twice the reported torque took 1.72 s to
+/// isolate on the paper thruster (1.5–2.5 s or never on 7 of 16 random
+/// thrusters), and on a motor with six times the paper's resistance twice
+/// the reported 0.005 Ω took 2.7 s at 1 kHz.
 #[test]
-fn a_torque_twice_the_detectable_size_is_isolated_within_a_second() {
-    for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
+fn a_fault_twice_the_detectable_size_is_isolated_within_a_second() {
+    let resistive = ThrusterParams {
+        rm: ThrusterParams::PAPER.rm * 6.0,
+        ..ThrusterParams::PAPER
+    };
+    let thrusters = [
+        ("paper", ThrusterParams::PAPER),
+        ("other", OTHER_THRUSTER),
+        ("resistive", resistive),
+    ];
+    for (name, params) in thrusters {
         for rate_hz in [1000.0, 100.0] {
             let healthy = healthy_run(params, rate_hz, 8.0, TEN_TIMES, 61);
             let count = count_alarms(&healthy, BankConfig::default().datasheet()).expect("bank");
-            let size = 2.0 * count.detectable[0];
-            for seed in [62, 63] {
-                let fault = FaultSpec::step(FaultKind::Torque, size, 8.0, Some(14.0));
-                let mut run = healthy_run(params, rate_hz, 20.0, TEN_TIMES, seed);
+            assert_eq!(count.alarms, 0, "{name} {rate_hz} Hz: {count:?}");
+            for (k, kind) in FaultKind::ALL.into_iter().enumerate() {
+                let size = 2.0 * count.detectable[k];
+                let fault = FaultSpec::step(kind, size, 8.0, Some(14.0));
+                let mut run = healthy_run(params, rate_hz, 20.0, TEN_TIMES, 62);
                 run.faults = vec![fault];
                 let (score, _) = score(&run, &fault);
-                let case = format!("{name} {rate_hz} Hz seed {seed}, {size:.3} N·m: {score:?}");
-                println!("{case}");
+                let case = format!("{name} {rate_hz} Hz, {kind:?} {size:.3}: {score:?}");
                 assert_eq!(score.early_events, 0, "{case}");
                 assert!(score.correctly_isolated(), "{case}");
                 assert!(score.isolation_delay_s.is_some_and(|d| d <= 1.0), "{case}");

@@ -780,38 +780,59 @@ impl Evidence {
                 }
             }
         }
-        let torque = FaultKind::Torque.column();
-        detectable[torque] =
-            detectable[torque].max(self.torque_isolable(d, t, blocks_within, sensor));
-        self.detectable = [0, 1, 2].map(|j| detectable[j].max(d.min_size[j]));
+        let isolable = self.isolable_sizes(d, t, blocks_within, current, sensor);
+        self.detectable = [0, 1, 2].map(|j| detectable[j].max(isolable[j]).max(d.min_size[j]));
         for (flag, tests) in self.flags.iter_mut().zip(&self.cusum) {
             *flag = tests.iter().any(Cusum::flagged);
         }
     }
 
-    /// The smallest torque isolated within `blocks_within` blocks of `t` s:
-    /// isolating it rules out the sensor's explanation (`track`), which
-    /// needs T̂ beyond 4√(s_T² + g² s_ω²) of g ω̂ = 0, with the trackers'
-    /// standard errors after the half of the window that detection leaves.
-    fn torque_isolable(
+    /// The smallest size of each kind isolated within `blocks_within`
+    /// blocks of `t` s, by the credibility rule (module docs): a size
+    /// beyond 3 standard errors of its tracker, a torque beyond
+    /// 4√(s_T² + g² s_ω²) of g ω̂ = 0 and a resistance whose ω̂ on SO3 puts
+    /// g ω̂ beyond 5√(…) of T̂ = 0 (the sensor's explanation ruled out
+    /// both ways), with the trackers' errors after the half of the window
+    /// that detection leaves. `current` is the block's mean current, A (R̃'s
+    /// scale).
+    fn isolable_sizes(
         &self,
         d: &EvidenceDesign,
         t: f64,
         blocks_within: f64,
+        current: f64,
         sensor: &[f64; MODELS],
-    ) -> f64 {
+    ) -> PerKind {
         let torque = FaultKind::Torque.column();
+        let resistance = FaultKind::Resistance.column();
         let speed = FaultKind::SpeedSensor.column();
-        let per_block = |k: usize| {
+        let blocks = (0.5 * blocks_within).max(1.0);
+        // Each tracker's variance after `blocks` blocks (as `track` feeds it).
+        let variance = |k: usize| {
             let m = d.kind_model[k];
             if !self.noise_known(m) {
                 return 0.0;
             }
-            (d.estimate_scale[k] * self.noise[m].sigma(t)).powi(2)
+            let mut scale = d.estimate_scale[k];
+            if k == resistance {
+                scale /= current.abs().max(1e-9);
+            }
+            (scale * self.noise[m].sigma(t)).powi(2) / blocks
         };
+        let v = [0, 1, 2].map(variance);
         let g = d.estimate_scale[torque] * sensor[d.kind_model[torque]];
-        let blocks = (0.5 * blocks_within).max(1.0);
-        4.0 * ((per_block(torque) + g * g * per_block(speed)) / blocks).sqrt()
+        let mut sizes = v.map(|v| 3.0 * v.sqrt());
+        let apart = (v[torque] + g * g * v[speed]).sqrt();
+        sizes[torque] = sizes[torque].max(4.0 * apart);
+        // A resistance fault moves SO3's ω̂ by R̃ σ_R/σ_ω on its model; the
+        // sensor is ruled out once SO2 does not see g ω̂: |g ω̂| > 5 apart.
+        let m = d.kind_model[speed];
+        let sig = Self::kind_signatures(d, m, current, sensor[m]);
+        if sig[resistance] != 0.0 && g != 0.0 {
+            let per_ohm = (g * sig[resistance] / sig[speed]).abs();
+            sizes[resistance] = sizes[resistance].max(5.0 * apart / per_ohm);
+        }
+        sizes
     }
 
     /// The size trackers and the kinds' credibility; returns whether the
