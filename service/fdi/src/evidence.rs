@@ -283,16 +283,25 @@ impl Evidence {
             renewed.established = true;
             // What they were until the first block's close re-solves them.
             renewed.thresholds = self.thresholds;
-            renewed.detectable = self.detectable;
+            renewed.detectable = self.detectable(d);
         }
         renewed.restart();
         renewed
     }
 
-    /// The smallest fault of each kind detectable within
-    /// `detection.detectable_within_s` at the measured noise.
-    pub fn detectable(&self) -> PerKind {
-        self.detectable
+    /// The smallest fault of each kind detected and isolated within
+    /// `detection.detectable_within_s` at the measured noise: the tests'
+    /// reach (at each block's close) and [`Self::isolable_sizes`] (read
+    /// here, from the state that close left: status queries read it, the
+    /// step does not).
+    pub fn detectable(&self, d: &EvidenceDesign) -> PerKind {
+        let t = self.last_duration_s;
+        if t <= 0.0 {
+            return self.detectable;
+        }
+        let current = self.last_means[1];
+        let isolable = self.isolable_sizes(d, t, d.detectable_within_s / t, current);
+        [0, 1, 2].map(|j| self.detectable[j].max(isolable[j]))
     }
 
     /// Each residual's statistic relative to its threshold (≥ 1: flagged),
@@ -780,8 +789,7 @@ impl Evidence {
                 }
             }
         }
-        let isolable = self.isolable_sizes(d, t, blocks_within, current, sensor);
-        self.detectable = [0, 1, 2].map(|j| detectable[j].max(isolable[j]).max(d.min_size[j]));
+        self.detectable = [0, 1, 2].map(|j| detectable[j].max(d.min_size[j]));
         for (flag, tests) in self.flags.iter_mut().zip(&self.cusum) {
             *flag = tests.iter().any(Cusum::flagged);
         }
@@ -801,8 +809,8 @@ impl Evidence {
         t: f64,
         blocks_within: f64,
         current: f64,
-        sensor: &[f64; MODELS],
     ) -> PerKind {
+        let sensor = &self.sensor_signature;
         let torque = FaultKind::Torque.column();
         let resistance = FaultKind::Resistance.column();
         let speed = FaultKind::SpeedSensor.column();

@@ -15,14 +15,15 @@ impl Bank {
     /// sample on; the noise is measured afresh while the last estimate
     /// stands in ([`crate::evidence::Evidence::renewed`]).
     pub(super) fn adopt(&mut self, design: Arc<BankDesign>, baseline: Baseline) {
+        // The noise is measured afresh: the datasheet's mismatch moved the
+        // innovations with the operating point. What stands in is read on
+        // the design it was measured on.
+        self.evidence = self.evidence.renewed(&self.design.evidence);
         self.isolator = Isolator::new(&design.syndrome, design.timing);
         self.design = design;
         self.reinit_pending = true;
         self.cache_h_ns = 0;
         self.flags_before = [false; RESIDUALS];
-        // The noise is measured afresh: the datasheet's mismatch moved the
-        // innovations with the operating point.
-        self.evidence = self.evidence.renewed(&self.design.evidence);
         self.estimates = Estimates::default();
         self.estimates_at = None;
         // λ is refined afresh on the commissioned model, from what

@@ -263,7 +263,8 @@ impl Bank {
     /// noise is being measured).
     pub fn detectable(&self) -> Option<Detectable> {
         self.evidence.established().then(|| {
-            let [torque_nm, resistance_ohm, speed_bias_rad_s] = self.evidence.detectable();
+            let [torque_nm, resistance_ohm, speed_bias_rad_s] =
+                self.evidence.detectable(&self.design.evidence);
             Detectable {
                 torque_nm,
                 resistance_ohm,
