@@ -815,20 +815,15 @@ impl Evidence {
         let resistance = FaultKind::Resistance.column();
         let speed = FaultKind::SpeedSensor.column();
         let blocks = (0.5 * blocks_within).max(1.0);
-        // Each tracker's variance after `blocks` blocks (as `track` feeds it).
+        // Each tracker's variance after `blocks` blocks of what `track` feeds it.
         let variance = |k: usize| {
-            let m = d.kind_model[k];
-            if !self.noise_known(m) {
+            if !self.noise_known(d.kind_model[k]) {
                 return 0.0;
             }
-            let mut scale = d.estimate_scale[k];
-            if k == resistance {
-                scale /= current.abs().max(1e-9);
-            }
-            (scale * self.noise[m].sigma(t)).powi(2) / blocks
+            self.size_block_variance(d, k, t, current) / blocks
         };
         let v = [0, 1, 2].map(variance);
-        let g = d.estimate_scale[torque] * sensor[d.kind_model[torque]];
+        let g = Self::torque_per_sensor_error(d, sensor);
         let mut sizes = v.map(|v| 3.0 * v.sqrt());
         let apart = (v[torque] + g * g * v[speed]).sqrt();
         sizes[torque] = sizes[torque].max(4.0 * apart);
@@ -841,6 +836,24 @@ impl Evidence {
             sizes[resistance] = sizes[resistance].max(5.0 * apart / per_ohm);
         }
         sizes
+    }
+
+    /// The variance of one block mean of kind `k`'s size over `span` s at
+    /// the measured noise (R̃'s scaled by the block's mean `current`, A):
+    /// what its tracker is fed.
+    fn size_block_variance(&self, d: &EvidenceDesign, k: usize, span: f64, current: f64) -> f64 {
+        let mut scale = d.estimate_scale[k].abs();
+        if k == FaultKind::Resistance.column() {
+            scale /= current.abs().max(1e-9);
+        }
+        (scale * self.noise[d.kind_model[k]].sigma(span)).powi(2)
+    }
+
+    /// g of the module docs: the torque SO2 sees of a speed-sensor error
+    /// of 1 rad/s, N·m, for the models' sensor signatures `sensor`.
+    fn torque_per_sensor_error(d: &EvidenceDesign, sensor: &[f64; MODELS]) -> f64 {
+        let torque = FaultKind::Torque.column();
+        d.estimate_scale[torque] * sensor[d.kind_model[torque]]
     }
 
     /// The size trackers and the kinds' credibility; returns whether the
@@ -862,13 +875,7 @@ impl Evidence {
             if span <= 0.0 {
                 continue;
             }
-            let m = d.kind_model[k];
-            let sigma = self.noise[m].sigma(span);
-            let mut scale = d.estimate_scale[k].abs();
-            if k == FaultKind::Resistance.column() {
-                scale /= current.abs().max(1e-9);
-            }
-            let r = (scale * sigma).powi(2).max(1e-300);
+            let r = self.size_block_variance(d, k, span, current).max(1e-300);
             let mean = block.size[k] / span;
             self.trackers[k].update(mean, r, t, &d.tuning[k]);
             let (level, slope, variance) = self.trackers[k].estimate();
@@ -876,10 +883,9 @@ impl Evidence {
             self.slope[k] = slope;
             self.variance[k] = variance;
         }
-        // A sensor error ω̃ seen through the torque observer SO2.
         let torque = FaultKind::Torque.column();
         let speed = FaultKind::SpeedSensor.column();
-        let g = d.estimate_scale[torque] * sensor[d.kind_model[torque]];
+        let g = Self::torque_per_sensor_error(d, sensor);
         self.sensor_gain = g;
         let se = self.variance.map(f64::sqrt);
         let predicted = g * self.level[speed];

@@ -280,19 +280,21 @@ impl Bank {
     /// while commissioning, not in a warm-up where a fault may be in the
     /// data (`fault_seen`), and no fault episode or flag.
     pub(super) fn block_may_teach(&self, fault_seen: bool) -> bool {
-        let barred = self.commissioning
-            || fault_seen && self.evidence.warming()
-            || self.isolator.state().is_active();
-        !barred && !self.evidence.flags().iter().any(|&f| f)
+        let barred = self.commissioning || fault_seen && self.evidence.warming();
+        !barred && self.no_fault_in_sight()
     }
 
     /// Whether the block just closed looked healthy: no fault episode, no
     /// residual flagged, none surprised (what λ and the drift learn from).
     #[inline]
     pub(super) fn block_was_quiet(&self) -> bool {
-        !self.isolator.state().is_active()
-            && !self.evidence.flags().iter().any(|&f| f)
-            && self.evidence.surprise() < 4.0
+        self.no_fault_in_sight() && self.evidence.surprise() < 4.0
+    }
+
+    /// No fault episode and no residual flagged.
+    #[inline]
+    fn no_fault_in_sight(&self) -> bool {
+        !self.isolator.state().is_active() && !self.evidence.flags().iter().any(|&f| f)
     }
 
     /// Whether every observer state and output is a finite number.
