@@ -32,11 +32,7 @@ fn main() {
 }
 
 fn healthy(healthy_samples: f64, config: BankConfig) {
-    let ten_times = Noise {
-        speed_rad_s: 0.02,
-        current_a: 0.1,
-        ..Noise::LIGHT
-    };
+    let ten_times = Noise::TEN_TIMES_LIGHT;
     println!("# healthy runs ({healthy_samples} samples each configuration, 12 s runs)");
     for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
         for rate in [1000.0, 100.0] {

@@ -336,6 +336,14 @@ impl Noise {
         decimation: 1,
     };
 
+    /// Ten times the light noise (σ_ω = 0.02 rad/s, σ_I = 0.1 A), the same
+    /// quantisation.
+    pub const TEN_TIMES_LIGHT: Noise = Noise {
+        speed_rad_s: 0.02,
+        current_a: 0.1,
+        ..Noise::LIGHT
+    };
+
     /// Checks the values.
     pub fn validate(&self) -> Result<(), String> {
         let non_negative = [

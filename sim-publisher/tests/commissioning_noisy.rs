@@ -9,12 +9,6 @@ use fleetdiag_sim::paper::score_run;
 use fleetdiag_sim::scenario::{FaultSpec, Noise};
 use fleetdiag_sim::telemetry::{OTHER_THRUSTER, commission, healthy_run};
 
-const TEN_TIMES: Noise = Noise {
-    speed_rad_s: 0.02,
-    current_a: 0.1,
-    ..Noise::LIGHT
-};
-
 /// A 0.1 N·m torque and a 0.3 rad/s sensor error starting 20 s in, at
 /// 1 kHz and 100 Hz: each ends commissioning by change and is isolated as
 /// its own kind, nothing else. Their shift of the mechanical prediction
@@ -27,7 +21,7 @@ fn a_small_fault_while_commissioning_under_heavy_noise_is_not_learned() {
     for (kind, magnitude) in [(FaultKind::Torque, 0.1), (FaultKind::SpeedSensor, 0.3)] {
         for rate_hz in [1000.0, 100.0] {
             let fault = FaultSpec::step(kind, magnitude, 20.0, Some(30.0));
-            let mut run = healthy_run(OTHER_THRUSTER, rate_hz, 30.0, TEN_TIMES, 31);
+            let mut run = healthy_run(OTHER_THRUSTER, rate_hz, 30.0, Noise::TEN_TIMES_LIGHT, 31);
             run.faults = vec![fault];
             let mut bank = Bank::new(OTHER_THRUSTER, BankConfig::default()).expect("bank");
             let (mut cut_at, mut isolated_at, mut wrong) = (None, None, Vec::new());
@@ -94,7 +88,10 @@ fn healthy_noisy_commissioning_is_not_ended_by_change() {
         ("other", OTHER_THRUSTER),
     ];
     for (name, params) in thrusters {
-        for (noise_name, noise) in [("light", Noise::LIGHT), ("ten times", TEN_TIMES)] {
+        for (noise_name, noise) in [
+            ("light", Noise::LIGHT),
+            ("ten times", Noise::TEN_TIMES_LIGHT),
+        ] {
             for rate_hz in [1000.0, 100.0] {
                 let run = healthy_run(params, rate_hz, 80.0, noise, 701);
                 let seen = commission(&run, params, BankConfig::default()).expect("bank");
@@ -123,7 +120,7 @@ fn a_significant_estimate_beats_the_datasheet_at_the_longest_window() {
     plant.j *= 1.05;
     plant.rm *= 1.05;
     for rate_hz in [1000.0, 100.0] {
-        let mut run = healthy_run(plant, rate_hz, 90.0, TEN_TIMES, 800);
+        let mut run = healthy_run(plant, rate_hz, 90.0, Noise::TEN_TIMES_LIGHT, 800);
         run.params = plant;
         let seen = commission(&run, datasheet, BankConfig::default()).expect("bank");
         let alarms = seen.alarms;

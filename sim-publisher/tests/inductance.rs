@@ -12,13 +12,6 @@ use fleetdiag_sim::telemetry::{
     OTHER_THRUSTER, commission, count_alarms_on, dynamic_input, dynamic_vehicle_speed, healthy_run,
 };
 
-/// Ten times the light noise.
-const HEAVY: Noise = Noise {
-    speed_rad_s: 0.02,
-    current_a: 0.1,
-    ..Noise::LIGHT
-};
-
 fn with_inductance(params: ThrusterParams, factor: f64) -> ThrusterParams {
     ThrusterParams {
         lm: params.lm * factor,
@@ -38,7 +31,8 @@ fn an_inductance_off_its_model_raises_no_alarm() {
     ];
     for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
         for (factor, rate_hz) in cases {
-            for (noise_name, noise) in [("light", Noise::LIGHT), ("heavy", HEAVY)] {
+            for (noise_name, noise) in [("light", Noise::LIGHT), ("heavy", Noise::TEN_TIMES_LIGHT)]
+            {
                 let run = healthy_run(with_inductance(params, factor), rate_hz, 40.0, noise, 811);
                 let count = count_alarms_on(params, &run, BankConfig::default().datasheet())
                     .expect("bank builds");

@@ -12,13 +12,6 @@ use fleetdiag_sim::telemetry::{
     count_alarms_on, dynamic_input, dynamic_vehicle_speed, healthy_run,
 };
 
-/// Ten times the light noise.
-const HEAVY: Noise = Noise {
-    speed_rad_s: 0.02,
-    current_a: 0.1,
-    ..Noise::LIGHT
-};
-
 const STRONG: ThrusterParams = ThrusterParams {
     rm: ThrusterParams::PAPER.rm * 0.75,
     lm: ThrusterParams::PAPER.lm * 0.8,
@@ -33,7 +26,7 @@ fn run_with(fault: FaultSpec, seed: u64) -> ThrusterRun {
         faults: vec![fault],
         rate_hz: 1000.0,
         duration_s: 20.0,
-        noise: HEAVY,
+        noise: Noise::TEN_TIMES_LIGHT,
         seed,
         epoch_ns: 1_700_000_000_000_000_000,
     }
@@ -66,7 +59,7 @@ fn its_detectable_sizes_are_those_of_its_noise() {
 
 #[test]
 fn under_heavy_noise_its_faults_are_isolated_as_their_kind_and_a_healthy_run_raises_no_alarm() {
-    let healthy = healthy_run(STRONG, 1000.0, 40.0, HEAVY, 932);
+    let healthy = healthy_run(STRONG, 1000.0, 40.0, Noise::TEN_TIMES_LIGHT, 932);
     let count =
         count_alarms_on(STRONG, &healthy, BankConfig::default().datasheet()).expect("bank builds");
     assert_eq!(count.alarms, 0, "{count:?}");

@@ -14,12 +14,6 @@ use fleetdiag_sim::telemetry::{
     AlarmCount, OTHER_THRUSTER, count_alarms, episodes, healthy_run, intermittent,
 };
 
-const TEN_TIMES: Noise = Noise {
-    speed_rad_s: 0.02,
-    current_a: 0.1,
-    ..Noise::LIGHT
-};
-
 fn healthy_total(params: ThrusterParams, rate_hz: f64, noise: Noise, runs: u64) -> AlarmCount {
     let mut total = AlarmCount::default();
     for seed in 0..runs {
@@ -34,7 +28,7 @@ fn healthy_noisy_thrusters_raise_no_alarm_and_report_what_they_can_detect() {
     for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
         for rate in [1000.0, 100.0] {
             let light = healthy_total(params, rate, Noise::LIGHT, 6);
-            let heavy = healthy_total(params, rate, TEN_TIMES, 6);
+            let heavy = healthy_total(params, rate, Noise::TEN_TIMES_LIGHT, 6);
             println!("{name} {rate} Hz: light {light:?}, 10x {heavy:?}");
             assert_eq!(light.alarms, 0, "{name} at {rate} Hz, light noise");
             assert_eq!(heavy.alarms, 0, "{name} at {rate} Hz, 10x noise");
@@ -230,7 +224,7 @@ fn the_detectable_torque_is_honest_under_noise_far_above_the_smallest_fault() {
     let noisy = |speed_rad_s: f64| Noise {
         speed_rad_s,
         drop_probability: 0.01,
-        ..TEN_TIMES
+        ..Noise::TEN_TIMES_LIGHT
     };
     for rate_hz in [1000.0, 100.0] {
         let detectable = |noise: Noise| {
@@ -303,13 +297,13 @@ fn a_fault_twice_the_detectable_size_is_isolated_within_a_second() {
     ];
     for (name, params) in thrusters {
         for rate_hz in [1000.0, 100.0] {
-            let healthy = healthy_run(params, rate_hz, 8.0, TEN_TIMES, 61);
+            let healthy = healthy_run(params, rate_hz, 8.0, Noise::TEN_TIMES_LIGHT, 61);
             let count = count_alarms(&healthy, BankConfig::default().datasheet()).expect("bank");
             assert_eq!(count.alarms, 0, "{name} {rate_hz} Hz: {count:?}");
             for (k, kind) in FaultKind::ALL.into_iter().enumerate() {
                 let size = 2.0 * count.detectable[k];
                 let fault = FaultSpec::step(kind, size, 8.0, Some(14.0));
-                let mut run = healthy_run(params, rate_hz, 20.0, TEN_TIMES, 62);
+                let mut run = healthy_run(params, rate_hz, 20.0, Noise::TEN_TIMES_LIGHT, 62);
                 run.faults = vec![fault];
                 let (score, _) = score(&run, &fault);
                 let case = format!("{name} {rate_hz} Hz, {kind:?} {size:.3}: {score:?}");
@@ -333,7 +327,7 @@ fn a_torque_between_the_fast_and_slow_tests_reach_is_isolated_in_seconds() {
     let noise = Noise {
         speed_rad_s: 0.1,
         drop_probability: 0.01,
-        ..TEN_TIMES
+        ..Noise::TEN_TIMES_LIGHT
     };
     for rate_hz in [1000.0, 100.0] {
         for seed in [41, 42] {
@@ -379,7 +373,7 @@ fn a_speed_sensor_error_ending_under_heavy_noise_is_never_called_another_kind() 
             run.noise = Noise {
                 jitter_fraction: 0.2,
                 drop_probability: 0.01,
-                ..TEN_TIMES
+                ..Noise::TEN_TIMES_LIGHT
             };
             let mut bank = Bank::new(run.params, BankConfig::default().datasheet()).expect("bank");
             run.simulate(|rec| {
