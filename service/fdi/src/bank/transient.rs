@@ -107,9 +107,17 @@ impl Bank {
     /// block mean q̄ is q̄₀ + θ x̄, with x̄ the block mean of its current
     /// weight times the steady current's change, so θ is the least-squares
     /// fit of q̄ on x̄ over quiet blocks (forgetting over about 10³ blocks),
-    /// used where it lies [`SIGNIFICANT_ERRORS`] standard errors from 0.
-    /// [`Self::advance`] removes θ times each interval's regressor from
-    /// that interval's innovation.
+    /// used where it lies [`SIGNIFICANT_ERRORS`] standard errors from 0,
+    /// and at most τ = Lm/Rm in size. [`Self::advance`] removes θ times
+    /// each interval's regressor from that interval's innovation.
+    ///
+    /// θ is the current's extra lag, ε τ times a factor below one (0.2–0.7
+    /// measured at 10 and 1 kHz for ε = ±0.3): a fit beyond τ, an inductance
+    /// off by more than its own value, is not the inductance's. A single
+    /// block ≥ 3σ off (the tail of a fault that just cleared) makes a fit
+    /// from few blocks significant; at 50 Hz on a 0.3 ms motor one gave
+    /// θ = 800 τ, whose correction, at the next blocks' larger regressor,
+    /// raised a false resistance fault of 10% of Rm.
     pub(super) fn learn_inductance(&mut self) {
         if self.design.mechanical[MODEL_R1] || !self.block_may_teach_inductance() {
             return;
@@ -133,11 +141,12 @@ impl Bank {
         let [sxq, sxx] = &mut self.inductance_sums;
         *sxq = FORGET * *sxq + x * q;
         *sxx = FORGET * *sxx + x * x;
+        let plausible = self.design.electrical_time_s;
         *fit = if *sxx > 0.0 {
             let estimate = *sxq / *sxx;
             let error = sigma / sxx.sqrt();
             if estimate.abs() > SIGNIFICANT_ERRORS * error {
-                estimate
+                estimate.clamp(-plausible, plausible)
             } else {
                 0.0
             }
