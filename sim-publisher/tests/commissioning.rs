@@ -497,7 +497,8 @@ fn a_vehicle_starting_to_move_at_a_held_input_is_no_change() {
 /// taken for a change 1–2 s in, and the diagnosis then false-alarmed.
 /// Healthy for 50 s: no event but the baseline's, which is not cut by a
 /// change, and λ from the start. With a fault at 8 s (cutting
-/// commissioning short): isolated as its kind and cleared, nothing else.
+/// commissioning short): isolated as its kind and cleared, then
+/// commissioning resumes; nothing else.
 #[test]
 fn a_thinned_stream_under_a_moving_input_commissions_with_its_input_path() {
     let small = fleetdiag_sim::scenario::small_thruster();
@@ -588,7 +589,8 @@ fn a_thinned_stream_under_a_moving_input_commissions_with_its_input_path() {
                 DiagnosisState::Healthy,
                 DiagnosisState::Detected,
                 DiagnosisState::Isolated(kind),
-                DiagnosisState::Cleared
+                DiagnosisState::Cleared,
+                DiagnosisState::Commissioning
             ],
             "{kind:?}: {states:?}"
         );

@@ -138,13 +138,18 @@ fn a_significant_estimate_beats_the_datasheet_at_the_longest_window() {
 }
 
 /// A big motor (τ = Lm/Rm = 0.28 ms, 350 A) at 50 Hz under ten times the
-/// light noise, its resistance 5% above the datasheet: a 3 N·m torque 30 s
-/// in ends commissioning by change and is isolated; once it has cleared,
-/// nothing else is raised. The inductance fit starts only then (the fault
-/// that ended commissioning may be in the warm-up's data), and the first
-/// block it took, still 3σ off from the fault's tail, made θ significant
-/// at 800 τ: its correction of the next blocks raised a false resistance
-/// fault of 10% of Rm 0.1 s after the clear.
+/// light noise, its inertia and resistance 5% above the datasheet: a 3 N·m
+/// torque 30 s in ends commissioning by change before the inertia is
+/// determined, and is isolated; once it has cleared, commissioning resumes
+/// from the data before the fault, and nothing else is raised.
+/// - Diagnosing on the half-learned model took the datasheet's inertia
+///   error at every input step for a torque fault (0.15–1 N·m, 1–5 s after
+///   the clear).
+/// - The inductance fit starts only after the warm-up (the fault that ended
+///   commissioning may be in its data); with the inertia exact, its first
+///   block, still 3σ off from the fault's tail, made θ significant at
+///   800 τ, and its correction raised a false resistance fault of 10% of Rm
+///   0.1 s after the clear.
 #[test]
 fn the_fault_that_ended_commissioning_leaves_nothing_when_it_clears() {
     let params = fleetdiag_fdi::ThrusterParams {
@@ -158,44 +163,60 @@ fn the_fault_that_ended_commissioning_leaves_nothing_when_it_clears() {
         diameter: 0.154,
         ..fleetdiag_fdi::ThrusterParams::PAPER
     };
-    let plant = fleetdiag_fdi::ThrusterParams {
-        rm: params.rm * 1.05,
-        ..params
-    };
     let noise = Noise {
         speed_quantum_rad_s: 0.05,
         current_quantum_a: 0.01,
         ..Noise::TEN_TIMES_LIGHT
     };
-    let fault = FaultSpec::step(FaultKind::Torque, 3.0, 30.0, Some(36.0));
-    let mut run = healthy_run(plant, 50.0, 44.0, noise, 958);
-    run.faults = vec![fault];
-    let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
-    let (mut cut_at, mut isolations) = (None, Vec::new());
-    run.simulate(|rec| {
-        let Ok(out) = bank.step(&rec.sample) else {
-            return;
+    for inertia in [1.0, 1.05] {
+        let plant = fleetdiag_fdi::ThrusterParams {
+            j: params.j * inertia,
+            rm: params.rm * 1.05,
+            ..params
         };
-        let Some(t) = out.transition else {
-            return;
-        };
-        match (t.from, t.to) {
-            (DiagnosisState::Commissioning, _) => {
-                let by_change = bank.baseline().is_some_and(|b| b.ended_by_change);
-                cut_at = Some((rec.t_s, by_change));
+        let fault = FaultSpec::step(FaultKind::Torque, 3.0, 30.0, Some(36.0));
+        let mut run = healthy_run(plant, 50.0, 50.0, noise, 958);
+        run.faults = vec![fault];
+        let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
+        let (mut cut_at, mut resumed_at, mut isolations) = (None, None, Vec::new());
+        run.simulate(|rec| {
+            let Ok(out) = bank.step(&rec.sample) else {
+                return;
+            };
+            let Some(t) = out.transition else {
+                return;
+            };
+            match (t.from, t.to) {
+                (DiagnosisState::Commissioning, _) => {
+                    let by_change = bank.baseline().is_some_and(|b| b.ended_by_change);
+                    cut_at.get_or_insert((rec.t_s, by_change));
+                }
+                (DiagnosisState::Cleared, DiagnosisState::Commissioning) => {
+                    resumed_at.get_or_insert(rec.t_s);
+                }
+                (_, to @ (DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_))) => {
+                    isolations.push((rec.t_s, to));
+                }
+                _ => {}
             }
-            (_, to @ (DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_))) => {
-                isolations.push((rec.t_s, to));
-            }
-            _ => {}
-        }
-    });
-    println!("commissioning ended {cut_at:.2?}; isolations {isolations:.2?}");
-    let (at_s, by_change) = cut_at.expect("commissioning ended");
-    assert!(by_change && (30.0..31.0).contains(&at_s), "{cut_at:?}");
-    assert!(
-        matches!(isolations.first(), Some(&(t, DiagnosisState::Isolated(FaultKind::Torque))) if t < 31.0),
-        "{isolations:?}"
-    );
-    assert_eq!(isolations.len(), 1, "{isolations:?}");
+        });
+        let what = format!("inertia ×{inertia}");
+        println!(
+            "{what}: commissioning ended {cut_at:.2?}, resumed {resumed_at:.2?}; isolations {isolations:.2?}"
+        );
+        let (at_s, by_change) = cut_at.expect("commissioning ended");
+        assert!(
+            by_change && (30.0..31.0).contains(&at_s),
+            "{what}: {cut_at:?}"
+        );
+        assert!(
+            matches!(isolations.first(), Some(&(t, DiagnosisState::Isolated(FaultKind::Torque))) if t < 31.0),
+            "{what}: {isolations:?}"
+        );
+        assert_eq!(isolations.len(), 1, "{what}: {isolations:?}");
+        assert!(
+            resumed_at.is_some_and(|t| (36.0..37.0).contains(&t)),
+            "{what}: {resumed_at:?}"
+        );
+    }
 }

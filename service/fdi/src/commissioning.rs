@@ -326,6 +326,12 @@ pub(crate) struct Learner {
     /// Progress at the last check, and blocks added since.
     progress: f64,
     unchecked_blocks: u32,
+    /// Concluded on a change that came before every parameter that matters
+    /// was determined (`selection`).
+    cut_short: bool,
+    /// The drift learner's: the commissioning learner a change cut short,
+    /// kept to resume once the fault clears.
+    interrupted: Option<Box<Learner>>,
 }
 
 /// What a [`Learner`]'s fits have accumulated.
@@ -414,6 +420,38 @@ impl Learner {
                 .then(|| Box::new(ChangeWatch::default())),
             ..Self::default()
         }
+    }
+
+    /// Whether commissioning concluded on a change before every parameter
+    /// that matters was determined (and before its longest window).
+    pub fn cut_short(&self) -> bool {
+        self.cut_short
+    }
+
+    /// Keeps `learner`, a commissioning that a change cut short, to resume it
+    /// ([`Self::take_interrupted`]).
+    pub fn keep_interrupted(&mut self, learner: Box<Learner>) {
+        self.interrupted = Some(learner);
+    }
+
+    /// The commissioning learner a change ended, ready to go on from the
+    /// data before the change: the change tests start afresh.
+    pub fn take_interrupted(&mut self) -> Option<Box<Learner>> {
+        let mut learner = self.interrupted.take()?;
+        learner.changed = false;
+        learner.cut_short = false;
+        learner.recent = [None; 3];
+        learner.unchecked_blocks = 0;
+        learner.watch = Some(Box::new(ChangeWatch {
+            clean: [learner.data; 2],
+            ..ChangeWatch::default()
+        }));
+        Some(learner)
+    }
+
+    /// Whether a commissioning that a change cut short is kept to resume.
+    pub fn has_interrupted(&self) -> bool {
+        self.interrupted.is_some()
     }
 
     /// Keeps the fits as a clean point when no change test is under way.

@@ -60,6 +60,25 @@ impl Bank {
         }
     }
 
+    /// Resumes a commissioning that a fault cut short (parameters that
+    /// matter still undetermined), now that the fault has cleared: the learner goes on
+    /// from the data before the fault, on the datasheet model. Diagnosing
+    /// on the half-learned model would take the datasheet's error in what
+    /// was never determined (an inertia 5% off gave false torque faults at
+    /// every input step) for a fault. The next sample reports the change.
+    pub(super) fn resume_commissioning(&mut self) {
+        let Some(learner) = self.learner.as_mut().and_then(|l| l.take_interrupted()) else {
+            return;
+        };
+        self.recommission();
+        self.learner = Some(learner);
+    }
+
+    /// Whether a commissioning that a fault ended waits for it to clear.
+    pub(super) fn commissioning_interrupted(&self) -> bool {
+        !self.commissioning && self.learner.as_ref().is_some_and(|l| l.has_interrupted())
+    }
+
     /// Feeds the closed block to the learner: while commissioning, and on
     /// healthy quiet blocks after (the drift). Returns the end of
     /// commissioning when it concludes.
@@ -76,12 +95,17 @@ impl Bank {
             learner.add(&self.datasheet.learner, block);
             let mut baseline = learner.check(&self.datasheet.learner, t_ns)?;
             let shift = learner.input_path_shift(&self.datasheet.learner);
+            let cut_short = learner.cut_short();
             baseline.input_ramp = self.input_path_from(shift);
             // A commissioned model the synthesis refuses leaves the datasheet's.
             let design =
                 BankDesign::with_config(baseline.commissioned, self.datasheet.config.clone())
                     .unwrap_or_else(|_| self.datasheet.clone());
+            let interrupted = self.learner.take().filter(|_| cut_short);
             self.adopt(design, baseline);
+            if let (Some(drift), Some(interrupted)) = (self.learner.as_mut(), interrupted) {
+                drift.keep_interrupted(interrupted);
+            }
             return Some(Transition {
                 from: DiagnosisState::Commissioning,
                 to: DiagnosisState::Healthy,

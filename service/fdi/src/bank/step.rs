@@ -198,7 +198,7 @@ impl Bank {
             };
             self.estimates_at = Some(key);
         }
-        Ok(Output {
+        let output = Output {
             t_ns: sample.t_ns,
             residuals: self.residuals,
             thresholds: self.evidence.thresholds(),
@@ -207,7 +207,13 @@ impl Bank {
             transition,
             reinitialised,
             learning,
-        })
+        };
+        if transition.is_some_and(|t| t.to == DiagnosisState::Cleared)
+            && self.commissioning_interrupted()
+        {
+            self.resume_commissioning();
+        }
+        Ok(output)
     }
 
     /// A residual's flag that rose at the block just closed, outside a

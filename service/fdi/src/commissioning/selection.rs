@@ -236,7 +236,14 @@ impl Learner {
         let det = self.determination(d);
         let (electrical, mechanical) = self.fits(d, &det);
         self.progress = self.measure_progress(d, &electrical[0], &mechanical[0], &det.targets);
-        self.conclude(d, t_ns, &electrical, &mechanical, &det)
+        let baseline = self.conclude(d, t_ns, &electrical, &mechanical, &det)?;
+        // Cut short: a change came before every parameter that matters was
+        // determined, and before the longest window would have ended it.
+        self.cut_short = self.changed
+            && self.data.elapsed_s < d.config.max_window_s
+            && !(acceptable(&electrical[0], &det, 0)
+                && acceptable(&mechanical[0], &det, MECHANICAL_FIRST));
+        Some(baseline)
     }
 
     /// Progress of commissioning in [0, 1], from each group's preferred
