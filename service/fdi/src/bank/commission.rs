@@ -66,6 +66,8 @@ impl Bank {
     /// on the half-learned model would take the datasheet's error in what
     /// was never determined (an inertia 5% off gave false torque faults at
     /// every input step) for a fault. The next sample reports the change.
+    #[cold]
+    #[inline(never)]
     pub(super) fn resume_commissioning(&mut self) {
         let Some(learner) = self.learner.as_mut().and_then(|l| l.take_interrupted()) else {
             return;

@@ -112,6 +112,10 @@ impl Bank {
     /// Processes one sample. A rejected sample leaves the bank untouched.
     pub fn step(&mut self, sample: &Sample) -> Result<Output, SampleError> {
         self.validate(sample)?;
+        // The sample after a clear resumes a commissioning the fault cut short.
+        if self.isolator.state() == DiagnosisState::Cleared && self.commissioning_interrupted() {
+            self.resume_commissioning();
+        }
         let point = Point {
             t_ns: sample.t_ns,
             y: [sample.omega_rad_s, sample.current_a],
@@ -198,7 +202,7 @@ impl Bank {
             };
             self.estimates_at = Some(key);
         }
-        let output = Output {
+        Ok(Output {
             t_ns: sample.t_ns,
             residuals: self.residuals,
             thresholds: self.evidence.thresholds(),
@@ -207,13 +211,7 @@ impl Bank {
             transition,
             reinitialised,
             learning,
-        };
-        if transition.is_some_and(|t| t.to == DiagnosisState::Cleared)
-            && self.commissioning_interrupted()
-        {
-            self.resume_commissioning();
-        }
-        Ok(output)
+        })
     }
 
     /// A residual's flag that rose at the block just closed, outside a
