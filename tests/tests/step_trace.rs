@@ -8,7 +8,9 @@
 //! fault's change test rose (`fleetdiag_fdi::commissioning`), which moved
 //! the streams whose faults begin during commissioning, and when the
 //! reported thresholds became the smallest shift of a residual's two, then
-//! three, tests (only those values moved).
+//! three, tests (only those values moved), and when a commissioning that a
+//! fault cut short began to resume once the fault cleared (the nine
+//! streams whose faults begin during commissioning, from their clear on).
 //!
 //! `FLEETDIAG_WRITE_STEP_TRACE=1` rewrites the trace from the code as it is:
 //! only for a change that is meant to move the results (say why in the
