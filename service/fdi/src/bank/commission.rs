@@ -61,11 +61,12 @@ impl Bank {
     }
 
     /// Resumes a commissioning that a fault cut short (parameters that
-    /// matter still undetermined), now that the fault has cleared: the learner goes on
-    /// from the data before the fault, on the datasheet model. Diagnosing
-    /// on the half-learned model would take the datasheet's error in what
-    /// was never determined (an inertia 5% off gave false torque faults at
-    /// every input step) for a fault. The next sample reports the change.
+    /// matter still undetermined), now that the fault has cleared: the
+    /// learner goes on from the data before the fault, on the datasheet
+    /// model. Diagnosing on the half-learned model would take the
+    /// datasheet's error in what was never determined (an inertia 5% off
+    /// gave false torque faults at every input step) for a fault. Called
+    /// before a sample's step, which then reports the change.
     #[cold]
     #[inline(never)]
     pub(super) fn resume_commissioning(&mut self) {
@@ -76,7 +77,7 @@ impl Bank {
         self.learner = Some(learner);
     }
 
-    /// Whether a commissioning that a fault ended waits for it to clear.
+    /// Whether a commissioning that a fault cut short waits for it to clear.
     pub(super) fn commissioning_interrupted(&self) -> bool {
         !self.commissioning && self.learner.as_ref().is_some_and(|l| l.has_interrupted())
     }

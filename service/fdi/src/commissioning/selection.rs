@@ -84,6 +84,16 @@ fn acceptable<const G: usize>(fit: &GroupFit<G>, det: &Determination, first: usi
     })
 }
 
+/// Whether each group's preferred (first) fit has every free parameter
+/// determined: what the data have to show before commissioning concludes.
+fn preferred(
+    electrical: &ElectricalFits,
+    mechanical: &MechanicalFits,
+    det: &Determination,
+) -> bool {
+    acceptable(&electrical[0], det, 0) && acceptable(&mechanical[0], det, MECHANICAL_FIRST)
+}
+
 /// What the mechanical fit holds, from the full electrical fit: δkm
 /// (regressor 3) and the input path's shift (4). km follows kw:
 /// δkm = km δkw / kw, held where the baseline will have it: at the fit's
@@ -241,8 +251,7 @@ impl Learner {
         // determined, and before the longest window would have ended it.
         self.cut_short = self.changed
             && self.data.elapsed_s < d.config.max_window_s
-            && !(acceptable(&electrical[0], &det, 0)
-                && acceptable(&mechanical[0], &det, MECHANICAL_FIRST));
+            && !preferred(&electrical, &mechanical, &det);
         Some(baseline)
     }
 
@@ -291,9 +300,7 @@ impl Learner {
             if self.data.elapsed_s < c.min_window_s {
                 return None;
             }
-            let preferred = acceptable(&electrical[0], det, 0)
-                && acceptable(&mechanical[0], det, MECHANICAL_FIRST);
-            if !preferred && self.data.elapsed_s < c.max_window_s {
+            if !preferred(electrical, mechanical, det) && self.data.elapsed_s < c.max_window_s {
                 return None;
             }
         }
