@@ -157,16 +157,20 @@ impl AlarmCount {
 /// What a commissioning bank made of a run.
 #[derive(Debug, Clone, Default)]
 pub struct Commissioned {
-    /// Sample time at which commissioning ended, s, and the baseline it
-    /// left (None: it had not ended).
+    /// Sample time at which commissioning first ended, s, and the baseline
+    /// it left (None: it had not ended).
     pub ended: Option<(f64, Baseline)>,
+    /// Sample times at which a commissioning that a fault cut short
+    /// resumed after the fault's clear, s.
+    pub resumed: Vec<f64>,
     /// Every other transition into a reported fault (detected, isolated,
     /// multiple, unisolable), with its sample time, s.
     pub alarms: Vec<(f64, DiagnosisState)>,
 }
 
 /// Runs a bank on the model `datasheet` (the plant is `run.params`) over
-/// `run`: when commissioning ended and with what, and the alarms.
+/// `run`: when commissioning ended and with what, when it resumed, and
+/// the alarms.
 pub fn commission(
     run: &ThrusterRun,
     datasheet: ThrusterParams,
@@ -179,7 +183,11 @@ pub fn commission(
             return;
         };
         if t.from == DiagnosisState::Commissioning {
-            seen.ended = bank.baseline().map(|b| (rec.t_s, b.clone()));
+            if seen.ended.is_none() {
+                seen.ended = bank.baseline().map(|b| (rec.t_s, b.clone()));
+            }
+        } else if (t.from, t.to) == (DiagnosisState::Cleared, DiagnosisState::Commissioning) {
+            seen.resumed.push(rec.t_s);
         } else if t.to.is_active() {
             seen.alarms.push((rec.t_s, t.to));
         }

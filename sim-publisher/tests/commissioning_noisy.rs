@@ -4,7 +4,7 @@
 //! still commissioning (default configuration, dynamic input and vehicle
 //! speed, the other thruster).
 
-use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, Parameter};
+use fleetdiag_fdi::{BankConfig, DiagnosisState, FaultKind, Parameter};
 use fleetdiag_sim::paper::score_run;
 use fleetdiag_sim::scenario::{FaultSpec, Noise};
 use fleetdiag_sim::telemetry::{OTHER_THRUSTER, commission, healthy_run};
@@ -23,29 +23,18 @@ fn a_small_fault_while_commissioning_under_heavy_noise_is_not_learned() {
             let fault = FaultSpec::step(kind, magnitude, 20.0, Some(30.0));
             let mut run = healthy_run(OTHER_THRUSTER, rate_hz, 30.0, Noise::TEN_TIMES_LIGHT, 31);
             run.faults = vec![fault];
-            let mut bank = Bank::new(OTHER_THRUSTER, BankConfig::default()).expect("bank");
-            let (mut cut_at, mut isolated_at, mut wrong) = (None, None, Vec::new());
-            run.simulate(|rec| {
-                let Ok(out) = bank.step(&rec.sample) else {
-                    return;
-                };
-                let Some(t) = out.transition else {
-                    return;
-                };
-                match (t.from, t.to) {
-                    (DiagnosisState::Commissioning, _) => {
-                        let by_change = bank.baseline().is_some_and(|b| b.ended_by_change);
-                        cut_at = Some((rec.t_s, by_change));
-                    }
-                    (_, DiagnosisState::Isolated(k)) if k == kind => {
-                        isolated_at.get_or_insert(rec.t_s);
-                    }
-                    (_, to @ (DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_))) => {
-                        wrong.push((rec.t_s, to));
-                    }
-                    _ => {}
-                }
-            });
+            let seen = commission(&run, OTHER_THRUSTER, BankConfig::default()).expect("bank");
+            let cut_at = seen.ended.map(|(t, b)| (t, b.ended_by_change));
+            let isolated_at = seen
+                .alarms
+                .iter()
+                .find(|(_, to)| *to == DiagnosisState::Isolated(kind))
+                .map(|&(t, _)| t);
+            let wrong: Vec<_> = seen
+                .alarms
+                .iter()
+                .filter(|(_, to)| is_isolation(*to) && *to != DiagnosisState::Isolated(kind))
+                .collect();
             let what = format!("{kind:?} at {rate_hz} Hz");
             println!("{what}: commissioning ended {cut_at:.2?}, isolated at {isolated_at:.2?}");
             let (at_s, by_change) = cut_at.expect("commissioning ended");
@@ -177,29 +166,14 @@ fn the_fault_that_ended_commissioning_leaves_nothing_when_it_clears() {
         let fault = FaultSpec::step(FaultKind::Torque, 3.0, 30.0, Some(36.0));
         let mut run = healthy_run(plant, 50.0, 50.0, noise, 958);
         run.faults = vec![fault];
-        let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
-        let (mut cut_at, mut resumed_at, mut isolations) = (None, None, Vec::new());
-        run.simulate(|rec| {
-            let Ok(out) = bank.step(&rec.sample) else {
-                return;
-            };
-            let Some(t) = out.transition else {
-                return;
-            };
-            match (t.from, t.to) {
-                (DiagnosisState::Commissioning, _) => {
-                    let by_change = bank.baseline().is_some_and(|b| b.ended_by_change);
-                    cut_at.get_or_insert((rec.t_s, by_change));
-                }
-                (DiagnosisState::Cleared, DiagnosisState::Commissioning) => {
-                    resumed_at.get_or_insert(rec.t_s);
-                }
-                (_, to @ (DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_))) => {
-                    isolations.push((rec.t_s, to));
-                }
-                _ => {}
-            }
-        });
+        let seen = commission(&run, params, BankConfig::default()).expect("bank");
+        let cut_at = seen.ended.map(|(t, b)| (t, b.ended_by_change));
+        let resumed_at = seen.resumed.first().copied();
+        let isolations: Vec<_> = seen
+            .alarms
+            .into_iter()
+            .filter(|&(_, to)| is_isolation(to))
+            .collect();
         let what = format!("inertia ×{inertia}");
         println!(
             "{what}: commissioning ended {cut_at:.2?}, resumed {resumed_at:.2?}; isolations {isolations:.2?}"
@@ -219,4 +193,12 @@ fn the_fault_that_ended_commissioning_leaves_nothing_when_it_clears() {
             "{what}: {resumed_at:?}"
         );
     }
+}
+
+/// Whether `state` names a fault: one kind, or two at once.
+fn is_isolation(state: DiagnosisState) -> bool {
+    matches!(
+        state,
+        DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_)
+    )
 }

@@ -434,7 +434,7 @@ impl Learner {
         self.interrupted = Some(learner);
     }
 
-    /// The commissioning learner a change ended, ready to go on from the
+    /// The commissioning learner a change cut short, ready to go on from the
     /// data before the change: the change tests start afresh.
     pub fn take_interrupted(&mut self) -> Option<Box<Learner>> {
         let mut learner = self.interrupted.take()?;

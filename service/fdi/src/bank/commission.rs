@@ -77,9 +77,10 @@ impl Bank {
         self.learner = Some(learner);
     }
 
-    /// Whether a commissioning that a fault cut short waits for it to clear.
+    /// Whether a commissioning that a fault cut short waits for it to clear
+    /// (only the drift learner keeps one).
     pub(super) fn commissioning_interrupted(&self) -> bool {
-        !self.commissioning && self.learner.as_ref().is_some_and(|l| l.has_interrupted())
+        self.learner.as_ref().is_some_and(|l| l.has_interrupted())
     }
 
     /// Feeds the closed block to the learner: while commissioning, and on
