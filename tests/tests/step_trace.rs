@@ -10,7 +10,10 @@
 //! reported thresholds became the smallest shift of a residual's two, then
 //! three, tests (only those values moved), and when a commissioning that a
 //! fault cut short began to resume once the fault cleared (the nine
-//! streams whose faults begin during commissioning, from their clear on).
+//! streams whose faults begin during commissioning, from their clear on),
+//! and when the size trackers' trend model stopped mixing in the level
+//! model's slope as a certain 0 (`fleetdiag_fdi::tracking`; estimates only,
+//! every transition as before).
 //!
 //! `FLEETDIAG_WRITE_STEP_TRACE=1` rewrites the trace from the code as it is:
 //! only for a change that is meant to move the results (say why in the

@@ -26,6 +26,14 @@
 //! noise and a moving one the trend model's low lag. A block whose
 //! innovation exceeds `restart_sigma` standard errors (a step) restarts both
 //! at the new level. The estimate's standard error is the mixed covariance's.
+//!
+//! The level model has no slope. Mixed into the trend model as a slope of 0
+//! known exactly, it would reset the trend model's slope at every block
+//! while the level model leads: under noise far above a ramp's change per
+//! block the trend model then never wins, and the estimate lags the ramp by
+//! seconds behind a standard error that does not cover it. So the level
+//! model enters the trend model's mixing with the trend model's own slope
+//! and its variance (the augmentation of unequal-dimension IMM mixing).
 
 /// A two-state Gaussian: mean (level, slope) and covariance (p₁₁, p₁₂, p₂₂).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -35,6 +43,15 @@ struct Gaussian {
 }
 
 impl Gaussian {
+    /// This level model's level with `trend`'s slope, uncorrelated: what it
+    /// contributes to the trend model's mixing, having no slope of its own.
+    fn with_slope_of(&self, trend: &Gaussian) -> Gaussian {
+        Gaussian {
+            x: [self.x[0], trend.x[1]],
+            p: [self.p[0], 0.0, trend.p[2]],
+        }
+    }
+
     /// Kalman update with measurement row (1, c); returns the innovation and
     /// its variance.
     #[inline]
@@ -161,12 +178,20 @@ impl Tracker {
             let cj = weights[0] + weights[1];
             predicted_mu[j] = cj;
             let w = [weights[0] / cj, weights[1] / cj];
+            // The trend model mixes the level model in with its own slope
+            // (module docs); the level model has none to take.
+            let sources = if j == 1 {
+                let [level, trend] = self.modes;
+                [level.with_slope_of(&trend), trend]
+            } else {
+                self.modes
+            };
             let x = [
-                w[0] * self.modes[0].x[0] + w[1] * self.modes[1].x[0],
-                w[0] * self.modes[0].x[1] + w[1] * self.modes[1].x[1],
+                w[0] * sources[0].x[0] + w[1] * sources[1].x[0],
+                w[0] * sources[0].x[1] + w[1] * sources[1].x[1],
             ];
             let mut p = [0.0; 3];
-            for (wi, g) in w.iter().zip(&self.modes) {
+            for (wi, g) in w.iter().zip(&sources) {
                 let d = [g.x[0] - x[0], g.x[1] - x[1]];
                 p[0] += wi * (g.p[0] + d[0] * d[0]);
                 p[1] += wi * (g.p[1] + d[0] * d[1]);
@@ -295,5 +320,40 @@ mod tests {
         assert!(!t.rests_on_one_block());
         t.restart();
         assert!(!t.rests_on_one_block());
+    }
+
+    /// A ramp under noise far above its change per block (a sensor drifting
+    /// at 50 Hz under heavy noise): the trend model follows it, and the
+    /// reported standard error covers the error. Mixing the level model's
+    /// absent slope in as a certain 0 reset the trend model's slope at
+    /// every block while the level model led, so the estimate lagged by
+    /// seconds and jumped at each restart.
+    #[test]
+    fn a_ramp_under_heavy_noise_is_followed() {
+        let mut t = Tracker::default();
+        let mut noise = normals(3);
+        let (sigma, slope, block) = (1.5, 0.15, 0.02);
+        let (mut sq, mut n, mut covered) = (0.0, 0u32, 0u32);
+        for i in 0..3000 {
+            let end = (i + 1) as f64 * block;
+            let mid = slope * (end - 0.5 * block);
+            t.update(
+                mid + sigma * noise.next().unwrap_or(0.0),
+                sigma * sigma,
+                block,
+                &tuning(),
+            );
+            if end > 20.0 {
+                let (level, _, var) = t.estimate();
+                let error = level - slope * end;
+                sq += error * error;
+                n += 1;
+                covered += u32::from(error.abs() <= 3.0 * var.sqrt());
+            }
+        }
+        let rms = (sq / f64::from(n)).sqrt();
+        let share = f64::from(covered) / f64::from(n);
+        assert!(rms < 0.2 * sigma, "RMS {rms}");
+        assert!(share >= 0.9, "3σ covered {share}");
     }
 }
