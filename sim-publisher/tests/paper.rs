@@ -5,9 +5,10 @@
 //! The plants here are their datasheets, so commissioning is off
 //! (`BankConfig::datasheet`); it has its own tests in `commissioning.rs`.
 
-use fleetdiag_fdi::{Bank, BankConfig, FaultKind, ThrusterParams};
-use fleetdiag_sim::paper::{reproduce, score_run};
+use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, ThrusterParams};
+use fleetdiag_sim::paper::{Trace, reproduce, score_run};
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise, Signal, ThrusterRun, small_thruster};
+use fleetdiag_sim::telemetry::OTHER_THRUSTER;
 
 /// Identification error allowed after settling, % of the amplitude:
 /// 0.1 % from 1 kHz on, 1 % at 100 Hz (noise-free).
@@ -15,14 +16,35 @@ fn allowed_error_pct(rate_hz: f64) -> f64 {
     if rate_hz >= 1000.0 { 0.1 } else { 1.0 }
 }
 
+/// Seconds of `trace` in which the state named two kinds or none
+/// (`unisolable`, `multiple`).
+fn mixed_s(trace: &Trace, rate_hz: f64) -> f64 {
+    let mixed = trace
+        .states
+        .iter()
+        .filter(|s| {
+            matches!(
+                s,
+                DiagnosisState::Unisolable(_) | DiagnosisState::Multiple(_)
+            )
+        })
+        .count();
+    mixed as f64 / rate_hz
+}
+
 fn check_paper_rate(rate_hz: f64) {
     for kind in FaultKind::ALL {
-        let (score, _) = reproduce(kind, rate_hz).expect("bank builds");
+        let (score, trace) = reproduce(kind, rate_hz).expect("bank builds");
         println!("{score:?}");
         assert!(
-            score.correctly_isolated(),
+            score.correctly_isolated() && score.isolated_as.len() == 1,
             "{kind:?} at {rate_hz} Hz isolated as {:?}",
             score.isolated_as
+        );
+        let mixed = mixed_s(&trace, rate_hz);
+        assert_eq!(
+            mixed, 0.0,
+            "{kind:?} at {rate_hz} Hz: {mixed} s unisolable or multiple"
         );
         assert_eq!(
             score.early_events, 0,
@@ -115,6 +137,53 @@ fn sample_rate_changing_between_samples_keeps_identification() {
         "error {:.3}% with a varying rate",
         100.0 * worst / 0.2
     );
+}
+
+/// A resistance rising by 30% of Rm over 5 s (the paper's shape at three
+/// times its size) under light noise and the paper's moving input, at 100
+/// and 50 Hz, on both thrusters: one episode of `resistance`, never two
+/// kinds. The current drifts between the samples as R̃ rises; taken for
+/// jumps that settle, that drift read as a torque on (18) and the episode
+/// went `unisolable` for 2.7–3.7 s (module docs of `discrete`).
+#[test]
+fn a_resistance_rising_fast_stays_one_resistance_episode_at_low_rates() {
+    let config = BankConfig::default().datasheet();
+    for (name, params) in [("paper", ThrusterParams::PAPER), ("other", OTHER_THRUSTER)] {
+        for rate_hz in [100.0, 50.0] {
+            let fault = FaultSpec {
+                kind: FaultKind::Resistance,
+                shape: FaultShape::SmoothStep { rise_s: 5.0 },
+                magnitude: 0.3 * params.rm,
+                start_s: 5.0,
+                end_s: None,
+            };
+            let run = ThrusterRun {
+                params,
+                faults: vec![fault],
+                duration_s: 15.0,
+                noise: Noise::LIGHT,
+                seed: 21,
+                ..ThrusterRun::paper(vec![], rate_hz)
+            };
+            let (score, trace) = score_run(&run, &fault, config).expect("bank builds");
+            let mixed = mixed_s(&trace, rate_hz);
+            println!("{name} {rate_hz} Hz: {score:?}, {mixed} s mixed");
+            assert_eq!(
+                score.isolated_as,
+                vec![FaultKind::Resistance],
+                "{name} at {rate_hz} Hz"
+            );
+            assert_eq!(
+                mixed, 0.0,
+                "{name} at {rate_hz} Hz: {mixed} s unisolable or multiple"
+            );
+            assert!(
+                score.rms_error_pct <= 2.0,
+                "{name} at {rate_hz} Hz: RMS error {:.2}%",
+                score.rms_error_pct
+            );
+        }
+    }
 }
 
 #[test]

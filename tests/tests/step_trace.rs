@@ -13,7 +13,9 @@
 //! streams whose faults begin during commissioning, from their clear on),
 //! and when the size trackers' trend model stopped mixing in the level
 //! model's slope as a certain 0 (`fleetdiag_fdi::tracking`; estimates only,
-//! every transition as before).
+//! every transition as before), and when (18)'s current path took a
+//! resistance's tracked rate as the drift of its forcing (the resistance
+//! streams' values only).
 //!
 //! `FLEETDIAG_WRITE_STEP_TRACE=1` rewrites the trace from the code as it is:
 //! only for a change that is meant to move the results (say why in the

@@ -53,7 +53,14 @@
 //!   that settles within their own time constant, so they stay in the held
 //!   forcing. After a control step the current thus settles within 0.4 ms
 //!   instead of ramping over the interval, and the shaft speed, whose
-//!   forcing follows the settled current, moves almost linearly;
+//!   forcing follows the settled current, moves almost linearly. One fault's
+//!   forcing is known to ramp: while resistance is the isolated kind (before
+//!   isolation: the credible one), (18)'s current path also drifts by
+//!   −(dR̃/dt) h I/Lm, R̃'s tracked rate. A resistance rising at 0.03 Ω/s
+//!   (the paper's shape) otherwise drifts the current between the samples,
+//!   and (18) took the settled jumps' difference from that drift for a
+//!   torque of ~0.005 N·m at 100 Hz: the paper's scenario went `multiple`
+//!   (torque and resistance) for 1.4 s;
 //! * Ψ(y, η) follows the speed's path, not a straight line in time. Its
 //!   chord ΔΨ s/h is kept (it meets both samples), and its departure from
 //!   the chord is the load's slope Ψ_ω = ∂M/∂ω at the interval's middle times
@@ -362,6 +369,7 @@ impl PathIntegrals<'_> {
 
     /// [`channel_weights`], given the [`Self::exp_integral`] if it was
     /// already evaluated.
+    #[inline]
     pub fn channel_weights(&self, exp: Option<f64>) -> (f64, f64) {
         let (f, h, of_alpha, of_f) = (self.f, self.h, self.of_alpha, self.of_f);
         let fh = f * h;
@@ -398,6 +406,7 @@ impl PathIntegrals<'_> {
     /// F_ωI. The tables are of αh (to [`channel_orders`] + 1, and eˣ) and of
     /// f h (to 3).
     /// Given the [`Self::exp_integral`] if it was already evaluated.
+    #[inline]
     pub fn settling_weights(&self, exp: Option<f64>) -> (f64, f64) {
         let (f, h, of_alpha, of_f) = (self.f, self.h, self.of_alpha, self.of_f);
         let fh = f * h;

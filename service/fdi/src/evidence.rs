@@ -179,6 +179,10 @@ pub(crate) struct Evidence {
     /// tracked while it lasts or a residual is flagged, and the trackers
     /// rest (restarted, sizes 0) while the thruster is quiet.
     pub in_episode: bool,
+    /// Resistance is the isolated kind (before isolation: a credible one)
+    /// and its tracker runs: its tracked rate drifts the current's forcing
+    /// in (18)'s path (module docs of `discrete`).
+    resistance_moves: bool,
     /// The bank is learning its baseline (set by the bank): the noise is
     /// measured whatever the flags say.
     pub commissioning: bool,
@@ -212,6 +216,18 @@ pub(crate) struct Evidence {
 }
 
 impl Evidence {
+    /// The resistance's tracked rate, Ω/s, while it is the isolated kind
+    /// (before isolation: a credible one) with its tracker running, else
+    /// 0: the drift of the current's forcing in (18)'s path (module docs
+    /// of `discrete`).
+    #[inline]
+    pub fn resistance_rate(&self) -> f64 {
+        if !self.resistance_moves {
+            return 0.0;
+        }
+        self.slope[FaultKind::Resistance.column()]
+    }
+
     /// The last closed block's means for the commissioning learner.
     pub fn block_means(&self, d: &EvidenceDesign) -> crate::commissioning::BlockMeans {
         let [r1, r2] = d.residual_model;
@@ -691,6 +707,12 @@ impl Evidence {
             self.rest_trackers();
         }
         self.tracked_at_ns = t_ns;
+        let resistance = FaultKind::Resistance.column();
+        let candidate = match self.isolated {
+            Some(kind) => kind == FaultKind::Resistance,
+            None => self.sizes.credible[resistance],
+        };
+        self.resistance_moves = candidate && self.trackers[resistance].started();
         self.publish();
     }
 

@@ -121,6 +121,10 @@ pub(super) const INNOVATION_TERMS: usize = 13;
 /// Index of λΔu in [`innovation_terms`].
 pub(super) const RAMP_TERM: usize = 9;
 
+/// Indices of the current's drift c₁,I in [`innovation_terms`]: alone, and
+/// times the load's slope Ψ_ω.
+pub(super) const CURRENT_DRIFT_TERMS: [usize; 2] = [8, 12];
+
 /// The terms of [`ScalarModel::innovation_row`] for one interval.
 #[inline]
 pub(super) fn innovation_terms(

@@ -461,6 +461,13 @@ impl Bank {
             * self.cache_innovation[1][MODEL_R1]
             * steady_change
             * inv_h;
+        // A resistance that moves ramps its forcing −R̃I/Lm over the
+        // interval instead of jumping with the current (module docs of
+        // `discrete`): (18)'s current path would take the difference for a
+        // torque, so its drift follows the resistance's tracked rate.
+        let rate = self.evidence.resistance_rate();
+        let [alone, bent] = CURRENT_DRIFT_TERMS.map(|t| self.cache_innovation[t][MODEL_R2]);
+        q[MODEL_R2] -= (alone + bent * psi_slope) * rate * h * next.y[1] / d.params.lm;
         if hole {
             q = self.evidence.last_innovation;
         } else if !counted {
