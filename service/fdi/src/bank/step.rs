@@ -467,7 +467,7 @@ impl Bank {
         // torque, so its drift follows the resistance's tracked rate.
         let rate = self.evidence.resistance_rate();
         let [alone, bent] = CURRENT_DRIFT_TERMS.map(|t| self.cache_innovation[t][MODEL_R2]);
-        q[MODEL_R2] -= (alone + bent * psi_slope) * rate * h * next.y[1] / d.params.lm;
+        q[MODEL_R2] -= (alone + bent * psi_slope) * rate * h * next.y[1] * d.inv_lm;
         if hole {
             q = self.evidence.last_innovation;
         } else if !counted {

@@ -28,6 +28,8 @@ pub struct BankDesign {
     /// (the configuration is shared, one pointer away).
     pub(super) limits: SampleLimits,
     pub(super) min_current_a: f64,
+    /// 1/Lm, 1/H: a moving resistance's drift of (18)'s current path.
+    pub(super) inv_lm: f64,
     pub(super) models: [ScalarModel; 3],
     /// F and C of (1) for the inter-sample paths of the channels (u is held,
     /// so G adds no drift).
@@ -175,6 +177,7 @@ impl BankDesign {
             learner: LearnerDesign::new(&params, &config, m17.r_star[1], m18.r_star[0]),
             limits: config.limits,
             min_current_a: config.observers.min_current_a,
+            inv_lm: 1.0 / params.lm,
             // Last: the fields above read it.
             config,
         }))
