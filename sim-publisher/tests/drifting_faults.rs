@@ -8,13 +8,11 @@ use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, FaultKind, ThrusterParams}
 use fleetdiag_sim::scenario::{FaultShape, FaultSpec, Noise};
 use fleetdiag_sim::telemetry::{OTHER_THRUSTER, healthy_run};
 
-/// Ten times the light noise, with quantisation.
+/// Ten times the light noise, quantised to 0.05 rad/s and 10 mA.
 const HEAVY: Noise = Noise {
-    speed_rad_s: 0.02,
-    current_a: 0.1,
     speed_quantum_rad_s: 0.05,
     current_quantum_a: 0.01,
-    ..Noise::LIGHT
+    ..Noise::TEN_TIMES_LIGHT
 };
 
 /// What a drifting fault's run showed while its kind was isolated.

@@ -464,7 +464,8 @@ impl Bank {
         // A resistance that moves ramps its forcing −R̃I/Lm over the
         // interval instead of jumping with the current (module docs of
         // `discrete`): (18)'s current path would take the difference for a
-        // torque, so its drift follows the resistance's tracked rate.
+        // torque, so its drift follows the resistance's tracked rate (in
+        // (18) only: R̃'s own models would feed its estimate back to it).
         let rate = self.evidence.resistance_rate();
         let [alone, bent] = CURRENT_DRIFT_TERMS.map(|t| self.cache_innovation[t][MODEL_R2]);
         q[MODEL_R2] -= (alone + bent * psi_slope) * rate * h * next.y[1] * d.inv_lm;
