@@ -55,3 +55,37 @@ fn faults_at_50_and_20_hz_are_isolated_as_their_kind_in_one_episode() {
         }
     }
 }
+
+/// A thruster whose back-EMF torque km kw/Rm is a fifth of its load's slope
+/// (the paper's km and kw ×1.9, alone and with J ×0.76 and Rm ×1.2) at
+/// 50 Hz on the same healthy input: the current follows the speed's bent
+/// path through its back-EMF, so (18) reads it there too (module docs of
+/// `fleetdiag_fdi::discrete`). Without it r₂'s test reached 0.47–0.61 of
+/// its threshold, where the paper's thruster reaches 0.3.
+#[test]
+fn a_strong_back_emf_leaves_the_speed_model_at_its_noise_at_50_hz() {
+    let paper = ThrusterParams::PAPER;
+    for (j, rm) in [(1.0, 1.0), (0.76, 1.2)] {
+        let params = ThrusterParams {
+            kw: paper.kw * 1.9,
+            km: paper.km * 1.9,
+            j: paper.j * j,
+            rm: paper.rm * rm,
+            ..paper
+        };
+        for seed in [5, 6] {
+            let run = healthy_run(params, 50.0, 60.0, Noise::LIGHT, seed);
+            let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank");
+            println!(
+                "J ×{j}, Rm ×{rm}, seed {seed}: worst level {:.2}",
+                count.worst_level
+            );
+            assert_eq!(count.alarms, 0);
+            assert!(
+                count.worst_level < 0.4,
+                "worst level {:.2}",
+                count.worst_level
+            );
+        }
+    }
+}

@@ -73,7 +73,16 @@
 //!   J/(kv + ∂M/∂ω) is a few intervals, and a chord in time misses
 //!   h² Ψ_ω ω''/12 per interval: on the paper's thruster at 50 Hz, under a
 //!   command moving at ~1 Hz, about a third of the smallest torque's
-//!   signature (what the first form, a chord, gave).
+//!   signature (what the first form, a chord, gave);
+//! * the current's back-EMF follows the same bent path: the current's
+//!   forcing F_Iω ω(s) departs from its ramp by F_Iω times the speed's
+//!   departure from its chord, and the current, settled within Lm/Rm,
+//!   departs from its own path by κ = −F_Iω/F_II = −kw/Rm times it. A
+//!   model reading the current (J⊥_I ≠ 0: (18)'s km/J) takes that in with
+//!   the load's term, (C* Ψ_ω + J⊥_I κ) in place of C* Ψ_ω. Without it, a
+//!   thruster whose back-EMF torque km kw/Rm is a fifth of its load's
+//!   slope (the paper's km and kw ×1.9) read 0.47–0.61 of r₂'s threshold
+//!   at 50 Hz on a healthy moving command, where the paper's reads 0.3.
 //!
 //! The integral then has closed forms in terms of φ₁(x) = (eˣ−1)/x and
 //! φ₂(x) = (eˣ−1−x)/x²:
@@ -89,10 +98,10 @@
 //!
 //! ```text
 //! q = [z(h) − e^{αh} z(0) − Γ β(0) − Σ_j (J*−αR*)_j (W_Δ,j Δy_j + W_c,j c₁,j) − C* ΔΨ Γ₁
-//!      − C* Ψ_ω (W_c,ω c₁,ω + F_ωI (U_Δ ΔI + U_c c₁,I))] / Γ,
+//!      − (C* Ψ_ω + J⊥_I κ) (W_c,ω c₁,ω + F_ωI (U_Δ ΔI + U_c c₁,I))] / Γ,
 //! ```
 //!
-//! (the last line is Ψ's departure from its chord; the speed's own pole
+//! (the last line is Ψ's and the current's departure from their chords; the speed's own pole
 //! F_ωω = −kv/J bends its path too, by kv/(∂M/∂ω) ≈ 0.1% of the load's
 //! bend, and is left out),
 //!

@@ -57,12 +57,12 @@ impl ScalarModel {
             * (c.w_delta[0] * (next.y[0] - prev.y[0]) + c.w_drift[0] * drift[0])
             + self.j_perp[1] * (c.w_delta[1] * (next.y[1] - prev.y[1]) + c.w_drift[1] * drift[1]);
         let ramp = self.c_star * (next.psi - prev.psi) * c.gamma_ramp;
-        // Ψ follows the speed's path, not a straight line in time.
-        let curvature = self.c_star
-            * psi_slope
-            * (c.w_drift[0] * drift[0]
-                + c.w_settle[0] * (next.y[1] - prev.y[1])
-                + c.w_settle[1] * drift[1]);
+        // Ψ follows the speed's path, not a straight line in time, and so
+        // does the current's back-EMF.
+        let bend = c.w_drift[0] * drift[0]
+            + c.w_settle[0] * (next.y[1] - prev.y[1])
+            + c.w_settle[1] * drift[1];
+        let curvature = (self.c_star * psi_slope + self.j_perp[1] * c.current_per_speed) * bend;
         (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp - curvature) * c.inv_gamma
     }
 }
@@ -84,17 +84,20 @@ impl ScalarModel {
         let g = c.gamma;
         let psi_ramp = self.c_star * c.gamma_ramp;
         // Γ q = z(h) − e^{αh} z(0) − Γ β(0) − Σ_j J⊥_j (W_Δ,j Δy_j + W_c,j c₁,j) − C* Γ₁ ΔΨ
-        //       − C* Ψ_ω (W_c,ω c₁,ω + F_ωI (U_Δ ΔI + U_c c₁,I))
+        //       − (C* Ψ_ω + J⊥_I κ) (W_c,ω c₁,ω + F_ωI (U_Δ ΔI + U_c c₁,I))
+        // The current's quasi-static reaction κ·(ω − chord) to the speed's
+        // bend, through J⊥_I: the bend's weights times −J⊥_I κ.
+        let reaction = -j1 * c.current_per_speed;
         let row = [
             r0 - j0 * c.w_delta[0],
-            r1 - j1 * c.w_delta[1],
+            r1 - j1 * c.w_delta[1] + reaction * c.w_settle[0],
             -c.decay * r0 - g * j0 + j0 * c.w_delta[0],
-            -c.decay * r1 - g * j1 + j1 * c.w_delta[1],
+            -c.decay * r1 - g * j1 + j1 * c.w_delta[1] - reaction * c.w_settle[0],
             -g * self.g_star,
             -g * self.c_star + psi_ramp,
             -psi_ramp,
-            -j0 * c.w_drift[0],
-            -j1 * c.w_drift[1],
+            -j0 * c.w_drift[0] + reaction * c.w_drift[0],
+            -j1 * c.w_drift[1] + reaction * c.w_settle[1],
             // u ramping by λΔu over the interval: G* Γ₁ in the model's own
             // integral and G_j in each channel's forcing drift.
             -(self.g_star * c.gamma_ramp
@@ -165,6 +168,10 @@ pub(super) struct IntervalCoefficients {
     /// the speed's, read by the load's term (0 for a model without C*, or
     /// where the current is not the faster channel).
     pub(super) w_settle: [f64; 2],
+    /// κ = −F_Iω/F_II where the current settles within the interval: its
+    /// quasi-static departure per rad/s of the speed's departure from its
+    /// chord (−kw/Rm), A·s/rad; 0 where [`Self::w_settle`] is.
+    pub(super) current_per_speed: f64,
 }
 
 /// The interval constants of model `m` for an interval of `h` s; `f` is
@@ -273,11 +280,11 @@ pub(super) fn interval_coefficients_with(
     let exp = (settles && (f[1][1] * h).abs() >= 1e-3).then(|| current.exp_integral());
     let w1 = current.channel_weights(exp);
     let gamma = h * of_alpha.phi(1);
-    let w_settle = if settles {
+    let (w_settle, current_per_speed) = if settles {
         let (u_delta, u_drift) = current.settling_weights(exp);
-        [f[0][1] * u_delta, f[0][1] * u_drift]
+        ([f[0][1] * u_delta, f[0][1] * u_drift], -f[1][0] / f[1][1])
     } else {
-        [0.0; 2]
+        ([0.0; 2], 0.0)
     };
     IntervalCoefficients {
         decay: of_alpha.exp,
@@ -287,6 +294,7 @@ pub(super) fn interval_coefficients_with(
         w_delta: [w0.0, w1.0],
         w_drift: [w0.1, w1.1],
         w_settle,
+        current_per_speed,
     }
 }
 
