@@ -89,3 +89,31 @@ fn a_strong_back_emf_leaves_the_speed_model_at_its_noise_at_50_hz() {
         }
     }
 }
+
+/// The same strong back-EMF with J ×0.76 and Rm ×1.2 at 20 Hz: an interval
+/// of 1.5 time constants of the shaft, J/(kv + ∂M/∂ω + km kw/Rm) = 33 ms.
+/// The speed's departure from its chord then feeds back on itself through
+/// the load and the back-EMF, which shortens it by 3.5%
+/// (`kernel::bend_factor`). Without that, 24–36 alarms in a minute; with
+/// neither that nor the back-EMF's path, 47.
+#[test]
+fn an_interval_of_one_and_a_half_shaft_time_constants_raises_no_alarm() {
+    let paper = ThrusterParams::PAPER;
+    let params = ThrusterParams {
+        kw: paper.kw * 1.9,
+        km: paper.km * 1.9,
+        j: paper.j * 0.76,
+        rm: paper.rm * 1.2,
+        ..paper
+    };
+    for seed in [5, 6] {
+        let run = healthy_run(params, 20.0, 60.0, Noise::LIGHT, seed);
+        let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank");
+        println!(
+            "seed {seed}: {} alarms, worst level {:.2}",
+            count.alarms, count.worst_level
+        );
+        assert!(count.samples > 50 * 20, "diagnosed");
+        assert_eq!(count.alarms, 0, "seed {seed}");
+    }
+}

@@ -82,7 +82,14 @@
 //!   the load's term, (C* Ψ_ω + J⊥_I κ) in place of C* Ψ_ω. Without it, a
 //!   thruster whose back-EMF torque km kw/Rm is a fifth of its load's
 //!   slope (the paper's km and kw ×1.9) read 0.47–0.61 of r₂'s threshold
-//!   at 50 Hz on a healthy moving command, where the paper's reads 0.3.
+//!   at 50 Hz on a healthy moving command, where the paper's reads 0.3;
+//! * that departure feeds back on itself through the load and the
+//!   back-EMF: the shaft's closed loop, with the rate
+//!   1/τ = (kv + ∂M/∂ω + km kw/Rm)/J at the nominal point, shortens it by
+//!   the factor r(h/τ) = 1 − (h/τ)²/60 + … (`bank::kernel::bend_factor`),
+//!   which multiplies both terms. It matters where an interval is about a
+//!   time constant: at 20 Hz on a shaft of 33 ms (1.5 intervals' worth of
+//!   bend shortened by 3.5%), 24–36 alarms a minute without it, none with.
 //!
 //! The integral then has closed forms in terms of φ₁(x) = (eˣ−1)/x and
 //! φ₂(x) = (eˣ−1−x)/x²:

@@ -62,7 +62,8 @@ impl ScalarModel {
         let bend = c.w_drift[0] * drift[0]
             + c.w_settle[0] * (next.y[1] - prev.y[1])
             + c.w_settle[1] * drift[1];
-        let curvature = (self.c_star * psi_slope + self.j_perp[1] * c.current_per_speed) * bend;
+        let curvature =
+            (self.c_star * psi_slope + self.j_perp[1] * c.current_per_speed) * bend * c.bend_factor;
         (z1 - c.decay * z0 - c.gamma * beta0 - paths - ramp - curvature) * c.inv_gamma
     }
 }
@@ -87,7 +88,7 @@ impl ScalarModel {
         //       − (C* Ψ_ω + J⊥_I κ) (W_c,ω c₁,ω + F_ωI (U_Δ ΔI + U_c c₁,I))
         // The current's quasi-static reaction κ·(ω − chord) to the speed's
         // bend, through J⊥_I: the bend's weights times −J⊥_I κ.
-        let reaction = -j1 * c.current_per_speed;
+        let reaction = -j1 * c.current_per_speed * c.bend_factor;
         let row = [
             r0 - j0 * c.w_delta[0],
             r1 - j1 * c.w_delta[1] + reaction * c.w_settle[0],
@@ -104,9 +105,9 @@ impl ScalarModel {
                 + j0 * c.w_drift[0] * input[0]
                 + j1 * c.w_drift[1] * input[1]),
             // Ψ's departure from its chord along the speed's curved path.
-            -self.c_star * c.w_drift[0],
-            -self.c_star * c.w_settle[0],
-            -self.c_star * c.w_settle[1],
+            -self.c_star * c.w_drift[0] * c.bend_factor,
+            -self.c_star * c.w_settle[0] * c.bend_factor,
+            -self.c_star * c.w_settle[1] * c.bend_factor,
         ];
         row.map(|coefficient| coefficient * c.inv_gamma)
     }
@@ -172,18 +173,23 @@ pub(super) struct IntervalCoefficients {
     /// quasi-static departure per rad/s of the speed's departure from its
     /// chord (−kw/Rm), A·s/rad; 0 where [`Self::w_settle`] is.
     pub(super) current_per_speed: f64,
+    /// [`bend_factor`] of h/τ, τ the shaft's closed-loop time constant
+    /// (1 where [`Self::w_settle`] is 0).
+    pub(super) bend_factor: f64,
 }
 
 /// The interval constants of model `m` for an interval of `h` s; `f` is
-/// the F of (1) whose diagonal sets the channels' inter-sample paths.
+/// the F of (1) whose diagonal sets the channels' inter-sample paths, and
+/// `shaft_rate_per_s` the shaft's closed-loop rate ([`shaft_rate_per_s`]).
 #[cfg(test)]
 pub(super) fn interval_coefficients(
     m: &ScalarModel,
     f: &[[f64; 2]; 2],
     h: f64,
+    shaft_rate_per_s: f64,
 ) -> IntervalCoefficients {
     let channels = channel_tables(f, h, &IntervalSharing::default());
-    interval_coefficients_with(m, f, h, &channels, None)
+    interval_coefficients_with(m, f, h, &channels, None, shaft_rate_per_s)
 }
 
 /// Both channels' φ tables of f h for one interval, and the φ orders of
@@ -261,6 +267,7 @@ pub(super) fn interval_coefficients_with(
     h: f64,
     channels: &ChannelTables,
     alpha_channel: Option<usize>,
+    shaft_rate_per_s: f64,
 ) -> IntervalCoefficients {
     let of_alpha = match alpha_channel {
         Some(j) => channels.of_f[j],
@@ -280,11 +287,15 @@ pub(super) fn interval_coefficients_with(
     let exp = (settles && (f[1][1] * h).abs() >= 1e-3).then(|| current.exp_integral());
     let w1 = current.channel_weights(exp);
     let gamma = h * of_alpha.phi(1);
-    let (w_settle, current_per_speed) = if settles {
+    let (w_settle, current_per_speed, bend) = if settles {
         let (u_delta, u_drift) = current.settling_weights(exp);
-        ([f[0][1] * u_delta, f[0][1] * u_drift], -f[1][0] / f[1][1])
+        (
+            [f[0][1] * u_delta, f[0][1] * u_drift],
+            -f[1][0] / f[1][1],
+            bend_factor(h * shaft_rate_per_s),
+        )
     } else {
-        ([0.0; 2], 0.0)
+        ([0.0; 2], 0.0, 1.0)
     };
     IntervalCoefficients {
         decay: of_alpha.exp,
@@ -295,6 +306,7 @@ pub(super) fn interval_coefficients_with(
         w_drift: [w0.1, w1.1],
         w_settle,
         current_per_speed,
+        bend_factor: bend,
     }
 }
 
@@ -365,4 +377,42 @@ pub(super) fn mechanical_time_ns(params: &ThrusterParams, input_v: f64) -> i64 {
     let (omega, _) = params.steady_state(input_v, 0.0);
     let tau = params.j / (params.kv + params.load_slope(omega, 0.0)).max(1e-12);
     seconds_to_ns(tau.min(1.0))
+}
+
+/// How much the shaft's own response shortens its bend over an interval:
+/// the speed's departure from its chord under a forcing that ramps over
+/// the interval, integrated, with the closed loop's pole −1/τ (load and
+/// back-EMF: the departure feeds back through both) over the same without
+/// it, for x = h/τ:
+///
+/// ```text
+/// r(x) = (6x eˣ + 6x − 12eˣ + 12) / (x²(eˣ − 1)) = 1 − x²/60 + x⁴/2520 − …
+/// ```
+///
+/// (even in x; 0.98 at x = 1, 0.94 at x = 2). The series below x = 1,
+/// where the closed form cancels.
+pub(super) fn bend_factor(x: f64) -> f64 {
+    let x = x.abs();
+    if x < 1.0 {
+        // To x¹², within 5·10⁻¹² at x = 1.
+        let y = x * x;
+        1.0 + y
+            * (-1.0 / 60.0
+                + y * (1.0 / 2520.0
+                    + y * (-1.0 / 100_800.0
+                        + y * (1.0 / 3_991_680.0
+                            + y * (-691.0 / 108_972_864_000.0 + y / 6_227_020_800.0)))))
+    } else {
+        let e = x.exp();
+        (6.0 * x * e + 6.0 * x - 12.0 * e + 12.0) / (x * x * (e - 1.0))
+    }
+}
+
+/// 1/τ of the shaft at the nominal operating point (steady state at
+/// `input_v`, η = 0), the current settled: (kv + ∂M/∂ω + km kw/Rm)/J, 1/s.
+pub(super) fn shaft_rate_per_s(params: &ThrusterParams, input_v: f64) -> f64 {
+    let (omega, _) = params.steady_state(input_v, 0.0);
+    let rate =
+        (params.kv + params.load_slope(omega, 0.0) + params.km * params.kw / params.rm) / params.j;
+    if rate.is_finite() { rate.max(0.0) } else { 0.0 }
 }

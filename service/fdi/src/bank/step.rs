@@ -79,7 +79,14 @@ impl Bank {
                     continue;
                 }
                 let alpha_channel = sharing.alpha_channel[lane];
-                let coefficients = interval_coefficients_with(m, &d.f, h, &channels, alpha_channel);
+                let coefficients = interval_coefficients_with(
+                    m,
+                    &d.f,
+                    h,
+                    &channels,
+                    alpha_channel,
+                    d.shaft_rate_per_s,
+                );
                 let row = m.innovation_row(&coefficients, &d.g_input);
                 for (term, coefficient) in self.cache_innovation.iter_mut().zip(row) {
                     term[lane] = coefficient;

@@ -56,6 +56,10 @@ pub struct BankDesign {
     pub(super) mechanical: [bool; 3],
     /// The shaft's time constant J/(kv + ∂M/∂ω) at the nominal point, ns.
     pub(super) mechanical_time_ns: i64,
+    /// The shaft's closed-loop rate with the current's back-EMF,
+    /// (kv + ∂M/∂ω + km kw/Rm)/J at the nominal point, 1/s: how much its
+    /// own response shortens the speed's bend (`kernel::bend_factor`).
+    pub(super) shaft_rate_per_s: f64,
     /// The current's response to an input step, ku/Rm, A/V, and its time
     /// constant Lm/Rm, s: the transient an Lm error falsifies.
     pub(super) step_current_a_per_v: f64,
@@ -168,6 +172,7 @@ impl BankDesign {
                 m.g_star.abs() <= 1e-9 * input && m.c_star.abs() > 0.0
             }),
             mechanical_time_ns: mechanical_time_ns(&params, det.nominal_input_v),
+            shaft_rate_per_s: shaft_rate_per_s(&params, det.nominal_input_v),
             step_current_a_per_v: params.ku / params.rm,
             current_per_speed_a_s: params.kw / params.rm,
             electrical_time_s: params.lm / params.rm,

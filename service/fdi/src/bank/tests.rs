@@ -101,7 +101,7 @@ fn expanded_innovation_matches_the_nested_form() {
             let psi_slope = params.load_slope(0.5 * (prev.y[0] + next.y[0]), eta1);
             let terms = innovation_terms(&prev, &next, &drift, 0.0, psi_slope);
             for m in &design.models {
-                let c = interval_coefficients(m, &design.f, h);
+                let c = interval_coefficients(m, &design.f, h, design.shaft_rate_per_s);
                 let nested = m.innovation(&c, &prev, &next, &drift, psi_slope);
                 let row = m.innovation_row(&c, &design.g_input);
                 let expanded: f64 = row.iter().zip(terms).map(|(a, x)| a * x).sum();
@@ -149,7 +149,7 @@ fn shared_interval_tables_give_each_models_own_coefficients() {
         ] {
             let h = bank.coefficients(h_ns);
             for (lane, m) in design.models.iter().enumerate() {
-                let own = interval_coefficients(m, &design.f, h);
+                let own = interval_coefficients(m, &design.f, h, design.shaft_rate_per_s);
                 let row = m.innovation_row(&own, &design.g_input);
                 for (term, coefficient) in bank.cache_innovation.iter().zip(row) {
                     assert_eq!(
@@ -216,5 +216,49 @@ fn the_reference_drifts_do_not_follow_rounding() {
             other[1],
             paper[1]
         );
+    }
+}
+
+/// [`bend_factor`] against the speed's departure from its chord integrated
+/// numerically: D' = −x D + s − c on [0, 1] (a forcing ramping over the
+/// interval, the pole −x of the closed loop), D(0) = D(1) = 0, whose
+/// integral without the pole is −1/12. Across the switch from the series
+/// to the closed form at x = 1, and far beyond it.
+#[test]
+fn the_bend_factor_is_the_closed_loops_bend_integral() {
+    for x in [0.0, 0.05, 0.5, 0.999, 1.0, 1.001, 2.0, 3.0, 6.0] {
+        // D is linear in c: D = D₀ − c E, with forcings s and 1 (RK4).
+        let steps = 20_000;
+        let dt = 1.0 / steps as f64;
+        let (mut d0, mut e, mut int_d0, mut int_e) = (0.0f64, 0.0f64, 0.0, 0.0);
+        for k in 0..steps {
+            let s = k as f64 * dt;
+            let rk4 = |y: f64, forcing: &dyn Fn(f64) -> f64| {
+                let f = |t: f64, y: f64| -x * y + forcing(t);
+                let k1 = f(s, y);
+                let k2 = f(s + dt / 2.0, y + dt / 2.0 * k1);
+                let k3 = f(s + dt / 2.0, y + dt / 2.0 * k2);
+                let k4 = f(s + dt, y + dt * k3);
+                (
+                    y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4),
+                    (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0,
+                )
+            };
+            let (d_next, _) = rk4(d0, &|t| t);
+            let (e_next, _) = rk4(e, &|_| 1.0);
+            // Trapezoid of the integrals (D is smooth: O(dt²)).
+            int_d0 += 0.5 * dt * (d0 + d_next);
+            int_e += 0.5 * dt * (e + e_next);
+            d0 = d_next;
+            e = e_next;
+        }
+        let c = d0 / e;
+        let ratio = (int_d0 - c * int_e) / (-1.0 / 12.0);
+        let closed = bend_factor(x);
+        assert!(
+            (ratio - closed).abs() < 1e-8,
+            "x = {x}: integrated {ratio}, bend_factor {closed}"
+        );
+        assert_eq!(bend_factor(-x).to_bits(), closed.to_bits());
     }
 }
