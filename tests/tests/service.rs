@@ -137,6 +137,19 @@ async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
         "{quiet:?}"
     );
     assert_eq!((quiet.r1_release_level, quiet.r2_release_level), (0.0, 0.0));
+    // The interval against the shaft's time constant, the guarantee's limit.
+    let paper = fleetdiag_fdi::ThrusterParams::PAPER;
+    let nominal_v = fleetdiag_fdi::BankConfig::default()
+        .detection
+        .nominal_input_v;
+    let (omega, _) = paper.steady_state(nominal_v, 0.0);
+    let tau = paper.j / (paper.kv + paper.load_slope(omega, 0.0) + paper.km * paper.kw / paper.rm);
+    assert!((quiet.sample_interval_s - 1e-3).abs() < 1e-9, "{quiet:?}");
+    assert!(
+        (quiet.shaft_time_constant_s - tau).abs() < 1e-9 * tau,
+        "{} against {tau}",
+        quiet.shaft_time_constant_s
+    );
 
     // (thruster, kind, time of a known truth value, the value).
     let checks = [

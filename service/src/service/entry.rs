@@ -209,6 +209,8 @@ impl Entry {
             r2_test_level: test_levels[1],
             r1_release_level: release_levels[0],
             r2_release_level: release_levels[1],
+            sample_interval_s: self.bank.sample_interval_s().unwrap_or(0.0),
+            shaft_time_constant_s: finite(self.bank.shaft_time_constant_s()),
         };
         match restored {
             Some(r) => r.overlay(status),

@@ -273,6 +273,25 @@ impl Bank {
         })
     }
 
+    /// The stream's typical sample interval, s (None before its second
+    /// sample).
+    pub fn sample_interval_s(&self) -> Option<f64> {
+        (self.typical_h_ns > 0).then(|| self.typical_h_ns as f64 * 1e-9)
+    }
+
+    /// The shaft's time constant J/(kv + ∂M/∂ω + km kw/Rm) at the nominal
+    /// operating point of the model in use, s. Diagnosis is tested for
+    /// sample intervals up to about this (`docs/accuracy.md`): beyond it
+    /// the speed's path between samples is no longer a small bend.
+    pub fn shaft_time_constant_s(&self) -> f64 {
+        let rate = self.design.shaft_rate_per_s;
+        if rate > 0.0 {
+            1.0 / rate
+        } else {
+            f64::INFINITY
+        }
+    }
+
     /// λ of the input path in use: the fraction of the next sample's input
     /// change applied over an interval ([`InputPath`]).
     pub fn input_ramp(&self) -> f64 {
