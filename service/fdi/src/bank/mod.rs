@@ -276,7 +276,7 @@ impl Bank {
     /// The stream's typical sample interval, s (None before its second
     /// sample).
     pub fn sample_interval_s(&self) -> Option<f64> {
-        (self.typical_h_ns > 0).then(|| self.typical_h_ns as f64 * 1e-9)
+        (self.typical_h_ns > 0).then_some(self.typical_h_ns as f64 * 1e-9)
     }
 
     /// The shaft's time constant J/(kv + ∂M/∂ω + km kw/Rm) at the nominal
