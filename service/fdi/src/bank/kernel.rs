@@ -389,8 +389,8 @@ pub(super) fn mechanical_time_ns(params: &ThrusterParams, input_v: f64) -> i64 {
 /// r(x) = (6x eˣ + 6x − 12eˣ + 12) / (x²(eˣ − 1)) = 1 − x²/60 + x⁴/2520 − …
 /// ```
 ///
-/// (even in x; 0.98 at x = 1, 0.94 at x = 2). The series below x = 1,
-/// where the closed form cancels.
+/// (even in x; 0.98 at x = 1, 0.94 at x = 2, 6/x far out). The series
+/// below x = 1, where the closed form cancels.
 pub(super) fn bend_factor(x: f64) -> f64 {
     let x = x.abs();
     if x < 1.0 {
@@ -402,9 +402,12 @@ pub(super) fn bend_factor(x: f64) -> f64 {
                     + y * (-1.0 / 100_800.0
                         + y * (1.0 / 3_991_680.0
                             + y * (-691.0 / 108_972_864_000.0 + y / 6_227_020_800.0)))))
-    } else {
+    } else if x < 40.0 {
         let e = x.exp();
         (6.0 * x * e + 6.0 * x - 12.0 * e + 12.0) / (x * x * (e - 1.0))
+    } else {
+        // eˣ would overflow past x ≈ 709 (a long gap); e⁻⁴⁰ is below f64's reach.
+        (6.0 - 12.0 / x) / x
     }
 }
 

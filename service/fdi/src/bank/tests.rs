@@ -261,4 +261,14 @@ fn the_bend_factor_is_the_closed_loops_bend_integral() {
         );
         assert_eq!(bend_factor(-x).to_bits(), closed.to_bits());
     }
+    // Far out (a long gap between samples): finite, continuous, → 6/x.
+    let near = |x: f64| (bend_factor(x) - (6.0 - 12.0 / x) / x).abs();
+    assert!(near(39.999) < 1e-15 && near(40.0) == 0.0);
+    for x in [1e3, 1e6, 1e300, f64::MAX] {
+        let r = bend_factor(x);
+        assert!(
+            r.is_finite() && (0.0..=6.0 / x * 1.000_001).contains(&r),
+            "x = {x}: {r}"
+        );
+    }
 }
