@@ -314,38 +314,9 @@ impl LinearSystem {
             // (6): Φ = N₁ L₁⁰; N₁ picks the first basis row.
             (l1_0.row(0).into_owned(), None)
         } else {
-            // (11): (M₁  −N_s) (D⁰_s1 ; L_s⁰ F) = 0, solvable iff (12).
-            let cols: Vec<&DVector<f64>> = decoupled_sensors
-                .iter()
-                .map(|&s| &self.sensor_faults[s].column)
-                .collect();
-            let ds1 = hstack(n, &cols, &DMatrix::zeros(n, 0));
-            let ds1_0 = left_annihilator(&ds1, tolerance);
-            let l_f = &l1_0 * &self.f;
-            let stacked = vstack(&ds1_0, &l_f);
-            let rank_stacked = rank(&stacked, tolerance);
-            let rank_sum = rank(&ds1_0, tolerance) + rank(&l_f, tolerance);
-            if rank_stacked >= rank_sum {
-                return Err(DesignError::ConditionTwelveFails {
-                    decoupled: names,
-                    rank_stacked,
-                    rank_sum,
-                });
-            }
-            let solutions = left_annihilator(&stacked, tolerance);
-            let k = ds1_0.nrows();
-            // Any solution with N_s ≠ 0 gives a model; (12) guarantees one.
-            let row = (0..solutions.nrows())
-                .map(|r| solutions.row(r))
-                .find(|row| row.columns(k, l1_0.nrows()).norm() > tolerance)
-                .ok_or_else(|| DesignError::ConditionTwelveFails {
-                    decoupled: names.clone(),
-                    rank_stacked,
-                    rank_sum,
-                })?;
-            let m1 = row.columns(0, k).into_owned();
-            let n_s = -row.columns(k, l1_0.nrows()).into_owned();
-            (n_s * &l1_0, Some(m1))
+            let (phi, m1) =
+                self.sensor_decoupled_row(&l1_0, &decoupled_sensors, &names, tolerance)?;
+            (phi, Some(m1))
         };
         let scale = normalising_scale(&phi);
         let phi = &phi * scale;
@@ -390,17 +361,7 @@ impl LinearSystem {
                 !zero(d_star_s[s], 1.0) || !zero(j_star_d_s[s], f_scale) || through_nonlinear
             })
             .collect();
-        for &s in &decoupled_sensors {
-            let sensor = &self.sensor_faults[s];
-            for (ch, &c) in self.nonlinear.iter().zip(&c_star) {
-                if !zero(c, 1.0) && !zero(ch.a.dot(&sensor.column), 1.0) {
-                    return Err(DesignError::NonlinearTermSeesSensor {
-                        sensor: sensor.name,
-                        channel: ch.name,
-                    });
-                }
-            }
-        }
+        self.check_nonlinear_terms_blind(&decoupled_sensors, &c_star, tolerance)?;
         Ok(ReducedModel {
             decoupled: decoupled.to_vec(),
             r_star: phi,
@@ -414,6 +375,74 @@ impl LinearSystem {
             sensitive_actuator,
             sensitive_sensor,
         })
+    }
+
+    /// Φ of a model decoupled from the sensor faults `decoupled_sensors`
+    /// as well, and its M₁: (11), (M₁  −N_s) (D⁰_s1 ; L_s⁰ F) = 0, solvable
+    /// iff (12); Φ = N_s L₁⁰.
+    fn sensor_decoupled_row(
+        &self,
+        l1_0: &DMatrix<f64>,
+        decoupled_sensors: &[usize],
+        names: &[&'static str],
+        tolerance: f64,
+    ) -> Result<(RowDVector<f64>, RowDVector<f64>), DesignError> {
+        let n = self.n();
+        let cols: Vec<&DVector<f64>> = decoupled_sensors
+            .iter()
+            .map(|&s| &self.sensor_faults[s].column)
+            .collect();
+        let ds1 = hstack(n, &cols, &DMatrix::zeros(n, 0));
+        let ds1_0 = left_annihilator(&ds1, tolerance);
+        let l_f = l1_0 * &self.f;
+        let stacked = vstack(&ds1_0, &l_f);
+        let rank_stacked = rank(&stacked, tolerance);
+        let rank_sum = rank(&ds1_0, tolerance) + rank(&l_f, tolerance);
+        if rank_stacked >= rank_sum {
+            return Err(DesignError::ConditionTwelveFails {
+                decoupled: names.to_vec(),
+                rank_stacked,
+                rank_sum,
+            });
+        }
+        let solutions = left_annihilator(&stacked, tolerance);
+        let k = ds1_0.nrows();
+        // Any solution with N_s ≠ 0 gives a model; (12) guarantees one.
+        let row = (0..solutions.nrows())
+            .map(|r| solutions.row(r))
+            .find(|row| row.columns(k, l1_0.nrows()).norm() > tolerance)
+            .ok_or_else(|| DesignError::ConditionTwelveFails {
+                decoupled: names.to_vec(),
+                rank_stacked,
+                rank_sum,
+            })?;
+        let m1 = row.columns(0, k).into_owned();
+        let n_s = -row.columns(k, l1_0.nrows()).into_owned();
+        Ok((n_s * l1_0, m1))
+    }
+
+    /// A model decoupled from a sensor fault must not see it through a
+    /// nonlinear term it keeps (C*_k ≠ 0 on a channel whose argument moves
+    /// with that sensor): it would not be invariant to the fault.
+    fn check_nonlinear_terms_blind(
+        &self,
+        decoupled_sensors: &[usize],
+        c_star: &[f64],
+        tolerance: f64,
+    ) -> Result<(), DesignError> {
+        let zero = |v: f64| v.abs() <= tolerance;
+        for &s in decoupled_sensors {
+            let sensor = &self.sensor_faults[s];
+            for (ch, &c) in self.nonlinear.iter().zip(c_star) {
+                if !zero(c) && !zero(ch.a.dot(&sensor.column)) {
+                    return Err(DesignError::NonlinearTermSeesSensor {
+                        sensor: sensor.name,
+                        channel: ch.name,
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 }
 
