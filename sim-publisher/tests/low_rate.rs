@@ -64,15 +64,8 @@ fn faults_at_50_and_20_hz_are_isolated_as_their_kind_in_one_episode() {
 /// its threshold, where the paper's thruster reaches 0.3.
 #[test]
 fn a_strong_back_emf_leaves_the_speed_model_at_its_noise_at_50_hz() {
-    let paper = ThrusterParams::PAPER;
     for (j, rm) in [(1.0, 1.0), (0.76, 1.2)] {
-        let params = ThrusterParams {
-            kw: paper.kw * 1.9,
-            km: paper.km * 1.9,
-            j: paper.j * j,
-            rm: paper.rm * rm,
-            ..paper
-        };
+        let params = strong_back_emf(j, rm);
         for seed in [5, 6] {
             let run = healthy_run(params, 50.0, 60.0, Noise::LIGHT, seed);
             let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank");
@@ -93,19 +86,12 @@ fn a_strong_back_emf_leaves_the_speed_model_at_its_noise_at_50_hz() {
 /// The same strong back-EMF with J ×0.76 and Rm ×1.2 at 20 Hz: an interval
 /// of 1.5 time constants of the shaft, J/(kv + ∂M/∂ω + km kw/Rm) = 33 ms.
 /// The speed's departure from its chord then feeds back on itself through
-/// the load and the back-EMF, which shortens it by 3.5%
+/// the load and the back-EMF, which shortens it by 3.7%
 /// (`kernel::bend_factor`). Without that, 24–36 alarms in a minute; with
 /// neither that nor the back-EMF's path, 47.
 #[test]
 fn an_interval_of_one_and_a_half_shaft_time_constants_raises_no_alarm() {
-    let paper = ThrusterParams::PAPER;
-    let params = ThrusterParams {
-        kw: paper.kw * 1.9,
-        km: paper.km * 1.9,
-        j: paper.j * 0.76,
-        rm: paper.rm * 1.2,
-        ..paper
-    };
+    let params = strong_back_emf(0.76, 1.2);
     for seed in [5, 6] {
         let run = healthy_run(params, 20.0, 60.0, Noise::LIGHT, seed);
         let count = count_alarms(&run, BankConfig::default().datasheet()).expect("bank");
@@ -115,5 +101,18 @@ fn an_interval_of_one_and_a_half_shaft_time_constants_raises_no_alarm() {
         );
         assert!(count.samples > 50 * 20, "diagnosed");
         assert_eq!(count.alarms, 0, "seed {seed}");
+    }
+}
+
+/// The paper's thruster with km and kw ×1.9 (a back-EMF torque km kw/Rm a
+/// fifth of the load's slope), J and Rm scaled by `j` and `rm`.
+fn strong_back_emf(j: f64, rm: f64) -> ThrusterParams {
+    let paper = ThrusterParams::PAPER;
+    ThrusterParams {
+        kw: paper.kw * 1.9,
+        km: paper.km * 1.9,
+        j: paper.j * j,
+        rm: paper.rm * rm,
+        ..paper
     }
 }

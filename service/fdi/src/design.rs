@@ -344,21 +344,15 @@ impl LinearSystem {
             .iter()
             .map(|d| j_star.dot(&d.column.transpose()))
             .collect();
-        // Entries below this count as structural zeros.
-        let zero = |v: f64, reference: f64| v.abs() <= tolerance * reference.max(1.0);
+        let zero = |v: f64, reference: f64| structural_zero(v, tolerance * reference.max(1.0));
         let f_scale = self.f.abs().max();
         let sensitive_actuator = d_star.iter().map(|&v| !zero(v, 1.0)).collect();
-        let sensitive_sensor: Vec<bool> = self
-            .sensor_faults
-            .iter()
-            .enumerate()
-            .map(|(s, col)| {
-                let through_nonlinear = self
-                    .nonlinear
-                    .iter()
-                    .zip(&c_star)
-                    .any(|(ch, &c)| !zero(c, 1.0) && !zero(ch.a.dot(&col.column), 1.0));
-                !zero(d_star_s[s], 1.0) || !zero(j_star_d_s[s], f_scale) || through_nonlinear
+        let sensitive_sensor: Vec<bool> = (0..self.sensor_faults.len())
+            .map(|s| {
+                let through_nonlinear = self.nonlinear_term_seeing(s, &c_star, tolerance);
+                !zero(d_star_s[s], 1.0)
+                    || !zero(j_star_d_s[s], f_scale)
+                    || through_nonlinear.is_some()
             })
             .collect();
         self.check_nonlinear_terms_blind(&decoupled_sensors, &c_star, tolerance)?;
@@ -421,29 +415,47 @@ impl LinearSystem {
         Ok((n_s * l1_0, m1))
     }
 
+    /// The first nonlinear term a model with `c_star` keeps (C*_k not a
+    /// structural zero) whose argument A_k x moves with sensor fault `s`.
+    fn nonlinear_term_seeing(
+        &self,
+        s: usize,
+        c_star: &[f64],
+        tolerance: f64,
+    ) -> Option<&NonlinearChannel> {
+        let column = &self.sensor_faults[s].column;
+        self.nonlinear
+            .iter()
+            .zip(c_star)
+            .find(|(ch, c)| {
+                !structural_zero(**c, tolerance) && !structural_zero(ch.a.dot(column), tolerance)
+            })
+            .map(|(ch, _)| ch)
+    }
+
     /// A model decoupled from a sensor fault must not see it through a
-    /// nonlinear term it keeps (C*_k ≠ 0 on a channel whose argument moves
-    /// with that sensor): it would not be invariant to the fault.
+    /// nonlinear term it keeps: it would not be invariant to the fault.
     fn check_nonlinear_terms_blind(
         &self,
         decoupled_sensors: &[usize],
         c_star: &[f64],
         tolerance: f64,
     ) -> Result<(), DesignError> {
-        let zero = |v: f64| v.abs() <= tolerance;
         for &s in decoupled_sensors {
-            let sensor = &self.sensor_faults[s];
-            for (ch, &c) in self.nonlinear.iter().zip(c_star) {
-                if !zero(c) && !zero(ch.a.dot(&sensor.column)) {
-                    return Err(DesignError::NonlinearTermSeesSensor {
-                        sensor: sensor.name,
-                        channel: ch.name,
-                    });
-                }
+            if let Some(ch) = self.nonlinear_term_seeing(s, c_star, tolerance) {
+                return Err(DesignError::NonlinearTermSeesSensor {
+                    sensor: self.sensor_faults[s].name,
+                    channel: ch.name,
+                });
             }
         }
         Ok(())
     }
+}
+
+/// An entry at or below `bound` counts as a structural zero of the synthesis.
+fn structural_zero(v: f64, bound: f64) -> bool {
+    v.abs() <= bound
 }
 
 impl ReducedModel {

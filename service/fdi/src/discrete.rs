@@ -88,8 +88,9 @@
 //!   1/τ = (kv + ∂M/∂ω + km kw/Rm)/J at the nominal point, shortens it by
 //!   the factor r(h/τ) = 1 − (h/τ)²/60 + … (`bank::kernel::bend_factor`),
 //!   which multiplies both terms. It matters where an interval is about a
-//!   time constant: at 20 Hz on a shaft of 33 ms (1.5 intervals' worth of
-//!   bend shortened by 3.5%), 24–36 alarms a minute without it, none with.
+//!   time constant: at 20 Hz on a shaft of 33 ms (an interval of 1.5 time
+//!   constants, whose bend it shortens by 3.7%), 24–36 alarms a minute
+//!   without it, none with.
 //!
 //! The integral then has closed forms in terms of φ₁(x) = (eˣ−1)/x and
 //! φ₂(x) = (eˣ−1−x)/x²:

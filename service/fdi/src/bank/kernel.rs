@@ -374,9 +374,15 @@ pub(super) fn reference_drifts(
 /// The shaft's time constant J/(kv + ∂M/∂ω) at the nominal operating
 /// point, ns (capped at 1 s).
 pub(super) fn mechanical_time_ns(params: &ThrusterParams, input_v: f64) -> i64 {
-    let (omega, _) = params.steady_state(input_v, 0.0);
-    let tau = params.j / (params.kv + params.load_slope(omega, 0.0)).max(1e-12);
+    let tau = params.j / shaft_damping(params, input_v).max(1e-12);
     seconds_to_ns(tau.min(1.0))
+}
+
+/// kv + ∂M/∂ω at the nominal operating point (steady state at `input_v`,
+/// η = 0), N·m·s/rad: the shaft's own damping, without the back-EMF's.
+fn shaft_damping(params: &ThrusterParams, input_v: f64) -> f64 {
+    let (omega, _) = params.steady_state(input_v, 0.0);
+    params.kv + params.load_slope(omega, 0.0)
 }
 
 /// How much the shaft's own response shortens its bend over an interval:
@@ -414,8 +420,6 @@ pub(super) fn bend_factor(x: f64) -> f64 {
 /// 1/τ of the shaft at the nominal operating point (steady state at
 /// `input_v`, η = 0), the current settled: (kv + ∂M/∂ω + km kw/Rm)/J, 1/s.
 pub(super) fn shaft_rate_per_s(params: &ThrusterParams, input_v: f64) -> f64 {
-    let (omega, _) = params.steady_state(input_v, 0.0);
-    let rate =
-        (params.kv + params.load_slope(omega, 0.0) + params.km * params.kw / params.rm) / params.j;
+    let rate = (shaft_damping(params, input_v) + params.km * params.kw / params.rm) / params.j;
     if rate.is_finite() { rate.max(0.0) } else { 0.0 }
 }
