@@ -430,21 +430,9 @@ impl Isolator {
         sizes: &SizeEvidence,
         frozen: bool,
     ) -> Option<Transition> {
-        // The common case, a quiet thruster that stays quiet: the full
-        // logic below would change nothing (no flag, no timer, no proposal).
-        if !frozen
-            && flags == [false; RESIDUALS]
-            && self.flags == flags
-            && self.quiet_since_ns.is_some()
-            && self.disagree.is_none()
-            && matches!(
-                self.state,
-                DiagnosisState::Healthy | DiagnosisState::Cleared
-            )
-        {
+        if !frozen && self.stays_quiet(flags) {
             return None;
         }
-        let credible = sizes.credible;
         if flags != self.flags || frozen {
             self.pattern_since_ns = t_ns;
         }
@@ -459,65 +447,20 @@ impl Isolator {
             return None;
         }
         let held = t_ns.saturating_sub(self.pattern_since_ns);
-        let stable = held >= self.timing.debounce_ns;
         let quiet = self
             .quiet_since_ns
             .is_some_and(|since| t_ns.saturating_sub(since) >= self.timing.clear_after_ns);
         let proposal = if any { self.composition(sizes) } else { None };
-        let composition = match (proposal, self.disagree) {
-            (None, _) => {
-                self.disagree = None;
-                None
-            }
-            (Some((next, hold)), Some((same, since))) if same == next => {
-                (t_ns.saturating_sub(since) >= hold).then_some(next)
-            }
-            (Some((next, hold)), _) => {
-                self.disagree = Some((next, t_ns));
-                (hold <= 0).then_some(next)
-            }
-        };
-        let disagreeing = composition.is_some();
-        let next = match self.state {
-            DiagnosisState::Healthy | DiagnosisState::Cleared if any => {
-                self.onset_ns = t_ns;
-                DiagnosisState::Detected
-            }
-            DiagnosisState::Healthy | DiagnosisState::Cleared => self.state,
-            _ if quiet => DiagnosisState::Cleared,
-            DiagnosisState::Isolated(kind) if any && stable && self.fading(kind) => self.state,
-            DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_)
-                if any && held >= self.timing.relabel_ns =>
-            {
-                match (self.outcome(credible), composition) {
-                    // A single credible column wins: the fault changed kind.
-                    (Some(DiagnosisState::Isolated(other)), _)
-                        if DiagnosisState::Isolated(other) != self.state =>
-                    {
-                        DiagnosisState::Isolated(other)
-                    }
-                    (_, Some(next)) if disagreeing => next,
-                    _ => self.state,
-                }
-            }
-            DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_) => match composition {
-                Some(next) if disagreeing => next,
-                _ => self.state,
-            },
-            DiagnosisState::Detected if disagreeing => composition.unwrap_or(self.state),
-            DiagnosisState::Unisolable(_) if self.base.is_some() => {
-                match (self.outcome(credible), composition) {
-                    (Some(DiagnosisState::Isolated(other)), _)
-                        if any && held >= self.timing.relabel_ns =>
-                    {
-                        DiagnosisState::Isolated(other)
-                    }
-                    (_, Some(next)) => next,
-                    _ => self.state,
-                }
-            }
-            _ if any && stable => self.outcome(credible).unwrap_or(self.state),
-            _ => self.state,
+        let composition = self.held_composition(t_ns, proposal);
+        let next = if any
+            && matches!(
+                self.state,
+                DiagnosisState::Healthy | DiagnosisState::Cleared
+            ) {
+            self.onset_ns = t_ns;
+            DiagnosisState::Detected
+        } else {
+            self.next_state(any, quiet, held, sizes.credible, composition)
         };
         if next == self.state {
             return None;
@@ -538,6 +481,91 @@ impl Isolator {
             residuals,
             pattern: self.pattern(),
         })
+    }
+
+    /// The common case, a quiet thruster that stays quiet: the full logic
+    /// of [`Self::update`] would change nothing (no flag, no timer, no
+    /// proposal).
+    #[inline]
+    fn stays_quiet(&self, flags: [bool; RESIDUALS]) -> bool {
+        flags == [false; RESIDUALS]
+            && self.flags == flags
+            && self.quiet_since_ns.is_some()
+            && self.disagree.is_none()
+            && matches!(
+                self.state,
+                DiagnosisState::Healthy | DiagnosisState::Cleared
+            )
+    }
+
+    /// A composition the sizes propose, once it has held for its time: a
+    /// new proposal starts its clock, none forgets it.
+    fn held_composition(
+        &mut self,
+        t_ns: i64,
+        proposal: Option<(DiagnosisState, i64)>,
+    ) -> Option<DiagnosisState> {
+        match (proposal, self.disagree) {
+            (None, _) => {
+                self.disagree = None;
+                None
+            }
+            (Some((next, hold)), Some((same, since))) if same == next => {
+                (t_ns.saturating_sub(since) >= hold).then_some(next)
+            }
+            (Some((next, hold)), _) => {
+                self.disagree = Some((next, t_ns));
+                (hold <= 0).then_some(next)
+            }
+        }
+    }
+
+    /// The state after this update of an episode in progress (or of a
+    /// quiet thruster that stays quiet): `held` is how long the flag
+    /// pattern has held, ns; `quiet` whether no flag has been up for the
+    /// clearing time; `composition` a held proposal of the sizes.
+    fn next_state(
+        &self,
+        any: bool,
+        quiet: bool,
+        held: i64,
+        credible: [bool; 3],
+        composition: Option<DiagnosisState>,
+    ) -> DiagnosisState {
+        let stable = held >= self.timing.debounce_ns;
+        let relabel = any && held >= self.timing.relabel_ns;
+        match self.state {
+            DiagnosisState::Healthy | DiagnosisState::Cleared => self.state,
+            _ if quiet => DiagnosisState::Cleared,
+            DiagnosisState::Isolated(kind) if any && stable && self.fading(kind) => self.state,
+            DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_) if relabel => {
+                match (self.outcome(credible), composition) {
+                    // A single credible column wins: the fault changed kind.
+                    (Some(DiagnosisState::Isolated(other)), _)
+                        if DiagnosisState::Isolated(other) != self.state =>
+                    {
+                        DiagnosisState::Isolated(other)
+                    }
+                    (_, Some(next)) => next,
+                    _ => self.state,
+                }
+            }
+            DiagnosisState::Isolated(_) | DiagnosisState::Multiple(_) => {
+                composition.unwrap_or(self.state)
+            }
+            DiagnosisState::Detected if composition.is_some() => composition.unwrap_or(self.state),
+            DiagnosisState::Unisolable(_) if self.base.is_some() => {
+                match (self.outcome(credible), composition) {
+                    (Some(DiagnosisState::Isolated(other)), _) if relabel => {
+                        DiagnosisState::Isolated(other)
+                    }
+                    (_, Some(next)) => next,
+                    _ => self.state,
+                }
+            }
+            _ if any && stable => self.outcome(credible).unwrap_or(self.state),
+            _ => self.state,
+        }
     }
 }
 

@@ -132,16 +132,60 @@ impl Bank {
                 .params
                 .load_torque(sample.omega_rad_s, sample.eta_m_s),
         };
+        let (reinitialised, closed_block) = self.take_point(point, sample.eta_m_s);
+        let mut transition = None;
+        if let Some(from) = self.announce_from.take() {
+            transition = Some(Transition {
+                from,
+                to: DiagnosisState::Commissioning,
+                at_ns: sample.t_ns,
+                onset_ns: sample.t_ns,
+                residuals: self.residuals,
+                pattern: [0; RESIDUALS],
+            });
+        }
+        if closed_block && self.learner.is_some() {
+            transition = self.learn(sample.t_ns).or(transition);
+        }
+        let learning = !self.evidence.established();
+        let frozen = learning || sample.t_ns < self.warm_until_ns || self.commissioning;
+        let isolated = self.isolator.update(
+            sample.t_ns,
+            self.residuals,
+            self.evidence.flags(),
+            self.evidence.sizes(),
+            frozen,
+        );
+        let transition = transition.or(isolated);
+        let state = self.state();
+        self.refresh_estimates(sample.t_ns, state);
+        Ok(Output {
+            t_ns: sample.t_ns,
+            residuals: self.residuals,
+            thresholds: self.evidence.thresholds(),
+            state,
+            estimates: self.estimates,
+            transition,
+            reinitialised,
+            learning,
+        })
+    }
+
+    /// The sample's point after the previous one: one interval of the
+    /// observers and the evidence, or a restart (the first sample, a gap
+    /// past `max_gap`, a new design). Returns whether the observers were
+    /// re-initialised and whether an evidence block closed.
+    fn take_point(&mut self, point: Point, eta: f64) -> (bool, bool) {
         let mut closed_block = false;
         let reinitialised = match self.prev {
             // Saturating: sample times an i64 apart (garbage clocks) are a
             // gap like any other, never an overflow.
             Some(prev)
                 if !self.reinit_pending
-                    && sample.t_ns.saturating_sub(prev.t_ns) <= self.design.max_gap_ns =>
+                    && point.t_ns.saturating_sub(prev.t_ns) <= self.design.max_gap_ns =>
             {
-                let h_ns = sample.t_ns - prev.t_ns;
-                let closed = self.interval(&prev, &point, h_ns, sample.eta_m_s);
+                let h_ns = point.t_ns - prev.t_ns;
+                let closed = self.interval(&prev, &point, h_ns, eta);
                 self.prev = Some(point);
                 if self.state_is_finite() {
                     closed_block = closed;
@@ -167,38 +211,16 @@ impl Bank {
                 true
             }
         };
-        let mut transition = None;
-        if let Some(from) = self.announce_from.take() {
-            transition = Some(Transition {
-                from,
-                to: DiagnosisState::Commissioning,
-                at_ns: sample.t_ns,
-                onset_ns: sample.t_ns,
-                residuals: self.residuals,
-                pattern: [0; RESIDUALS],
-            });
-        }
-        if closed_block && self.learner.is_some() {
-            transition = self.learn(sample.t_ns).or(transition);
-        }
-        let learning = !self.evidence.established();
-        let frozen = learning || sample.t_ns < self.warm_until_ns || self.commissioning;
-        let isolated = self.isolator.update(
-            sample.t_ns,
-            self.residuals,
-            self.evidence.flags(),
-            self.evidence.sizes(),
-            frozen,
-        );
-        let transition = transition.or(isolated);
-        // After the update: a new state's first sample reports its sizes.
+        (reinitialised, closed_block)
+    }
+
+    /// Recomputes the estimates if the evidence, the state or a slope
+    /// moved them: a new state's first sample reports its sizes.
+    fn refresh_estimates(&mut self, t_ns: i64, state: DiagnosisState) {
         // They change only with the evidence, the state, or along a slope.
-        let state = self.state();
         let key = (self.evidence.revision(), state);
         if self.estimates_at != Some(key) || self.evidence.extrapolates() {
-            let (size, error) = self
-                .evidence
-                .sizes_at(&self.design.evidence, sample.t_ns, state);
+            let (size, error) = self.evidence.sizes_at(&self.design.evidence, t_ns, state);
             self.estimates = Estimates {
                 torque_nm: size[SO2_TORQUE],
                 resistance_ohm: size[SO1_RESISTANCE],
@@ -209,16 +231,6 @@ impl Bank {
             };
             self.estimates_at = Some(key);
         }
-        Ok(Output {
-            t_ns: sample.t_ns,
-            residuals: self.residuals,
-            thresholds: self.evidence.thresholds(),
-            state,
-            estimates: self.estimates,
-            transition,
-            reinitialised,
-            learning,
-        })
     }
 
     /// A residual's flag that rose at the block just closed, outside a
