@@ -41,6 +41,9 @@ pub(super) struct Entry {
     pub(super) model: (String, v1::ModelSource),
     /// The isolated kind whose converged size was published this episode.
     pub(super) converged: Option<FaultKind>,
+    /// The stream's interval was found past the shaft's time constant and
+    /// logged (once per bank).
+    pub(super) interval_warned: bool,
 }
 
 impl Entry {
@@ -78,7 +81,23 @@ impl Entry {
             vehicle_offline: false,
             model: (String::new(), v1::ModelSource::Unspecified),
             converged: None,
+            interval_warned: false,
         }
+    }
+
+    /// Logs once per bank a stream whose interval is past the shaft's time
+    /// constant, the range the diagnosis is tested for (README).
+    pub(super) fn check_interval(&mut self) {
+        if self.interval_warned || !self.bank.interval_past_time_constant() {
+            return;
+        }
+        self.interval_warned = true;
+        tracing::warn!(
+            thruster = %self.id,
+            sample_interval_s = self.bank.sample_interval_s().unwrap_or(0.0),
+            shaft_time_constant_s = self.bank.shaft_time_constant_s(),
+            "sample interval longer than the shaft's time constant: the odd false alarm on a healthy thruster is possible"
+        );
     }
 
     /// Admits a batch into the stream ([`StreamClock::admit`]) and applies

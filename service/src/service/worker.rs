@@ -473,6 +473,7 @@ impl Worker {
         }
         entry.accepted += stepped.accepted;
         entry.events += stepped.events.len() as u64;
+        entry.check_interval();
         let baseline = entry.baseline_due(&self.instance);
         self.metrics.accepted.increment(stepped.accepted);
         self.metrics.batches.increment(1);

@@ -292,6 +292,15 @@ impl Bank {
         }
     }
 
+    /// Whether the stream's typical interval is longer than the shaft's
+    /// time constant ([`Self::shaft_time_constant_s`]): past the range the
+    /// diagnosis is tested for, where a healthy thruster may raise the odd
+    /// false alarm. False before the second sample.
+    pub fn interval_past_time_constant(&self) -> bool {
+        self.sample_interval_s()
+            .is_some_and(|h| h > self.shaft_time_constant_s())
+    }
+
     /// λ of the input path in use: the fraction of the next sample's input
     /// change applied over an interval ([`InputPath`]).
     pub fn input_ramp(&self) -> f64 {

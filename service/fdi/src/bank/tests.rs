@@ -272,3 +272,33 @@ fn the_bend_factor_is_the_closed_loops_bend_integral() {
         );
     }
 }
+
+/// A stream's interval is compared with the shaft's time constant (44 ms
+/// on the paper's thruster) once the bank knows the interval: 10 Hz is
+/// past it, 50 Hz is not, and a single sample says nothing.
+#[test]
+fn an_interval_past_the_shaft_time_constant_is_reported() {
+    let params = ThrusterParams::PAPER;
+    let (omega_rad_s, current_a) = params.steady_state(5.0, 0.0);
+    let past = |period_ns: i64, samples: i64| {
+        let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
+        for k in 0..samples {
+            let sample = Sample {
+                t_ns: k * period_ns,
+                input_v: 5.0,
+                omega_rad_s,
+                current_a,
+                eta_m_s: 0.0,
+            };
+            bank.step(&sample).expect("a valid sample");
+        }
+        bank.interval_past_time_constant()
+    };
+    let tau_s = Bank::new(params, BankConfig::default())
+        .expect("bank")
+        .shaft_time_constant_s();
+    assert!(tau_s > 0.02 && tau_s < 0.1, "{tau_s}");
+    assert!(past(100_000_000, 5));
+    assert!(!past(20_000_000, 5));
+    assert!(!past(100_000_000, 1));
+}
