@@ -24,6 +24,7 @@ mod queryables;
 mod quota;
 mod restore;
 mod start;
+mod stepping;
 mod worker;
 
 pub use start::{RunReport, Running, ServiceError, run, spawn};

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use fleetdiag_fdi::{Bank, BankDesign, Output};
+use fleetdiag_fdi::{Bank, BankDesign};
 use fleetdiag_proto::codec;
 use fleetdiag_proto::keys::{FleetChannel, FleetKey, ThrusterId};
 use fleetdiag_proto::v1;
@@ -13,13 +13,14 @@ use tokio::sync::mpsc;
 use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 
-use super::entry::{Entry, converged_due, estimate_due};
+use super::entry::Entry;
 use super::events::EventPath;
 use super::ingest::PendingUndeclare;
 use super::messages::{Control, Work};
 use super::queryables::selects;
 use super::quota::Quota;
 use super::restore::{Restored, settle_restored};
+use super::stepping::step_samples;
 use crate::config::LoadedConfig;
 use crate::observe::{self, Chain, Reason};
 use crate::store::EventStore;
@@ -47,62 +48,6 @@ impl WorkerMetrics {
             declared_streams: metrics::gauge!("fleetdiag_declared_streams"),
         }
     }
-}
-
-/// Steps an admitted batch's samples through the entry's bank: its events
-/// (numbered), the estimate updates due, and the samples accepted.
-fn step_samples(
-    entry: &mut Entry,
-    samples: &[fleetdiag_fdi::Sample],
-    keep_last: bool,
-    estimate_interval_ns: i64,
-    instance: &str,
-) -> Stepped {
-    let mut stepped = Stepped::default();
-    for sample in samples {
-        let result = entry.bank.step(sample);
-        match &result {
-            Ok(out) => {
-                stepped.accepted += 1;
-                // Looked at where the step left it: copying it right after
-                // the step's narrower stores stalls (store forwarding).
-                if keep_last {
-                    stepped.last_output = Some(*out);
-                }
-                if let Some(tr) = &out.transition {
-                    entry.event_sequence += 1;
-                    stepped.events.push(wire::fault_event(
-                        &entry.id,
-                        entry.event_sequence,
-                        tr,
-                        out,
-                        instance,
-                    ));
-                }
-                if converged_due(entry, out) {
-                    let mut update = wire::estimate_update(&entry.id, out, instance);
-                    update.converged = true;
-                    stepped.estimates.push(update);
-                } else if estimate_due(entry, out, estimate_interval_ns) {
-                    stepped
-                        .estimates
-                        .push(wire::estimate_update(&entry.id, out, instance));
-                }
-            }
-            Err(e) => entry.reject(Reason::from_sample(e.reason()), 1, e),
-        }
-    }
-    stepped
-}
-
-/// What stepping one batch produced.
-#[derive(Debug, Default)]
-struct Stepped {
-    accepted: u64,
-    events: Vec<v1::FaultEvent>,
-    estimates: Vec<v1::EstimateUpdate>,
-    /// The last output, kept only while a restored fault waits for it.
-    last_output: Option<Output>,
 }
 
 pub(super) struct Worker {
