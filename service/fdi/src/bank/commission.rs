@@ -34,6 +34,11 @@ impl Bank {
         self.inductance_sums = [0.0; 2];
         if self.design.input_path == InputPath::Auto {
             self.input_ramp = baseline.input_ramp;
+            self.input_ramp_error = if baseline.input_ramp > 0.0 {
+                super::RESTORED_RAMP_ERROR
+            } else {
+                f32::INFINITY
+            };
         }
         let memory = self.design.config.commissioning.drift_memory_s;
         self.learner = Some(Box::new(Learner::new(memory)));
@@ -48,15 +53,17 @@ impl Bank {
     /// standard error is below 0.05, 0 within 3 of them, at most 1), so
     /// that a thinned stream's tests have it from their start. The bank's
     /// fit refines it from there.
-    fn input_path_from(&self, shift: Option<(f64, f64)>) -> f64 {
+    /// Returns λ and its standard error (∞ where commissioning did not
+    /// determine it).
+    fn input_path_from(&self, shift: Option<(f64, f64)>) -> (f64, f64) {
         let Some((shift, se)) = shift.filter(|&(_, se)| se < 0.05) else {
-            return 0.0;
+            return (0.0, f64::INFINITY);
         };
         let lambda = self.input_ramp - shift;
         if lambda < 3.0 * se {
-            0.0
+            (0.0, se)
         } else {
-            lambda.min(1.0)
+            (lambda.min(1.0), se)
         }
     }
 
@@ -100,13 +107,18 @@ impl Bank {
             let mut baseline = learner.check(&self.datasheet.learner, t_ns)?;
             let shift = learner.input_path_shift(&self.datasheet.learner);
             let cut_short = learner.cut_short();
-            baseline.input_ramp = self.input_path_from(shift);
+            let (input_ramp, input_ramp_error) = self.input_path_from(shift);
+            baseline.input_ramp = input_ramp;
             // A commissioned model the synthesis refuses leaves the datasheet's.
             let design =
                 BankDesign::with_config(baseline.commissioned, self.datasheet.config.clone())
                     .unwrap_or_else(|_| self.datasheet.clone());
             let interrupted = self.learner.take().filter(|_| cut_short);
             self.adopt(design, baseline);
+            if self.design.input_path == InputPath::Auto {
+                // A guard, not a figure: f32 keeps the bank's size.
+                self.input_ramp_error = input_ramp_error as f32;
+            }
             if let (Some(drift), Some(interrupted)) = (self.learner.as_mut(), interrupted) {
                 drift.keep_interrupted(interrupted);
             }

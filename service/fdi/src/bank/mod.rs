@@ -26,6 +26,11 @@ pub use types::*;
 use kernel::*;
 use sliding::*;
 
+/// The standard error a stored baseline's λ is taken to have (it is not
+/// stored): about what commissioning's fit reaches when it determines λ
+/// (2·10⁻³ to 10⁻²), a prior the bank's fit forgets over its memory.
+const RESTORED_RAMP_ERROR: f32 = 0.01;
+
 /// The observer bank of one thruster: a shared [`BankDesign`] and this
 /// thruster's observer states.
 #[derive(Debug, Clone)]
@@ -43,6 +48,10 @@ pub struct Bank {
     /// λ of the input path: the fraction of the next sample's input change
     /// applied over an interval.
     input_ramp: f64,
+    /// The standard error of a λ that commissioning learned (or a stored
+    /// baseline's, [`RESTORED_RAMP_ERROR`]), until the bank's own fit takes
+    /// it in as a prior at its first block (∞: none waiting).
+    input_ramp_error: f32,
     /// Least-squares sums of λ (forgetting): −Σ x q₀ and Σ x², x = a Δu.
     ramp_fit: [f64; 2],
     /// The same sums over the block in progress.
@@ -98,7 +107,7 @@ pub struct Bank {
     /// Incremented when the baseline is learned or its drift moves.
     baseline_revision: u32,
     /// Closed blocks since the drift was last read.
-    drift_blocks: u32,
+    drift_blocks: u16,
     /// Until this sample time (3τ after an input step) no block is learned
     /// from, ns.
     learn_quiet_until_ns: i64,
@@ -139,6 +148,7 @@ impl Bank {
                 InputPath::Linear => 1.0,
                 InputPath::Held | InputPath::Auto => 0.0,
             },
+            input_ramp_error: f32::INFINITY,
             ramp_fit: [0.0; 2],
             ramp_block: [0.0; 2],
             input_change_ms: 0.0,

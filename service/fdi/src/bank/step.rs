@@ -253,7 +253,8 @@ impl Bank {
     /// fit of −q(0) on x = a Δu. The sums of a block join the fit only if
     /// the block closed with no residual flagged (so the block in which a
     /// fault starts is left out); the fit forgets over about 10³ blocks and
-    /// is used once its standard error s is below 0.05. A fit within 3s of
+    /// is used once its standard error s is below 0.05; a λ commissioning
+    /// learned starts it as sums of its own precision. A fit within 3s of
     /// 0 is taken as 0 (a held input, the common case, stays exactly held:
     /// noise in λ would otherwise show at every input step).
     #[inline]
@@ -277,6 +278,14 @@ impl Bank {
         let noise = self
             .evidence
             .per_sample_variance(MODEL_R1, self.typical_h_ns);
+        if self.input_ramp_error.is_finite() && noise > 0.0 {
+            // Commissioning's λ enters the fit as what it knows: sums of
+            // its precision, which forget as the fit's own do.
+            let prior_sxx = noise / f64::from(self.input_ramp_error).powi(2);
+            self.ramp_fit = [sxy + self.input_ramp * prior_sxx, sxx + prior_sxx];
+            self.input_ramp_error = f32::INFINITY;
+        }
+        let [sxy, sxx] = self.ramp_fit;
         if sxx > 0.0 && noise / sxx < 0.05 * 0.05 {
             let fit = sxy / sxx;
             let error = (noise / sxx).sqrt();
