@@ -92,7 +92,10 @@ use crate::model::ThrusterParams;
 use instrumental::{Moments, solve};
 
 mod instrumental;
+mod rows;
 mod selection;
+
+use rows::{BlockRows, block_rows};
 
 /// The learned parameters, in this order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -491,62 +494,16 @@ impl Learner {
         if !(span > 0.0 && span <= limit && back > 0.0 && back <= limit) {
             return;
         }
-        let a = (block.speed - older.speed) / span;
-        // Its instrument skips the block before: that block's last sample
-        // starts the middle block's first interval, so its speed noise is
-        // in both a and the innovation (at one sample per block, J's fit
-        // was that shared noise: ε ≈ −0.9 on a steady input).
-        let a_z = (block.speed - oldest.speed) / (span + back);
-        let p = &d.params;
         let keep = if self.memory_s.is_finite() {
             (-middle.duration_s / self.memory_s).exp()
         } else {
             1.0
         };
-        // Instruments for the middle block's own means of speed and
-        // current (`instrumental`): those of the block two before. Not the
-        // one before: its last sample starts the middle block's first
-        // interval, whose innovation carries that sample's speed noise
-        // (over h, on model (18)). Not the next one: its data may be a
-        // fault's first, which a change cut leaves out.
-        let (speed_z, current_z) = (oldest.speed, oldest.current);
-        let load = p.load_torque_parts(middle.speed, middle.eta);
-        let load_z = p.load_torque_parts(speed_z, middle.eta);
-        let input_path = if d.fit_input_path {
-            middle.input_path
-        } else {
-            [0.0; 2]
-        };
-        let electrical_x = |current: f64, speed: f64| {
-            let r = d.r17;
-            [r * (-current / p.lm), r * (-speed / p.lm), input_path[0]]
-        };
-        let mechanical_x = |a: f64, [fixed, advance]: [f64; 2], current: f64| {
-            let r = d.r18;
-            [
-                r * -a,
-                r * (-fixed / p.j),
-                r * (-advance / p.j),
-                r * (current / p.j),
-                input_path[1],
-            ]
-        };
-        let electrical = middle.fresh[0].then(|| {
-            let x = electrical_x(middle.current, middle.speed);
-            (electrical_x(current_z, speed_z), x, middle.innovation[0])
-        });
-        let mechanical = middle.fresh[1].then(|| {
-            let x = mechanical_x(a, load, middle.current);
-            (
-                mechanical_x(a_z, load_z, current_z),
-                x,
-                middle.innovation[1],
-            )
-        });
+        let rows = block_rows(d, [&oldest, &older, &middle, &block], span, back);
         let [ze, zm] = self.prediction_errors(
             d,
-            electrical.map(|(_, x, y)| (x, y)),
-            mechanical.map(|(_, x, y)| (x, y)),
+            rows.electrical.map(|(_, x, y)| (x, y)),
+            rows.mechanical.map(|(_, x, y)| (x, y)),
         );
         let changed = self
             .watch
@@ -559,23 +516,29 @@ impl Learner {
             self.undo_since_change_began();
             return;
         }
-        if let Some((z, x, y)) = electrical {
+        self.accumulate(&rows, &middle, keep);
+        self.note_clean_point();
+    }
+
+    /// Adds one block's rows to the fits and the regressors' scales, with
+    /// the forgetting `keep`.
+    fn accumulate(&mut self, rows: &BlockRows, middle: &BlockMeans, keep: f64) {
+        if let Some((z, x, y)) = rows.electrical {
             self.data.electrical.add(z, x, y, keep);
         }
-        if let Some((z, x, y)) = mechanical {
+        if let Some((z, x, y)) = rows.mechanical {
             self.data.mechanical.add(z, x, y, keep);
         }
         for (sum, v) in self.data.scale_sums.iter_mut().zip([
-            a * a,
+            rows.acceleration * rows.acceleration,
             middle.current.abs(),
             middle.speed.abs(),
-            load[0] * load[0],
-            load[1] * load[1],
+            rows.load[0] * rows.load[0],
+            rows.load[1] * rows.load[1],
         ]) {
             *sum = keep * *sum + v;
         }
         self.data.scale_n = keep * self.data.scale_n + 1.0;
         self.data.elapsed_s += middle.duration_s;
-        self.note_clean_point();
     }
 }
