@@ -3,7 +3,7 @@
 //! fit, restarted on the commissioned model, takes over only once it knows
 //! λ better.
 
-use fleetdiag_fdi::{Bank, BankConfig, DiagnosisState, Sample};
+use fleetdiag_fdi::{Bank, BankConfig, BankDesign, DiagnosisState, Sample};
 use fleetdiag_sim::plant::{FaultValues, Plant};
 use fleetdiag_sim::scenario::{Signal, small_thruster};
 use rand::rngs::StdRng;
@@ -16,9 +16,15 @@ const PIECES: usize = 10;
 /// A driver whose input moves a fraction `lambda` of the next sample's
 /// change over each interval (the path the bank models, in ten held
 /// pieces), on the small thruster under a moving command and vehicle
-/// speed at 200 Hz with 5% jitter, sensor noise and quantisation. Calls
-/// `sink` with each sample and the bank's output.
-fn drive(lambda: f64, seed: u64, duration_s: f64, mut sink: impl FnMut(&Sample, &Bank)) {
+/// speed at 200 Hz with 5% jitter, sensor noise and quantisation, through
+/// `bank`. Calls `sink` with each sample and the bank after it.
+fn drive(
+    mut bank: Bank,
+    lambda: f64,
+    seed: u64,
+    duration_s: f64,
+    mut sink: impl FnMut(&Sample, &Bank),
+) -> Bank {
     let params = small_thruster();
     let input = Signal::RandomWalk {
         start: 12.0,
@@ -34,7 +40,6 @@ fn drive(lambda: f64, seed: u64, duration_s: f64, mut sink: impl FnMut(&Sample, 
     let mut rng = StdRng::seed_from_u64(seed);
     let speed_noise = Normal::new(0.0, 0.005).expect("σ");
     let current_noise = Normal::new(0.0, 0.02).expect("σ");
-    let mut bank = Bank::new(params, BankConfig::default()).expect("bank");
     let period_s = 5e-3;
     let mut t_s = 0.0;
     while t_s < duration_s {
@@ -63,6 +68,7 @@ fn drive(lambda: f64, seed: u64, duration_s: f64, mut sink: impl FnMut(&Sample, 
         }
         t_s += h;
     }
+    bank
 }
 
 /// λ = 0.08 is below three of the first standard errors the bank's own fit
@@ -79,7 +85,8 @@ fn a_small_input_path_learned_by_commissioning_stays_after_the_adoption() {
         let (mut lowest_after, mut highest_after) = (f64::INFINITY, 0.0_f64);
         let mut alarms = Vec::new();
         let mut state = DiagnosisState::Commissioning;
-        drive(lambda, seed, 120.0, |sample, bank| {
+        let fresh = Bank::new(small_thruster(), BankConfig::default()).expect("bank");
+        let bank = drive(fresh, lambda, seed, 120.0, |sample, bank| {
             let t_s = (sample.t_ns - 1_700_000_000_000_000_000) as f64 * 1e-9;
             let now = bank.state();
             if state == DiagnosisState::Commissioning && now != state {
@@ -104,5 +111,27 @@ fn a_small_input_path_learned_by_commissioning_stays_after_the_adoption() {
             "seed {seed}: λ {lowest_after} to {highest_after}"
         );
         assert!(alarms.is_empty(), "seed {seed}: {alarms:?}");
+        // A bank restored on the baseline starts from its λ and refines it
+        // once the noise is known (its first warm-up): λ moves, and stays.
+        let baseline = bank.baseline().cloned().expect("a baseline");
+        let design = BankDesign::new(small_thruster(), BankConfig::default()).expect("design");
+        let restored = Bank::with_baseline(design, baseline).expect("restored");
+        let stored = restored.input_ramp();
+        let (mut lowest, mut highest) = (f64::INFINITY, 0.0_f64);
+        let restored = drive(restored, lambda, seed + 10, 30.0, |_, bank| {
+            lowest = lowest.min(bank.input_ramp());
+            highest = highest.max(bank.input_ramp());
+        });
+        println!("seed {seed}: restored with λ {stored:.3}, then {lowest:.3} to {highest:.3}");
+        assert_ne!(
+            restored.input_ramp(),
+            stored,
+            "seed {seed}: λ never refined"
+        );
+        assert!(
+            lowest > 0.04 && highest < 0.12,
+            "seed {seed}: restored λ {lowest} to {highest}"
+        );
+        assert_eq!(restored.state(), DiagnosisState::Healthy, "seed {seed}");
     }
 }

@@ -278,7 +278,9 @@ impl Bank {
         let noise = self
             .evidence
             .per_sample_variance(MODEL_R1, self.typical_h_ns);
-        if self.input_ramp_error.is_finite() && noise > 0.0 {
+        // Infinite while the noise is unknown (a restored baseline's first
+        // warm-up): the prior waits for it.
+        if self.input_ramp_error.is_finite() && noise.is_finite() && noise > 0.0 {
             // Commissioning's λ enters the fit as what it knows: sums of
             // its precision, which forget as the fit's own do.
             let prior_sxx = noise / f64::from(self.input_ramp_error).powi(2);
