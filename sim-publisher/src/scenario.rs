@@ -270,6 +270,21 @@ pub fn small_thruster() -> ThrusterParams {
     }
 }
 
+/// The small thruster's mission command, V: a random walk from 12 V, a
+/// knot every 0.5 s, steps of σ 0.6 V, within 6–18 V, realised for
+/// `duration_s` from `seed`.
+pub fn small_mission_input(duration_s: f64, seed: u64) -> Signal {
+    Signal::RandomWalk {
+        start: 12.0,
+        step_std: 0.6,
+        min: 6.0,
+        max: 18.0,
+        interval_s: 0.5,
+        knots: Default::default(),
+    }
+    .realise(duration_s, seed)
+}
+
 /// The paper's single-fault scenario of Section 5 for one fault kind.
 pub fn paper_fault(kind: FaultKind) -> FaultSpec {
     match kind {
@@ -318,15 +333,7 @@ impl ThrusterRun {
         let duration_s = 14.0;
         Self {
             params: small_thruster(),
-            input_v: Signal::RandomWalk {
-                start: 12.0,
-                step_std: 0.6,
-                min: 6.0,
-                max: 18.0,
-                interval_s: 0.5,
-                knots: Default::default(),
-            }
-            .realise(duration_s, seed),
+            input_v: small_mission_input(duration_s, seed),
             eta_m_s: Signal::Ramp {
                 from: 0.0,
                 to: 0.8,

@@ -5,7 +5,7 @@
 
 use fleetdiag_fdi::{Bank, BankConfig, BankDesign, DiagnosisState, Sample};
 use fleetdiag_sim::plant::{FaultValues, Plant};
-use fleetdiag_sim::scenario::{Signal, small_thruster};
+use fleetdiag_sim::scenario::{small_mission_input, small_thruster};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
@@ -26,15 +26,7 @@ fn drive(
     mut sink: impl FnMut(&Sample, &Bank),
 ) -> Bank {
     let params = small_thruster();
-    let input = Signal::RandomWalk {
-        start: 12.0,
-        step_std: 0.6,
-        min: 6.0,
-        max: 18.0,
-        interval_s: 0.5,
-        knots: Default::default(),
-    }
-    .realise(duration_s, seed);
+    let input = small_mission_input(duration_s, seed);
     let eta = |t: f64| 0.6 * (t / 20.0).min(1.0);
     let mut plant = Plant::at_equilibrium(params, input.at(0.0), 0.0);
     let mut rng = StdRng::seed_from_u64(seed);
