@@ -13,8 +13,15 @@ use super::types::*;
 impl Bank {
     /// Diagnoses against `design` (the commissioned model) from the next
     /// sample on; the noise is measured afresh while the last estimate
-    /// stands in ([`crate::evidence::Evidence::renewed`]).
-    pub(super) fn adopt(&mut self, design: Arc<BankDesign>, baseline: Baseline) {
+    /// stands in ([`crate::evidence::Evidence::renewed`]). The baseline's
+    /// λ, of standard error `input_ramp_error` (∞: not determined), starts
+    /// the bank's own fit of it.
+    pub(super) fn adopt(
+        &mut self,
+        design: Arc<BankDesign>,
+        baseline: Baseline,
+        input_ramp_error: f32,
+    ) {
         // The noise is measured afresh: the datasheet's mismatch moved the
         // innovations with the operating point. What stands in is read on
         // the design it was measured on.
@@ -34,11 +41,7 @@ impl Bank {
         self.inductance_sums = [0.0; 2];
         if self.design.input_path == InputPath::Auto {
             self.input_ramp = baseline.input_ramp;
-            self.input_ramp_error = if baseline.input_ramp > 0.0 {
-                super::RESTORED_RAMP_ERROR
-            } else {
-                f32::INFINITY
-            };
+            self.input_ramp_error = input_ramp_error;
         }
         let memory = self.design.config.commissioning.drift_memory_s;
         self.learner = Some(Box::new(Learner::new(memory)));
@@ -114,11 +117,7 @@ impl Bank {
                 BankDesign::with_config(baseline.commissioned, self.datasheet.config.clone())
                     .unwrap_or_else(|_| self.datasheet.clone());
             let interrupted = self.learner.take().filter(|_| cut_short);
-            self.adopt(design, baseline);
-            if self.design.input_path == InputPath::Auto {
-                // A guard, not a figure: f32 keeps the bank's size.
-                self.input_ramp_error = input_ramp_error as f32;
-            }
+            self.adopt(design, baseline, input_ramp_error as f32);
             if let (Some(drift), Some(interrupted)) = (self.learner.as_mut(), interrupted) {
                 drift.keep_interrupted(interrupted);
             }

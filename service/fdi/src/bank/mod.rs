@@ -50,7 +50,8 @@ pub struct Bank {
     input_ramp: f64,
     /// The standard error of a λ that commissioning learned (or a stored
     /// baseline's, [`RESTORED_RAMP_ERROR`]), until the bank's own fit takes
-    /// it in as a prior at its first block (∞: none waiting).
+    /// it in as a prior at its first block (∞: none waiting). f32: it
+    /// fits the bank's padding.
     input_ramp_error: f32,
     /// Least-squares sums of λ (forgetting): −Σ x q₀ and Σ x², x = a Δu.
     ramp_fit: [f64; 2],
@@ -177,7 +178,12 @@ impl Bank {
     pub fn with_baseline(design: Arc<BankDesign>, baseline: Baseline) -> Result<Self, BankError> {
         let commissioned = BankDesign::with_config(baseline.commissioned, design.config.clone())?;
         let mut bank = Self::from_design(design);
-        bank.adopt(commissioned, baseline);
+        let input_ramp_error = if baseline.input_ramp > 0.0 {
+            RESTORED_RAMP_ERROR
+        } else {
+            f32::INFINITY
+        };
+        bank.adopt(commissioned, baseline, input_ramp_error);
         Ok(bank)
     }
 

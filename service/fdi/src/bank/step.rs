@@ -274,7 +274,6 @@ impl Bank {
         for (fit, b) in self.ramp_fit.iter_mut().zip(block) {
             *fit = FORGET * *fit + b;
         }
-        let [sxy, sxx] = self.ramp_fit;
         let noise = self
             .evidence
             .per_sample_variance(MODEL_R1, self.typical_h_ns);
@@ -284,7 +283,8 @@ impl Bank {
             // Commissioning's λ enters the fit as what it knows: sums of
             // its precision, which forget as the fit's own do.
             let prior_sxx = noise / f64::from(self.input_ramp_error).powi(2);
-            self.ramp_fit = [sxy + self.input_ramp * prior_sxx, sxx + prior_sxx];
+            self.ramp_fit[0] += self.input_ramp * prior_sxx;
+            self.ramp_fit[1] += prior_sxx;
             self.input_ramp_error = f32::INFINITY;
         }
         let [sxy, sxx] = self.ramp_fit;
