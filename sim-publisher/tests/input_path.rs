@@ -16,7 +16,8 @@ const PIECES: usize = 10;
 /// A driver whose input moves a fraction `lambda` of the next sample's
 /// change over each interval (the path the bank models, in ten held
 /// pieces), on the small thruster under a moving command and vehicle
-/// speed at 200 Hz with 5% jitter, sensor noise and quantisation, through
+/// speed at 200 Hz with 5% jitter, 0.5% of samples dropped, sensor noise
+/// and quantisation, through
 /// `bank`. Calls `sink` with each sample and the bank after it.
 fn drive(
     mut bank: Bank,
@@ -44,7 +45,9 @@ fn drive(
             current_a: ((plant.current_a + current_noise.sample(&mut rng)) * 1e3).round() / 1e3,
             eta_m_s: eta(t_s),
         };
-        if bank.step(&sample).is_ok() {
+        // 0.5% of samples lost on the way (the plant goes on).
+        let lost = rng.random::<f64>() < 0.005;
+        if !lost && bank.step(&sample).is_ok() {
             sink(&sample, &bank);
         }
         for piece in 0..PIECES {

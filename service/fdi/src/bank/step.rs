@@ -277,9 +277,14 @@ impl Bank {
         let noise = self
             .evidence
             .per_sample_variance(MODEL_R1, self.typical_h_ns);
-        // Infinite while the noise is unknown (a restored baseline's first
-        // warm-up): the prior waits for it.
-        if self.input_ramp_error.is_finite() && noise.is_finite() && noise > 0.0 {
+        if self.input_ramp_error.is_finite() {
+            // The prior is weighed by the noise: it waits for an established
+            // one (a restored baseline's first warm-up, where an early
+            // estimate 8× too small gave it a third of its weight), and
+            // λ stands until then.
+            if !(self.evidence.established() && noise.is_finite() && noise > 0.0) {
+                return;
+            }
             // Commissioning's λ enters the fit as what it knows: sums of
             // its precision, which forget as the fit's own do.
             let prior_sxx = noise / f64::from(self.input_ramp_error).powi(2);
