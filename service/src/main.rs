@@ -153,36 +153,7 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Run { config, overrides } => {
-            init_logging();
-            let loaded = load_config(config.as_deref(), overrides)?;
-            // Before the runtime: its threads, and zenoh's, inherit it.
-            let priority = loaded.config.service.realtime_priority;
-            fleetdiag::scheduling::apply(priority)?;
-            if priority > 0 {
-                tracing::info!(priority, "every thread under SCHED_FIFO");
-            }
-            runtime()?.block_on(async {
-                let addr = loaded.config.service.metrics_addr.clone();
-                if !addr.is_empty() {
-                    let socket: std::net::SocketAddr = addr
-                        .parse()
-                        .with_context(|| format!("metrics_addr {addr}"))?;
-                    metrics_exporter_prometheus::PrometheusBuilder::new()
-                        .with_http_listener(socket)
-                        .install()
-                        .with_context(|| format!("starting the metrics listener on {addr}"))?;
-                    tracing::info!(%addr, "Prometheus metrics listening");
-                }
-                let report = fleetdiag::service::run(loaded, shutdown_signal(), None).await?;
-                tracing::info!(
-                    instance = report.instance_id,
-                    drained = report.drained,
-                    "stopped"
-                );
-                Ok(())
-            })
-        }
+        Command::Run { config, overrides } => run_service(config.as_deref(), overrides),
         Command::PrintConfig => {
             print!("{DOCUMENTED_DEFAULT}");
             Ok(())
@@ -196,59 +167,101 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             connect,
             mode,
             zenoh_config,
-        } => {
-            init_logging();
-            runtime()?.block_on(async {
-                let link = fleetdiag::link::Link {
-                    config_file: zenoh_config,
-                    ..fleetdiag::link::Link::connecting(&mode, &connect)
-                };
-                let session = link.open().await?;
-                let mut out = std::io::stdout();
-                fleetdiag::watch::watch(&session, &key, shutdown_signal(), &mut out).await?;
-                session
-                    .close()
-                    .await
-                    .map_err(anyhow::Error::from_boxed)
-                    .context("closing the session")?;
-                Ok(())
-            })
-        }
+        } => watch(&key, &connect, &mode, zenoh_config),
         Command::Replay {
             model,
             input,
             output,
-        } => {
-            let model = match model {
-                Some(path) => ModelFile::load(&path)?,
-                None => ModelFile::default(),
-            };
-            let mut bank = Bank::new(model.thruster, model.bank_config())
-                .context("building the observer bank")?;
-            let reader = File::open(&input)
-                .with_context(|| format!("cannot open input {}", input.display()))?;
-            let writer = File::create(&output)
-                .with_context(|| format!("cannot create output {}", output.display()))?;
-            let summary = fleetdiag::replay::replay(
-                &mut bank,
-                BufReader::new(reader),
-                BufWriter::new(writer),
-            )
-            .with_context(|| format!("replaying {}", input.display()))?;
-            eprintln!(
-                "{} samples replayed into {}",
-                summary.samples,
-                output.display()
-            );
-            for (reason, n) in &summary.rejected {
-                eprintln!("  rejected ({reason}): {n}");
-            }
-            for (t, state, fault) in &summary.transitions {
-                eprintln!("  t = {t:.4} s: {state} {fault}");
-            }
-            Ok(())
-        }
+        } => replay(model.as_deref(), &input, &output),
     }
+}
+
+/// `run`: the service until SIGINT or SIGTERM, its metrics listener if
+/// configured.
+fn run_service(config: Option<&Path>, overrides: Overrides) -> anyhow::Result<()> {
+    init_logging();
+    let loaded = load_config(config, overrides)?;
+    // Before the runtime: its threads, and zenoh's, inherit it.
+    let priority = loaded.config.service.realtime_priority;
+    fleetdiag::scheduling::apply(priority)?;
+    if priority > 0 {
+        tracing::info!(priority, "every thread under SCHED_FIFO");
+    }
+    runtime()?.block_on(async {
+        let addr = loaded.config.service.metrics_addr.clone();
+        if !addr.is_empty() {
+            let socket: std::net::SocketAddr = addr
+                .parse()
+                .with_context(|| format!("metrics_addr {addr}"))?;
+            metrics_exporter_prometheus::PrometheusBuilder::new()
+                .with_http_listener(socket)
+                .install()
+                .with_context(|| format!("starting the metrics listener on {addr}"))?;
+            tracing::info!(%addr, "Prometheus metrics listening");
+        }
+        let report = fleetdiag::service::run(loaded, shutdown_signal(), None).await?;
+        tracing::info!(
+            instance = report.instance_id,
+            drained = report.drained,
+            "stopped"
+        );
+        Ok(())
+    })
+}
+
+/// `watch`: the faults active now, then every event, on stdout.
+fn watch(
+    key: &str,
+    connect: &[String],
+    mode: &str,
+    zenoh_config: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    init_logging();
+    runtime()?.block_on(async {
+        let link = fleetdiag::link::Link {
+            config_file: zenoh_config,
+            ..fleetdiag::link::Link::connecting(mode, connect)
+        };
+        let session = link.open().await?;
+        let mut out = std::io::stdout();
+        fleetdiag::watch::watch(&session, key, shutdown_signal(), &mut out).await?;
+        session
+            .close()
+            .await
+            .map_err(anyhow::Error::from_boxed)
+            .context("closing the session")?;
+        Ok(())
+    })
+}
+
+/// `replay`: a recorded CSV through one bank, its outputs to a CSV and a
+/// summary to stderr.
+fn replay(model: Option<&Path>, input: &Path, output: &Path) -> anyhow::Result<()> {
+    let model = match model {
+        Some(path) => ModelFile::load(path)?,
+        None => ModelFile::default(),
+    };
+    let mut bank =
+        Bank::new(model.thruster, model.bank_config()).context("building the observer bank")?;
+    let reader =
+        File::open(input).with_context(|| format!("cannot open input {}", input.display()))?;
+    let writer = File::create(output)
+        .with_context(|| format!("cannot create output {}", output.display()))?;
+    let summary =
+        fleetdiag::replay::replay(&mut bank, BufReader::new(reader), BufWriter::new(writer))
+            .with_context(|| format!("replaying {}", input.display()))?;
+    eprintln!(
+        "{} samples replayed into {}",
+        summary.samples,
+        output.display()
+    );
+    for (reason, n) in &summary.rejected {
+        eprintln!("  rejected ({reason}): {n}");
+    }
+    for (t, state, fault) in &summary.transitions {
+        eprintln!("  t = {t:.4} s: {state} {fault}");
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -257,40 +257,39 @@ fn init_logging() {
 
 impl RunArgs {
     fn run(self) -> anyhow::Result<()> {
-        let RunArgs {
-            scenario,
-            vehicles,
-            thrusters,
-            rate_hz,
-            batch,
-            duration,
-            seed,
-            epoch,
-            max_rate,
-            speedup,
-            link,
-        } = self;
         init_logging();
-        let mut s = load_scenario(&scenario)?;
-        if let Some(v) = vehicles {
+        let s = self.scenario()?;
+        let fleet = s.thrusters()?;
+        let pacing = if self.max_rate {
+            Pacing::MaxRate
+        } else {
+            Pacing::Speedup(self.speedup)
+        };
+        runtime()?.block_on(publish(&self.link, &s, &fleet, pacing))
+    }
+
+    /// The scenario named, with this command's overrides, validated.
+    fn scenario(&self) -> anyhow::Result<Scenario> {
+        let mut s = load_scenario(&self.scenario)?;
+        if let Some(v) = self.vehicles {
             s.fleet.vehicles = v;
         }
-        if let Some(t) = thrusters {
+        if let Some(t) = self.thrusters {
             s.fleet.thrusters = t;
         }
-        if let Some(r) = rate_hz {
+        if let Some(r) = self.rate_hz {
             s.rate_hz = r;
         }
-        if let Some(b) = batch {
+        if let Some(b) = self.batch {
             s.batch = b;
         }
-        if let Some(d) = duration {
-            s.duration_s = parse_duration(&d)?;
+        if let Some(d) = &self.duration {
+            s.duration_s = parse_duration(d)?;
         }
-        if let Some(seed) = seed {
+        if let Some(seed) = self.seed {
             s.seed = seed;
         }
-        match epoch.as_deref() {
+        match self.epoch.as_deref() {
             None => {}
             Some("now") => {
                 s.epoch_ns = std::time::SystemTime::now()
@@ -300,60 +299,79 @@ impl RunArgs {
             Some(ns) => s.epoch_ns = ns.parse().with_context(|| format!("epoch {ns:?}"))?,
         }
         s.validate()?;
-        let fleet = s.thrusters()?;
-        let pacing = if max_rate {
-            Pacing::MaxRate
-        } else {
-            Pacing::Speedup(speedup)
-        };
-        let total_samples = fleet.len() as f64 * (s.duration_s * s.rate_hz + 1.0);
-        runtime()?.block_on(async {
-        let session = link.open().await?;
-        tracing::info!(
-            thrusters = fleet.len(),
-            rate_hz = s.rate_hz,
-            duration_s = s.duration_s,
-            "publishing {} faults",
-            fleet.iter().map(|t| t.run.faults.len()).sum::<usize>()
-        );
-        let bar = std::io::stderr().is_terminal().then(|| {
-            let b = indicatif::ProgressBar::new(total_samples as u64);
-            b.set_style(
-                indicatif::ProgressStyle::with_template("{bar:40} {percent:>3}% {pos}/{len} samples  {per_sec}  eta {eta}")
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-            );
-            b
-        });
-        let mut last_log = Instant::now();
-        let report = publish_fleet_with(&session, &fleet, s.batch, pacing, s.fleet.announce_models, |r| {
-            if let Some(b) = &bar {
-                b.set_position(r.samples);
-            } else if last_log.elapsed() >= Duration::from_secs(10) {
-                tracing::info!(samples = r.samples, simulated_s = r.simulated_s, rate = r.rate(), unmatched = r.unmatched, "progress");
-                last_log = Instant::now();
-            }
-        })
-        .await?;
-        if let Some(b) = bar {
-            b.finish_and_clear();
-        }
-        println!(
-            "sent {} samples in {} batches over {:.1} s: {:.0} samples/s; {} batches failed, {} put with no subscriber",
-            report.samples,
-            report.batches,
-            report.elapsed_s,
-            report.rate(),
-            report.failed,
-            report.unmatched
-        );
-        session
-            .close()
-            .await
-            .map_err(anyhow::Error::from_boxed)
-            .context("closing the session")?;
-        Ok(())
-    })
+        Ok(s)
     }
+}
+
+/// `run`: publishes the fleet over `link`, with a progress bar on a
+/// terminal (else a log line every 10 s), and prints what was sent.
+async fn publish(
+    link: &Link,
+    s: &Scenario,
+    fleet: &[fleetdiag_sim::truth::SimThruster],
+    pacing: Pacing,
+) -> anyhow::Result<()> {
+    let session = link.open().await?;
+    tracing::info!(
+        thrusters = fleet.len(),
+        rate_hz = s.rate_hz,
+        duration_s = s.duration_s,
+        "publishing {} faults",
+        fleet.iter().map(|t| t.run.faults.len()).sum::<usize>()
+    );
+    let total_samples = fleet.len() as f64 * (s.duration_s * s.rate_hz + 1.0);
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(total_samples as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} {percent:>3}% {pos}/{len} samples  {per_sec}  eta {eta}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
+    let mut last_log = Instant::now();
+    let progress = |r: &fleetdiag_sim::publish::PublishReport| {
+        if let Some(b) = &bar {
+            b.set_position(r.samples);
+        } else if last_log.elapsed() >= Duration::from_secs(10) {
+            tracing::info!(
+                samples = r.samples,
+                simulated_s = r.simulated_s,
+                rate = r.rate(),
+                unmatched = r.unmatched,
+                "progress"
+            );
+            last_log = Instant::now();
+        }
+    };
+    let report = publish_fleet_with(
+        &session,
+        fleet,
+        s.batch,
+        pacing,
+        s.fleet.announce_models,
+        progress,
+    )
+    .await?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    println!(
+        "sent {} samples in {} batches over {:.1} s: {:.0} samples/s; {} batches failed, {} put with no subscriber",
+        report.samples,
+        report.batches,
+        report.elapsed_s,
+        report.rate(),
+        report.failed,
+        report.unmatched
+    );
+    session
+        .close()
+        .await
+        .map_err(anyhow::Error::from_boxed)
+        .context("closing the session")?;
+    Ok(())
 }
 
 impl ScoreArgs {

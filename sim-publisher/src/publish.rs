@@ -249,7 +249,7 @@ pub async fn declare_presence(
 }
 
 /// Publishes every thruster's run: its ground truth (and, if asked, its
-/// model) first and then every `truth_every_s` of wall time, and its batches
+/// model) first and then every 2 s of wall time, and its batches
 /// interleaved in sample time. Puts block under congestion rather than drop
 /// silently; a put made while nothing subscribes is counted as unmatched.
 /// `progress` is called about once a second.
@@ -265,43 +265,9 @@ pub async fn publish_fleet_with(
     // A gateway's presence, held for the run: in a service group the
     // vehicle's owner subscribes to it on seeing this token.
     let _presence = declare_presence(session, fleet).await;
-    let mut publishers = Vec::with_capacity(fleet.len());
-    for t in fleet {
-        match measurement_publisher(session, t.id.measurements_key()).await {
-            Ok(p) => publishers.push(Some(p)),
-            Err(e) => {
-                tracing::error!(thruster = %t.id, error = %e, "cannot declare publisher");
-                publishers.push(None);
-            }
-        }
-    }
-    let announce = |session: &zenoh::Session| {
-        let session = session.clone();
-        async move {
-            for t in fleet {
-                let truth = codec::encode(&crate::truth::ground_truth(t));
-                if let Err(e) = session.put(t.id.truth_key(), truth).await {
-                    tracing::warn!(thruster = %t.id, error = %e, "truth put failed");
-                }
-                if announce_models {
-                    let model = codec::encode(&crate::truth::model_announcement(t));
-                    if let Err(e) = session.put(t.id.model_key(), model).await {
-                        tracing::warn!(thruster = %t.id, error = %e, "model put failed");
-                    }
-                }
-            }
-        }
-    };
-    // A fresh publisher may not know its subscribers yet: give the routing
-    // up to two seconds to match before the first batch (puts made without
-    // a match are counted as unmatched either way).
-    let deadline = Instant::now() + Duration::from_secs(2);
-    for p in publishers.iter().flatten() {
-        while Instant::now() < deadline && !p.matching_status().await.is_ok_and(|m| m.matching()) {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-    }
-    announce(session).await;
+    let publishers = declare_publishers(session, fleet).await;
+    wait_for_matching(&publishers).await;
+    announce(session, fleet, announce_models).await;
     let mut generator = Generator::new(fleet, batch_size, 0);
     let start = Instant::now();
     let mut last_progress = Instant::now();
@@ -311,34 +277,9 @@ pub async fn publish_fleet_with(
         if block.is_empty() {
             break;
         }
-        let mut block_t = 0.0f64;
-        for e in block {
-            block_t = block_t.max(e.last_t_s);
-            let Some(publisher) = &publishers[e.thruster] else {
-                report.failed += 1;
-                continue;
-            };
-            if publisher
-                .matching_status()
-                .await
-                .is_ok_and(|m| !m.matching())
-            {
-                report.unmatched += 1;
-            }
-            match publisher.put(e.payload).await {
-                Ok(()) => {
-                    report.batches += 1;
-                    report.samples += e.samples as u64;
-                }
-                Err(err) => {
-                    report.failed += 1;
-                    tracing::warn!(error = %err, "put failed");
-                }
-            }
-        }
-        report.simulated_s = block_t;
+        report.simulated_s = put_block(&publishers, block, &mut report).await;
         if let Pacing::Speedup(speedup) = pacing {
-            let due = Duration::from_secs_f64(block_t / speedup.max(1e-9));
+            let due = Duration::from_secs_f64(report.simulated_s / speedup.max(1e-9));
             let elapsed = start.elapsed();
             if due > elapsed {
                 tokio::time::sleep(due - elapsed).await;
@@ -350,15 +291,97 @@ pub async fn publish_fleet_with(
             last_progress = Instant::now();
         }
         if last_truth.elapsed() >= Duration::from_secs(2) {
-            announce(session).await;
+            announce(session, fleet, announce_models).await;
             last_truth = Instant::now();
         }
     }
     // Once more at the end, for scorers whose subscription was not yet known
     // at the start (a run can be shorter than the republishing period).
-    announce(session).await;
+    announce(session, fleet, announce_models).await;
     report.elapsed_s = start.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// A measurement publisher per thruster (`None` where it could not be
+/// declared: its batches count as failed).
+async fn declare_publishers(
+    session: &zenoh::Session,
+    fleet: &[SimThruster],
+) -> Vec<Option<zenoh::pubsub::Publisher<'static>>> {
+    let mut publishers = Vec::with_capacity(fleet.len());
+    for t in fleet {
+        match measurement_publisher(session, t.id.measurements_key()).await {
+            Ok(p) => publishers.push(Some(p)),
+            Err(e) => {
+                tracing::error!(thruster = %t.id, error = %e, "cannot declare publisher");
+                publishers.push(None);
+            }
+        }
+    }
+    publishers
+}
+
+/// A fresh publisher may not know its subscribers yet: gives the routing
+/// up to two seconds to match before the first batch (puts made without a
+/// match are counted as unmatched either way).
+async fn wait_for_matching(publishers: &[Option<zenoh::pubsub::Publisher<'static>>]) {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    for p in publishers.iter().flatten() {
+        while Instant::now() < deadline && !p.matching_status().await.is_ok_and(|m| m.matching()) {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+}
+
+/// Every thruster's ground truth, and its model if `models`.
+async fn announce(session: &zenoh::Session, fleet: &[SimThruster], models: bool) {
+    for t in fleet {
+        let truth = codec::encode(&crate::truth::ground_truth(t));
+        if let Err(e) = session.put(t.id.truth_key(), truth).await {
+            tracing::warn!(thruster = %t.id, error = %e, "truth put failed");
+        }
+        if models {
+            let model = codec::encode(&crate::truth::model_announcement(t));
+            if let Err(e) = session.put(t.id.model_key(), model).await {
+                tracing::warn!(thruster = %t.id, error = %e, "model put failed");
+            }
+        }
+    }
+}
+
+/// Puts one block of batches on their thrusters' publishers, counted in
+/// `report`; returns the block's last sample time, s.
+async fn put_block(
+    publishers: &[Option<zenoh::pubsub::Publisher<'static>>],
+    block: Vec<Encoded>,
+    report: &mut PublishReport,
+) -> f64 {
+    let mut block_t = 0.0f64;
+    for e in block {
+        block_t = block_t.max(e.last_t_s);
+        let Some(publisher) = &publishers[e.thruster] else {
+            report.failed += 1;
+            continue;
+        };
+        if publisher
+            .matching_status()
+            .await
+            .is_ok_and(|m| !m.matching())
+        {
+            report.unmatched += 1;
+        }
+        match publisher.put(e.payload).await {
+            Ok(()) => {
+                report.batches += 1;
+                report.samples += e.samples as u64;
+            }
+            Err(err) => {
+                report.failed += 1;
+                tracing::warn!(error = %err, "put failed");
+            }
+        }
+    }
+    block_t
 }
 
 /// [`publish_fleet_with`] without model announcements or progress;

@@ -235,113 +235,120 @@ pub fn score(
         ..ScoreReport::default()
     };
     for ((vehicle, thruster), truth) in &by_thruster {
-        let name = format!("{vehicle}/{thruster}");
-        let to_s = |ns: i64| (ns - truth.run_start_ns) as f64 * 1e-9;
-        let run_end_s = to_s(truth.run_end_ns);
-        let faults = faults_from_truth(truth);
         let mine = |v: &str, t: &str| v == vehicle && t == thruster;
         let mut evs: Vec<&v1::FaultEvent> = events
             .iter()
             .filter(|e| mine(&e.vehicle_id, &e.thruster_id) && !commissioning(e))
             .collect();
         evs.sort_by_key(|e| (e.detection_ns, e.event_sequence));
-        let window_of = |t: f64| {
-            faults
-                .iter()
-                .enumerate()
-                .filter(|(_, f)| {
-                    t >= f.start_s && t < f.end_s.unwrap_or(f64::INFINITY) + rules.grace_s
-                })
-                .max_by(|a, b| a.1.start_s.total_cmp(&b.1.start_s))
-                .map(|(i, _)| i)
-        };
-        let mut per_fault: Vec<Vec<&v1::FaultEvent>> = vec![Vec::new(); faults.len()];
-        for e in &evs {
-            let t = to_s(e.detection_ns);
-            match window_of(t) {
-                Some(i) => per_fault[i].push(e),
-                None => report.false_alarms.push(FalseAlarm {
-                    thruster: name.clone(),
-                    t_s: t,
-                    to_state: DiagnosisState::try_from(e.to_state)
-                        .map_or("unknown", |s| s.as_str_name())
-                        .to_string(),
-                }),
-            }
-        }
         let ests: Vec<&v1::EstimateUpdate> = estimates
             .iter()
             .filter(|e| mine(&e.vehicle_id, &e.thruster_id))
             .collect();
-        for (f, evs) in faults.iter().zip(&per_fault) {
-            let detection_delay_s = evs
-                .iter()
-                .find(|e| is_active_state(e.to_state))
-                .map(|e| to_s(e.detection_ns) - f.start_s);
-            let isolated: Vec<FaultKind> = evs
-                .iter()
-                .filter(|e| e.to_state == DiagnosisState::Isolated as i32)
-                .filter_map(|e| kind_from_wire(v1::FaultKind::try_from(e.kind).ok()?))
-                .collect();
-            let end = f.end_s.unwrap_or(run_end_s);
-            let mut errors = ErrorStats::default();
-            for e in &ests {
-                let t = to_s(e.t_ns);
-                // A sample at an edge, within the rounding of the truth's
-                // times through ns, belongs to the new phase.
-                if t >= f.start_s
-                    && t < end
-                    && t - last_edge(f, t + EDGE_TOLERANCE_S) >= rules.settling_s
-                {
-                    errors.add(estimate_of(e, f.kind), f.value(t), f.amplitude());
-                }
-            }
-            report.faults.push(FaultResult {
-                thruster: name.clone(),
-                kind: f.kind,
-                start_s: f.start_s,
-                end_s: f.end_s,
-                amplitude: f.amplitude(),
-                detection_delay_s,
-                isolated_as: isolated.first().copied(),
-                isolated_correctly: !isolated.is_empty() && isolated.iter().all(|&k| k == f.kind),
-                max_error_pct: errors.max_pct(),
-                rms_error_pct: errors.rms_pct(),
-                estimates_scored: errors.count(),
-            });
-        }
+        let name = format!("{vehicle}/{thruster}");
+        score_thruster(&mut report, &name, truth, &evs, &ests, rules);
     }
     report.unknown_thruster_events = events
         .iter()
         .filter(|e| !by_thruster.contains_key(&(e.vehicle_id.clone(), e.thruster_id.clone())))
         .count();
-    let n = report.faults.len().max(1) as f64;
-    report.detection_rate = if report.faults.is_empty() {
-        1.0
-    } else {
-        report
-            .faults
-            .iter()
-            .filter(|f| f.detection_delay_s.is_some())
-            .count() as f64
-            / n
-    };
-    report.isolation_rate = if report.faults.is_empty() {
-        1.0
-    } else {
-        report
-            .faults
-            .iter()
-            .filter(|f| f.isolated_correctly)
-            .count() as f64
-            / n
-    };
-    report.worst_error_pct = report
-        .faults
-        .iter()
-        .filter_map(|f| f.max_error_pct)
-        .reduce(f64::max);
+    report.summarise();
     report
+}
+
+/// One thruster's faults (from its truth) against its events, in time
+/// order, and its estimates: a result per fault, and the events within no
+/// fault's window as false alarms.
+fn score_thruster(
+    report: &mut ScoreReport,
+    name: &str,
+    truth: &v1::GroundTruth,
+    events: &[&v1::FaultEvent],
+    estimates: &[&v1::EstimateUpdate],
+    rules: ScoringRules,
+) {
+    let to_s = |ns: i64| (ns - truth.run_start_ns) as f64 * 1e-9;
+    let run_end_s = to_s(truth.run_end_ns);
+    let faults = faults_from_truth(truth);
+    let window_of = |t: f64| {
+        faults
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| t >= f.start_s && t < f.end_s.unwrap_or(f64::INFINITY) + rules.grace_s)
+            .max_by(|a, b| a.1.start_s.total_cmp(&b.1.start_s))
+            .map(|(i, _)| i)
+    };
+    let mut per_fault: Vec<Vec<&v1::FaultEvent>> = vec![Vec::new(); faults.len()];
+    for e in events {
+        let t = to_s(e.detection_ns);
+        match window_of(t) {
+            Some(i) => per_fault[i].push(e),
+            None => report.false_alarms.push(FalseAlarm {
+                thruster: name.to_string(),
+                t_s: t,
+                to_state: DiagnosisState::try_from(e.to_state)
+                    .map_or("unknown", |s| s.as_str_name())
+                    .to_string(),
+            }),
+        }
+    }
+    for (f, evs) in faults.iter().zip(&per_fault) {
+        let detection_delay_s = evs
+            .iter()
+            .find(|e| is_active_state(e.to_state))
+            .map(|e| to_s(e.detection_ns) - f.start_s);
+        let isolated: Vec<FaultKind> = evs
+            .iter()
+            .filter(|e| e.to_state == DiagnosisState::Isolated as i32)
+            .filter_map(|e| kind_from_wire(v1::FaultKind::try_from(e.kind).ok()?))
+            .collect();
+        let end = f.end_s.unwrap_or(run_end_s);
+        let mut errors = ErrorStats::default();
+        for e in estimates {
+            let t = to_s(e.t_ns);
+            // A sample at an edge, within the rounding of the truth's
+            // times through ns, belongs to the new phase.
+            if t >= f.start_s
+                && t < end
+                && t - last_edge(f, t + EDGE_TOLERANCE_S) >= rules.settling_s
+            {
+                errors.add(estimate_of(e, f.kind), f.value(t), f.amplitude());
+            }
+        }
+        report.faults.push(FaultResult {
+            thruster: name.to_string(),
+            kind: f.kind,
+            start_s: f.start_s,
+            end_s: f.end_s,
+            amplitude: f.amplitude(),
+            detection_delay_s,
+            isolated_as: isolated.first().copied(),
+            isolated_correctly: !isolated.is_empty() && isolated.iter().all(|&k| k == f.kind),
+            max_error_pct: errors.max_pct(),
+            rms_error_pct: errors.rms_pct(),
+            estimates_scored: errors.count(),
+        });
+    }
+}
+
+impl ScoreReport {
+    /// The rates over the faults scored (1 with none) and the worst error.
+    fn summarise(&mut self) {
+        let rate = |pass: fn(&FaultResult) -> bool| {
+            if self.faults.is_empty() {
+                1.0
+            } else {
+                self.faults.iter().filter(|f| pass(f)).count() as f64 / self.faults.len() as f64
+            }
+        };
+        self.detection_rate = rate(|f| f.detection_delay_s.is_some());
+        self.isolation_rate = rate(|f| f.isolated_correctly);
+        self.worst_error_pct = self
+            .faults
+            .iter()
+            .filter_map(|f| f.max_error_pct)
+            .reduce(f64::max);
+    }
 }
 
 #[cfg(test)]

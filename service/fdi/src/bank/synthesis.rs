@@ -3,7 +3,7 @@
 
 use crate::commissioning::LearnerDesign;
 use crate::config::{BankConfig, FixedGain, InputPath, SampleLimits, SlidingGain};
-use crate::design::{FaultRef, RANK_TOLERANCE, SyndromeMatrix};
+use crate::design::{FaultRef, LinearSystem, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
 use crate::evidence::{EvidenceDesign, ModelSignature};
 use crate::isolation::{IsolationTiming, RESIDUALS};
 use crate::model::{ThrusterParams, seconds_to_ns};
@@ -89,23 +89,12 @@ impl BankDesign {
         params.validate().map_err(BankError::Params)?;
         crate::config::validate_config(&config)?;
         let system = params.linear_system();
-        let design = |decoupled: &[FaultRef], sensor| {
-            system
-                .reduced_model(decoupled, sensor, RANK_TOLERANCE)
-                .map_err(BankError::Design)
-        };
-        // One residual per actuator fault, insensitive to it (Section 5).
-        let m17 = design(&[FaultRef::Actuator(0)], None)?;
-        let m18 = design(&[FaultRef::Actuator(1)], None)?;
-        // SO3 needs R* D_s = 0 (Section 3.2).
-        let m_sensor = design(&[], Some(0))?;
-        let syndrome = SyndromeMatrix::from_models(&[m17.clone(), m18.clone()]);
-        if let Some(&(a, b)) = syndrome.indistinguishable().first() {
-            return Err(BankError::Indistinguishable {
-                first: a,
-                second: b,
-            });
-        }
+        let DiagnosticModels {
+            m17,
+            m18,
+            m_sensor,
+            syndrome,
+        } = DiagnosticModels::synthesise(&system)?;
         let models = [
             ScalarModel::from_design(&m17),
             ScalarModel::from_design(&m18),
@@ -369,5 +358,44 @@ pub(super) fn evidence_design(
         warmup_ns: seconds_to_ns(det.noise_warmup_s),
         memory_s: det.noise_memory_s,
         detectable_within_s: det.detectable_within_s,
+    }
+}
+
+/// The reduced models of the bank (Section 5) and their syndrome matrix.
+struct DiagnosticModels {
+    /// Model (17): insensitive to d₁, the torque.
+    m17: ReducedModel,
+    /// Model (18): insensitive to d₂, the resistance.
+    m18: ReducedModel,
+    /// SO3's model, with R* D_s = 0 (Section 3.2).
+    m_sensor: ReducedModel,
+    syndrome: SyndromeMatrix,
+}
+
+impl DiagnosticModels {
+    /// One residual per actuator fault, insensitive to it, and the sensor's
+    /// model; refused if two faults would share a syndrome column.
+    fn synthesise(system: &LinearSystem) -> Result<Self, BankError> {
+        let design = |decoupled: &[FaultRef], sensor| {
+            system
+                .reduced_model(decoupled, sensor, RANK_TOLERANCE)
+                .map_err(BankError::Design)
+        };
+        let m17 = design(&[FaultRef::Actuator(0)], None)?;
+        let m18 = design(&[FaultRef::Actuator(1)], None)?;
+        let m_sensor = design(&[], Some(0))?;
+        let syndrome = SyndromeMatrix::from_models(&[m17.clone(), m18.clone()]);
+        if let Some(&(a, b)) = syndrome.indistinguishable().first() {
+            return Err(BankError::Indistinguishable {
+                first: a,
+                second: b,
+            });
+        }
+        Ok(Self {
+            m17,
+            m18,
+            m_sensor,
+            syndrome,
+        })
     }
 }

@@ -227,83 +227,10 @@ impl Cluster {
     /// Applies an input; what it changed of the ranking's inputs.
     async fn hear(&mut self, input: Input) -> Change {
         match input {
-            Input::Member { instance, alive } => {
-                let changed = if alive {
-                    self.members.insert(instance)
-                } else {
-                    instance != self.me && self.members.remove(&instance)
-                };
-                if changed && !alive {
-                    self.departures = (self.departures.0 + 1, Some(Instant::now()));
-                    // A holder waited for may be the one that vanished.
-                    for v in self.waiting.keys() {
-                        self.probe(v);
-                    }
-                }
-                if changed {
-                    *self
-                        .membership
-                        .members
-                        .write()
-                        .unwrap_or_else(|e| e.into_inner()) =
-                        self.members.iter().cloned().collect();
-                    tracing::info!(members = ?self.members, "group membership changed");
-                }
-                if changed {
-                    Change::Members
-                } else {
-                    Change::None
-                }
-            }
-            Input::Vehicle { vehicle, online } => {
-                let was = self.vehicles.insert(
-                    vehicle.clone(),
-                    Presence {
-                        online,
-                        since: Instant::now(),
-                    },
-                );
-                if was.map(|p| p.online) != Some(online) {
-                    self.broadcast_presence(&vehicle, online).await;
-                }
-                if !online && self.owned.contains_key(&vehicle) {
-                    let departures = self.departures.0;
-                    self.dark
-                        .insert(vehicle.clone(), (Instant::now(), departures));
-                } else if online && self.split_while_dark(&vehicle) {
-                    self.restart(&vehicle).await;
-                }
-                if was.is_none() {
-                    Change::Vehicles
-                } else {
-                    Change::None
-                }
-            }
+            Input::Member { instance, alive } => self.hear_member(instance, alive),
+            Input::Vehicle { vehicle, online } => self.hear_vehicle(vehicle, online).await,
             Input::Handover(h) => {
-                if h.from_instance == self.me {
-                    return Change::None;
-                }
-                let vehicle = h.vehicle_id.clone();
-                tracing::info!(vehicle, from = h.from_instance, "handover heard");
-                if self.owned.contains_key(&vehicle) {
-                    // Both held it (a partition healed): merged, so that
-                    // the numbering continues after both.
-                    self.journaled(Journaled::Replace {
-                        state: h,
-                        keep_newer: true,
-                    })
-                    .await;
-                    if self.dark.contains_key(&vehicle) {
-                        self.restart(&vehicle).await;
-                    } else {
-                        self.adopt_stored(&vehicle).await;
-                    }
-                    return Change::None;
-                }
-                self.handovers.insert(vehicle.clone(), (h, Instant::now()));
-                if self.waiting.remove(&vehicle).is_some() {
-                    self.take(&vehicle).await;
-                }
+                self.hear_handover(h).await;
                 Change::None
             }
             Input::State(state) => {
@@ -339,6 +266,86 @@ impl Cluster {
                 Change::None
             }
             Input::Stop(_) => Change::None,
+        }
+    }
+
+    /// A member's liveliness token appeared or vanished.
+    fn hear_member(&mut self, instance: String, alive: bool) -> Change {
+        let changed = if alive {
+            self.members.insert(instance)
+        } else {
+            instance != self.me && self.members.remove(&instance)
+        };
+        if !changed {
+            return Change::None;
+        }
+        if !alive {
+            self.departures = (self.departures.0 + 1, Some(Instant::now()));
+            // A holder waited for may be the one that vanished.
+            for v in self.waiting.keys() {
+                self.probe(v);
+            }
+        }
+        *self
+            .membership
+            .members
+            .write()
+            .unwrap_or_else(|e| e.into_inner()) = self.members.iter().cloned().collect();
+        tracing::info!(members = ?self.members, "group membership changed");
+        Change::Members
+    }
+
+    /// A vehicle's presence token appeared or vanished.
+    async fn hear_vehicle(&mut self, vehicle: String, online: bool) -> Change {
+        let was = self.vehicles.insert(
+            vehicle.clone(),
+            Presence {
+                online,
+                since: Instant::now(),
+            },
+        );
+        if was.map(|p| p.online) != Some(online) {
+            self.broadcast_presence(&vehicle, online).await;
+        }
+        if !online && self.owned.contains_key(&vehicle) {
+            let departures = self.departures.0;
+            self.dark
+                .insert(vehicle.clone(), (Instant::now(), departures));
+        } else if online && self.split_while_dark(&vehicle) {
+            self.restart(&vehicle).await;
+        }
+        if was.is_none() {
+            Change::Vehicles
+        } else {
+            Change::None
+        }
+    }
+
+    /// Another member handed a vehicle over (or both held it).
+    async fn hear_handover(&mut self, h: Box<v1::Handover>) {
+        if h.from_instance == self.me {
+            return;
+        }
+        let vehicle = h.vehicle_id.clone();
+        tracing::info!(vehicle, from = h.from_instance, "handover heard");
+        if self.owned.contains_key(&vehicle) {
+            // Both held it (a partition healed): merged, so that
+            // the numbering continues after both.
+            self.journaled(Journaled::Replace {
+                state: h,
+                keep_newer: true,
+            })
+            .await;
+            if self.dark.contains_key(&vehicle) {
+                self.restart(&vehicle).await;
+            } else {
+                self.adopt_stored(&vehicle).await;
+            }
+            return;
+        }
+        self.handovers.insert(vehicle.clone(), (h, Instant::now()));
+        if self.waiting.remove(&vehicle).is_some() {
+            self.take(&vehicle).await;
         }
     }
 

@@ -36,6 +36,7 @@
 
 mod capacity;
 mod child;
+mod commands;
 mod cpu;
 mod group;
 mod in_process;
@@ -327,163 +328,42 @@ fn main() {
             args.get(3).and_then(|n| n.parse().ok()).unwrap_or(0),
             args.get(4).map_or("", String::as_str),
         )),
-        // `capacity BATCH THRUSTERS [PRIORITY]`: the service's zero-loss rate
-        // alone (under SCHED_FIFO PRIORITY if given).
-        Some("capacity") => rt.block_on(async {
-            let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
-            let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
-            let priority: u8 = args.get(3).and_then(|p| p.parse().ok()).unwrap_or(0);
-            let rate =
-                service_capacity(batch, thrusters, 2.0, search_start(batch), priority).await;
-            println!(
-                "service batch {batch}, {thrusters} thrusters, SCHED_FIFO {priority}: {rate:.0} samples/s with zero loss"
-            );
-        }),
-        // `group BATCH THRUSTERS MEMBERS`: a service group's zero-loss
-        // capacity through a router, and each member's share.
-        Some("group") => rt.block_on(async {
-            let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
-            let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
-            let members: usize = args.get(3).and_then(|m| m.parse().ok()).unwrap_or(2);
-            let run = group::group_capacity(batch, thrusters, members).await;
-            let shares: Vec<String> = run
-                .shares
-                .iter()
-                .map(|(m, f)| format!("{m} {:.1}%", 100.0 * f))
-                .collect();
-            println!(
-                "group of {members}, batch {batch}, {thrusters} thrusters through a router: {:.0} samples/s with zero loss; shares {}; CPU per sample: members {:.0} ns, publisher and router {:.0} ns; {:.1} bytes per sample",
-                run.samples_per_s,
-                shares.join(", "),
-                run.members_cpu_ns,
-                run.publisher_and_router_cpu_ns,
-                run.bytes_per_sample
-            );
-        }),
-        // `cpu BATCH THRUSTERS RATE [telemetry]`: CPU per sample by thread
-        // class, the service and the raw count-only subscriber on the same
-        // paced stream (`telemetry`: as telemetry comes, `Payloads::telemetry`).
-        Some("cpu") => rt.block_on(async {
-            let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
-            let thrusters: usize = args.get(2).and_then(|k| k.parse().ok()).unwrap_or(1000);
-            let rate: f64 = args.get(3).and_then(|r| r.parse().ok()).unwrap_or(6e6);
-            let telemetry = args.get(4).is_some_and(|a| a == "telemetry");
-            let run = cpu::cpu_per_sample(batch, thrusters, rate, telemetry).await;
-            println!(
-                "CPU per sample at {rate:.0} samples/s, batch {batch}, {thrusters} thrusters{}: {}",
-                if telemetry { ", telemetry-like streams" } else { "" },
-                run.line()
-            );
-        }),
-        // `raw BATCH`: the raw baselines alone (count-only, then decoding).
-        Some("raw") => rt.block_on(async {
-            let batch: usize = args.get(1).and_then(|b| b.parse().ok()).unwrap_or(100);
-            let count = raw_baseline(batch, false, 3.0).await;
-            let decode = raw_baseline(batch, true, 3.0).await;
-            println!("raw batch {batch}: count-only {count:.0} samples/s, decoding {decode:.0} samples/s");
-        }),
         Some("service") => rt.block_on(service(&args[1], args.get(2).map(String::as_str))),
-        // `latency RATE [PRIORITY]`: the isolation-event latency alone, with
-        // RATE background samples/s (0: light load only), the service under
-        // SCHED_FIFO PRIORITY if given.
-        Some("latency") => rt.block_on(async {
-            let rate: f64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(0.0);
-            let priority: u8 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(0);
-            let r = latency(100, rate, None, priority).await;
-            println!(
-                "latency with {rate:.0} background samples/s, service SCHED_FIFO {priority}: {}",
-                r.line()
-            );
-        }),
-        // `report BENCH.json [--into FILE]`: the figures as Markdown.
+        Some("capacity") => rt.block_on(commands::capacity(&args)),
+        Some("group") => rt.block_on(commands::group(&args)),
+        Some("cpu") => rt.block_on(commands::cpu(&args)),
+        Some("raw") => rt.block_on(commands::raw(&args)),
+        Some("latency") => rt.block_on(commands::latency(&args)),
         Some("report") => report::run(&args),
-        // `core`: the in-process figures alone (diagnosis and decoding).
-        // `memory`: the service's RSS idle and with 1,000 and 10,000 banks.
-        Some("memory") => rt.block_on(async {
-            let (base, m1k, m10k) = memory().await;
-            println!(
-                "memory: service RSS {:.1} MB idle, {:.1} MB with 1,000 banks, {:.1} MB with 10,000 banks: {:.0} bytes per bank",
-                base as f64 / 1e6,
-                m1k as f64 / 1e6,
-                m10k as f64 / 1e6,
-                (m10k.saturating_sub(base)) as f64 / 10_000.0
-            );
-        }),
-        // `quota-memory [IDS]`: one vehicle names IDS new thruster ids
-        // (default 2,000), twice: the service's RSS, quota 32 per vehicle.
-        Some("quota-memory") => rt.block_on(async {
-            let ids: usize = args.get(1).and_then(|n| n.parse().ok()).unwrap_or(2000);
-            for (who, run) in [
-                ("the service", quota_memory(ids).await),
-                ("a count-only zenoh subscriber", raw_key_memory(ids).await),
-            ] {
-                let [(rss1, heap1), (rss2, heap2)] = run.growth_kb();
-                println!(
-                    "{who}: RSS {:.1} MB after the warm-up; after {ids} new thruster ids RSS {rss1:+.0} kB, live heap {heap1:+.0} kB; after {ids} more RSS {rss2:+.0} kB, live heap {heap2:+.0} kB",
-                    run.rss[0] as f64 / 1e6
-                );
-            }
-        }),
-        Some("core") => {
-            let (decode_ns, prost_ns) = decode_ns_per_sample();
-            let (fault, healthy, jittered) = core_step_ns();
-            println!(
-                "core: Bank::step {fault:.1} ns (paper torque scenario), {healthy:.1} ns (healthy), {jittered:.1} ns (healthy, noise, 10% timing jitter); decode {decode_ns:.1} ns per sample (prost {prost_ns:.1} ns)"
-            );
-        }
-        // `core-loop RUNS [healthy|jitter]`: the step alone, RUNS fresh banks in a
-        // row (for a profiler: perf, callgrind with --toggle-collect).
-        Some("core-loop") => {
-            let runs: usize = args.get(1).and_then(|r| r.parse().ok()).unwrap_or(300);
-            let samples = match args.get(2).map(String::as_str) {
-                Some("healthy") => core_samples(true),
-                Some("jitter") => jittered_samples(),
-                _ => core_samples(false),
-            };
-            let (best, mean) = step_ns(&samples, runs);
-            println!(
-                "{} samples x {runs} runs: Bank::step {mean:.1} ns mean, {best:.1} ns best",
-                samples.len()
-            );
-        }
-        // `blast ENDPOINT BATCH THRUSTERS ROUNDS [SAMPLES_PER_S]`: a bare
-        // publisher, for profiling; paced when a rate is given.
-        Some("blast") => rt.block_on(async {
-            let batch: usize = args[2].parse().expect("batch");
-            let thrusters: usize = args[3].parse().expect("thrusters");
-            let rounds: u64 = args[4].parse().expect("rounds");
-            let session = zenoh::open(zconfig(None, Some(&args[1])))
-                .await
-                .expect("open");
-            tokio::time::sleep(Duration::from_millis(500)).await;
-            let p = Payloads::new(thrusters, batch, "blast-");
-            let msgs = p.rounds(0, rounds);
-            let n = msgs.len() * batch;
-            let pubs = publishers(&session, &p.keys).await;
-            let rate_msgs = args
-                .get(5)
-                .and_then(|r| r.parse::<f64>().ok())
-                .map(|r| r / batch as f64);
-            let wall = blast(&pubs, msgs, rate_msgs).await;
-            println!("{n} samples in {wall:.2} s: {:.0}/s", n as f64 / wall);
-            let _ = session.close().await;
-        }),
-        _ => {
-            let quick = args.iter().any(|a| a == "--quick");
-            let repeat = args
-                .iter()
-                .position(|a| a == "--repeat")
-                .and_then(|i| args.get(i + 1)?.parse().ok())
-                .unwrap_or(1usize)
-                .max(1);
-            let json = args
-                .iter()
-                .position(|a| a == "--json")
-                .and_then(|i| args.get(i + 1).cloned());
-            rt.block_on(orchestrate(quick, repeat, json));
+        Some("memory") => rt.block_on(commands::memory()),
+        Some("quota-memory") => rt.block_on(commands::quota_memory(&args)),
+        Some("core") => commands::core(),
+        Some("core-loop") => commands::core_loop(&args),
+        Some("blast") => rt.block_on(commands::blast(&args)),
+        Some("-h" | "--help" | "help") => print!("{USAGE}"),
+        None | Some("--quick" | "--repeat" | "--json") => rt.block_on(commands::full(&args)),
+        Some(other) => {
+            eprint!("fleetdiag-bench: unknown command {other:?}\n\n{USAGE}");
+            std::process::exit(2);
         }
     }
 }
+
+/// What `--help` prints (the module docs say what each figure is).
+const USAGE: &str = "\
+usage: fleetdiag-bench [--quick] [--repeat N] [--json FILE]   every figure (minutes)
+       fleetdiag-bench core                                  Bank::step and decoding in process
+       fleetdiag-bench core-loop RUNS [healthy|jitter]       the step alone, for a profiler
+       fleetdiag-bench cpu BATCH THRUSTERS RATE [telemetry]  CPU per sample by thread class, service and raw
+       fleetdiag-bench capacity BATCH THRUSTERS [PRIORITY]   the service's zero-loss rate
+       fleetdiag-bench raw BATCH                             the raw Zenoh baselines
+       fleetdiag-bench latency RATE [PRIORITY]               the isolation event's latency under load
+       fleetdiag-bench group BATCH THRUSTERS MEMBERS         a service group through a router
+       fleetdiag-bench memory                                the service's RSS with 1,000 and 10,000 banks
+       fleetdiag-bench quota-memory [IDS]                    one vehicle naming new ids past its quota
+       fleetdiag-bench report BENCH.json [--into FILE]       a --json run's figures as Markdown
+       fleetdiag-bench blast ENDPOINT BATCH THRUSTERS ROUNDS [SAMPLES_PER_S]   a bare publisher
+";
 
 #[cfg(test)]
 mod tests {
