@@ -46,6 +46,9 @@ pub enum LinkError {
     /// A free loopback port could not be found.
     #[error("finding a free loopback port")]
     Port(#[from] std::io::Error),
+    /// The session did not close cleanly.
+    #[error("closing the zenoh session")]
+    Close(#[source] zenoh::Error),
 }
 
 impl Link {
@@ -109,6 +112,12 @@ impl Link {
             .await
             .map_err(LinkError::Open)
     }
+}
+
+/// Closes a session opened on a link (its declarations undeclared, its
+/// puts flushed).
+pub async fn close(session: &zenoh::Session) -> Result<(), LinkError> {
+    session.close().await.map_err(LinkError::Close)
 }
 
 /// Inserts one JSON5 value into a zenoh config.

@@ -225,11 +225,7 @@ fn watch(
         let session = link.open().await?;
         let mut out = std::io::stdout();
         fleetdiag::watch::watch(&session, key, shutdown_signal(), &mut out).await?;
-        session
-            .close()
-            .await
-            .map_err(anyhow::Error::from_boxed)
-            .context("closing the session")?;
+        fleetdiag::link::close(&session).await?;
         Ok(())
     })
 }

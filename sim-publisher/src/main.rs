@@ -366,11 +366,7 @@ async fn publish(
         report.failed,
         report.unmatched
     );
-    session
-        .close()
-        .await
-        .map_err(anyhow::Error::from_boxed)
-        .context("closing the session")?;
+    fleetdiag::link::close(&session).await?;
     Ok(())
 }
 
@@ -411,11 +407,7 @@ impl ScoreArgs {
                         .context("subscribing to the scorer's keys")?;
                     tokio::time::sleep(listen).await;
                     let out = recorder.snapshot();
-                    session
-                        .close()
-                        .await
-                        .map_err(anyhow::Error::from_boxed)
-                        .context("closing the session")?;
+                    fleetdiag::link::close(&session).await?;
                     anyhow::Ok(out)
                 })?
             }
