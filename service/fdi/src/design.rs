@@ -139,6 +139,17 @@ impl std::fmt::Display for DesignError {
 
 impl std::error::Error for DesignError {}
 
+/// What [`LinearSystem::reduced_model`] annihilates: the fault columns of
+/// L₁ in (5).
+struct Annihilated<'a> {
+    /// The decoupled faults' names, for errors.
+    names: Vec<&'static str>,
+    /// The decoupled sensor faults, by index.
+    decoupled_sensors: Vec<usize>,
+    /// The fault columns that go into L₁.
+    columns: Vec<&'a DVector<f64>>,
+}
+
 /// A one-dimensional reduced-order model (7) or (13), with everything the
 /// observers and the syndrome matrix need.
 #[derive(Debug, Clone, PartialEq)]
@@ -285,24 +296,11 @@ impl LinearSystem {
     ) -> Result<ReducedModel, DesignError> {
         self.check_shapes()?;
         let n = self.n();
-        let names: Vec<&'static str> = decoupled
-            .iter()
-            .map(|&r| self.fault(r).map(|f| f.name))
-            .collect::<Result<_, _>>()?;
-        let decoupled_sensors: Vec<usize> = decoupled
-            .iter()
-            .filter_map(|r| match r {
-                FaultRef::Sensor(i) => Some(*i),
-                FaultRef::Actuator(_) => None,
-            })
-            .collect();
-        let mut annihilated: Vec<&DVector<f64>> = decoupled
-            .iter()
-            .map(|&r| self.fault(r).map(|f| &f.column))
-            .collect::<Result<_, _>>()?;
-        if let Some(s) = estimate_sensor {
-            annihilated.push(&self.fault(FaultRef::Sensor(s))?.column);
-        }
+        let Annihilated {
+            names,
+            decoupled_sensors,
+            columns: annihilated,
+        } = self.annihilated(decoupled, estimate_sensor)?;
         // (5): L₁ = (L D…), L₁⁰ L₁ = 0.
         let l1 = hstack(n, &annihilated, &self.disturbance);
         let l1_0 = left_annihilator(&l1, tolerance);
@@ -368,6 +366,39 @@ impl LinearSystem {
             m1,
             sensitive_actuator,
             sensitive_sensor,
+        })
+    }
+
+    /// The fault columns a model's Φ must annihilate: those `decoupled`
+    /// and, for SO3's model, `estimate_sensor`'s (R* D_s = 0); with the
+    /// decoupled faults' names and the decoupled sensors.
+    fn annihilated(
+        &self,
+        decoupled: &[FaultRef],
+        estimate_sensor: Option<usize>,
+    ) -> Result<Annihilated<'_>, DesignError> {
+        let names: Vec<&'static str> = decoupled
+            .iter()
+            .map(|&r| self.fault(r).map(|f| f.name))
+            .collect::<Result<_, _>>()?;
+        let decoupled_sensors: Vec<usize> = decoupled
+            .iter()
+            .filter_map(|r| match r {
+                FaultRef::Sensor(i) => Some(*i),
+                FaultRef::Actuator(_) => None,
+            })
+            .collect();
+        let mut columns: Vec<&DVector<f64>> = decoupled
+            .iter()
+            .map(|&r| self.fault(r).map(|f| &f.column))
+            .collect::<Result<_, _>>()?;
+        if let Some(s) = estimate_sensor {
+            columns.push(&self.fault(FaultRef::Sensor(s))?.column);
+        }
+        Ok(Annihilated {
+            names,
+            decoupled_sensors,
+            columns,
         })
     }
 
