@@ -74,9 +74,59 @@ pub(super) async fn latency(
     tokio::time::sleep(Duration::from_millis(500)).await;
     let batch = 100usize;
     let seconds = 3.0;
-    // Faulty thrusters: simulated with the plant, and replayed offline
-    // through the same core to find the batch that completes isolation.
-    let mut streams: Vec<(String, Vec<Vec<u8>>, usize)> = Vec::new();
+    let streams = faulty_streams(faulty, batch, seconds);
+    // Background: healthy thrusters at the requested rate. Every thruster
+    // sends a batch of 100 samples each 100 ms; their phases are spread, so
+    // the batches of a round arrive evenly over it (not all at once), with
+    // the faulty thrusters' batches among them. All payloads are encoded
+    // before the clock starts, so that the publisher's CPU is the same as in
+    // the capacity trials.
+    let bg_thrusters = if background_rate > 0.0 { 1000 } else { 0 };
+    let bg = Payloads::new(bg_thrusters.max(1), batch, "bg-");
+    let rounds = (seconds * 10.0) as usize; // 10 batches of 100 per second at 1 kHz
+    let bg_per_round = if bg_thrusters > 0 {
+        ((background_rate / 10.0) / batch as f64).round() as usize
+    } else {
+        0
+    };
+    let mut keys: Vec<String> = streams.iter().map(|s| s.0.clone()).collect();
+    keys.extend(bg.keys.iter().cloned());
+    let pubs = publishers(&session, &keys).await;
+    let schedule = schedule(&streams, &bg, rounds, bg_per_round);
+    let sent_samples = schedule.iter().map(Vec::len).sum::<usize>() as u64 * batch as u64;
+    let start = Instant::now();
+    let sent_at = put_schedule(&pubs, schedule, faulty).await;
+    let offered_samples_per_s = sent_samples as f64 / start.elapsed().as_secs_f64();
+    let accepted = wait_accepted(&session, sent_samples, Duration::from_secs(5)).await;
+    let arrivals = arrivals.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let lat = latencies_ms(&sent_at, &arrivals);
+    let pct = |p: f64| {
+        lat.get(((lat.len() as f64 - 1.0) * p).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    let result = LatencyRun {
+        p50_ms: pct(0.5),
+        p99_ms: pct(0.99),
+        max_ms: lat.last().copied().unwrap_or(f64::NAN),
+        events: lat.len(),
+        offered_samples_per_s,
+        lost_samples: sent_samples.saturating_sub(accepted),
+    };
+    let _ = session.close().await;
+    child.finish();
+    result
+}
+
+/// A faulty thruster's stream: its key, its encoded batches, and the index
+/// of the batch that completes its isolation.
+type FaultyStream = (String, Vec<Vec<u8>>, usize);
+
+/// `faulty` thrusters with a torque step at staggered onsets, simulated
+/// with the plant, and replayed offline through the same core to find the
+/// batch that completes isolation.
+fn faulty_streams(faulty: usize, batch: usize, seconds: f64) -> Vec<FaultyStream> {
+    let mut streams = Vec::new();
     for k in 0..faulty {
         let onset = 1.0 + (k as f64 * 0.017) % 1.5;
         let mut run = ThrusterRun::paper(
@@ -108,23 +158,19 @@ pub(super) async fn latency(
             .collect();
         streams.push((id.measurements_key(), batches, isolating));
     }
-    // Background: healthy thrusters at the requested rate. Every thruster
-    // sends a batch of 100 samples each 100 ms; their phases are spread, so
-    // the batches of a round arrive evenly over it (not all at once), with
-    // the faulty thrusters' batches among them. All payloads are encoded
-    // before the clock starts, so that the publisher's CPU is the same as in
-    // the capacity trials.
-    let bg_thrusters = if background_rate > 0.0 { 1000 } else { 0 };
-    let bg = Payloads::new(bg_thrusters.max(1), batch, "bg-");
-    let rounds = (seconds * 10.0) as usize; // 10 batches of 100 per second at 1 kHz
-    let bg_per_round = if bg_thrusters > 0 {
-        ((background_rate / 10.0) / batch as f64).round() as usize
-    } else {
-        0
-    };
-    let mut keys: Vec<String> = streams.iter().map(|s| s.0.clone()).collect();
-    keys.extend(bg.keys.iter().cloned());
-    let pubs = publishers(&session, &keys).await;
+    streams
+}
+
+/// The puts of every round (100 ms): `bg_per_round` background batches,
+/// and each faulty stream's batch of the round spread evenly among them.
+/// Publisher indices: the faulty streams first, then the background.
+fn schedule(
+    streams: &[FaultyStream],
+    bg: &Payloads,
+    rounds: usize,
+    bg_per_round: usize,
+) -> Vec<Vec<Scheduled>> {
+    let faulty = streams.len();
     let mut schedule: Vec<Vec<Scheduled>> = Vec::with_capacity(rounds);
     let mut bg_j = vec![0u64; bg.ids.len()];
     let mut bg_k = 0usize;
@@ -153,8 +199,17 @@ pub(super) async fn latency(
         }
         schedule.push(msgs);
     }
+    schedule
+}
+
+/// Puts the rounds at 10 per second, each round's puts evenly over it;
+/// returns when each faulty thruster's isolating batch was put.
+async fn put_schedule(
+    pubs: &[Publisher<'static>],
+    schedule: Vec<Vec<Scheduled>>,
+    faulty: usize,
+) -> Vec<Option<Instant>> {
     let mut sent_at: Vec<Option<Instant>> = vec![None; faulty];
-    let sent_samples = schedule.iter().map(Vec::len).sum::<usize>() as u64 * batch as u64;
     let start = Instant::now();
     for (round, msgs) in schedule.into_iter().enumerate() {
         let per_msg = 0.1 / msgs.len().max(1) as f64;
@@ -172,9 +227,12 @@ pub(super) async fn latency(
             pubs[key].put(payload).await.expect("put");
         }
     }
-    let offered_samples_per_s = sent_samples as f64 / start.elapsed().as_secs_f64();
-    let accepted = wait_accepted(&session, sent_samples, Duration::from_secs(5)).await;
-    let arrivals = arrivals.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    sent_at
+}
+
+/// Each faulty thruster's latency, ms, from the put of its isolating batch
+/// to the arrival of its isolation event (`f{k}`), sorted.
+fn latencies_ms(sent_at: &[Option<Instant>], arrivals: &[(String, Instant)]) -> Vec<f64> {
     let mut lat: Vec<f64> = Vec::new();
     for (f, t0) in sent_at.iter().enumerate() {
         let name = format!("f{f}");
@@ -183,20 +241,5 @@ pub(super) async fn latency(
         }
     }
     lat.sort_by(f64::total_cmp);
-    let pct = |p: f64| {
-        lat.get(((lat.len() as f64 - 1.0) * p).round() as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-    };
-    let result = LatencyRun {
-        p50_ms: pct(0.5),
-        p99_ms: pct(0.99),
-        max_ms: lat.last().copied().unwrap_or(f64::NAN),
-        events: lat.len(),
-        offered_samples_per_s,
-        lost_samples: sent_samples.saturating_sub(accepted),
-    };
-    let _ = session.close().await;
-    child.finish();
-    result
+    lat
 }
