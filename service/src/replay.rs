@@ -79,6 +79,8 @@ pub fn replay(
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
         .trim(csv::Trim::All)
+        // Rows of another length reach the check below, which names the line.
+        .flexible(true)
         .from_reader(input);
     let header = reader.headers()?.clone();
     if header.iter().ne(INPUT_HEADER.iter().copied()) {

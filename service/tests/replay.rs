@@ -173,6 +173,24 @@ fn replay_errors_name_the_problem() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("line 3") && err.contains("omega"), "{err}");
 
+    // A row cut short (a logger stopped mid-line) is named by its line.
+    let short_row = dir.path().join("s.csv");
+    std::fs::write(
+        &short_row,
+        "t,u,omega,current,eta\n0,5,97,193,0\n0.001,5,97,193,0\n0.002,5,9\n",
+    )
+    .expect("write");
+    let out = fleetdiag(&[
+        "replay",
+        "--input",
+        short_row.to_str().expect("p"),
+        "--output",
+        out_path,
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 4: expected 5 fields, found 3"), "{err}");
+
     let out = fleetdiag(&[
         "replay",
         "--input",
