@@ -277,7 +277,7 @@ pub async fn publish_fleet_with(
         if block.is_empty() {
             break;
         }
-        report.simulated_s = put_block(&publishers, block, &mut report).await;
+        put_block(&publishers, block, &mut report).await;
         if let Pacing::Speedup(speedup) = pacing {
             let due = Duration::from_secs_f64(report.simulated_s / speedup.max(1e-9));
             let elapsed = start.elapsed();
@@ -350,12 +350,12 @@ async fn announce(session: &zenoh::Session, fleet: &[SimThruster], models: bool)
 }
 
 /// Puts one block of batches on their thrusters' publishers, counted in
-/// `report`; returns the block's last sample time, s.
+/// `report`, whose simulated time becomes the block's last sample time.
 async fn put_block(
     publishers: &[Option<zenoh::pubsub::Publisher<'static>>],
     block: Vec<Encoded>,
     report: &mut PublishReport,
-) -> f64 {
+) {
     let mut block_t = 0.0f64;
     for e in block {
         block_t = block_t.max(e.last_t_s);
@@ -381,7 +381,7 @@ async fn put_block(
             }
         }
     }
-    block_t
+    report.simulated_s = block_t;
 }
 
 /// [`publish_fleet_with`] without model announcements or progress;

@@ -1,7 +1,7 @@
 //! A small input path (λ of `observers.input_path = "auto"`) learned by
-//! commissioning is kept across the baseline's adoption: the bank's own
-//! fit, restarted on the commissioned model, takes over only once it knows
-//! λ better.
+//! commissioning is kept across the baseline's adoption: it starts the
+//! bank's own fit, restarted on the commissioned model, as a prior; and a
+//! bank restored on the stored baseline refines the stored λ likewise.
 
 use fleetdiag_fdi::{Bank, BankConfig, BankDesign, DiagnosisState, Sample};
 use fleetdiag_sim::plant::{FaultValues, Plant};
@@ -17,8 +17,8 @@ const PIECES: usize = 10;
 /// change over each interval (the path the bank models, in ten held
 /// pieces), on the small thruster under a moving command and vehicle
 /// speed at 200 Hz with 5% jitter, 0.5% of samples dropped, sensor noise
-/// and quantisation, through
-/// `bank`. Calls `sink` with each sample and the bank after it.
+/// and quantisation, through `bank`. Calls `sink` with each sample and the
+/// bank after it; returns the bank.
 fn drive(
     mut bank: Bank,
     lambda: f64,

@@ -50,8 +50,8 @@ pub struct Bank {
     input_ramp: f64,
     /// The standard error of a λ that commissioning learned (or a stored
     /// baseline's, [`RESTORED_RAMP_ERROR`]), until the bank's own fit takes
-    /// it in as a prior at its first block (∞: none waiting). f32: it
-    /// fits the bank's padding.
+    /// it in as a prior at its first block with an established noise (∞:
+    /// none waiting). f32: it fits the bank's padding.
     input_ramp_error: f32,
     /// Least-squares sums of λ (forgetting): −Σ x q₀ and Σ x², x = a Δu.
     ramp_fit: [f64; 2],
