@@ -62,6 +62,14 @@ fn healthy(healthy_samples: f64, config: BankConfig) {
 
 fn faults(config: BankConfig) {
     println!("# faults");
+    step_faults(config);
+    paper_shaped_faults(config);
+    irregular_streams(config);
+    intermittent_faults(config);
+}
+
+/// Steps of each kind, a clear size and a small one, on both thrusters.
+fn step_faults(config: BankConfig) {
     let steps = [
         (FaultKind::Torque, 0.2),
         (FaultKind::Resistance, 0.1),
@@ -84,6 +92,10 @@ fn faults(config: BankConfig) {
             }
         }
     }
+}
+
+/// The paper's fault shapes, noisy and clean, at 1 kHz and 100 Hz.
+fn paper_shaped_faults(config: BankConfig) {
     for (label, rate, noise) in [
         ("paper-shape 1k noisy", 1000.0, Noise::LIGHT),
         ("paper-shape 100 noisy", 100.0, Noise::LIGHT),
@@ -102,6 +114,10 @@ fn faults(config: BankConfig) {
             );
         }
     }
+}
+
+/// The paper's faults on jittered, lossy and decimated streams.
+fn irregular_streams(config: BankConfig) {
     for (label, noise) in [
         (
             "jitter 20%",
@@ -137,6 +153,10 @@ fn faults(config: BankConfig) {
             );
         }
     }
+}
+
+/// Each kind switching on and off.
+fn intermittent_faults(config: BankConfig) {
     for kind in FaultKind::ALL {
         let magnitude = match kind {
             FaultKind::Torque => 0.1,

@@ -352,37 +352,12 @@ impl Bank {
     /// evidence block closed.
     #[inline]
     pub(super) fn interval(&mut self, prev: &Point, next: &Point, h_ns: i64, eta: f64) -> bool {
-        // An input step between samples of a stream that is not held
-        // (λ > 0) happened at an unknown instant: its interval is a hole too.
-        let du = next.u - prev.u;
-        let step = du * du > 25.0 * self.input_change_ms + 1e-12;
-        let jump = self.input_ramp > 0.0 && step;
-        // After an input step the shaft's speed curves towards its new value
-        // with τ = J/(kv + ∂M/∂ω); over intervals not short against τ the
-        // load's linear interpolation misses that curvature, so the
-        // mechanical model carries no evidence for 2τ.
-        if step {
-            // The learner's block model misses an input step's transients.
-            self.learn_quiet_until_ns =
-                next.t_ns.saturating_add(3 * self.design.mechanical_time_ns);
-        }
-        if step && h_ns * 20 > self.design.mechanical_time_ns {
-            self.mechanical_quiet_until_ns =
-                next.t_ns.saturating_add(2 * self.design.mechanical_time_ns);
-        }
-        let mechanical_counted = next.t_ns > self.mechanical_quiet_until_ns;
-        self.input_change_ms += (du * du - self.input_change_ms) / 256.0;
-        let hole = jump
-            || self.typical_h_ns > 0
-                && (h_ns as f64) > self.design.hole_factor * self.typical_h_ns as f64;
-        if !hole {
-            // The typical interval follows the stream slowly (1/16 per sample).
-            self.typical_h_ns = if self.typical_h_ns == 0 {
-                h_ns
-            } else {
-                self.typical_h_ns + ((h_ns - self.typical_h_ns) >> 4)
-            };
-        }
+        let Gaps {
+            du,
+            step,
+            hole,
+            mechanical_counted,
+        } = self.gaps(prev, next, h_ns);
         let h = self.coefficients(h_ns);
         let (electrical_counted, steady_change) = self.transient_interval(prev, next, du, step);
         let (q, injected) = self.advance(
@@ -458,6 +433,56 @@ impl Bank {
         eta: f64,
     ) -> ([f64; MODELS], [f64; 3]) {
         let inv_h = self.cache_inv_h;
+        let mut q = self.innovations(prev, next, h, steady_change, eta);
+        let d = &*self.design;
+        if hole {
+            q = self.evidence.last_innovation;
+        } else if !counted {
+            for ((lane, &mechanical), &last) in q
+                .iter_mut()
+                .zip(&d.mechanical)
+                .zip(&self.evidence.last_innovation)
+            {
+                if !mechanical {
+                    *lane = last;
+                }
+            }
+        }
+        // Diagnostic observers (19): r' = −K_D r + q, exact for held q.
+        let (decay, gain) = self.cache_diag;
+        for (r, &qi) in self.residuals.iter_mut().zip(&q) {
+            *r = decay * *r + gain * qi;
+        }
+        let min_i = d.min_current_a;
+        let current = next.y[1];
+        // SO1's gain follows |I|, floored (module docs of the gain law).
+        let gain_current = current.abs().max(min_i);
+        let mut injected = [0.0; 3];
+        for (((out, so), interval), error) in injected
+            .iter_mut()
+            .zip(&d.sliding)
+            .zip(&self.cache_sliding)
+            .zip(&mut self.sliding_error)
+        {
+            *out = interval.step(error, q[so.model], h, inv_h, self.cache_two_a, gain_current);
+        }
+        (q, injected)
+    }
+
+    /// The models' innovations over one interval of `h` s (the constants
+    /// cached by [`Self::coefficients`]): the expanded form of the module
+    /// docs of [`crate::discrete`], with what the inductance's error and a
+    /// moving resistance add to the current's models.
+    #[inline]
+    fn innovations(
+        &self,
+        prev: &Point,
+        next: &Point,
+        h: f64,
+        steady_change: f64,
+        eta: f64,
+    ) -> [f64; MODELS] {
+        let inv_h = self.cache_inv_h;
         let d = &*self.design;
         // Each channel's known forcing drift: slower channels' changes
         // through F, and the load's (module docs of `discrete`).
@@ -504,37 +529,64 @@ impl Bank {
         let rate = self.evidence.resistance_rate();
         let [alone, bent] = CURRENT_DRIFT_TERMS.map(|t| self.cache_innovation[t][MODEL_R2]);
         q[MODEL_R2] -= (alone + bent * psi_slope) * rate * h * next.y[1] * d.inv_lm;
-        if hole {
-            q = self.evidence.last_innovation;
-        } else if !counted {
-            for ((lane, &mechanical), &last) in q
-                .iter_mut()
-                .zip(&d.mechanical)
-                .zip(&self.evidence.last_innovation)
-            {
-                if !mechanical {
-                    *lane = last;
-                }
-            }
-        }
-        // Diagnostic observers (19): r' = −K_D r + q, exact for held q.
-        let (decay, gain) = self.cache_diag;
-        for (r, &qi) in self.residuals.iter_mut().zip(&q) {
-            *r = decay * *r + gain * qi;
-        }
-        let min_i = d.min_current_a;
-        let current = next.y[1];
-        // SO1's gain follows |I|, floored (module docs of the gain law).
-        let gain_current = current.abs().max(min_i);
-        let mut injected = [0.0; 3];
-        for (((out, so), interval), error) in injected
-            .iter_mut()
-            .zip(&d.sliding)
-            .zip(&self.cache_sliding)
-            .zip(&mut self.sliding_error)
-        {
-            *out = interval.step(error, q[so.model], h, inv_h, self.cache_two_a, gain_current);
-        }
-        (q, injected)
+        q
     }
+
+    /// What an interval of `h_ns` leaves out: an input step (the mechanical
+    /// model's and the learner's quiet spells after it), a hole (samples
+    /// missing, or a step between samples that are not held); and the
+    /// stream's typical interval, which only intervals that are not holes
+    /// move.
+    #[inline]
+    fn gaps(&mut self, prev: &Point, next: &Point, h_ns: i64) -> Gaps {
+        // An input step between samples of a stream that is not held
+        // (λ > 0) happened at an unknown instant: its interval is a hole too.
+        let du = next.u - prev.u;
+        let step = du * du > 25.0 * self.input_change_ms + 1e-12;
+        let jump = self.input_ramp > 0.0 && step;
+        // After an input step the shaft's speed curves towards its new value
+        // with τ = J/(kv + ∂M/∂ω); over intervals not short against τ the
+        // load's linear interpolation misses that curvature, so the
+        // mechanical model carries no evidence for 2τ.
+        if step {
+            // The learner's block model misses an input step's transients.
+            self.learn_quiet_until_ns =
+                next.t_ns.saturating_add(3 * self.design.mechanical_time_ns);
+        }
+        if step && h_ns * 20 > self.design.mechanical_time_ns {
+            self.mechanical_quiet_until_ns =
+                next.t_ns.saturating_add(2 * self.design.mechanical_time_ns);
+        }
+        let mechanical_counted = next.t_ns > self.mechanical_quiet_until_ns;
+        self.input_change_ms += (du * du - self.input_change_ms) / 256.0;
+        let hole = jump
+            || self.typical_h_ns > 0
+                && (h_ns as f64) > self.design.hole_factor * self.typical_h_ns as f64;
+        if !hole {
+            // The typical interval follows the stream slowly (1/16 per sample).
+            self.typical_h_ns = if self.typical_h_ns == 0 {
+                h_ns
+            } else {
+                self.typical_h_ns + ((h_ns - self.typical_h_ns) >> 4)
+            };
+        }
+        Gaps {
+            du,
+            step,
+            hole,
+            mechanical_counted,
+        }
+    }
+}
+
+/// An interval's input change and what it leaves out ([`Bank::gaps`]).
+struct Gaps {
+    /// u's change over the interval, V.
+    du: f64,
+    /// The change is a step (against the input's typical change).
+    step: bool,
+    /// Samples are missing, or the step fell between samples not held.
+    hole: bool,
+    /// The mechanical models carry evidence over this interval.
+    mechanical_counted: bool,
 }

@@ -2,7 +2,7 @@
 //! the configuration, synthesised once per model (Sections 2–4).
 
 use crate::commissioning::LearnerDesign;
-use crate::config::{BankConfig, FixedGain, InputPath, SampleLimits, SlidingGain};
+use crate::config::{BankConfig, Detection, FixedGain, InputPath, SampleLimits, SlidingGain};
 use crate::design::{FaultRef, LinearSystem, RANK_TOLERANCE, ReducedModel, SyndromeMatrix};
 use crate::evidence::{EvidenceDesign, ModelSignature};
 use crate::isolation::{IsolationTiming, RESIDUALS};
@@ -119,17 +119,7 @@ impl BankDesign {
 
         let reference = reference_drifts(&params, &config, &models);
         let det = config.detection;
-        let timing = IsolationTiming {
-            debounce_ns: seconds_to_ns(det.debounce_s),
-            clear_after_ns: seconds_to_ns(det.clear_after_s),
-            relabel_ns: seconds_to_ns(det.relabel_s),
-        };
-        let f = &system.f;
-        let f_rows = [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]];
-        let cross_drift = [0usize, 1].map(|j| {
-            let i = 1 - j;
-            (f[(i, i)].abs() < f[(j, j)].abs()).then_some(f[(j, i)])
-        });
+        let (f_rows, cross_drift) = channel_drifts(&system);
         let c = &system.nonlinear[0].c;
         let estimate_scale = [-params.j / d_torque, -params.lm / d_resistance, -1.0 / jd_s];
         let evidence = evidence_design(
@@ -153,13 +143,9 @@ impl BankDesign {
             estimate_scale,
             syndrome,
             evidence,
-            timing,
+            timing: isolation_timing(&det),
             hole_factor: det.hole_factor,
-            // Zero at the synthesis' rounding level is a structural zero.
-            mechanical: models.map(|m| {
-                let input = system.g[(0, 0)].abs() + system.g[(1, 0)].abs();
-                m.g_star.abs() <= 1e-9 * input && m.c_star.abs() > 0.0
-            }),
+            mechanical: mechanical_models(&system, &models),
             mechanical_time_ns: mechanical_time_ns(&params, det.nominal_input_v),
             shaft_rate_per_s: shaft_rate_per_s(&params, det.nominal_input_v),
             step_current_a_per_v: params.ku / params.rm,
@@ -186,6 +172,35 @@ impl BankDesign {
     pub fn config(&self) -> &BankConfig {
         &self.config
     }
+}
+
+/// The isolation logic's hold times, ns.
+fn isolation_timing(det: &Detection) -> IsolationTiming {
+    IsolationTiming {
+        debounce_ns: seconds_to_ns(det.debounce_s),
+        clear_after_ns: seconds_to_ns(det.clear_after_s),
+        relabel_ns: seconds_to_ns(det.relabel_s),
+    }
+}
+
+/// F of (1) by rows, and for each channel j the entry F[j][i] through
+/// which the other channel i's change drifts it, when i is the slower
+/// channel (module docs of `discrete`).
+fn channel_drifts(system: &LinearSystem) -> ([[f64; 2]; 2], [Option<f64>; 2]) {
+    let f = &system.f;
+    let f_rows = [[f[(0, 0)], f[(0, 1)]], [f[(1, 0)], f[(1, 1)]]];
+    let cross_drift = [0usize, 1].map(|j| {
+        let i = 1 - j;
+        (f[(i, i)].abs() < f[(j, j)].abs()).then_some(f[(j, i)])
+    });
+    (f_rows, cross_drift)
+}
+
+/// Which models are mechanical: no input (G* = 0; zero at the synthesis'
+/// rounding level is a structural zero) but the load (C* ≠ 0).
+fn mechanical_models(system: &LinearSystem, models: &[ScalarModel; 3]) -> [bool; 3] {
+    let input = system.g[(0, 0)].abs() + system.g[(1, 0)].abs();
+    models.map(|m| m.g_star.abs() <= 1e-9 * input && m.c_star.abs() > 0.0)
 }
 
 /// A sliding mode observer's gain law (Theorems 1–2): a fixed gain is

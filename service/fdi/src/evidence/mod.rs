@@ -447,35 +447,7 @@ impl Evidence {
         });
         let fresh = block.innovation_s.map(|s| s > 0.5 * t);
         self.last_innovation = mean;
-        let warmup_from = *self.warmup_from_ns.get_or_insert(t_ns);
-        let warming = self.warming();
-        let memory = d.memory_s / t;
-        // One division for the three estimates (only read once established).
-        let memory_weight = if warming { 0.0 } else { 1.0 / memory.max(1.0) };
-        // The noise is kept current while the thruster is quiet only: a
-        // fault's own movement would otherwise be learned as noise.
-        // While commissioning the flags only say that the datasheet is off.
-        let quiet = self.commissioning || !self.in_episode && !self.flags().iter().any(|&f| f);
-        for ((n, &x), &f) in self.noise.iter_mut().zip(&mean).zip(&fresh) {
-            if f && (quiet || warming) {
-                n.push(x, t, memory_weight, warming);
-            } else {
-                n.break_sequence();
-            }
-        }
-        self.fresh = fresh;
-        if warming
-            && t_ns.saturating_sub(warmup_from) >= d.warmup_ns
-            && d.residual_model
-                .iter()
-                .chain(&d.kind_model)
-                .all(|&m| self.noise[m].established())
-        {
-            self.established = true;
-            for n in &mut self.noise {
-                n.drop_prior();
-            }
-        }
+        self.learn_noise(d, t, t_ns, &mean, fresh);
         let speed = block.speed * inv;
         let current = block.current * inv;
         let eta = block.eta * inv;
@@ -512,6 +484,48 @@ impl Evidence {
         };
         self.resistance_moves = candidate && self.trackers[resistance].started();
         self.publish();
+    }
+
+    /// A closed block's means into the residuals' noise estimates (while
+    /// the thruster is quiet, or warming up), and the end of the warm-up
+    /// once every model's noise is established.
+    fn learn_noise(
+        &mut self,
+        d: &EvidenceDesign,
+        t: f64,
+        t_ns: i64,
+        mean: &[f64; MODELS],
+        fresh: [bool; MODELS],
+    ) {
+        let warmup_from = *self.warmup_from_ns.get_or_insert(t_ns);
+        let warming = self.warming();
+        let memory = d.memory_s / t;
+        // One division for the three estimates (only read once established).
+        let memory_weight = if warming { 0.0 } else { 1.0 / memory.max(1.0) };
+        // The noise is kept current while the thruster is quiet only: a
+        // fault's own movement would otherwise be learned as noise.
+        // While commissioning the flags only say that the datasheet is off.
+        let quiet = self.commissioning || !self.in_episode && !self.flags().iter().any(|&f| f);
+        for ((n, &x), &f) in self.noise.iter_mut().zip(mean).zip(&fresh) {
+            if f && (quiet || warming) {
+                n.push(x, t, memory_weight, warming);
+            } else {
+                n.break_sequence();
+            }
+        }
+        self.fresh = fresh;
+        if warming
+            && t_ns.saturating_sub(warmup_from) >= d.warmup_ns
+            && d.residual_model
+                .iter()
+                .chain(&d.kind_model)
+                .all(|&m| self.noise[m].established())
+        {
+            self.established = true;
+            for n in &mut self.noise {
+                n.drop_prior();
+            }
+        }
     }
 
     /// A residual's flag rose: the sizes it is sensitive to have changed,

@@ -74,35 +74,9 @@ pub(super) async fn group_capacity(batch: usize, thrusters: usize, members: usiz
     .await
     .expect("publisher session");
     let payloads = Payloads::new(thrusters, batch, "bench-");
-    let mut tokens = Vec::new();
-    let vehicles: std::collections::BTreeSet<&str> =
-        payloads.ids.iter().map(|i| i.vehicle.as_str()).collect();
-    for v in vehicles {
-        let key = keys::online_key(v).expect("vehicle id");
-        tokens.push(
-            session
-                .liveliness()
-                .declare_token(key)
-                .await
-                .expect("presence token"),
-        );
-    }
+    let tokens = presence_tokens(&session, &payloads).await;
     let pubs = publishers(&session, &payloads.keys).await;
-    // Warm-up rounds until every thruster's batches are accepted: the
-    // members have seen each other and the vehicles, and subscribed.
-    let mut next_batch = 0u64;
-    let mut accepted = 0;
-    for _ in 0..50 {
-        blast(&pubs, payloads.rounds(next_batch, 1), None).await;
-        next_batch += 1;
-        tokio::time::sleep(Duration::from_millis(200)).await;
-        let now = accepted_total(&session).await;
-        let settled = now == accepted + (thrusters * batch) as u64 && now > 0;
-        accepted = now;
-        if settled {
-            break;
-        }
-    }
+    let (next_batch, accepted) = warm_up(&session, &pubs, &payloads, thrusters * batch).await;
     let pids: Vec<u32> = children.iter().map(|c| c.child.id()).collect();
     let members_cpu = || pids.iter().map(|p| cpu_s(*p)).sum::<f64>();
     let (members_before, own_before) = (members_cpu(), cpu_s(std::process::id()));
@@ -119,18 +93,7 @@ pub(super) async fn group_capacity(batch: usize, thrusters: usize, members: usiz
     let searched = (accepted_total(&session).await.saturating_sub(accepted)).max(1) as f64;
     let members_cpu_ns = (members_after - members_before) * 1e9 / searched;
     let publisher_and_router_cpu_ns = (own_after - own_before) * 1e9 / searched;
-    let mut by_member: BTreeMap<String, f64> = BTreeMap::new();
-    for s in fleetdiag::watch::query_status(&session, keys::ALL_STATUS)
-        .await
-        .unwrap_or_default()
-    {
-        *by_member.entry(s.instance_id).or_default() += s.samples_accepted as f64;
-    }
-    let total: f64 = by_member.values().sum();
-    let shares = by_member
-        .into_iter()
-        .map(|(m, n)| (m, n / total.max(1.0)))
-        .collect();
+    let shares = member_shares(&session).await;
     drop(tokens);
     let _ = session.close().await;
     for c in children {
@@ -144,4 +107,67 @@ pub(super) async fn group_capacity(batch: usize, thrusters: usize, members: usiz
         publisher_and_router_cpu_ns,
         bytes_per_sample: payloads.encode(0, 0).len() as f64 / batch as f64,
     }
+}
+
+/// A presence token for every vehicle of the payloads (the members start
+/// their banks online).
+async fn presence_tokens(
+    session: &zenoh::Session,
+    payloads: &Payloads,
+) -> Vec<zenoh::liveliness::LivelinessToken> {
+    let vehicles: std::collections::BTreeSet<&str> =
+        payloads.ids.iter().map(|i| i.vehicle.as_str()).collect();
+    let mut tokens = Vec::new();
+    for v in vehicles {
+        let key = keys::online_key(v).expect("vehicle id");
+        tokens.push(
+            session
+                .liveliness()
+                .declare_token(key)
+                .await
+                .expect("presence token"),
+        );
+    }
+    tokens
+}
+
+/// Warm-up rounds until every thruster's batches are accepted (the members
+/// have seen each other and the vehicles, and subscribed): the next batch
+/// number and the samples accepted so far.
+async fn warm_up(
+    session: &zenoh::Session,
+    pubs: &[zenoh::pubsub::Publisher<'static>],
+    payloads: &Payloads,
+    samples_per_round: usize,
+) -> (u64, u64) {
+    let mut next_batch = 0u64;
+    let mut accepted = 0;
+    for _ in 0..50 {
+        blast(pubs, payloads.rounds(next_batch, 1), None).await;
+        next_batch += 1;
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let now = accepted_total(session).await;
+        let settled = now == accepted + samples_per_round as u64 && now > 0;
+        accepted = now;
+        if settled {
+            break;
+        }
+    }
+    (next_batch, accepted)
+}
+
+/// Each member's share of the samples accepted, from their statuses.
+async fn member_shares(session: &zenoh::Session) -> BTreeMap<String, f64> {
+    let mut by_member: BTreeMap<String, f64> = BTreeMap::new();
+    for s in fleetdiag::watch::query_status(session, keys::ALL_STATUS)
+        .await
+        .unwrap_or_default()
+    {
+        *by_member.entry(s.instance_id).or_default() += s.samples_accepted as f64;
+    }
+    let total: f64 = by_member.values().sum();
+    by_member
+        .into_iter()
+        .map(|(m, n)| (m, n / total.max(1.0)))
+        .collect()
 }
