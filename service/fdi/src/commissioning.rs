@@ -272,9 +272,9 @@ pub(crate) struct BlockMeans {
 
 /// What the learner needs of the bank's design.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct LearnerDesign {
-    pub params: ThrusterParams,
-    pub config: CommissioningConfig,
+pub(crate) struct LearnerDesign<'a> {
+    pub params: &'a ThrusterParams,
+    pub config: &'a CommissioningConfig,
     /// r*₁ of model (17) and r*₀ of model (18).
     pub r17: f64,
     pub r18: f64,
@@ -286,11 +286,11 @@ pub(crate) struct LearnerDesign {
     pub fit_input_path: bool,
 }
 
-impl LearnerDesign {
-    pub fn new(params: &ThrusterParams, config: &BankConfig, r17: f64, r18: f64) -> Self {
+impl<'a> LearnerDesign<'a> {
+    pub fn new(params: &'a ThrusterParams, config: &'a BankConfig, r17: f64, r18: f64) -> Self {
         Self {
-            params: *params,
-            config: config.commissioning,
+            params,
+            config: &config.commissioning,
             r17,
             r18,
             min_torque_nm: config.detection.min_torque_nm,
@@ -364,7 +364,7 @@ impl Learner {
     /// mechanical observations under the fits so far (None: not tested).
     fn prediction_errors(
         &self,
-        d: &LearnerDesign,
+        d: &LearnerDesign<'_>,
         electrical: Option<([f64; ELECTRICAL], f64)>,
         mechanical: Option<([f64; MECHANICAL], f64)>,
     ) -> [Option<f64>; 2] {
@@ -480,7 +480,7 @@ impl Learner {
     }
 
     /// Adds one block; blocks must come in time order.
-    pub fn add(&mut self, d: &LearnerDesign, block: BlockMeans) {
+    pub fn add(&mut self, d: &LearnerDesign<'_>, block: BlockMeans) {
         let [oldest, older, middle] = self.recent;
         self.recent = [older, middle, Some(block)];
         let (Some(oldest), Some(older), Some(middle)) = (oldest, older, middle) else {

@@ -106,9 +106,9 @@ impl Bank {
         }
         if self.commissioning {
             let learner = self.learner.as_mut()?;
-            learner.add(&self.datasheet.learner, block);
-            let mut baseline = learner.check(&self.datasheet.learner, t_ns)?;
-            let shift = learner.input_path_shift(&self.datasheet.learner);
+            learner.add(&self.datasheet.learner(), block);
+            let mut baseline = learner.check(&self.datasheet.learner(), t_ns)?;
+            let shift = learner.input_path_shift(&self.datasheet.learner());
             let cut_short = learner.cut_short();
             let (input_ramp, input_ramp_error) = self.input_path_from(shift);
             baseline.input_ramp = input_ramp;
@@ -139,7 +139,7 @@ impl Bank {
             learner.break_sequence();
             return None;
         }
-        learner.add(&self.design.learner, block);
+        learner.add(&self.design.learner(), block);
         self.drift_blocks += 1;
         if self.drift_blocks >= 1000 {
             self.drift_blocks = 0;
@@ -147,7 +147,7 @@ impl Bank {
             for (p, drift) in baseline
                 .parameters
                 .iter_mut()
-                .zip(learner.drift(&self.design.learner))
+                .zip(learner.drift(&self.design.learner()))
             {
                 if let Some((value, se)) = drift {
                     moved |= (value - p.drift).abs() > se.max(1e-3 * p.datasheet.abs());

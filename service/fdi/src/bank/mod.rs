@@ -235,7 +235,7 @@ impl Bank {
 impl Bank {
     /// The thruster parameters.
     pub fn params(&self) -> &ThrusterParams {
-        &self.design.params
+        self.design.params()
     }
 
     /// The configuration.

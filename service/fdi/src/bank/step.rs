@@ -129,7 +129,7 @@ impl Bank {
             u: sample.input_v,
             psi: self
                 .design
-                .params
+                .params()
                 .load_torque(sample.omega_rad_s, sample.eta_m_s),
         };
         let (reinitialised, closed_block) = self.take_point(point, sample.eta_m_s);
@@ -497,7 +497,7 @@ impl Bank {
         let du = next.u - prev.u;
         // The load's slope at the interval's middle speed (module docs of
         // `discrete`: Ψ along the speed's path).
-        let psi_slope = d.params.load_slope(0.5 * (prev.y[0] + next.y[0]), eta);
+        let psi_slope = d.params().load_slope(0.5 * (prev.y[0] + next.y[0]), eta);
         let ramp = self.input_ramp * du;
         let terms = innovation_terms(prev, next, &drift, ramp, psi_slope);
         let mut lanes = [0.0; 3];

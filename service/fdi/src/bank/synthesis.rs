@@ -22,7 +22,6 @@ use super::types::*;
 /// only its own state.
 #[derive(Debug)]
 pub struct BankDesign {
-    pub(super) params: ThrusterParams,
     pub(super) config: Arc<BankConfig>,
     /// What the step reads of the configuration at every sample, kept here
     /// (the configuration is shared, one pointer away).
@@ -69,7 +68,6 @@ pub struct BankDesign {
     pub(super) inductance_tolerance: f64,
     pub(super) max_gap_ns: i64,
     pub(super) warmup_ns: i64,
-    pub(super) learner: LearnerDesign,
 }
 
 impl BankDesign {
@@ -131,7 +129,6 @@ impl BankDesign {
             estimate_scale,
         );
         Ok(Arc::new(Self {
-            params,
             models,
             f: f_rows,
             interval_sharing: IntervalSharing::of(&models, &f_rows),
@@ -154,7 +151,6 @@ impl BankDesign {
             inductance_tolerance: det.inductance_tolerance,
             max_gap_ns: seconds_to_ns(det.max_gap_s),
             warmup_ns: seconds_to_ns(det.warmup_s),
-            learner: LearnerDesign::new(&params, &config, m17.r_star[1], m18.r_star[0]),
             limits: config.limits,
             min_current_a: config.observers.min_current_a,
             inv_lm: 1.0 / params.lm,
@@ -163,9 +159,19 @@ impl BankDesign {
         }))
     }
 
-    /// The thruster parameters.
+    /// The thruster parameters (kept once, in the evidence's design).
     pub fn params(&self) -> &ThrusterParams {
-        &self.params
+        &self.evidence.params
+    }
+
+    /// What the commissioning and drift learner reads of this design.
+    pub(super) fn learner(&self) -> LearnerDesign<'_> {
+        LearnerDesign::new(
+            self.params(),
+            &self.config,
+            self.models[MODEL_R1].r_star[1],
+            self.models[MODEL_R2].r_star[0],
+        )
     }
 
     /// The configuration.

@@ -16,7 +16,7 @@ pub(super) struct BlockRows {
 /// The rows of the middle of four contiguous blocks (oldest first), whose
 /// neighbours' centres are `span` and `back` apart, s (`Learner::add`).
 pub(super) fn block_rows(
-    d: &LearnerDesign,
+    d: &LearnerDesign<'_>,
     [oldest, older, middle, block]: [&BlockMeans; 4],
     span: f64,
     back: f64,
@@ -27,7 +27,7 @@ pub(super) fn block_rows(
     // in both a and the innovation (at one sample per block, J's fit
     // was that shared noise: ε ≈ −0.9 on a steady input).
     let a_z = (block.speed - oldest.speed) / (span + back);
-    let p = &d.params;
+    let p = d.params;
     // Instruments for the middle block's own means of speed and
     // current (`instrumental`): those of the block two before. Not the
     // one before: its last sample starts the middle block's first

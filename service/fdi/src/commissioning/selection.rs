@@ -103,7 +103,7 @@ fn preferred(
 /// wrongly adds (and the change test would see the vehicle's speed
 /// changing as a change of the data).
 pub(super) fn held_in_mechanical(
-    d: &LearnerDesign,
+    d: &LearnerDesign<'_>,
     electrical: Option<Fit<3>>,
     det: &Determination,
 ) -> [(usize, f64); 2] {
@@ -119,7 +119,7 @@ impl Learner {
     /// The full electrical fit: δRm, δkw and, if learned, the input
     /// path's shift (else held at 0: also when the input never moved, so
     /// that its regressor is all zeros).
-    pub(super) fn electrical_fit(&self, d: &LearnerDesign) -> Option<Fit<3>> {
+    pub(super) fn electrical_fit(&self, d: &LearnerDesign<'_>) -> Option<Fit<3>> {
         let e = &self.data.electrical;
         d.fit_input_path
             .then(|| solve(e, [0, 1, 2], &[]))
@@ -129,7 +129,7 @@ impl Learner {
 
     /// The input path's shift λ_used − λ with its standard error, from the
     /// full electrical fit (None: not learned or no fit).
-    pub fn input_path_shift(&self, d: &LearnerDesign) -> Option<(f64, f64)> {
+    pub fn input_path_shift(&self, d: &LearnerDesign<'_>) -> Option<(f64, f64)> {
         let fit = self.electrical_fit(d).filter(|_| d.fit_input_path)?;
         Some((fit.theta[2], fit.se[2])).filter(|(v, se)| v.is_finite() && se.is_finite())
     }
@@ -144,15 +144,15 @@ impl Learner {
     /// data that an error of its scale within `datasheet_tolerance` could
     /// hide `resolution` smallest torques; else s_λ is not learned (at a
     /// vehicle held still its regressor is all zeros).
-    pub(super) fn advance_load_matters(&self, d: &LearnerDesign) -> bool {
+    pub(super) fn advance_load_matters(&self, d: &LearnerDesign<'_>) -> bool {
         let advance_rms = self.scales()[4].sqrt();
-        let c = &d.config;
+        let c = d.config;
         c.datasheet_tolerance * advance_rms > c.resolution * d.min_torque_nm
     }
 
     /// Both groups' fits (module docs), with `det` what determines a
     /// parameter ([`Self::determination`]).
-    fn fits(&self, d: &LearnerDesign, det: &Determination) -> (ElectricalFits, MechanicalFits) {
+    fn fits(&self, d: &LearnerDesign<'_>, det: &Determination) -> (ElectricalFits, MechanicalFits) {
         let electrical = self.electrical_fit(d);
         let e = &self.data.electrical;
         let rm_only = d
@@ -186,14 +186,14 @@ impl Learner {
     /// smaller of what would hide `resolution` smallest faults and
     /// `precision` of its value (of the load at zero advance ratio, for
     /// the load's scales).
-    fn targets(&self, d: &LearnerDesign) -> [f64; PARAMETERS] {
+    fn targets(&self, d: &LearnerDesign<'_>) -> [f64; PARAMETERS] {
         let [a2, current, speed, fixed2, advance2] = self.scales();
-        let c = &d.config;
+        let c = d.config;
         let (min_r, min_t) = (
             c.resolution * d.min_resistance_ohm,
             c.resolution * d.min_torque_nm,
         );
-        let p = &d.params;
+        let p = d.params;
         let fixed = fixed2.sqrt();
         [
             min_r.min(c.precision * p.rm),
@@ -214,15 +214,15 @@ impl Learner {
     /// the end of commissioning ([`Self::changed`], or `max_window_s` of
     /// data) also a significant estimate within a tenth of
     /// `datasheet_tolerance`.
-    pub(super) fn determination(&self, d: &LearnerDesign) -> Determination {
-        let c = &d.config;
+    pub(super) fn determination(&self, d: &LearnerDesign<'_>) -> Determination {
+        let c = d.config;
         let ending = self.changed || self.data.elapsed_s >= c.max_window_s;
         Determination {
             targets: self.targets(d),
             significant_within: ending.then(|| {
                 Parameter::ALL.map(|p| {
                     // The datasheet's value in deviation units (x/x is 1 exactly).
-                    let value = p.datasheet(&d.params) / p.deviation_unit(&d.params);
+                    let value = p.datasheet(d.params) / p.deviation_unit(d.params);
                     0.1 * c.datasheet_tolerance * value
                 })
             }),
@@ -237,7 +237,7 @@ impl Learner {
     /// Every [`super::CHECK_EVERY_BLOCKS`] blocks (and at once after a
     /// change): the progress, and the baseline if commissioning concludes
     /// now.
-    pub fn check(&mut self, d: &LearnerDesign, t_ns: i64) -> Option<Baseline> {
+    pub fn check(&mut self, d: &LearnerDesign<'_>, t_ns: i64) -> Option<Baseline> {
         self.unchecked_blocks += 1;
         if self.unchecked_blocks < super::CHECK_EVERY_BLOCKS && !self.changed {
             return None;
@@ -259,12 +259,12 @@ impl Learner {
     /// fit and the parameters' target standard errors.
     fn measure_progress(
         &self,
-        d: &LearnerDesign,
+        d: &LearnerDesign<'_>,
         electrical: &GroupFit<2>,
         mechanical: &GroupFit<3>,
         targets: &[f64; PARAMETERS],
     ) -> f64 {
-        let c = &d.config;
+        let c = d.config;
         if self.data.elapsed_s >= c.max_window_s {
             return 1.0;
         }
@@ -289,13 +289,13 @@ impl Learner {
     /// ([`Self::changed`]) it concludes at once, on the data before it.
     fn conclude(
         &self,
-        d: &LearnerDesign,
+        d: &LearnerDesign<'_>,
         t_ns: i64,
         electrical: &ElectricalFits,
         mechanical: &MechanicalFits,
         det: &Determination,
     ) -> Option<Baseline> {
-        let c = &d.config;
+        let c = d.config;
         if !self.changed {
             if self.data.elapsed_s < c.min_window_s {
                 return None;
@@ -317,7 +317,7 @@ impl Learner {
             .and_then(|(_, f)| *f)
             .unwrap_or([None; 3]);
         let chosen = [rm, kw, j, fixed, advance];
-        let p = &d.params;
+        let p = d.params;
         let parameters = Parameter::ALL.map(|parameter| {
             let datasheet = parameter.datasheet(p);
             let (learned, std_error, determined) = match chosen[parameter as usize] {
@@ -349,7 +349,7 @@ impl Learner {
     /// on (the commissioned one), in the parameter's unit, with standard
     /// errors (None until a fit has it): from its group's first fit that
     /// has it free.
-    pub fn drift(&self, d: &LearnerDesign) -> [Option<(f64, f64)>; PARAMETERS] {
+    pub fn drift(&self, d: &LearnerDesign<'_>) -> [Option<(f64, f64)>; PARAMETERS] {
         let (electrical, mechanical) = self.fits(d, &self.determination(d));
         let estimates: [Option<(f64, f64)>; PARAMETERS] = std::array::from_fn(|i| {
             if i < MECHANICAL_FIRST {
@@ -359,7 +359,7 @@ impl Learner {
                 mechanical.iter().flatten().find_map(|f| f[k])
             }
         });
-        let p = &d.params;
+        let p = d.params;
         Parameter::ALL.map(|parameter| {
             let unit = parameter.deviation_unit(p);
             estimates[parameter as usize]
