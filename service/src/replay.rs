@@ -94,35 +94,8 @@ pub fn replay(
     let mut last: Option<Output> = None;
     let mut record = csv::StringRecord::new();
     while reader.read_record(&mut record)? {
-        let line = record.position().map_or(0, |p| p.line());
-        if record.len() != INPUT_HEADER.len() {
-            return Err(ReplayError::Row {
-                line,
-                message: format!("expected 5 fields, found {}", record.len()),
-            });
-        }
-        let mut values = [0.0f64; 5];
-        for (i, (field, name)) in record.iter().zip(INPUT_HEADER).enumerate() {
-            values[i] = field.parse::<f64>().map_err(|e| ReplayError::Row {
-                line,
-                message: format!("{name} = {field:?} is not a number ({e})"),
-            })?;
-        }
-        let [t, u, omega, current, eta] = values;
-        if !t.is_finite() {
-            return Err(ReplayError::Row {
-                line,
-                message: format!("t = {t} is not a finite time"),
-            });
-        }
+        let (t, sample) = parse_row(&record)?;
         summary.samples += 1;
-        let sample = Sample {
-            t_ns: fleetdiag_fdi::seconds_to_ns(t),
-            input_v: u,
-            omega_rad_s: omega,
-            current_a: current,
-            eta_m_s: eta,
-        };
         let (out, rejected): (Option<Output>, Option<RejectReason>) = match bank.step(&sample) {
             Ok(out) => {
                 if let Some(tr) = out.transition {
@@ -155,4 +128,38 @@ pub fn replay(
     }
     writer.flush()?;
     Ok(summary)
+}
+
+/// One input row: its time, s, and its sample; an error names its line and
+/// field.
+fn parse_row(record: &csv::StringRecord) -> Result<(f64, Sample), ReplayError> {
+    let line = record.position().map_or(0, |p| p.line());
+    if record.len() != INPUT_HEADER.len() {
+        return Err(ReplayError::Row {
+            line,
+            message: format!("expected 5 fields, found {}", record.len()),
+        });
+    }
+    let mut values = [0.0f64; 5];
+    for (i, (field, name)) in record.iter().zip(INPUT_HEADER).enumerate() {
+        values[i] = field.parse::<f64>().map_err(|e| ReplayError::Row {
+            line,
+            message: format!("{name} = {field:?} is not a number ({e})"),
+        })?;
+    }
+    let [t, u, omega, current, eta] = values;
+    if !t.is_finite() {
+        return Err(ReplayError::Row {
+            line,
+            message: format!("t = {t} is not a finite time"),
+        });
+    }
+    let sample = Sample {
+        t_ns: fleetdiag_fdi::seconds_to_ns(t),
+        input_v: u,
+        omega_rad_s: omega,
+        current_a: current,
+        eta_m_s: eta,
+    };
+    Ok((t, sample))
 }

@@ -89,11 +89,7 @@ pub fn score_run_on(
 ) -> Result<(FaultScore, Trace), PaperError> {
     let mut bank = Bank::new(model, config)?;
     let mut trace = Trace::default();
-    let mut isolated_as = Vec::new();
-    let mut early_events = 0;
-    let mut detection = None;
-    let mut isolation = None;
-    let mut cleared_at = None;
+    let mut timeline = Timeline::default();
     let mut errors = ErrorStats::default();
     let end = scored.end_s;
     let scored_window = |t: f64| {
@@ -117,21 +113,7 @@ pub fn score_run_on(
         };
         let est = out.estimates.of(scored.kind).0;
         if let Some(tr) = out.transition {
-            // An alarm before the fault; commissioning's start and end are not.
-            if rec.t_s < scored.start_s && tr.to.is_active() {
-                early_events += 1;
-            }
-            match tr.to {
-                DiagnosisState::Detected if rec.t_s >= scored.start_s => {
-                    detection.get_or_insert(rec.t_s - scored.start_s);
-                }
-                DiagnosisState::Isolated(k) => {
-                    isolated_as.push(k);
-                    isolation.get_or_insert(rec.t_s - scored.start_s);
-                }
-                DiagnosisState::Cleared => cleared_at = Some(rec.t_s),
-                _ => {}
-            }
+            timeline.record(tr.to, rec.t_s, scored.start_s);
         }
         if scored_window(rec.t_s) {
             errors.add(est, truth, scored.amplitude());
@@ -148,7 +130,7 @@ pub fn score_run_on(
     let cleared_after_end = match end {
         None => true,
         Some(e) => {
-            cleared_at.is_some_and(|c| c >= e)
+            timeline.cleared_at.is_some_and(|c| c >= e)
                 && !trace.states.last().is_some_and(|s| s.is_active())
         }
     };
@@ -156,16 +138,51 @@ pub fn score_run_on(
         FaultScore {
             kind: scored.kind,
             rate_hz: run.rate_hz,
-            isolated_as,
-            early_events,
-            detection_delay_s: detection,
-            isolation_delay_s: isolation,
+            isolated_as: timeline.isolated_as,
+            early_events: timeline.early_events,
+            detection_delay_s: timeline.detection_delay_s,
+            isolation_delay_s: timeline.isolation_delay_s,
             max_error_pct: errors.max_pct().unwrap_or(0.0),
             rms_error_pct: errors.rms_pct().unwrap_or(0.0),
             cleared_after_end,
         },
         trace,
     ))
+}
+
+/// What a run's transitions say about its fault.
+#[derive(Default)]
+struct Timeline {
+    /// Every kind it was isolated as, in order.
+    isolated_as: Vec<FaultKind>,
+    /// Alarms before the fault began.
+    early_events: usize,
+    /// From the fault's start to its first detection and isolation, s.
+    detection_delay_s: Option<f64>,
+    isolation_delay_s: Option<f64>,
+    /// The last clear, s.
+    cleared_at: Option<f64>,
+}
+
+impl Timeline {
+    /// A transition to `to` at `t_s` of a fault that starts at `start_s`.
+    fn record(&mut self, to: DiagnosisState, t_s: f64, start_s: f64) {
+        // An alarm before the fault; commissioning's start and end are not.
+        if t_s < start_s && to.is_active() {
+            self.early_events += 1;
+        }
+        match to {
+            DiagnosisState::Detected if t_s >= start_s => {
+                self.detection_delay_s.get_or_insert(t_s - start_s);
+            }
+            DiagnosisState::Isolated(k) => {
+                self.isolated_as.push(k);
+                self.isolation_delay_s.get_or_insert(t_s - start_s);
+            }
+            DiagnosisState::Cleared => self.cleared_at = Some(t_s),
+            _ => {}
+        }
+    }
 }
 
 /// Section 5: each fault alone at 100 Hz, 1 kHz and 10 kHz (and

@@ -202,16 +202,7 @@ fn spawn_workers(
         })?
     };
     let (journal_tx, journal) = journal::start(store.clone(), session.clone(), 1024);
-    let events: Arc<dyn EventPath> = if store.is_durable() {
-        Arc::new(CommitThenPublish {
-            journal: journal_tx.clone(),
-        })
-    } else {
-        Arc::new(PublishThenKeep {
-            session: session.clone(),
-            journal: journal_tx.clone(),
-        })
-    };
+    let events = event_path(store, session, &journal_tx);
     let pending_undeclare = Arc::new(PendingUndeclare::default());
     let quota = Arc::new(Quota::new(
         settings.max_thrusters_per_vehicle,
@@ -267,6 +258,25 @@ fn spawn_workers(
         journal,
         journal_tx,
     })
+}
+
+/// Where the workers' fault events go: a durable store commits each before
+/// it is published, an in-memory one keeps it after.
+fn event_path(
+    store: &EventStore,
+    session: &zenoh::Session,
+    journal: &JournalSender,
+) -> Arc<dyn EventPath> {
+    if store.is_durable() {
+        Arc::new(CommitThenPublish {
+            journal: journal.clone(),
+        })
+    } else {
+        Arc::new(PublishThenKeep {
+            session: session.clone(),
+            journal: journal.clone(),
+        })
+    }
 }
 
 /// Everything the service declared on the session, undeclared at shutdown.
