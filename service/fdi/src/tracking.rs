@@ -100,6 +100,19 @@ pub struct Tracker {
 }
 
 impl Tracker {
+    /// A tracker that has seen no block (what [`Self::restart`] leaves, as
+    /// far as it can be observed: nothing is read of a filter that has not
+    /// started).
+    pub const RESTED: Self = Self {
+        modes: [Gaussian {
+            x: [0.0; 2],
+            p: [0.0; 3],
+        }; 2],
+        level_probability: 0.0,
+        started: false,
+        one_block: false,
+    };
+
     /// Whether a first block has been seen since the last restart.
     pub fn started(&self) -> bool {
         self.started

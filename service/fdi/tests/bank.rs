@@ -9,7 +9,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use fleetdiag_fdi::{
-    Bank, BankConfig, BankDesign, RejectReason, Sample, SampleError, ThrusterParams,
+    Bank, BankConfig, BankDesign, DiagnosisState, FaultKind, RejectReason, Sample, SampleError,
+    ThrusterParams,
 };
 
 struct Counting;
@@ -17,6 +18,12 @@ struct Counting;
 thread_local! {
     // Per thread: the test harness runs other tests concurrently.
     static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+    // Bytes allocated and not freed by this thread.
+    static LIVE_BYTES: Cell<isize> = const { Cell::new(0) };
+}
+
+fn live_bytes() -> isize {
+    LIVE_BYTES.with(Cell::get)
 }
 
 fn allocations() -> usize {
@@ -27,9 +34,11 @@ fn allocations() -> usize {
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        let _ = LIVE_BYTES.try_with(|c| c.set(c.get() + layout.size() as isize));
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        let _ = LIVE_BYTES.try_with(|c| c.set(c.get() - layout.size() as isize));
         unsafe { System.dealloc(ptr, layout) }
     }
 }
@@ -134,13 +143,46 @@ fn steady_state_step_does_not_allocate() {
 #[test]
 fn a_bank_is_small() {
     // The model-derived part (BankDesign) is shared; a bank is its state:
-    // the observers, and the evidence (noise, tests, trackers, two-fault
-    // snapshots), ~2 KB; the commissioning learner is boxed. The
-    // inductance's transient bound and fit add 80 bytes; the test levels
-    // (read when queried) and the innovations' trend state are gone.
+    // the observers and the evidence (noise, tests), ~1.8 KB; the
+    // commissioning learner and a fault episode's trackers and two-fault
+    // snapshots are boxed.
     let size = std::mem::size_of::<Bank>();
     println!("Bank: {size} bytes");
-    assert!(size <= 2280, "Bank is {size} bytes");
+    assert!(size <= 1800, "Bank is {size} bytes");
+}
+
+#[test]
+fn a_fault_episode_holds_its_trackers_only_while_it_lasts() {
+    // A torque of 0.1 N·m from 3 s to 6 s on the datasheet's own plant.
+    let samples = faulted_samples(
+        ThrusterParams::PAPER,
+        12.0,
+        |t| if (3.0..6.0).contains(&t) { 0.1 } else { 0.0 },
+        0.02,
+    );
+    let mut b =
+        Bank::new(ThrusterParams::PAPER, BankConfig::default().datasheet()).expect("bank builds");
+    let at = |t_s: f64| (t_s * 1000.0) as usize;
+    for s in &samples[..at(2.5)] {
+        b.step(s).expect("accepted");
+    }
+    let quiet = live_bytes();
+    let mut during = quiet;
+    let mut isolated = false;
+    for (k, s) in samples.iter().enumerate().skip(at(2.5)) {
+        let out = b.step(s).expect("accepted");
+        isolated |= out.state == DiagnosisState::Isolated(FaultKind::Torque);
+        if k == at(5.0) {
+            during = live_bytes();
+        }
+    }
+    assert!(isolated, "the torque was isolated");
+    assert!(!b.state().is_active(), "the episode ended: {:?}", b.state());
+    assert!(
+        during >= quiet + 400,
+        "tracking holds its state while the fault lasts: {during} against {quiet}"
+    );
+    assert_eq!(live_bytes(), quiet, "the trackers' state is freed at rest");
 }
 
 #[test]
@@ -181,6 +223,23 @@ fn banks_on_a_shared_design_behave_as_banks_of_their_own() {
 /// A moving input (u = 5 + sin t) on the paper's thruster with its Rm 4 %
 /// above the datasheet, noise-free, 1 kHz: enough to commission on.
 fn moving_samples(plant: ThrusterParams, seconds: f64) -> Vec<Sample> {
+    faulted_samples(plant, seconds, |_| 0.0, 0.0)
+}
+
+/// Model (16) under u = 5 + sin t V at 1 kHz, with an external torque
+/// `torque_nm(t)` on the shaft and ± `noise` of deterministic noise on ω
+/// (rad/s) and a tenth of it on I (A).
+fn faulted_samples(
+    plant: ThrusterParams,
+    seconds: f64,
+    torque_nm: impl Fn(f64) -> f64,
+    noise: f64,
+) -> Vec<Sample> {
+    let mut lcg = 0x2545_f491_4f6c_dd1du64;
+    let mut uniform = move || {
+        lcg = lcg.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        (lcg >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
     let h = 1e-3;
     let (mut w, mut i) = plant.steady_state(5.0, 0.0);
     let n = (seconds / h) as usize;
@@ -191,14 +250,15 @@ fn moving_samples(plant: ThrusterParams, seconds: f64) -> Vec<Sample> {
         out.push(Sample {
             t_ns: 1_000_000_000 + (k as i64) * 1_000_000,
             input_v: u,
-            omega_rad_s: w,
-            current_a: i,
+            omega_rad_s: w + noise * uniform(),
+            current_a: i + 0.1 * noise * uniform(),
             eta_m_s: 0.0,
         });
         // RK4 over the interval in 50 steps, u held.
         let dt = h / 50.0;
+        let torque = torque_nm(t);
         for _ in 0..50 {
-            let f = |w: f64, i: f64| plant.derivatives(w, i, u, 0.0, 0.0, 0.0);
+            let f = |w: f64, i: f64| plant.derivatives(w, i, u, torque, 0.0, 0.0);
             let (a1, b1) = f(w, i);
             let (a2, b2) = f(w + 0.5 * dt * a1, i + 0.5 * dt * b1);
             let (a3, b3) = f(w + 0.5 * dt * a2, i + 0.5 * dt * b2);

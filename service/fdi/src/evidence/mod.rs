@@ -136,8 +136,44 @@ struct Snapshot {
     variance: [f64; RESIDUALS],
 }
 
+impl Snapshot {
+    const NONE: Self = Self {
+        t_ns: 0,
+        kind: None,
+        q: [0.0; RESIDUALS],
+        slope: [0.0; RESIDUALS],
+        variance: [0.0; RESIDUALS],
+    };
+}
+
+/// What the sizes' tracking holds while a fault episode or a flag lasts:
+/// boxed, so that a quiet bank holds none of it.
+#[derive(Debug, Clone, PartialEq)]
+struct Episode {
+    trackers: [Tracker; 3],
+    /// Tracked (level, slope) per kind at `tracked_at_ns`, and variance.
+    level: PerKind,
+    slope: PerKind,
+    variance: PerKind,
+    /// Recent and older snapshot of the residual models' innovations taken
+    /// while the isolated kind fitted the data alone (every 8 blocks).
+    snapshots: [Snapshot; 2],
+}
+
+impl Episode {
+    /// Trackers at rest, no sizes (0 ± ∞), no snapshot: what an
+    /// [`Evidence`] without an episode reads.
+    const RESTED: Self = Self {
+        trackers: [Tracker::RESTED; 3],
+        level: [0.0; 3],
+        slope: [0.0; 3],
+        variance: [f64::INFINITY; 3],
+        snapshots: [Snapshot::NONE; 2],
+    };
+}
+
 /// The evidence state of one bank.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub(crate) struct Evidence {
     block: Block,
     /// Block means of the last closed block, per model: what a hole's
@@ -155,11 +191,9 @@ pub(crate) struct Evidence {
     /// 10 or 12): a change re-solves every threshold. Otherwise thresholds
     /// follow the noise only, not each block's length (jittered blocks).
     budget_tests: u8,
-    trackers: [Tracker; 3],
-    /// Tracked (level, slope) per kind at `tracked_at_ns`, and variance.
-    level: PerKind,
-    slope: PerKind,
-    variance: PerKind,
+    /// The size trackers and what they say (None: at rest,
+    /// [`Episode::RESTED`]).
+    episode: Option<Box<Episode>>,
     tracked_at_ns: i64,
     /// Sample time of the first block of the noise warm-up.
     warmup_from_ns: Option<i64>,
@@ -170,9 +204,6 @@ pub(crate) struct Evidence {
     /// The isolated single kind (set by the bank), whose snapshots the
     /// two-fault logic compares against.
     pub isolated: Option<FaultKind>,
-    /// Recent and older snapshot of the residual models' innovations taken
-    /// while the isolated kind fitted the data alone (every 8 blocks).
-    snapshots: [Snapshot; 2],
     /// Each residual model's innovation per unit of each kind at the last
     /// tracked block (tangent for the sensor).
     residual_signature: [PerKind; RESIDUALS],
@@ -224,6 +255,19 @@ pub(crate) struct Evidence {
 }
 
 impl Evidence {
+    /// The trackers and their sizes (at rest without an episode).
+    #[inline]
+    fn tracked(&self) -> &Episode {
+        self.episode.as_deref().unwrap_or(&Episode::RESTED)
+    }
+
+    /// The trackers and their sizes, to be written: an episode starts
+    /// from rest.
+    fn tracked_mut(&mut self) -> &mut Episode {
+        self.episode
+            .get_or_insert_with(|| Box::new(Episode::RESTED))
+    }
+
     /// The resistance's tracked rate, Ω/s, while it is the isolated kind
     /// (before isolation: a credible one) with its tracker running, else
     /// 0: the drift of the current's forcing in (18)'s path (module docs
@@ -233,7 +277,7 @@ impl Evidence {
         if !self.resistance_moves {
             return 0.0;
         }
-        self.slope[FaultKind::Resistance.column()]
+        self.tracked().slope[FaultKind::Resistance.column()]
     }
 
     /// The last closed block's means for the commissioning learner.
@@ -328,19 +372,14 @@ impl Evidence {
     /// otherwise it gives the same sizes until the next revision.
     #[inline]
     pub fn extrapolates(&self) -> bool {
-        self.slope != [0.0; 3] || self.fused_speed[1] != 0.0
+        // At rest no slope is tracked.
+        self.episode.as_ref().is_some_and(|e| e.slope != [0.0; 3]) || self.fused_speed[1] != 0.0
     }
 
     /// Stops the trackers while the thruster is quiet.
     fn rest_trackers(&mut self) {
-        for t in &mut self.trackers {
-            t.restart();
-        }
-        self.level = [0.0; 3];
-        self.slope = [0.0; 3];
-        self.variance = [f64::INFINITY; 3];
+        self.episode = None;
         self.sizes = SizeEvidence::default();
-        self.snapshots = [Snapshot::default(); 2];
     }
 
     /// Forgets the block in progress and restarts the tests and trackers
@@ -473,7 +512,7 @@ impl Evidence {
         if self.in_episode || self.flags().iter().any(|&f| f) {
             let explains = self.track(d, t, &block, current, &signature);
             self.assess(d, t_ns, speed, current, eta, explains);
-        } else if self.trackers.iter().any(Tracker::started) {
+        } else if self.tracked().trackers.iter().any(Tracker::started) {
             self.rest_trackers();
         }
         self.tracked_at_ns = t_ns;
@@ -482,7 +521,7 @@ impl Evidence {
             Some(kind) => kind == FaultKind::Resistance,
             None => self.sizes.credible[resistance],
         };
-        self.resistance_moves = candidate && self.trackers[resistance].started();
+        self.resistance_moves = candidate && self.tracked().trackers[resistance].started();
         self.publish();
     }
 
@@ -539,8 +578,11 @@ impl Evidence {
                 _ => true,
             };
             if sensitive {
-                self.trackers[k].restart();
-                self.variance[k] = f64::INFINITY;
+                // At rest already without an episode.
+                if let Some(episode) = self.episode.as_mut() {
+                    episode.trackers[k].restart();
+                    episode.variance[k] = f64::INFINITY;
+                }
                 self.sizes.credible[k] = false;
             }
         }

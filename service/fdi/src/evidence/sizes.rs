@@ -3,7 +3,7 @@
 //! sizes read at a sample, fused (the sensor) or solved in pairs (two
 //! kinds isolated).
 
-use super::{Block, Evidence, EvidenceDesign, MODELS, PerKind};
+use super::{Block, Episode, Evidence, EvidenceDesign, MODELS, PerKind};
 use crate::isolation::{DiagnosisState, FaultKind, RESIDUALS};
 
 impl Evidence {
@@ -24,8 +24,9 @@ impl Evidence {
         state: DiagnosisState,
     ) -> (PerKind, PerKind) {
         let dt = (t_ns - self.tracked_at_ns) as f64 * 1e-9;
-        let mut size = self.level;
-        for (s, slope) in size.iter_mut().zip(&self.slope) {
+        let tracked = self.tracked();
+        let mut size = tracked.level;
+        for (s, slope) in size.iter_mut().zip(&tracked.slope) {
             *s += slope * dt;
         }
         let mut error = self.standard_error;
@@ -63,6 +64,7 @@ impl Evidence {
         q1_from_sensor: bool,
     ) -> ([f64; RESIDUALS], [f64; RESIDUALS]) {
         let sig = &self.residual_signature;
+        let variance = &self.tracked().variance;
         let speed = FaultKind::SpeedSensor.column();
         let first = if q1_from_sensor && d.kind_model[speed] == d.residual_model[0] {
             speed
@@ -73,8 +75,8 @@ impl Evidence {
         (
             [size[first] * sig[0][first], size[t] * sig[1][t]],
             [
-                self.variance[first] * sig[0][first] * sig[0][first],
-                self.variance[t] * sig[1][t] * sig[1][t],
+                variance[first] * sig[0][first] * sig[0][first],
+                variance[t] * sig[1][t] * sig[1][t],
             ],
         )
     }
@@ -115,26 +117,27 @@ impl Evidence {
 
     /// The per-sample outputs of the block just closed.
     pub(super) fn publish(&mut self) {
-        self.standard_error = self.variance.map(f64::sqrt);
+        let Episode {
+            level,
+            slope,
+            variance,
+            ..
+        } = *self.tracked();
+        self.standard_error = variance.map(f64::sqrt);
         let speed = FaultKind::SpeedSensor.column();
         let torque = FaultKind::Torque.column();
-        self.fused_speed = [
-            self.level[speed],
-            self.slope[speed],
-            self.standard_error[speed],
-        ];
+        self.fused_speed = [level[speed], slope[speed], self.standard_error[speed]];
         let g = self.sensor_gain;
-        let variance = self.variance;
         if g.abs() > 0.0 && variance[torque].is_finite() && variance[speed].is_finite() {
-            let from_torque = self.level[torque] / g;
+            let from_torque = level[torque] / g;
             let var_torque = variance[torque] / (g * g);
             // Only two estimates that agree are one measurement (a step of
             // ω̃ is an impulse in SO2's injection for a block).
-            if (from_torque - self.level[speed]).powi(2) <= 16.0 * (var_torque + variance[speed]) {
+            if (from_torque - level[speed]).powi(2) <= 16.0 * (var_torque + variance[speed]) {
                 let w = var_torque / (var_torque + variance[speed]);
                 self.fused_speed = [
-                    w * self.level[speed] + (1.0 - w) * from_torque,
-                    w * self.slope[speed] + (1.0 - w) * self.slope[torque] / g,
+                    w * level[speed] + (1.0 - w) * from_torque,
+                    w * slope[speed] + (1.0 - w) * slope[torque] / g,
                     (w * variance[speed]).sqrt(),
                 ];
             }
@@ -150,7 +153,7 @@ impl Evidence {
         speed: f64,
         eta: f64,
     ) -> [f64; MODELS] {
-        let tracked = self.level[FaultKind::SpeedSensor.column()];
+        let tracked = self.tracked().level[FaultKind::SpeedSensor.column()];
         let small = 1e-3 * (1.0 + speed.abs());
         let slope = if tracked.is_finite() && tracked.abs() > small {
             (d.params.load_torque(speed, eta) - d.params.load_torque(speed - tracked, eta))
@@ -201,27 +204,30 @@ impl Evidence {
             }
             let r = self.size_block_variance(d, k, span, current).max(1e-300);
             let mean = block.size[k] / span;
-            self.trackers[k].update(mean, r, t, &d.tuning[k]);
-            let (level, slope, variance) = self.trackers[k].estimate();
-            self.level[k] = level;
-            self.slope[k] = slope;
-            self.variance[k] = variance;
+            let episode = self.tracked_mut();
+            episode.trackers[k].update(mean, r, t, &d.tuning[k]);
+            let (level, slope, variance) = episode.trackers[k].estimate();
+            episode.level[k] = level;
+            episode.slope[k] = slope;
+            episode.variance[k] = variance;
         }
         let torque = FaultKind::Torque.column();
         let speed = FaultKind::SpeedSensor.column();
         let g = Self::torque_per_sensor_error(d, sensor);
         self.sensor_gain = g;
-        let se = self.variance.map(f64::sqrt);
-        let predicted = g * self.level[speed];
-        let explains = (self.level[torque] - predicted).abs()
+        let tracked = self.tracked();
+        let se = tracked.variance.map(f64::sqrt);
+        let level = tracked.level;
+        let predicted = g * level[speed];
+        let explains = (level[torque] - predicted).abs()
             <= 4.0 * (se[torque].powi(2) + (g * se[speed]).powi(2)).sqrt() + 0.2 * predicted.abs();
         self.sizes.credible = [0, 1, 2].map(|k| {
-            let size = self.level[k].abs();
+            let size = level[k].abs();
             let large = size.is_finite()
                 && se[k].is_finite()
                 && size >= (3.0 * se[k]).max(0.5 * d.min_size[k]);
             let consistent = if k == speed { explains } else { !explains };
-            large && consistent && !self.trackers[k].rests_on_one_block()
+            large && consistent && !tracked.trackers[k].rests_on_one_block()
         });
         explains
     }

@@ -2,7 +2,7 @@
 //! [`crate::isolation`]): each kind's misfit alone, what changed since the
 //! snapshot of the isolated kind, and the pairs' significant members.
 
-use super::{Evidence, EvidenceDesign, Snapshot};
+use super::{Episode, Evidence, EvidenceDesign, Snapshot};
 use crate::isolation::{FaultKind, FaultSet, RESIDUALS, SizeEvidence};
 
 impl Evidence {
@@ -24,7 +24,8 @@ impl Evidence {
             let s = &d.signatures[m];
             *sig = Self::kind_signatures(d, m, current, -s.j_ds - s.c_star * slope);
         }
-        let (q, variance) = self.residual_innovations(d, &self.level, false);
+        let Episode { level, slope, .. } = *self.tracked();
+        let (q, variance) = self.residual_innovations(d, &level, false);
         let sig = self.residual_signature;
         // A residual's innovation is significant when it is 3 standard
         // errors and half the smallest fault of a kind it could come from.
@@ -39,7 +40,7 @@ impl Evidence {
         let flags = self.flags();
         let extra_torque = {
             let g = self.sensor_gain;
-            (self.level[torque] - g * self.level[sensor]).abs() >= 0.5 * d.min_size[torque]
+            (level[torque] - g * level[sensor]).abs() >= 0.5 * d.min_size[torque]
         };
         let q_large = [
             significant(0, q[0], variance[0], torque),
@@ -60,20 +61,22 @@ impl Evidence {
                     t_ns,
                     kind: Some(kind),
                     q,
-                    slope: self.residual_innovations(d, &self.slope, false).0,
+                    slope: self.residual_innovations(d, &slope, false).0,
                     variance,
                 };
-                if self.snapshots[0].kind != Some(kind) {
-                    self.snapshots = [now; 2];
-                } else if self.blocks % 8 == 0 {
-                    self.snapshots = [now, self.snapshots[0]];
+                let blocks = self.blocks;
+                let snapshots = &mut self.tracked_mut().snapshots;
+                if snapshots[0].kind != Some(kind) {
+                    *snapshots = [now; 2];
+                } else if blocks % 8 == 0 {
+                    *snapshots = [now, snapshots[0]];
                 }
             }
         }
         let pair_significant = FaultKind::ALL.map(|excluded| {
             let mut set = FaultSet::EMPTY;
             let from_sensor = excluded == FaultKind::Resistance;
-            let (q, variance) = self.residual_innovations(d, &self.level, from_sensor);
+            let (q, variance) = self.residual_innovations(d, &level, from_sensor);
             if let Some((members, value, se)) = self.pair_solution(excluded, q, variance) {
                 for ((kind, v), e) in members.into_iter().zip(value).zip(se) {
                     let min = d.min_size[kind.column()];
@@ -107,7 +110,8 @@ impl Evidence {
         q: [f64; RESIDUALS],
         variance: [f64; RESIDUALS],
     ) -> FaultSet {
-        let Some(before) = self.snapshots.iter().rev().find(|s| s.kind == Some(kind)) else {
+        let snapshots = &self.tracked().snapshots;
+        let Some(before) = snapshots.iter().rev().find(|s| s.kind == Some(kind)) else {
             return FaultSet::EMPTY;
         };
         let sig = &self.residual_signature;
