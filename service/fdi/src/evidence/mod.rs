@@ -218,10 +218,6 @@ pub(crate) struct Evidence {
     /// tracked while it lasts or a residual is flagged, and the trackers
     /// rest (restarted, sizes 0) while the thruster is quiet.
     pub in_episode: bool,
-    /// Resistance is the isolated kind (before isolation: a credible one)
-    /// and its tracker runs: its tracked rate drifts the current's forcing
-    /// in (18)'s path (module docs of `discrete`).
-    resistance_moves: bool,
     /// The bank is learning its baseline (set by the bank): the noise is
     /// measured whatever the flags say.
     pub commissioning: bool,
@@ -229,6 +225,11 @@ pub(crate) struct Evidence {
     standard_error: PerKind,
     /// ω̃ fused with SO2's g ω̃ (level, slope, standard error).
     fused_speed: [f64; 3],
+    /// A tracked slope moves the sizes with time (set with the outputs).
+    extrapolating: bool,
+    /// [`Self::resistance_rate`], kept at each close and rest (the step
+    /// reads it at every sample).
+    resistance_rate_per_s: f64,
     /// Whether each model's innovation was counted over most of the last block.
     fresh: [bool; MODELS],
     /// The largest |block mean| of the residuals in the last block, in σ.
@@ -274,10 +275,7 @@ impl Evidence {
     /// of `discrete`).
     #[inline]
     pub fn resistance_rate(&self) -> f64 {
-        if !self.resistance_moves {
-            return 0.0;
-        }
-        self.tracked().slope[FaultKind::Resistance.column()]
+        self.resistance_rate_per_s
     }
 
     /// The last closed block's means for the commissioning learner.
@@ -372,13 +370,13 @@ impl Evidence {
     /// otherwise it gives the same sizes until the next revision.
     #[inline]
     pub fn extrapolates(&self) -> bool {
-        // At rest no slope is tracked.
-        self.episode.as_ref().is_some_and(|e| e.slope != [0.0; 3]) || self.fused_speed[1] != 0.0
+        self.extrapolating
     }
 
     /// Stops the trackers while the thruster is quiet.
     fn rest_trackers(&mut self) {
         self.episode = None;
+        self.resistance_rate_per_s = 0.0;
         self.sizes = SizeEvidence::default();
     }
 
@@ -521,7 +519,13 @@ impl Evidence {
             Some(kind) => kind == FaultKind::Resistance,
             None => self.sizes.credible[resistance],
         };
-        self.resistance_moves = candidate && self.tracked().trackers[resistance].started();
+        let tracked = self.tracked();
+        let moves = candidate && tracked.trackers[resistance].started();
+        self.resistance_rate_per_s = if moves {
+            tracked.slope[resistance]
+        } else {
+            0.0
+        };
         self.publish();
     }
 

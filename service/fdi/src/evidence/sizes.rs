@@ -142,6 +142,7 @@ impl Evidence {
                 ];
             }
         }
+        self.extrapolating = slope != [0.0; 3] || self.fused_speed[1] != 0.0;
     }
 
     /// −J*D_s − C*(Ψ(y₁) − Ψ(y₁ − ω̃))/ω̃ of every model at the block's
