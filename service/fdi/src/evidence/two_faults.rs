@@ -64,13 +64,7 @@ impl Evidence {
                     slope: self.residual_innovations(d, &slope, false).0,
                     variance,
                 };
-                let blocks = self.blocks;
-                let snapshots = &mut self.tracked_mut().snapshots;
-                if snapshots[0].kind != Some(kind) {
-                    *snapshots = [now; 2];
-                } else if blocks % 8 == 0 {
-                    *snapshots = [now, snapshots[0]];
-                }
+                self.keep_snapshot(now);
             }
         }
         let pair_significant = FaultKind::ALL.map(|excluded| {
@@ -94,6 +88,18 @@ impl Evidence {
             pair_significant,
             several: !explains && extra_torque && q_large[0] && q_large[1],
         };
+    }
+
+    /// Keeps `now` as the recent snapshot of its kind: both, when the last
+    /// ones were of another kind; every 8 blocks the recent one ages.
+    fn keep_snapshot(&mut self, now: Snapshot) {
+        let blocks = self.blocks;
+        let snapshots = &mut self.tracked_mut().snapshots;
+        if snapshots[0].kind != now.kind {
+            *snapshots = [now; 2];
+        } else if blocks % 8 == 0 {
+            *snapshots = [now, snapshots[0]];
+        }
     }
 
     /// The kinds other than the isolated `kind` whose signature explains the
