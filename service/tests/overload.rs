@@ -91,8 +91,49 @@ async fn overload_drops_and_counts_stays_bounded_and_responsive_and_recovers() {
     }
 }
 
+/// The service and the two client sessions of one case, with a publisher
+/// per stream, every bank built.
+///
+/// Fields drop in order: the sessions before the service, the service
+/// before its directory.
+struct Rig {
+    publishers: Vec<zenoh::pubsub::Publisher<'static>>,
+    streams: Vec<Stream>,
+    consumer: zenoh::Session,
+    /// The publishers' session.
+    _publisher: zenoh::Session,
+    metrics_addr: String,
+    pid: u32,
+    _service: Process,
+    _dir: tempfile::TempDir,
+}
+
+/// What the flood showed, and where the counters stood once it drained.
+struct Flood {
+    /// Status query latencies and how many statuses each answered.
+    latencies: Vec<(Duration, usize)>,
+    /// The service's RSS at each query, bytes.
+    rss: Vec<u64>,
+    rss_base: u64,
+    /// Batches sent in the flood, and the rates offered and processed.
+    overload_sent: u64,
+    offered: f64,
+    processed: f64,
+    /// Batches dropped (`queue_full`) and samples accepted once drained.
+    dropped: f64,
+    accepted: f64,
+}
+
 /// The whole case, the service at `realtime_priority`.
 async fn overload(realtime_priority: u8) {
+    let mut rig = rig(realtime_priority).await;
+    let flood = flood(&mut rig).await;
+    check_flood(&rig, &flood, realtime_priority);
+    recover(&mut rig, &flood).await;
+}
+
+/// The service (one worker, 256-batch queue) with every stream's bank built.
+async fn rig(realtime_priority: u8) -> Rig {
     let dir = tempfile::tempdir().expect("dir");
     let endpoint = loopback::endpoint().expect("endpoint");
     let (config, metrics_addr) = metrics_service_config(
@@ -140,12 +181,24 @@ async fn overload(realtime_priority: u8) {
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let rss_base = rss_bytes(pid);
+    Rig {
+        publishers,
+        streams,
+        consumer,
+        _publisher: publisher,
+        metrics_addr,
+        pid,
+        _service: service,
+        _dir: dir,
+    }
+}
 
-    // Overload: as fast as the publisher can put, for 4 s, while a consumer
-    // queries every status every 100 ms and the service's RSS is sampled.
-    let probe = consumer.clone();
-    let probe_metrics = metrics_addr.clone();
+/// Overload: as fast as the publisher can put, for 4 s, while a consumer
+/// queries every status every 100 ms and the service's RSS is sampled;
+/// then until the queue has drained.
+async fn flood(rig: &mut Rig) -> Flood {
+    let rss_base = rss_bytes(rig.pid);
+    let (probe, probe_metrics, pid) = (rig.consumer.clone(), rig.metrics_addr.clone(), rig.pid);
     let probing = tokio::spawn(async move {
         let mut latencies = Vec::new();
         let mut rss = Vec::new();
@@ -161,16 +214,17 @@ async fn overload(realtime_priority: u8) {
         }
         (latencies, rss, depths)
     });
+    let metrics_addr = &rig.metrics_addr;
     let started = Instant::now();
-    let accepted_before = metric(&metrics_addr, "fleetdiag_samples_accepted_total");
+    let accepted_before = metric(metrics_addr, "fleetdiag_samples_accepted_total");
     while started.elapsed() < Duration::from_secs(4) {
-        for (s, p) in streams.iter_mut().zip(&publishers) {
+        for (s, p) in rig.streams.iter_mut().zip(&rig.publishers) {
             p.put(s.next_payload()).await.expect("put");
         }
     }
     let offered_s = started.elapsed().as_secs_f64();
     let accepted_during =
-        metric(&metrics_addr, "fleetdiag_samples_accepted_total") - accepted_before;
+        metric(metrics_addr, "fleetdiag_samples_accepted_total") - accepted_before;
     let (latencies, rss, depths) = probing.await.expect("probe");
     // The queue-depth gauge shows the backlog (it once read 0 throughout).
     let deepest = depths.iter().copied().fold(0.0, f64::max);
@@ -178,25 +232,44 @@ async fn overload(realtime_priority: u8) {
         deepest >= 128.0,
         "queue depth during the flood peaked at {deepest} of 256: {depths:?}"
     );
-    let overload_sent: u64 = streams.iter().map(|s| s.sent - 1).sum();
-    let offered = overload_sent as f64 * BATCH as f64 / offered_s;
-    let processed = accepted_during / offered_s;
+    let overload_sent: u64 = rig.streams.iter().map(|s| s.sent - 1).sum();
 
     // Let the queue drain.
-    let mut last = -1.0;
+    let mut accepted = -1.0;
     loop {
         tokio::time::sleep(Duration::from_millis(300)).await;
-        let now = metric(&metrics_addr, "fleetdiag_samples_accepted_total");
-        if now == last {
+        let now = metric(metrics_addr, "fleetdiag_samples_accepted_total");
+        if now == accepted {
             break;
         }
-        last = now;
+        accepted = now;
     }
-    let dropped = metric(
-        &metrics_addr,
-        "fleetdiag_input_rejected_total{reason=\"queue_full\"}",
-    );
-    let batches = metric(&metrics_addr, "fleetdiag_batches_total");
+    Flood {
+        latencies,
+        rss,
+        rss_base,
+        overload_sent,
+        offered: overload_sent as f64 * BATCH as f64 / offered_s,
+        processed: accepted_during / offered_s,
+        dropped: metric(
+            metrics_addr,
+            "fleetdiag_input_rejected_total{reason=\"queue_full\"}",
+        ),
+        accepted,
+    }
+}
+
+/// Every batch of the flood processed or dropped and counted, status
+/// queries answered promptly throughout, memory bounded.
+fn check_flood(rig: &Rig, flood: &Flood, realtime_priority: u8) {
+    let Flood {
+        latencies,
+        rss,
+        rss_base,
+        dropped,
+        ..
+    } = flood;
+    let batches = metric(&rig.metrics_addr, "fleetdiag_batches_total");
     let rss_max = rss.iter().copied().max().unwrap_or(0);
     let rss_mid = rss.get(rss.len() / 4).copied().unwrap_or(0);
     let rss_end = rss.last().copied().unwrap_or(0);
@@ -204,25 +277,25 @@ async fn overload(realtime_priority: u8) {
     println!(
         "overload (realtime_priority = {realtime_priority}): offered {:.2} M samples/s, processed {:.2} M/s ({:.1}× overload); {} of {} batches dropped (queue_full); \
          status queries: {} answered, worst {:.1} ms; RSS base {:.1} MB, max {:.1} MB, at 1 s {:.1} MB, at 4 s {:.1} MB",
-        offered / 1e6,
-        processed / 1e6,
-        offered / processed,
+        flood.offered / 1e6,
+        flood.processed / 1e6,
+        flood.offered / flood.processed,
         dropped,
-        overload_sent,
+        flood.overload_sent,
         latencies.len(),
         worst.as_secs_f64() * 1e3,
-        rss_base as f64 / 1e6,
+        *rss_base as f64 / 1e6,
         rss_max as f64 / 1e6,
         rss_mid as f64 / 1e6,
         rss_end as f64 / 1e6,
     );
     // An overload happened: the queues overflowed (`dropped > 0`, below) and
-    // backed up (`deepest`, above). How many times the capacity was offered
-    // depends on the machine: printed here, measured by the bench.
+    // backed up (`deepest`, in `flood`). How many times the capacity was
+    // offered depends on the machine: printed here, measured by the bench.
     // Every batch sent was processed or dropped and counted: nothing vanished.
-    let sent_total: u64 = streams.iter().map(|s| s.sent).sum();
+    let sent_total: u64 = rig.streams.iter().map(|s| s.sent).sum();
     assert_eq!(batches + dropped, sent_total as f64);
-    assert!(dropped > 0.0);
+    assert!(*dropped > 0.0);
     // Responsive: every query answered with every thruster, promptly.
     assert!(latencies.iter().all(|(_, n)| *n == THRUSTERS));
     assert!(
@@ -238,43 +311,21 @@ async fn overload(realtime_priority: u8) {
         rss_end < rss_mid + 8_000_000,
         "RSS grew {rss_mid} → {rss_end}"
     );
+}
 
-    // Recovery: normal load (1 kHz per thruster, paced), a torque fault on
-    // t000 from 0.5 s; sample times continue after a 1 s pause, sequence
-    // numbers continue.
-    let mut runs = Vec::new();
-    for (i, s) in streams.iter().enumerate() {
-        let faults = if i == 0 {
-            vec![FaultSpec::step(FaultKind::Torque, 0.05, 0.5, None)]
-        } else {
-            vec![]
-        };
-        let mut run = ThrusterRun::paper(faults, 1000.0);
-        run.input_v = Signal::constant(INPUT_V);
-        run.duration_s = 2.0;
-        run.epoch_ns = s.t_ns + 1_000_000_000;
-        let mut records = Vec::new();
-        run.simulate(|r| records.push(*r));
-        runs.push(records);
-    }
-    let (_ev, events) = {
-        let out = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let o = out.clone();
-        let sub = consumer
-            .declare_subscriber(keys::ALL_EVENTS)
-            .callback(move |s| {
-                if let Ok(e) = codec::decode_event(&s.payload().to_bytes()) {
-                    o.lock().unwrap_or_else(|p| p.into_inner()).push(e);
-                }
-            })
-            .await
-            .expect("subscribe");
-        (sub, out)
-    };
+/// Recovery: normal load (1 kHz per thruster, paced), a torque fault on
+/// t000 from 0.5 s; sample times continue after a 1 s pause, sequence
+/// numbers continue. Nothing is dropped, every sample is accounted for,
+/// and the fault is diagnosed as usual.
+async fn recover(rig: &mut Rig, flood: &Flood) {
+    let runs = recovery_runs(&rig.streams);
+    let consumer = &rig.consumer;
+    let metrics_addr = &rig.metrics_addr;
+    let (_ev, events) = collect_events(consumer).await;
     let recovery_started = Instant::now();
     let mut recovery_samples = 0u64;
     for (k, round) in (0..runs[0].len()).step_by(100).enumerate() {
-        for ((s, p), records) in streams.iter_mut().zip(&publishers).zip(&runs) {
+        for ((s, p), records) in rig.streams.iter_mut().zip(&rig.publishers).zip(&runs) {
             let chunk = &records[round..(round + 100).min(records.len())];
             let b = batch(&s.id, s.sequence, chunk);
             s.sequence += 1;
@@ -285,9 +336,9 @@ async fn overload(realtime_priority: u8) {
         let due = recovery_started + Duration::from_millis(100 * (k as u64 + 1));
         tokio::time::sleep_until(due.into()).await;
     }
-    let expected_total = last + recovery_samples as f64;
+    let expected_total = flood.accepted + recovery_samples as f64;
     let deadline = Instant::now() + Duration::from_secs(20);
-    while metric(&metrics_addr, "fleetdiag_samples_accepted_total") < expected_total {
+    while metric(metrics_addr, "fleetdiag_samples_accepted_total") < expected_total {
         assert!(
             Instant::now() < deadline,
             "recovery samples not all accepted"
@@ -297,16 +348,17 @@ async fn overload(realtime_priority: u8) {
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert_eq!(
         metric(
-            &metrics_addr,
+            metrics_addr,
             "fleetdiag_input_rejected_total{reason=\"queue_full\"}"
         ),
-        dropped,
+        flood.dropped,
         "nothing dropped at normal load"
     );
     // Per thruster: accepted + batches counted lost = all that was sent.
-    let all = statuses(&consumer).await;
+    let all = statuses(consumer).await;
     for s in &all {
-        let st = streams
+        let st = rig
+            .streams
             .iter()
             .find(|x| x.id.thruster == s.thruster_id)
             .expect("known");
@@ -332,4 +384,49 @@ async fn overload(realtime_priority: u8) {
         all.iter()
             .all(|s| s.thruster_id == "t000" || s.events_published == 0)
     );
+}
+
+/// Every fault event published from now on, as it arrives.
+async fn collect_events(
+    consumer: &zenoh::Session,
+) -> (
+    zenoh::pubsub::Subscriber<()>,
+    std::sync::Arc<std::sync::Mutex<Vec<v1::FaultEvent>>>,
+) {
+    let out = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let o = out.clone();
+    let sub = consumer
+        .declare_subscriber(keys::ALL_EVENTS)
+        .callback(move |s| {
+            if let Ok(e) = codec::decode_event(&s.payload().to_bytes()) {
+                o.lock().unwrap_or_else(|p| p.into_inner()).push(e);
+            }
+        })
+        .await
+        .expect("subscribe");
+    (sub, out)
+}
+
+/// Each stream's recovery samples: 2 s of the paper's plant at 1 kHz under
+/// a constant input, a 0.05 N·m torque on t000 from 0.5 s, 1 s after the
+/// flood's last sample.
+fn recovery_runs(streams: &[Stream]) -> Vec<Vec<fleetdiag_sim::scenario::Record>> {
+    streams
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let faults = if i == 0 {
+                vec![FaultSpec::step(FaultKind::Torque, 0.05, 0.5, None)]
+            } else {
+                vec![]
+            };
+            let mut run = ThrusterRun::paper(faults, 1000.0);
+            run.input_v = Signal::constant(INPUT_V);
+            run.duration_s = 2.0;
+            run.epoch_ns = s.t_ns + 1_000_000_000;
+            let mut records = Vec::new();
+            run.simulate(|r| records.push(*r));
+            records
+        })
+        .collect()
 }
