@@ -196,28 +196,7 @@ async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
     )
     .await
     .expect("every vehicle owned by exactly one of three");
-    let bytes = |m: &[&Member]| m.iter().map(|m| m.received_bytes()).collect::<Vec<f64>>();
-    let first = bytes(&[&a, &b, &c]);
-    tokio::time::sleep(Duration::from_secs(3)).await;
-    let share: Vec<f64> = bytes(&[&a, &b, &c])
-        .iter()
-        .zip(&first)
-        .map(|(now, then)| now - then)
-        .collect();
-    let total: f64 = share.iter().sum();
-    eprintln!(
-        "three members: vehicles owned {:?}, measurement bytes received {share:?}",
-        ["svc-a", "svc-b", "svc-c"].map(|m| count_owned(&three, m))
-    );
-    assert!(total > 0.0, "no measurement bytes received: {share:?}");
-    for (m, s) in ["svc-a", "svc-b", "svc-c"].iter().zip(&share) {
-        let fraction = s / total;
-        assert!(
-            (0.25..=0.4167).contains(&fraction),
-            "{m} received {fraction:.3} of the bytes ({share:?}); owns {}",
-            count_owned(&three, m)
-        );
-    }
+    assert_even_shares([&a, &b, &c], &three).await;
 
     // Faults active: kill -9 one member.
     poll_until_async(Duration::from_secs(30), || async {
@@ -227,38 +206,7 @@ async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
     })
     .await
     .expect("active faults listed before the kill");
-    let b_vehicles: Vec<String> = three
-        .iter()
-        .filter(|(_, o)| *o == "svc-b")
-        .map(|(v, _)| v.clone())
-        .collect();
-    assert!(!b_vehicles.is_empty());
-    let killed_at = Instant::now();
-    b.kill();
-    let after_kill = owners(
-        &consumer,
-        &fleet,
-        &["svc-a", "svc-c"],
-        Duration::from_secs(10),
-    )
-    .await
-    .expect("the killed member's vehicles taken over");
-    let taken_over_s = killed_at.elapsed().as_secs_f64();
-    let listed = poll_until_async(Duration::from_secs(10), || async {
-        active_faults_listed(&fleet, &statuses(&consumer).await, sim_s(), 1.5).ok()
-    })
-    .await;
-    let relisted_s = killed_at.elapsed().as_secs_f64();
-    assert!(listed.is_some(), "active faults not listed after the kill");
-    eprintln!(
-        "kill -9: vehicles taken over after {taken_over_s:.2} s, active faults listed after {relisted_s:.2} s"
-    );
-    assert!(taken_over_s <= 5.0, "takeover took {taken_over_s:.2} s");
-    assert!(
-        relisted_s <= 5.0,
-        "active faults re-listed after {relisted_s:.2} s"
-    );
-    assert!(b_vehicles.iter().all(|v| after_kill[v] != "svc-b"));
+    kill_and_take_over(&consumer, &fleet, &mut b, &three, started).await;
 
     // Restarted on its store: it takes its share back by handovers.
     b.start();
@@ -277,55 +225,10 @@ async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
     );
 
     // A fourth joins: only vehicles moving to it, and few others, move.
-    d.start();
-    wait_members(&consumer, &["svc-a", "svc-b", "svc-c", "svc-d"]).await;
-    let four = owners(
-        &consumer,
-        &fleet,
-        &["svc-a", "svc-b", "svc-c", "svc-d"],
-        Duration::from_secs(15),
-    )
-    .await
-    .expect("every vehicle owned by one of four");
-    let to_d = count_owned(&four, "svc-d");
-    let moved_on_join = moved(&three, &four);
-    eprintln!(
-        "join: {} vehicles moved, {to_d} of them to the new member",
-        moved_on_join.len()
-    );
-    assert!((7..=8).contains(&to_d), "svc-d owns {to_d} of 30");
-    assert!(
-        moved_on_join.len() <= to_d + to_d / 2 + 1,
-        "{} vehicles moved for {to_d} to the new member",
-        moved_on_join.len()
-    );
-    active_faults_listed(&fleet, &statuses(&consumer).await, sim_s(), 1.5)
-        .expect("listed after the join");
+    let four = join_fourth(&consumer, &fleet, &mut d, &three, started).await;
 
     // One stops gracefully.
-    a.terminate();
-    wait_members(&consumer, &["svc-b", "svc-c", "svc-d"]).await;
-    let after_stop = owners(
-        &consumer,
-        &fleet,
-        &["svc-b", "svc-c", "svc-d"],
-        Duration::from_secs(15),
-    )
-    .await
-    .expect("every vehicle owned by one of three after the stop");
-    let moved_on_stop = moved(&four, &after_stop);
-    let a_had = count_owned(&four, "svc-a");
-    eprintln!(
-        "stop: {} vehicles moved, {a_had} of them the stopped member's",
-        moved_on_stop.len()
-    );
-    assert!(
-        moved_on_stop.len() <= a_had + a_had / 2 + 1,
-        "{} vehicles moved for the {a_had} of the stopped member",
-        moved_on_stop.len()
-    );
-    active_faults_listed(&fleet, &statuses(&consumer).await, sim_s(), 1.5)
-        .expect("listed after the stop");
+    stop_one(&consumer, &fleet, &mut a, &four, started).await;
 
     // The run ends: its gateway's presence goes, the statuses say offline.
     let report = tokio::time::timeout(Duration::from_secs(120), sim)
@@ -348,6 +251,158 @@ async fn a_group_shares_the_fleet_and_survives_kill_restart_join_and_stop() {
     c.kill();
     b.kill();
     d.kill();
+}
+
+/// The three members' shares of the measurement bytes over 3 s are even
+/// (each 25–42%).
+async fn assert_even_shares(members: [&Member; 3], three: &BTreeMap<String, String>) {
+    let bytes = || members.map(|m| m.received_bytes());
+    let first = bytes();
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let share: Vec<f64> = bytes()
+        .iter()
+        .zip(&first)
+        .map(|(now, then)| now - then)
+        .collect();
+    let total: f64 = share.iter().sum();
+    eprintln!(
+        "three members: vehicles owned {:?}, measurement bytes received {share:?}",
+        members.map(|m| count_owned(three, m.name))
+    );
+    assert!(total > 0.0, "no measurement bytes received: {share:?}");
+    for (m, s) in members.iter().zip(&share) {
+        let fraction = s / total;
+        assert!(
+            (0.25..=0.4167).contains(&fraction),
+            "{} received {fraction:.3} of the bytes ({share:?}); owns {}",
+            m.name,
+            count_owned(three, m.name)
+        );
+    }
+}
+
+/// kill -9 of `b` while faults are active: the others take its vehicles
+/// over and list the active faults again within 5 s.
+async fn kill_and_take_over(
+    consumer: &zenoh::Session,
+    fleet: &[SimThruster],
+    b: &mut Member,
+    three: &BTreeMap<String, String>,
+    started: Instant,
+) {
+    let sim_s = || started.elapsed().as_secs_f64();
+    let b_vehicles: Vec<String> = three
+        .iter()
+        .filter(|(_, o)| *o == "svc-b")
+        .map(|(v, _)| v.clone())
+        .collect();
+    assert!(!b_vehicles.is_empty());
+    let killed_at = Instant::now();
+    b.kill();
+    let after_kill = owners(
+        consumer,
+        fleet,
+        &["svc-a", "svc-c"],
+        Duration::from_secs(10),
+    )
+    .await
+    .expect("the killed member's vehicles taken over");
+    let taken_over_s = killed_at.elapsed().as_secs_f64();
+    let listed = poll_until_async(Duration::from_secs(10), || async {
+        active_faults_listed(fleet, &statuses(consumer).await, sim_s(), 1.5).ok()
+    })
+    .await;
+    let relisted_s = killed_at.elapsed().as_secs_f64();
+    assert!(listed.is_some(), "active faults not listed after the kill");
+    eprintln!(
+        "kill -9: vehicles taken over after {taken_over_s:.2} s, active faults listed after {relisted_s:.2} s"
+    );
+    assert!(taken_over_s <= 5.0, "takeover took {taken_over_s:.2} s");
+    assert!(
+        relisted_s <= 5.0,
+        "active faults re-listed after {relisted_s:.2} s"
+    );
+    assert!(b_vehicles.iter().all(|v| after_kill[v] != "svc-b"));
+}
+
+/// A fourth member, `d`, joins: it takes 7–8 of the 30 vehicles, and few
+/// others move. Returns the owners after the join.
+async fn join_fourth(
+    consumer: &zenoh::Session,
+    fleet: &[SimThruster],
+    d: &mut Member,
+    three: &BTreeMap<String, String>,
+    started: Instant,
+) -> BTreeMap<String, String> {
+    d.start();
+    wait_members(consumer, &["svc-a", "svc-b", "svc-c", "svc-d"]).await;
+    let four = owners(
+        consumer,
+        fleet,
+        &["svc-a", "svc-b", "svc-c", "svc-d"],
+        Duration::from_secs(15),
+    )
+    .await
+    .expect("every vehicle owned by one of four");
+    let to_d = count_owned(&four, "svc-d");
+    let moved_on_join = moved(three, &four);
+    eprintln!(
+        "join: {} vehicles moved, {to_d} of them to the new member",
+        moved_on_join.len()
+    );
+    assert!((7..=8).contains(&to_d), "svc-d owns {to_d} of 30");
+    assert!(
+        moved_on_join.len() <= to_d + to_d / 2 + 1,
+        "{} vehicles moved for {to_d} to the new member",
+        moved_on_join.len()
+    );
+    active_faults_listed(
+        fleet,
+        &statuses(consumer).await,
+        started.elapsed().as_secs_f64(),
+        1.5,
+    )
+    .expect("listed after the join");
+
+    four
+}
+
+/// `a` stops gracefully: only about its own vehicles move.
+async fn stop_one(
+    consumer: &zenoh::Session,
+    fleet: &[SimThruster],
+    a: &mut Member,
+    four: &BTreeMap<String, String>,
+    started: Instant,
+) {
+    a.terminate();
+    wait_members(consumer, &["svc-b", "svc-c", "svc-d"]).await;
+    let after_stop = owners(
+        consumer,
+        fleet,
+        &["svc-b", "svc-c", "svc-d"],
+        Duration::from_secs(15),
+    )
+    .await
+    .expect("every vehicle owned by one of three after the stop");
+    let moved_on_stop = moved(four, &after_stop);
+    let a_had = count_owned(four, "svc-a");
+    eprintln!(
+        "stop: {} vehicles moved, {a_had} of them the stopped member's",
+        moved_on_stop.len()
+    );
+    assert!(
+        moved_on_stop.len() <= a_had + a_had / 2 + 1,
+        "{} vehicles moved for the {a_had} of the stopped member",
+        moved_on_stop.len()
+    );
+    active_faults_listed(
+        fleet,
+        &statuses(consumer).await,
+        started.elapsed().as_secs_f64(),
+        1.5,
+    )
+    .expect("listed after the stop");
 }
 
 /// Two members on two routers, the vehicles' gateway and the consumer on
