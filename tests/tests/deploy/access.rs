@@ -31,68 +31,10 @@ async fn access_control_holds(quic: bool) {
 
     // 2. auv-2's credentials cannot speak for auv-1; its own stream passes.
     let auv2 = d.client("vehicle-auv-2-client.json5").await;
-    let forged_data = vehicle_run("auv-1", "t9", Some(FaultKind::Resistance));
-    let control = vehicle_run("auv-2", "t0", None);
-    publish_fleet(&auv2, std::slice::from_ref(&forged_data), 100, Some(30.0))
-        .await
-        .expect("published");
-    let control_sent = publish_fleet(&auv2, std::slice::from_ref(&control), 100, Some(30.0))
-        .await
-        .expect("published");
-    let st = wait_status(&consumer, &control.id, control_sent.samples).await;
-    assert_eq!(
-        st.first().map(|s| s.samples_accepted),
-        Some(control_sent.samples),
-        "auv-2's own data"
-    );
-    let forged_status = fleetdiag::watch::query_status(&consumer, &forged_data.id.status_key())
-        .await
-        .expect("query");
-    assert!(
-        forged_status.is_empty(),
-        "the service saw auv-1/t9 samples sent with auv-2's credentials"
-    );
+    credentials_cannot_speak_for_another_vehicle(&auv2, &consumer).await;
 
-    // 3. Nobody but the service writes diag/**.
-    let forged_event = v1::FaultEvent {
-        vehicle_id: "auv-1".into(),
-        thruster_id: "t0".into(),
-        to_state: v1::DiagnosisState::Isolated as i32,
-        kind: v1::FaultKind::SpeedSensor as i32,
-        instance_id: "forged".into(),
-        ..Default::default()
-    };
-    let key = ThrusterId::new("auv-1", "t0").expect("id").events_key();
-    for session in [&consumer, &auv1] {
-        session
-            .put(key.clone(), codec::encode(&forged_event))
-            .await
-            .expect("put is accepted locally");
-    }
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let seen = snapshot(&events);
-    assert!(
-        !seen.iter().any(|e| e.instance_id == "forged"),
-        "a forged event got through"
-    );
-    let isolated: Vec<&v1::FaultEvent> = seen
-        .iter()
-        .filter(|e| {
-            e.to_state == v1::DiagnosisState::Isolated as i32
-                && e.thruster_id == "t0"
-                && e.vehicle_id == "auv-1"
-        })
-        .collect();
-    assert_eq!(isolated.len(), 1, "{seen:?}");
-    assert_eq!(isolated[0].kind, v1::FaultKind::Torque as i32);
-    assert_eq!(isolated[0].instance_id, "shore-1");
-    // The consumer role may read the event log (history) through the ACL,
-    // and the durable store at the shipped path (under the state directory) has it.
-    let log = fleetdiag::watch::query_history(&consumer, &own.id.history_key())
-        .await
-        .expect("history through the router");
-    assert!(log.contains(isolated[0]), "{log:?}");
-    assert!(d.path("state/events.redb").exists());
+    // 3. Nobody but the service writes diag/**; the log has the real event.
+    only_the_service_writes_diag(&d, [&consumer, &auv1], &events, &own).await;
 
     // 4. Only an operator re-commissions: the consumer's query is refused by
     // the router (no reply), the operator's is answered.
@@ -112,7 +54,95 @@ async fn access_control_holds(quic: bool) {
         .expect("the operator's query is answered");
     assert_eq!(restarted.state, v1::BaselineState::Commissioning as i32);
 
-    // 5. A wrong password is refused at connect.
+    // 5. A wrong password is refused at connect; 6. over QUIC, a
+    // certificate from another CA.
+    strangers_are_refused(&d, quic).await;
+
+    stop_all(service, [consumer, watcher, auv1, auv2, operator, router]).await;
+}
+
+/// auv-2's credentials: auv-1's key expressions are refused by the router
+/// (the service never sees the samples), auv-2's own stream passes.
+async fn credentials_cannot_speak_for_another_vehicle(
+    auv2: &zenoh::Session,
+    consumer: &zenoh::Session,
+) {
+    let forged_data = vehicle_run("auv-1", "t9", Some(FaultKind::Resistance));
+    let control = vehicle_run("auv-2", "t0", None);
+    publish_fleet(auv2, std::slice::from_ref(&forged_data), 100, Some(30.0))
+        .await
+        .expect("published");
+    let control_sent = publish_fleet(auv2, std::slice::from_ref(&control), 100, Some(30.0))
+        .await
+        .expect("published");
+    let st = wait_status(consumer, &control.id, control_sent.samples).await;
+    assert_eq!(
+        st.first().map(|s| s.samples_accepted),
+        Some(control_sent.samples),
+        "auv-2's own data"
+    );
+    let forged_status = fleetdiag::watch::query_status(consumer, &forged_data.id.status_key())
+        .await
+        .expect("query");
+    assert!(
+        forged_status.is_empty(),
+        "the service saw auv-1/t9 samples sent with auv-2's credentials"
+    );
+}
+
+/// Events put on `diag/**` by `sessions` (a consumer's first, a
+/// vehicle's) never reach a subscriber: only the service's event for
+/// `own`'s torque is seen, and the consumer reads it from the log.
+async fn only_the_service_writes_diag(
+    d: &Deploy,
+    sessions: [&zenoh::Session; 2],
+    events: &fleetdiag_testkit::Collected<v1::FaultEvent>,
+    own: &SimThruster,
+) {
+    let forged_event = v1::FaultEvent {
+        vehicle_id: "auv-1".into(),
+        thruster_id: "t0".into(),
+        to_state: v1::DiagnosisState::Isolated as i32,
+        kind: v1::FaultKind::SpeedSensor as i32,
+        instance_id: "forged".into(),
+        ..Default::default()
+    };
+    let key = ThrusterId::new("auv-1", "t0").expect("id").events_key();
+    for session in sessions {
+        session
+            .put(key.clone(), codec::encode(&forged_event))
+            .await
+            .expect("put is accepted locally");
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let seen = snapshot(events);
+    assert!(
+        !seen.iter().any(|e| e.instance_id == "forged"),
+        "a forged event got through"
+    );
+    let isolated: Vec<&v1::FaultEvent> = seen
+        .iter()
+        .filter(|e| {
+            e.to_state == v1::DiagnosisState::Isolated as i32
+                && e.thruster_id == "t0"
+                && e.vehicle_id == "auv-1"
+        })
+        .collect();
+    assert_eq!(isolated.len(), 1, "{seen:?}");
+    assert_eq!(isolated[0].kind, v1::FaultKind::Torque as i32);
+    assert_eq!(isolated[0].instance_id, "shore-1");
+    // The consumer role may read the event log (history) through the ACL,
+    // and the durable store at the shipped path (under the state directory) has it.
+    let log = fleetdiag::watch::query_history(sessions[0], &own.id.history_key())
+        .await
+        .expect("history through the router");
+    assert!(log.contains(isolated[0]), "{log:?}");
+    assert!(d.path("state/events.redb").exists());
+}
+
+/// A wrong password, and over QUIC a certificate from another CA, are
+/// refused at connect.
+async fn strangers_are_refused(d: &Deploy, quic: bool) {
     let mut wrong = d.client_config("vehicle-auv-1-client.json5");
     wrong
         .insert_json5("transport/auth/usrpwd/password", "\"not-the-password\"")
@@ -137,8 +167,6 @@ async fn access_control_holds(quic: bool) {
             "a certificate from another CA was accepted"
         );
     }
-
-    stop_all(service, [consumer, watcher, auv1, auv2, operator, router]).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
