@@ -116,30 +116,18 @@ fn finite_event(e: &v1::FaultEvent) -> bool {
     .all(|x| x.is_finite())
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn arbitrary_payloads_through_the_ingest_path() {
-    let mut runner = TestRunner::deterministic();
-    let strategy = payload();
-    let cases: Vec<(usize, Payload)> = (0..CASES)
-        .map(|_| strategy.new_tree(&mut runner).expect("case").current())
-        .collect();
-
-    let dir = tempfile::tempdir().expect("dir");
-    let service = Service::start(
-        dir.path(),
-        "[service]\ninstance_id = \"ingest-props\"\nworkers = 2\nqueue_capacity = 4096\n",
-    )
-    .await;
-    let consumer = service.peer().await;
-    let (_ev, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
-    let publisher = service.peer().await;
-    let ids: Vec<ThrusterId> = (0..THRUSTERS)
-        .map(|i| ThrusterId::new("auv-1", &format!("t{i}")).expect("id"))
-        .collect();
+/// Puts every case on its thruster's key, a batch renumbered and its
+/// sample times moved on from the thruster's clock; returns, per thruster,
+/// how many payloads were undecodable and the last sample time.
+async fn publish_cases(
+    publisher: &zenoh::Session,
+    ids: &[ThrusterId],
+    cases: &[(usize, Payload)],
+) -> ([u64; THRUSTERS], [i64; THRUSTERS]) {
     let mut undecodable = [0u64; THRUSTERS];
     let mut next_sequence = [0u64; THRUSTERS];
     let mut clock = [EPOCH_NS; THRUSTERS];
-    for (i, p) in &cases {
+    for (i, p) in cases {
         let bytes = match p {
             Payload::Bytes(b) => b.clone(),
             Payload::Batch((b, sequence)) => {
@@ -164,19 +152,16 @@ async fn arbitrary_payloads_through_the_ingest_path() {
             .expect("put");
     }
 
-    // Every thruster that got anything has a bank and a status that counts
-    // it, once the service has worked through the flood (two equal answers).
-    let mut statuses = Vec::new();
-    for _ in 0..100 {
-        tokio::time::sleep(Duration::from_millis(200)).await;
-        let now = fleetdiag::watch::query_status(&consumer, keys::ALL_STATUS)
-            .await
-            .expect("service still answers");
-        if now == statuses {
-            break;
-        }
-        statuses = now;
-    }
+    (undecodable, clock)
+}
+
+/// Each thruster's status counts exactly its undecodable payloads, and
+/// every rejection reason it gives is a documented one.
+fn assert_counted_by_documented_reasons(
+    statuses: &[v1::ThrusterStatus],
+    ids: &[ThrusterId],
+    undecodable: &[u64; THRUSTERS],
+) {
     for (i, id) in ids.iter().enumerate() {
         let s = statuses
             .iter()
@@ -207,6 +192,44 @@ async fn arbitrary_payloads_through_the_ingest_path() {
             );
         }
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn arbitrary_payloads_through_the_ingest_path() {
+    let mut runner = TestRunner::deterministic();
+    let strategy = payload();
+    let cases: Vec<(usize, Payload)> = (0..CASES)
+        .map(|_| strategy.new_tree(&mut runner).expect("case").current())
+        .collect();
+
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"ingest-props\"\nworkers = 2\nqueue_capacity = 4096\n",
+    )
+    .await;
+    let consumer = service.peer().await;
+    let (_ev, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
+    let publisher = service.peer().await;
+    let ids: Vec<ThrusterId> = (0..THRUSTERS)
+        .map(|i| ThrusterId::new("auv-1", &format!("t{i}")).expect("id"))
+        .collect();
+    let (undecodable, clock) = publish_cases(&publisher, &ids, &cases).await;
+
+    // Every thruster that got anything has a bank and a status that counts
+    // it, once the service has worked through the flood (two equal answers).
+    let mut statuses = Vec::new();
+    for _ in 0..100 {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let now = fleetdiag::watch::query_status(&consumer, keys::ALL_STATUS)
+            .await
+            .expect("service still answers");
+        if now == statuses {
+            break;
+        }
+        statuses = now;
+    }
+    assert_counted_by_documented_reasons(&statuses, &ids, &undecodable);
     let flood_events = snapshot(&events);
     assert!(flood_events.iter().all(finite_event), "{flood_events:?}");
 
