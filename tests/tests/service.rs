@@ -84,39 +84,10 @@ fn estimate_near(
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
-    let dir = tempfile::tempdir().expect("dir");
-    let service = Service::start(
-        dir.path(),
-        "[service]\ninstance_id = \"e2e-faults\"\nworkers = 2\n",
-    )
-    .await;
-    let consumer = service.peer().await;
-    let (_ev, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
-    let (_es, estimates) = collect(&consumer, keys::ALL_ESTIMATES, codec::decode_estimate).await;
-    let fleet = vec![
-        thruster("auv-1", "t0", vec![paper_fault(FaultKind::Torque)]),
-        thruster("auv-1", "t1", vec![paper_fault(FaultKind::Resistance)]),
-        thruster("auv-2", "t0", vec![paper_fault(FaultKind::SpeedSensor)]),
-        thruster("auv-2", "t1", vec![]),
-    ];
-    let sim = service.peer().await;
-    let report = tokio::time::timeout(TIMEOUT, publish_fleet(&sim, &fleet, 100, None))
-        .await
-        .expect("in time")
-        .expect("published");
-    assert_eq!(report.failed, 0);
-    let statuses = wait_accepted(&consumer, keys::ALL_STATUS, report.samples).await;
-    assert_eq!(
-        statuses.iter().map(|s| s.samples_accepted).sum::<u64>(),
-        report.samples,
-        "loss"
-    );
-    let events = wait_events(&events, &statuses).await;
-    let estimates = snapshot(&estimates);
-    // The resistance fault lasts to the end: its residual tests are flagged
-    // and not released; the healthy thruster's are below their thresholds.
+/// The resistance fault lasts to the end: its residual tests are flagged
+/// and not released; the healthy thruster's are below their thresholds,
+/// and its status gives the interval and the shaft's time constant.
+fn assert_test_levels_and_timing(statuses: &[v1::ThrusterStatus], fleet: &[SimThruster]) {
     let status_of = |id: &ThrusterId| {
         statuses
             .iter()
@@ -154,6 +125,76 @@ async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
         "{} against {tau}",
         quiet.shaft_time_constant_s
     );
+}
+
+/// `id`'s events: one isolation, as `kind`, none before the onset, numbered
+/// from 1 without a gap; its estimate near `at` s within 2% of `truth`.
+fn assert_isolated_once_and_sized(
+    events: &[v1::FaultEvent],
+    estimates: &[v1::EstimateUpdate],
+    id: &ThrusterId,
+    kind: FaultKind,
+    at: f64,
+    truth: f64,
+) {
+    let mine: Vec<&v1::FaultEvent> = events
+        .iter()
+        .filter(|e| e.vehicle_id == id.vehicle && e.thruster_id == id.thruster)
+        .collect();
+    let isolated: Vec<FaultKind> = mine
+        .iter()
+        .filter(|e| e.to_state == v1::DiagnosisState::Isolated as i32)
+        .filter_map(|e| kind_of(e))
+        .collect();
+    assert_eq!(isolated, vec![kind], "{id}: events {mine:?}");
+    let onset = paper_fault(kind).start_s;
+    assert!(
+        mine.iter().all(|e| t_s(e.detection_ns) >= onset),
+        "{id}: event before onset"
+    );
+    // Sequence numbers start at 1 and are gapless.
+    let seqs: Vec<u64> = mine.iter().map(|e| e.event_sequence).collect();
+    assert_eq!(seqs, (1..=seqs.len() as u64).collect::<Vec<_>>(), "{id}");
+    assert!(mine.iter().all(|e| e.instance_id == "e2e-faults"));
+    let est = estimate_near(estimates, id, kind, at);
+    assert!(
+        (est - truth).abs() <= 0.02 * truth,
+        "{id}: {kind:?} estimate {est} vs {truth}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"e2e-faults\"\nworkers = 2\n",
+    )
+    .await;
+    let consumer = service.peer().await;
+    let (_ev, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
+    let (_es, estimates) = collect(&consumer, keys::ALL_ESTIMATES, codec::decode_estimate).await;
+    let fleet = vec![
+        thruster("auv-1", "t0", vec![paper_fault(FaultKind::Torque)]),
+        thruster("auv-1", "t1", vec![paper_fault(FaultKind::Resistance)]),
+        thruster("auv-2", "t0", vec![paper_fault(FaultKind::SpeedSensor)]),
+        thruster("auv-2", "t1", vec![]),
+    ];
+    let sim = service.peer().await;
+    let report = tokio::time::timeout(TIMEOUT, publish_fleet(&sim, &fleet, 100, None))
+        .await
+        .expect("in time")
+        .expect("published");
+    assert_eq!(report.failed, 0);
+    let statuses = wait_accepted(&consumer, keys::ALL_STATUS, report.samples).await;
+    assert_eq!(
+        statuses.iter().map(|s| s.samples_accepted).sum::<u64>(),
+        report.samples,
+        "loss"
+    );
+    let events = wait_events(&events, &statuses).await;
+    let estimates = snapshot(&estimates);
+    assert_test_levels_and_timing(&statuses, &fleet);
 
     // (thruster, kind, time of a known truth value, the value).
     let checks = [
@@ -162,30 +203,7 @@ async fn each_fault_is_isolated_and_sized_and_a_healthy_thruster_is_silent() {
         (&fleet[2].id, FaultKind::SpeedSensor, 7.0, 0.2),
     ];
     for (id, kind, at, truth) in checks {
-        let mine: Vec<&v1::FaultEvent> = events
-            .iter()
-            .filter(|e| e.vehicle_id == id.vehicle && e.thruster_id == id.thruster)
-            .collect();
-        let isolated: Vec<FaultKind> = mine
-            .iter()
-            .filter(|e| e.to_state == v1::DiagnosisState::Isolated as i32)
-            .filter_map(|e| kind_of(e))
-            .collect();
-        assert_eq!(isolated, vec![kind], "{id}: events {mine:?}");
-        let onset = paper_fault(kind).start_s;
-        assert!(
-            mine.iter().all(|e| t_s(e.detection_ns) >= onset),
-            "{id}: event before onset"
-        );
-        // Sequence numbers start at 1 and are gapless.
-        let seqs: Vec<u64> = mine.iter().map(|e| e.event_sequence).collect();
-        assert_eq!(seqs, (1..=seqs.len() as u64).collect::<Vec<_>>(), "{id}");
-        assert!(mine.iter().all(|e| e.instance_id == "e2e-faults"));
-        let est = estimate_near(&estimates, id, kind, at);
-        assert!(
-            (est - truth).abs() <= 0.02 * truth,
-            "{id}: {kind:?} estimate {est} vs {truth}"
-        );
+        assert_isolated_once_and_sized(&events, &estimates, id, kind, at, truth);
     }
     // The speed-sensor step's size, once converged, is published once.
     let sensor = &fleet[2].id;
