@@ -37,21 +37,8 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
 
     let session = peer(&endpoint).await;
     visible(&session, "proc-1").await;
-    let mut watch_out = Vec::new();
-    let (_sub, finals) = {
-        let out = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let o = out.clone();
-        let sub = session
-            .declare_subscriber(keys::ALL_STATUS)
-            .callback(move |s| {
-                if let Ok(st) = codec::decode_status(&s.payload().to_bytes()) {
-                    o.lock().unwrap_or_else(|p| p.into_inner()).push(st);
-                }
-            })
-            .await
-            .expect("subscribe");
-        (sub, out)
-    };
+    let (_sub, finals) =
+        fleetdiag_testkit::collect(&session, keys::ALL_STATUS, codec::decode_status).await;
     let mut run = ThrusterRun::paper(vec![paper_fault(FaultKind::Torque)], 1000.0);
     run.duration_s = 6.0; // the torque fault (3–7 s) is still active at the end
     let th = SimThruster {
@@ -69,8 +56,31 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     );
 
     // A late consumer learns the active fault at once from `watch`.
+    assert_watch_lists_the_fault(&session).await;
+
+    assert_metrics_count(&metrics_addr, report.samples).await;
+
+    let (exit, stderr) = sigterm_and_wait(&mut child).await;
+    assert!(exit.success(), "exit {exit:?}: {stderr}");
+    assert!(stderr.contains("stopped"), "{stderr}");
+    let is_final =
+        |s: &fleetdiag::proto::v1::ThrusterStatus| s.stale && s.samples_accepted == report.samples;
+    let found = fleetdiag_testkit::poll_until(Duration::from_secs(10), || {
+        let finals = finals.lock().unwrap_or_else(|p| p.into_inner());
+        finals.iter().any(is_final).then_some(())
+    });
+    assert!(
+        found.is_some(),
+        "no final status: {:?}",
+        finals.lock().unwrap_or_else(|p| p.into_inner())
+    );
+}
+
+/// `watch` started after the fault lists it at once.
+async fn assert_watch_lists_the_fault(session: &zenoh::Session) {
+    let mut watch_out = Vec::new();
     let stop = tokio::time::sleep(Duration::from_millis(300));
-    fleetdiag::watch::watch(&session, keys::ALL_EVENTS, stop, &mut watch_out)
+    fleetdiag::watch::watch(session, keys::ALL_EVENTS, stop, &mut watch_out)
         .await
         .expect("watch");
     let watch_text = String::from_utf8(watch_out).expect("utf-8");
@@ -82,11 +92,16 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
         watch_text.contains("auv-9") && watch_text.contains("torque"),
         "{watch_text}"
     );
+}
 
-    let text = http_get(&metrics_addr, "/metrics");
+/// The Prometheus endpoint counts the samples and events, gives the batch
+/// latency, and declares the stream's key once its worker's streams have
+/// held still for a tick.
+async fn assert_metrics_count(metrics_addr: &str, samples: u64) {
+    let text = http_get(metrics_addr, "/metrics");
     assert_eq!(
         metric_in(&text, "fleetdiag_samples_accepted_total"),
-        report.samples as f64,
+        samples as f64,
         "{text}"
     );
     assert!(metric_in(&text, "fleetdiag_events_total") >= 2.0, "{text}");
@@ -97,13 +112,17 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     while declared != 1.0 && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(100)).await;
         declared = metric_in(
-            &http_get(&metrics_addr, "/metrics"),
+            &http_get(metrics_addr, "/metrics"),
             "fleetdiag_declared_streams",
         );
     }
     assert_eq!(declared, 1.0);
     assert!(text.contains("fleetdiag_batch_latency_seconds"), "{text}");
+}
 
+/// SIGTERM, then the exit status and stderr once the process has stopped
+/// (within 10 s).
+async fn sigterm_and_wait(child: &mut std::process::Child) -> (std::process::ExitStatus, String) {
     let status = Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status()
@@ -124,19 +143,7 @@ async fn run_serves_metrics_and_stops_cleanly_on_sigterm() {
     if let Some(mut e) = child.stderr.take() {
         let _ = e.read_to_string(&mut stderr);
     }
-    assert!(exit.success(), "exit {exit:?}: {stderr}");
-    assert!(stderr.contains("stopped"), "{stderr}");
-    let is_final =
-        |s: &fleetdiag::proto::v1::ThrusterStatus| s.stale && s.samples_accepted == report.samples;
-    let found = fleetdiag_testkit::poll_until(Duration::from_secs(10), || {
-        let finals = finals.lock().unwrap_or_else(|p| p.into_inner());
-        finals.iter().any(is_final).then_some(())
-    });
-    assert!(
-        found.is_some(),
-        "no final status: {:?}",
-        finals.lock().unwrap_or_else(|p| p.into_inner())
-    );
+    (exit, stderr)
 }
 
 /// The scheduling policy and real-time priority of every thread of `pid`,
