@@ -64,22 +64,18 @@ fn learned_rm(b: &v1::Baseline) -> &v1::LearnedParameter {
         .expect("rm is reported")
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_on_request() {
-    logs_from_env();
-    let dir = tempfile::tempdir().expect("dir");
-    let id = ThrusterId::new("auv-1", "t0").expect("id");
-    let plant_rm = fleetdiag_fdi::ThrusterParams::PAPER.rm * 1.05;
-
-    // 1. Commissioning on 14 s of data.
-    let service = Service::start(dir.path(), CONFIG).await;
+/// A fresh service commissions `id` on 14 s of data from a plant whose Rm
+/// is `plant_rm`: progress on the way, Rm learned within 1%, healthy after,
+/// and only the two commissioning events. Returns the learned Rm, Ω.
+async fn commission_on_fresh_data(dir: &std::path::Path, id: &ThrusterId, plant_rm: f64) -> f64 {
+    let service = Service::start(dir, CONFIG).await;
     let consumer = service.peer().await;
     let (_b, baselines) = collect(&consumer, keys::ALL_BASELINES, codec::decode_baseline).await;
     let (_e, events) = collect(&consumer, keys::ALL_EVENTS, codec::decode_event).await;
     let sim = service.peer().await;
     let report = tokio::time::timeout(
         TIMEOUT,
-        publish_fleet(&sim, &[off_datasheet(&id, 0.0, 14.0)], 100, None),
+        publish_fleet(&sim, &[off_datasheet(id, 0.0, 14.0)], 100, None),
     )
     .await
     .expect("in time")
@@ -124,6 +120,19 @@ async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_o
     drop(consumer);
     service.stop().await;
 
+    rm.learned
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_on_request() {
+    logs_from_env();
+    let dir = tempfile::tempdir().expect("dir");
+    let id = ThrusterId::new("auv-1", "t0").expect("id");
+    let plant_rm = fleetdiag_fdi::ThrusterParams::PAPER.rm * 1.05;
+
+    // 1. Commissioning on 14 s of data.
+    let learned_rm_ohm = commission_on_fresh_data(dir.path(), &id, plant_rm).await;
+
     // 2. A restart resumes on the stored baseline: no commissioning.
     let service = Service::start(dir.path(), CONFIG).await;
     let consumer = service.peer().await;
@@ -141,7 +150,7 @@ async fn a_thruster_is_commissioned_restored_from_the_store_and_recommissioned_o
     assert_eq!(status.state, v1::DiagnosisState::Healthy as i32);
     let restored = status.baseline.as_ref().expect("baseline");
     assert!(commissioned(restored), "{restored:?}");
-    assert_eq!(learned_rm(restored).learned, rm.learned);
+    assert_eq!(learned_rm(restored).learned, learned_rm_ohm);
     assert!(snapshot(&events).is_empty(), "{:?}", snapshot(&events));
 
     // 3. An operator's query starts commissioning over.
