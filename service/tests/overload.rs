@@ -321,7 +321,8 @@ async fn recover(rig: &mut Rig, flood: &Flood) {
     let runs = recovery_runs(&rig.streams);
     let consumer = &rig.consumer;
     let metrics_addr = &rig.metrics_addr;
-    let (_ev, events) = collect_events(consumer).await;
+    let (_ev, events) =
+        fleetdiag_testkit::collect(consumer, keys::ALL_EVENTS, codec::decode_event).await;
     let recovery_started = Instant::now();
     let mut recovery_samples = 0u64;
     for (k, round) in (0..runs[0].len()).step_by(100).enumerate() {
@@ -384,27 +385,6 @@ async fn recover(rig: &mut Rig, flood: &Flood) {
         all.iter()
             .all(|s| s.thruster_id == "t000" || s.events_published == 0)
     );
-}
-
-/// Every fault event published from now on, as it arrives.
-async fn collect_events(
-    consumer: &zenoh::Session,
-) -> (
-    zenoh::pubsub::Subscriber<()>,
-    std::sync::Arc<std::sync::Mutex<Vec<v1::FaultEvent>>>,
-) {
-    let out = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-    let o = out.clone();
-    let sub = consumer
-        .declare_subscriber(keys::ALL_EVENTS)
-        .callback(move |s| {
-            if let Ok(e) = codec::decode_event(&s.payload().to_bytes()) {
-                o.lock().unwrap_or_else(|p| p.into_inner()).push(e);
-            }
-        })
-        .await
-        .expect("subscribe");
-    (sub, out)
 }
 
 /// Each stream's recovery samples: 2 s of the paper's plant at 1 kHz under
