@@ -90,6 +90,54 @@ fn run(thruster: &str, epoch_ns: i64) -> SimThruster {
     }
 }
 
+/// The Python code protoc generates from our .proto, in a directory of its
+/// own.
+fn generate_python(python: &Path) -> tempfile::TempDir {
+    let generated = tempfile::tempdir().expect("dir");
+    let protoc = Command::new(python)
+        .args(["-m", "grpc_tools.protoc", "-I"])
+        .arg(repo().join("proto"))
+        .arg(format!("--python_out={}", generated.path().display()))
+        .arg(repo().join("proto/fleetdiag/v1/fleetdiag.proto"))
+        .status()
+        .expect("protoc runs");
+    assert!(protoc.success(), "protoc failed");
+    generated
+}
+
+/// The example client against `endpoint`, waiting for two live events;
+/// its JSON lines as they come.
+fn spawn_client(
+    python: &Path,
+    endpoint: &str,
+    generated: &Path,
+) -> (
+    Process,
+    tokio::sync::mpsc::UnboundedReceiver<serde_json::Value>,
+) {
+    let mut client = Process::spawn(
+        Command::new(python)
+            .arg(repo().join("examples/python/fleetdiag_client.py"))
+            .args(["--mode", "peer", "--connect", endpoint])
+            .arg("--gen")
+            .arg(generated)
+            .args(["--events", "2", "--within", "30"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit()),
+        "python client",
+    );
+    let stdout = client.child.stdout.take().expect("stdout");
+    let (line_tx, lines) = tokio::sync::mpsc::unbounded_channel::<serde_json::Value>();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Ok(v) = serde_json::from_str(&line) {
+                let _ = line_tx.send(v);
+            }
+        }
+    });
+    (client, lines)
+}
+
 /// The client's next JSON line, within 30 s.
 async fn next_line(
     lines: &mut tokio::sync::mpsc::UnboundedReceiver<serde_json::Value>,
@@ -112,15 +160,7 @@ async fn the_python_consumer_example_lists_fetches_and_follows() {
         }
         Err(false) => panic!("the Python example's requirements did not install"),
     };
-    let generated = tempfile::tempdir().expect("dir");
-    let protoc = Command::new(&python)
-        .args(["-m", "grpc_tools.protoc", "-I"])
-        .arg(repo().join("proto"))
-        .arg(format!("--python_out={}", generated.path().display()))
-        .arg(repo().join("proto/fleetdiag/v1/fleetdiag.proto"))
-        .status()
-        .expect("protoc runs");
-    assert!(protoc.success(), "protoc failed");
+    let generated = generate_python(&python);
 
     let dir = tempfile::tempdir().expect("dir");
     let service = Service::start(dir.path(), "[service]\ninstance_id = \"py\"\n").await;
@@ -139,26 +179,7 @@ async fn the_python_consumer_example_lists_fetches_and_follows() {
         "{stored:?}"
     );
 
-    let mut client = Process::spawn(
-        Command::new(&python)
-            .arg(repo().join("examples/python/fleetdiag_client.py"))
-            .args(["--mode", "peer", "--connect", &service.endpoint])
-            .arg("--gen")
-            .arg(generated.path())
-            .args(["--events", "2", "--within", "30"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit()),
-        "python client",
-    );
-    let stdout = client.child.stdout.take().expect("stdout");
-    let (line_tx, mut lines) = tokio::sync::mpsc::unbounded_channel::<serde_json::Value>();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Ok(v) = serde_json::from_str(&line) {
-                let _ = line_tx.send(v);
-            }
-        }
-    });
+    let (mut client, mut lines) = spawn_client(&python, &service.endpoint, generated.path());
     let mut got: Vec<serde_json::Value> = Vec::new();
     loop {
         let v = next_line(&mut lines).await;
