@@ -43,6 +43,58 @@ async fn status_of(session: &zenoh::Session, id: &ThrusterId) -> Option<v1::Thru
         .next()
 }
 
+/// How long after `reopened` the thruster `id` has accepted 100 samples
+/// more than `accepted_before` (at most 10 s).
+async fn resumed_after(
+    consumer: &zenoh::Session,
+    id: &ThrusterId,
+    accepted_before: u64,
+    reopened: Instant,
+) -> Duration {
+    loop {
+        if let Some(s) = status_of(consumer, id).await
+            && s.samples_accepted > accepted_before + 100
+        {
+            return reopened.elapsed();
+        }
+        assert!(
+            reopened.elapsed() < Duration::from_secs(10),
+            "no samples 10 s after the router came back"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// The healthy thruster `h` and the faulty `f` after the outage: every
+/// sample accepted or in a batch of `batch` counted lost, no false fault,
+/// and the torque found and sized.
+fn assert_accounted_and_diagnosed(
+    h: &v1::ThrusterStatus,
+    f: &v1::ThrusterStatus,
+    per_thruster: u64,
+    batch: u64,
+) {
+    let lost_batches = rejected(h, "sequence_gap");
+    // Every sample is accounted for: accepted, or in a batch counted lost.
+    assert!(lost_batches > 0, "the outage lost nothing? {h:?}");
+    assert_eq!(
+        h.samples_accepted + lost_batches * batch,
+        per_thruster,
+        "{h:?}"
+    );
+    assert_eq!(
+        f.samples_accepted + rejected(f, "sequence_gap") * batch,
+        per_thruster
+    );
+    // No false fault from the outage: the banks re-initialised across it.
+    assert_eq!(h.events_published, 0, "{h:?}");
+    assert_eq!(h.state, v1::DiagnosisState::Healthy as i32);
+    // And the fault after it is found and sized.
+    assert_eq!(f.state, v1::DiagnosisState::Isolated as i32, "{f:?}");
+    assert_eq!(f.kind, v1::FaultKind::Torque as i32);
+    assert!((f.torque_nm - 0.05).abs() < 0.05 * 0.05, "{f:?}");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn service_and_simulator_ride_out_a_router_restart() {
     let dir = tempfile::tempdir().expect("dir");
@@ -82,18 +134,7 @@ async fn service_and_simulator_ride_out_a_router_restart() {
     let reopened = Instant::now();
 
     // Diagnosis resumes on its own: the first new samples arrive within seconds.
-    let resumed = loop {
-        if let Some(s) = status_of(&consumer, &healthy.id).await
-            && s.samples_accepted > before.samples_accepted + 100
-        {
-            break reopened.elapsed();
-        }
-        assert!(
-            reopened.elapsed() < Duration::from_secs(10),
-            "no samples 10 s after the router came back"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let resumed = resumed_after(&consumer, &healthy.id, before.samples_accepted, reopened).await;
     let (_publisher, report) = tokio::time::timeout(TIMEOUT, publish)
         .await
         .expect("published in time")
@@ -124,24 +165,7 @@ async fn service_and_simulator_ride_out_a_router_restart() {
         resumed < Duration::from_secs(5),
         "resumed after {resumed:?}"
     );
-    // Every sample is accounted for: accepted, or in a batch counted lost.
-    assert!(lost_batches > 0, "the outage lost nothing? {h:?}");
-    assert_eq!(
-        h.samples_accepted + lost_batches * BATCH as u64,
-        per_thruster,
-        "{h:?}"
-    );
-    assert_eq!(
-        f.samples_accepted + rejected(&f, "sequence_gap") * BATCH as u64,
-        per_thruster
-    );
-    // No false fault from the outage: the banks re-initialised across it.
-    assert_eq!(h.events_published, 0, "{h:?}");
-    assert_eq!(h.state, v1::DiagnosisState::Healthy as i32);
-    // And the fault after it is found and sized.
-    assert_eq!(f.state, v1::DiagnosisState::Isolated as i32, "{f:?}");
-    assert_eq!(f.kind, v1::FaultKind::Torque as i32);
-    assert!((f.torque_nm - 0.05).abs() < 0.05 * 0.05, "{f:?}");
+    assert_accounted_and_diagnosed(&h, &f, per_thruster, BATCH as u64);
     let events = fleetdiag::watch::query_history(&consumer, &faulty.id.history_key())
         .await
         .expect("history");
@@ -151,23 +175,19 @@ async fn service_and_simulator_ride_out_a_router_restart() {
     r2.close().await.expect("router stops");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_consumer_cut_off_by_a_router_restart_recovers_every_missed_event() {
-    let dir = tempfile::tempdir().expect("dir");
-    let service = Service::start(
-        dir.path(),
-        "[service]\ninstance_id = \"follow-1\"\nworkers = 2\n",
-    )
-    .await;
-    // The consumer reaches the service only through the router.
-    let router_ep = endpoint();
-    let r1 = router(&router_ep, Some(&service.endpoint)).await;
-    let consumer = client(&router_ep).await;
-    fleetdiag::watch::wait_for_instance(&consumer, &service.instance, TIMEOUT)
-        .await
-        .expect("visible through the router");
+/// Events as `watch::follow` delivers them, with how.
+type Delivered = Arc<Mutex<Vec<(v1::FaultEvent, Delivery)>>>;
 
-    let delivered: Arc<Mutex<Vec<(v1::FaultEvent, Delivery)>>> = Arc::default();
+/// `watch::follow` on every event, in a task until `stop` is sent: what it
+/// delivers, the sender, and the task.
+fn spawn_follower(
+    consumer: &zenoh::Session,
+) -> (
+    Delivered,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<Result<fleetdiag::watch::EventFollower, fleetdiag::watch::WatchError>>,
+) {
+    let delivered: Delivered = Arc::default();
     let d = delivered.clone();
     let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let follower_session = consumer.clone();
@@ -188,6 +208,26 @@ async fn a_consumer_cut_off_by_a_router_restart_recovers_every_missed_event() {
         )
         .await
     });
+    (delivered, stop, follower)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_consumer_cut_off_by_a_router_restart_recovers_every_missed_event() {
+    let dir = tempfile::tempdir().expect("dir");
+    let service = Service::start(
+        dir.path(),
+        "[service]\ninstance_id = \"follow-1\"\nworkers = 2\n",
+    )
+    .await;
+    // The consumer reaches the service only through the router.
+    let router_ep = endpoint();
+    let r1 = router(&router_ep, Some(&service.endpoint)).await;
+    let consumer = client(&router_ep).await;
+    fleetdiag::watch::wait_for_instance(&consumer, &service.instance, TIMEOUT)
+        .await
+        .expect("visible through the router");
+
+    let (delivered, stop, follower) = spawn_follower(&consumer);
 
     // An intermittent torque fault: DETECTED, ISOLATED, CLEARED every 1.4 s,
     // published at real-time pace; the router is away from 2.6 s to 5.4 s.
