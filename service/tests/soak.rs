@@ -35,33 +35,12 @@ fn sim_binary() -> PathBuf {
     p
 }
 
-#[test]
-fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
-    let soak_s: u64 = std::env::var("FLEETDIAG_SOAK_S")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(60);
-    // Every bank commissions for its first ~11 s; every fault of soak.toml
-    // has had an episode by 30 s (the last starts at 20 s).
-    assert!(
-        soak_s >= 40,
-        "FLEETDIAG_SOAK_S={soak_s}: a soak needs at least 40 s"
-    );
-    let dir = tempfile::tempdir().expect("dir");
-    let endpoint = loopback::endpoint().expect("endpoint");
-    let (config, metrics_addr) = metrics_service_config(
-        dir.path(),
-        &endpoint,
-        "soak-1",
-        // The product as shipped: every bank commissions first.
-        "\n[store]\npath = \"events.redb\"\n\n[commissioning]\ncommission = \"auto\"\n",
-    );
-    let service = Process::service(env!("CARGO_BIN_EXE_fleetdiag"), &config);
-    let pid = service.pid();
-    let link = ["--mode", "peer", "--connect", endpoint.as_str()];
-    let report = dir.path().join("score.json");
-    let listen = format!("{}s", soak_s + 10);
-    let mut scorer = Process::spawn(
+/// `fleetdiag-sim score` listening `listen_s` s, gated on every fault
+/// detected and isolated, no false alarm and 30% error, its JSON to
+/// `report`.
+fn spawn_scorer(report: &Path, listen_s: u64, link: [&str; 4]) -> Process {
+    let listen = format!("{listen_s}s");
+    Process::spawn(
         Command::new(sim_binary())
             .args(["score", "--duration", &listen])
             .args(["--min-detection", "1", "--min-isolation", "1"])
@@ -71,14 +50,12 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit()),
         "fleetdiag-sim score",
-    );
-    // The service must be up (its metrics answer) and the scorer subscribed.
-    let end = Instant::now() + Duration::from_secs(20);
-    while metric(&metrics_addr, "fleetdiag_active_banks").is_nan() {
-        assert!(Instant::now() < end, "service not up");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    std::thread::sleep(Duration::from_secs(2));
+    )
+}
+
+/// The soak scenario published for `soak_s` s; the service's RSS (process
+/// `pid`) sampled every second, with the time, s, it was read at.
+fn run_soak(soak_s: u64, link: [&str; 4], pid: u32) -> Vec<(f64, u64)> {
     let scenario =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-publisher/scenarios/soak.toml");
     let duration = format!("{soak_s}s");
@@ -105,6 +82,43 @@ fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
         std::thread::sleep(Duration::from_secs(1));
     };
     assert!(sim_status.success(), "simulator failed: {sim_status}");
+    rss
+}
+
+#[test]
+fn soak_scores_every_fault_and_no_false_alarm_with_bounded_memory() {
+    let soak_s: u64 = std::env::var("FLEETDIAG_SOAK_S")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(60);
+    // Every bank commissions for its first ~11 s; every fault of soak.toml
+    // has had an episode by 30 s (the last starts at 20 s).
+    assert!(
+        soak_s >= 40,
+        "FLEETDIAG_SOAK_S={soak_s}: a soak needs at least 40 s"
+    );
+    let dir = tempfile::tempdir().expect("dir");
+    let endpoint = loopback::endpoint().expect("endpoint");
+    let (config, metrics_addr) = metrics_service_config(
+        dir.path(),
+        &endpoint,
+        "soak-1",
+        // The product as shipped: every bank commissions first.
+        "\n[store]\npath = \"events.redb\"\n\n[commissioning]\ncommission = \"auto\"\n",
+    );
+    let service = Process::service(env!("CARGO_BIN_EXE_fleetdiag"), &config);
+    let pid = service.pid();
+    let link = ["--mode", "peer", "--connect", endpoint.as_str()];
+    let report = dir.path().join("score.json");
+    let mut scorer = spawn_scorer(&report, soak_s + 10, link);
+    // The service must be up (its metrics answer) and the scorer subscribed.
+    let end = Instant::now() + Duration::from_secs(20);
+    while metric(&metrics_addr, "fleetdiag_active_banks").is_nan() {
+        assert!(Instant::now() < end, "service not up");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    let rss = run_soak(soak_s, link, pid);
     let scored = scorer.wait(Duration::from_secs(60));
     let mut table = String::new();
     if let Some(mut out) = scorer.child.stdout.take() {
