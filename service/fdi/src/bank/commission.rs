@@ -106,9 +106,10 @@ impl Bank {
         }
         if self.commissioning {
             let learner = self.learner.as_mut()?;
-            learner.add(&self.datasheet.learner(), block);
-            let mut baseline = learner.check(&self.datasheet.learner(), t_ns)?;
-            let shift = learner.input_path_shift(&self.datasheet.learner());
+            let design = self.datasheet.learner();
+            learner.add(&design, block);
+            let mut baseline = learner.check(&design, t_ns)?;
+            let shift = learner.input_path_shift(&design);
             let cut_short = learner.cut_short();
             let (input_ramp, input_ramp_error) = self.input_path_from(shift);
             baseline.input_ramp = input_ramp;
@@ -139,16 +140,13 @@ impl Bank {
             learner.break_sequence();
             return None;
         }
-        learner.add(&self.design.learner(), block);
+        let design = self.design.learner();
+        learner.add(&design, block);
         self.drift_blocks += 1;
         if self.drift_blocks >= 1000 {
             self.drift_blocks = 0;
             let mut moved = false;
-            for (p, drift) in baseline
-                .parameters
-                .iter_mut()
-                .zip(learner.drift(&self.design.learner()))
-            {
+            for (p, drift) in baseline.parameters.iter_mut().zip(learner.drift(&design)) {
                 if let Some((value, se)) = drift {
                     moved |= (value - p.drift).abs() > se.max(1e-3 * p.datasheet.abs());
                     p.drift = value;

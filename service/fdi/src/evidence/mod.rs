@@ -126,7 +126,7 @@ struct Block {
 
 /// The innovations of the two residuals' models as the sizes of the kinds
 /// on them say (q₁ from R̃ on (17), q₂ from M̃ on (18)), at one block.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Snapshot {
     t_ns: i64,
     /// The isolated kind when it was taken (None: no snapshot).
@@ -227,8 +227,8 @@ pub(crate) struct Evidence {
     fused_speed: [f64; 3],
     /// A tracked slope moves the sizes with time (set with the outputs).
     extrapolating: bool,
-    /// [`Self::resistance_rate`], kept at each close and rest (the step
-    /// reads it at every sample).
+    /// [`Self::resistance_rate`], set with the outputs (the step reads it
+    /// at every sample).
     resistance_rate_per_s: f64,
     /// Whether each model's innovation was counted over most of the last block.
     fresh: [bool; MODELS],
@@ -376,7 +376,6 @@ impl Evidence {
     /// Stops the trackers while the thruster is quiet.
     fn rest_trackers(&mut self) {
         self.episode = None;
-        self.resistance_rate_per_s = 0.0;
         self.sizes = SizeEvidence::default();
     }
 
@@ -514,18 +513,6 @@ impl Evidence {
             self.rest_trackers();
         }
         self.tracked_at_ns = t_ns;
-        let resistance = FaultKind::Resistance.column();
-        let candidate = match self.isolated {
-            Some(kind) => kind == FaultKind::Resistance,
-            None => self.sizes.credible[resistance],
-        };
-        let tracked = self.tracked();
-        let moves = candidate && tracked.trackers[resistance].started();
-        self.resistance_rate_per_s = if moves {
-            tracked.slope[resistance]
-        } else {
-            0.0
-        };
         self.publish();
     }
 

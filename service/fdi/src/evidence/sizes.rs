@@ -143,6 +143,15 @@ impl Evidence {
             }
         }
         self.extrapolating = slope != [0.0; 3] || self.fused_speed[1] != 0.0;
+        // Resistance isolated (before isolation: credible) with its tracker
+        // running drifts the current's forcing in (18)'s path.
+        let resistance = FaultKind::Resistance.column();
+        let candidate = match self.isolated {
+            Some(kind) => kind == FaultKind::Resistance,
+            None => self.sizes.credible[resistance],
+        };
+        let moves = candidate && self.tracked().trackers[resistance].started();
+        self.resistance_rate_per_s = if moves { slope[resistance] } else { 0.0 };
     }
 
     /// −J*D_s − C*(Ψ(y₁) − Ψ(y₁ − ω̃))/ω̃ of every model at the block's
