@@ -135,20 +135,37 @@ fn replay_counts_rejected_rows_and_keeps_going() {
     assert_eq!(rejected, ["", "non_finite", "", "time_went_backwards", ""]);
 }
 
+/// `fleetdiag replay` of an input file `name` in `dir` holding `csv`, into
+/// `output`: the input's path and the process's output.
+fn replay_file(
+    dir: &Path,
+    name: &str,
+    csv: &str,
+    output: &str,
+) -> (std::path::PathBuf, std::process::Output) {
+    let input = dir.join(name);
+    std::fs::write(&input, csv).expect("write");
+    let out = fleetdiag(&[
+        "replay",
+        "--input",
+        input.to_str().expect("p"),
+        "--output",
+        output,
+    ]);
+    (input, out)
+}
+
 #[test]
 fn replay_errors_name_the_problem() {
     let dir = tempfile::tempdir().expect("tempdir");
     let output = dir.path().join("out.csv");
     let out_path = output.to_str().expect("p");
-    let bad_header = dir.path().join("h.csv");
-    std::fs::write(&bad_header, "time,u,omega,current,eta\n0,5,97,193,0\n").expect("write");
-    let out = fleetdiag(&[
-        "replay",
-        "--input",
-        bad_header.to_str().expect("p"),
-        "--output",
+    let (_, out) = replay_file(
+        dir.path(),
+        "h.csv",
+        "time,u,omega,current,eta\n0,5,97,193,0\n",
         out_path,
-    ]);
+    );
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("bad header"),
@@ -156,37 +173,23 @@ fn replay_errors_name_the_problem() {
         String::from_utf8_lossy(&out.stderr)
     );
 
-    let bad_row = dir.path().join("r.csv");
-    std::fs::write(
-        &bad_row,
+    let (bad_row, out) = replay_file(
+        dir.path(),
+        "r.csv",
         "t,u,omega,current,eta\n0,5,97,193,0\n0.001,5,fast,193,0\n",
-    )
-    .expect("write");
-    let out = fleetdiag(&[
-        "replay",
-        "--input",
-        bad_row.to_str().expect("p"),
-        "--output",
         out_path,
-    ]);
+    );
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("line 3") && err.contains("omega"), "{err}");
 
     // A row cut short (a logger stopped mid-line) is named by its line.
-    let short_row = dir.path().join("s.csv");
-    std::fs::write(
-        &short_row,
+    let (_, out) = replay_file(
+        dir.path(),
+        "s.csv",
         "t,u,omega,current,eta\n0,5,97,193,0\n0.001,5,97,193,0\n0.002,5,9\n",
-    )
-    .expect("write");
-    let out = fleetdiag(&[
-        "replay",
-        "--input",
-        short_row.to_str().expect("p"),
-        "--output",
         out_path,
-    ]);
+    );
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("line 4: expected 5 fields, found 3"), "{err}");
