@@ -16,7 +16,7 @@ pub use fleetdiag_proto::convert::{
 /// `Sample` assembled from five columns just before `Bank::step` reads it
 /// is still in the store buffer, and the step's wider loads of adjacent
 /// fields then miss store-to-load forwarding and stall
-/// (docs/performance.md, "Design notes").
+/// (docs/performance.md, "The service path").
 pub fn samples_into(b: &v1::MeasurementBatch, out: &mut Vec<Sample>) {
     out.clear();
     out.extend(
