@@ -5,13 +5,16 @@
 //! step through a healthy stream of the paper's thruster (model (16) under a
 //! 5 ± 3 V, 0.5 Hz input, light deterministic noise, 1 kHz). Prints the
 //! bytes per bank just made (commissioning), and once every bank has
-//! adopted its commissioned model (which is its own design).
+//! adopted its commissioned model (which is its own design), with a
+//! commissioned bank by part.
 
 // The counting allocator needs `unsafe impl GlobalAlloc`; it only forwards
 // to the system allocator.
 #![allow(unsafe_code)]
 
-use fleetdiag_fdi::{Bank, BankConfig, BankDesign, DiagnosisState, Sample, ThrusterParams};
+use fleetdiag_fdi::{
+    Bank, BankConfig, BankDesign, Baseline, DiagnosisState, Sample, ThrusterParams,
+};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicIsize, Ordering};
@@ -110,14 +113,41 @@ fn main() {
         std::mem::size_of::<Bank>()
     );
     match commissioned_at {
-        Some(t) => println!(
-            "commissioned after {t:.1} s of samples: {:.0} heap bytes per bank",
-            per_bank(after)
-        ),
+        Some(t) => {
+            println!(
+                "commissioned after {t:.1} s of samples: {:.0} heap bytes per bank",
+                per_bank(after)
+            );
+            print_parts(&params, per_bank(after));
+        }
         None => println!(
             "still commissioning after {} s: {:.0} heap bytes per bank",
             samples.len() / 1000,
             per_bank(after)
         ),
     }
+}
+
+/// Heap bytes of what `f` makes and keeps.
+fn heap_of<T>(f: impl FnOnce() -> T) -> (T, isize) {
+    let before = LIVE.load(Ordering::Relaxed);
+    let kept = f();
+    (kept, LIVE.load(Ordering::Relaxed) - before)
+}
+
+/// A commissioned bank by part: its own design (on the configuration it
+/// shares with the datasheet's), its baseline, and the rest (the drift
+/// learner, the episode's box while one lasts), as the remainder.
+fn print_parts(params: &ThrusterParams, commissioned_per_bank: f64) {
+    let (_design, design_and_config) =
+        heap_of(|| BankDesign::new(*params, BankConfig::default()).expect("design"));
+    let (_config, config) = heap_of(|| Arc::new(BankConfig::default()));
+    let design = design_and_config - config;
+    let bank = std::mem::size_of::<Bank>() as isize;
+    let baseline = std::mem::size_of::<Baseline>() as isize;
+    let rest = commissioned_per_bank - (bank + design + baseline) as f64;
+    println!(
+        "  by part: Bank {bank}, its design {design} (the configuration's {config} shared), \
+         baseline {baseline}, drift learner and the rest {rest:.0}"
+    );
 }
