@@ -195,3 +195,16 @@ pub(super) async fn cpu_per_sample(
         samples,
     }
 }
+
+/// The service alone on a paced stream, steady or telemetry-like: its CPU
+/// per sample, and whether it took every sample.
+pub(super) async fn service_cpu_per_sample(
+    batch: usize,
+    thrusters: usize,
+    rate: f64,
+    telemetry: bool,
+) -> (ClassCpu, bool) {
+    let shape = (batch, thrusters, rate, 2.0);
+    let (service, lossless, _) = measure(&["service"], "cpu-", shape, true, telemetry).await;
+    (service, lossless)
+}

@@ -8,6 +8,14 @@ pub(super) const LOAD_FRACTIONS: [f64; 4] = [0.3, 0.5, 0.65, 0.8];
 /// The paced rate of the CPU-per-sample figure (batch 100, 1,000 thrusters).
 const CPU_RATE: f64 = 6e6;
 
+/// The paced rate at which telemetry-like streams (sample times jittered,
+/// noise, the vehicle moving) are compared with steady ones.
+const TELEMETRY_CPU_RATE: f64 = 3e6;
+
+/// The service's CPU per sample on steady and on telemetry-like streams,
+/// one pair of runs back to back.
+type TelemetryPair = (cpu::ClassCpu, cpu::ClassCpu, bool);
+
 /// Latency points: (load fraction, p50 per run, p99 per run, max per run), ms.
 type Curve = Vec<(f64, Vec<f64>, Vec<f64>, Vec<f64>)>;
 
@@ -23,6 +31,7 @@ struct Figures {
     /// (batch, thrusters, samples/s, median raw count-only baseline).
     service: Vec<(usize, usize, Vec<f64>, f64)>,
     cpu: Vec<cpu::CpuRun>,
+    cpu_telemetry: Vec<TelemetryPair>,
     capacity_realtime: Vec<f64>,
     latency: Curve,
     latency_realtime: Curve,
@@ -48,6 +57,7 @@ pub(super) async fn orchestrate(quick: bool, repeat: usize, json: Option<String>
     let raw = raw_figures(batches, repeat, trial_s).await;
     let service = capacity_figures(batches, thruster_counts, &raw, repeat, trial_s).await;
     let cpu = cpu_figures(repeat).await;
+    let cpu_telemetry = telemetry_cpu_figures(repeat).await;
     let capacity_100 = service
         .iter()
         .filter(|x| x.0 == 100)
@@ -78,6 +88,7 @@ pub(super) async fn orchestrate(quick: bool, repeat: usize, json: Option<String>
             raw,
             service,
             cpu,
+            cpu_telemetry,
             capacity_realtime,
             latency,
             latency_realtime,
@@ -198,6 +209,42 @@ async fn cpu_figures(repeat: usize) -> Vec<cpu::CpuRun> {
     runs
 }
 
+/// The service's CPU per sample on telemetry-like streams against steady
+/// ones at the same paced rate, alternated so that each pair shares the
+/// box's spell.
+async fn telemetry_cpu_figures(repeat: usize) -> Vec<TelemetryPair> {
+    let mut pairs = Vec::new();
+    for _ in 0..repeat {
+        let (steady, steady_lossless) =
+            cpu::service_cpu_per_sample(100, 1000, TELEMETRY_CPU_RATE, false).await;
+        let (telemetry, telemetry_lossless) =
+            cpu::service_cpu_per_sample(100, 1000, TELEMETRY_CPU_RATE, true).await;
+        println!(
+            "  cpu run: steady {:.0} ns (workers {:.0}), telemetry-like {:.0} ns (workers {:.0}){}",
+            steady.total_ns(),
+            steady.workers_ns,
+            telemetry.total_ns(),
+            telemetry.workers_ns,
+            if steady_lossless && telemetry_lossless {
+                ""
+            } else {
+                " LOSS"
+            }
+        );
+        pairs.push((steady, telemetry, steady_lossless && telemetry_lossless));
+    }
+    let of = |f: &dyn Fn(&TelemetryPair) -> f64| pairs.iter().map(f).collect::<Vec<f64>>();
+    println!(
+        "CPU per sample at a paced {TELEMETRY_CPU_RATE:.0}/s, batch 100, 1,000 thrusters: telemetry-like streams {} ns (workers {}), steady {} ns (workers {}); telemetry-like/steady {}",
+        shown(&of(&|p| p.1.total_ns()), 1.0, 0),
+        shown(&of(&|p| p.1.workers_ns), 1.0, 0),
+        shown(&of(&|p| p.0.total_ns()), 1.0, 0),
+        shown(&of(&|p| p.0.workers_ns), 1.0, 0),
+        shown(&of(&|p| p.1.total_ns() / p.0.total_ns()), 1.0, 2),
+    );
+    pairs
+}
+
 /// The latency curve under normal scheduling, then (where this process
 /// may) with the service under SCHED_FIFO, as the shipped deploy config
 /// runs it, and the capacity measured so: (SCHED_FIFO capacity, curve,
@@ -309,6 +356,9 @@ impl Figures {
         };
         let cpu_of =
             |f: &dyn Fn(&cpu::CpuRun) -> f64| runs(&self.cpu.iter().map(f).collect::<Vec<f64>>());
+        let telemetry_of = |f: &dyn Fn(&TelemetryPair) -> f64| {
+            runs(&self.cpu_telemetry.iter().map(f).collect::<Vec<f64>>())
+        };
         let (base, m1k, m10k) = self.rss;
         let durable = &self.durable;
         serde_json::json!({
@@ -336,6 +386,15 @@ impl Figures {
                 "service_to_raw": cpu_of(&cpu::CpuRun::service_to_raw),
                 "service_lossless": self.cpu.iter().all(|r| r.service_lossless),
                 "runs": self.cpu.iter().map(|r| serde_json::json!({"service": r.service.json(), "raw": r.raw.json(), "samples": r.samples})).collect::<Vec<_>>(),
+            },
+            "cpu_telemetry_ns_per_sample": {
+                "rate_samples_per_s": TELEMETRY_CPU_RATE, "batch": 100, "thrusters": 1000,
+                "steady_total": telemetry_of(&|p| p.0.total_ns()),
+                "steady_workers": telemetry_of(&|p| p.0.workers_ns),
+                "telemetry_total": telemetry_of(&|p| p.1.total_ns()),
+                "telemetry_workers": telemetry_of(&|p| p.1.workers_ns),
+                "telemetry_to_steady": telemetry_of(&|p| p.1.total_ns() / p.0.total_ns()),
+                "lossless": self.cpu_telemetry.iter().all(|p| p.2),
             },
         })
     }

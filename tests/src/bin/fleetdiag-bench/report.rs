@@ -36,6 +36,7 @@ pub fn render(v: &Value) -> String {
     transport(&mut s, v);
     latency(&mut s, v);
     cpu(&mut s, &v["cpu_ns_per_sample"]);
+    telemetry_cpu(&mut s, &v["cpu_telemetry_ns_per_sample"]);
     rss(&mut s, &v["rss_bytes"]);
     s
 }
@@ -160,6 +161,40 @@ fn cpu(s: &mut String, cpu: &Value) {
     }
 }
 
+/// The service's CPU per sample on telemetry-like streams against steady
+/// ones (absent from runs before it was measured).
+fn telemetry_cpu(s: &mut String, cpu: &Value) {
+    if !cpu.is_object() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n| CPU per sample, ns, at a paced {:.1} M samples/s, batch {}, {} thrusters, steady and telemetry-like streams alternated | |\n|---|---|",
+        cpu["rate_samples_per_s"].as_f64().unwrap_or(f64::NAN) * 1e-6,
+        cpu["batch"],
+        cpu["thrusters"]
+    );
+    for (key, label) in [
+        ("steady_total", "service, steady streams: total"),
+        ("steady_workers", "service, steady streams: workers"),
+        (
+            "telemetry_total",
+            "service, telemetry-like streams (sample times jittered, noise, the vehicle moving): total",
+        ),
+        (
+            "telemetry_workers",
+            "service, telemetry-like streams: workers",
+        ),
+    ] {
+        let _ = writeln!(s, "| {label} | {} |", spread(&cpu[key], 1.0, 0));
+    }
+    let _ = writeln!(
+        s,
+        "| telemetry-like / steady | {} |",
+        spread(&cpu["telemetry_to_steady"], 1.0, 2)
+    );
+}
+
 /// The service's RSS with its banks.
 fn rss(s: &mut String, rss: &Value) {
     let (idle, k1, k10) = (
@@ -247,6 +282,23 @@ mod tests {
             figures_cpu.contains("| service: workers (decode, step, publish) | 100 (90–110) |")
                 && figures_cpu.contains("| service / raw | 3.90 (3.51–4.29) |"),
             "{figures_cpu}"
+        );
+        // Telemetry-like streams against steady ones, when the run has them.
+        assert!(!figures_cpu.contains("telemetry-like"), "{figures_cpu}");
+        let mut with_telemetry = with_cpu.clone();
+        with_telemetry["cpu_telemetry_ns_per_sample"] = serde_json::json!({
+            "rate_samples_per_s": 3e6, "batch": 100, "thrusters": 1000,
+            "steady_total": runs(200.0), "steady_workers": runs(150.0),
+            "telemetry_total": runs(480.0), "telemetry_workers": runs(430.0),
+            "telemetry_to_steady": runs(2.4), "lossless": true,
+        });
+        let figures_telemetry = render(&with_telemetry);
+        assert!(
+            figures_telemetry.contains("at a paced 3.0 M samples/s")
+                && figures_telemetry
+                    .contains("| service, telemetry-like streams: workers | 430 (387–473) |")
+                && figures_telemetry.contains("| telemetry-like / steady | 2.40 (2.16–2.64) |"),
+            "{figures_telemetry}"
         );
         assert!(
             figures.contains("| 100 | 1000 | 12.00 (10.80–13.20) | 60% |"),
