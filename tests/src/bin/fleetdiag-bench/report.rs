@@ -132,15 +132,11 @@ fn latency(s: &mut String, v: &Value) {
 
 /// CPU per sample by thread class, the service against raw.
 fn cpu(s: &mut String, cpu: &Value) {
-    if cpu.is_object() {
-        let _ = writeln!(
-            s,
-            "\n| CPU per sample, ns, at a paced {:.1} M samples/s, batch {}, {} thrusters | |\n|---|---|",
-            cpu["rate_samples_per_s"].as_f64().unwrap_or(f64::NAN) * 1e-6,
-            cpu["batch"],
-            cpu["thrusters"]
-        );
-        for (key, label) in [
+    cpu_table(
+        s,
+        cpu,
+        "",
+        &[
             ("service_receive", "service: zenoh receive threads"),
             (
                 "service_workers",
@@ -150,49 +146,57 @@ fn cpu(s: &mut String, cpu: &Value) {
             ("service_total", "service: total"),
             ("raw_receive", "raw count-only subscriber: receive threads"),
             ("raw_total", "raw count-only subscriber: total"),
-        ] {
-            let _ = writeln!(s, "| {label} | {} |", spread(&cpu[key], 1.0, 0));
-        }
-        let _ = writeln!(
-            s,
-            "| service / raw | {} |",
-            spread(&cpu["service_to_raw"], 1.0, 2)
-        );
-    }
+        ],
+        ("service_to_raw", "service / raw"),
+    );
 }
 
 /// The service's CPU per sample on telemetry-like streams against steady
 /// ones (absent from runs before it was measured).
 fn telemetry_cpu(s: &mut String, cpu: &Value) {
+    cpu_table(
+        s,
+        cpu,
+        ", steady and telemetry-like streams alternated",
+        &[
+            ("steady_total", "service, steady streams: total"),
+            ("steady_workers", "service, steady streams: workers"),
+            (
+                "telemetry_total",
+                "service, telemetry-like streams (sample times jittered, noise, the vehicle moving): total",
+            ),
+            (
+                "telemetry_workers",
+                "service, telemetry-like streams: workers",
+            ),
+        ],
+        ("telemetry_to_steady", "telemetry-like / steady"),
+    );
+}
+
+/// A table of CPU per sample at the run's paced rate, when the JSON has
+/// it: `rows` (key, label) in ns, then the `ratio` (key, label).
+fn cpu_table(
+    s: &mut String,
+    cpu: &Value,
+    streams: &str,
+    rows: &[(&str, &str)],
+    (ratio_key, ratio_label): (&str, &str),
+) {
     if !cpu.is_object() {
         return;
     }
     let _ = writeln!(
         s,
-        "\n| CPU per sample, ns, at a paced {:.1} M samples/s, batch {}, {} thrusters, steady and telemetry-like streams alternated | |\n|---|---|",
+        "\n| CPU per sample, ns, at a paced {:.1} M samples/s, batch {}, {} thrusters{streams} | |\n|---|---|",
         cpu["rate_samples_per_s"].as_f64().unwrap_or(f64::NAN) * 1e-6,
         cpu["batch"],
         cpu["thrusters"]
     );
-    for (key, label) in [
-        ("steady_total", "service, steady streams: total"),
-        ("steady_workers", "service, steady streams: workers"),
-        (
-            "telemetry_total",
-            "service, telemetry-like streams (sample times jittered, noise, the vehicle moving): total",
-        ),
-        (
-            "telemetry_workers",
-            "service, telemetry-like streams: workers",
-        ),
-    ] {
-        let _ = writeln!(s, "| {label} | {} |", spread(&cpu[key], 1.0, 0));
+    for (key, label) in rows {
+        let _ = writeln!(s, "| {label} | {} |", spread(&cpu[*key], 1.0, 0));
     }
-    let _ = writeln!(
-        s,
-        "| telemetry-like / steady | {} |",
-        spread(&cpu["telemetry_to_steady"], 1.0, 2)
-    );
+    let _ = writeln!(s, "| {ratio_label} | {} |", spread(&cpu[ratio_key], 1.0, 2));
 }
 
 /// The service's RSS with its banks.
