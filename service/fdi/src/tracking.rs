@@ -167,18 +167,9 @@ impl Tracker {
         (level, slope, var)
     }
 
-    /// One block: mean `m` over `block_s` s, measurement variance `r`.
-    pub fn update(&mut self, m: f64, r: f64, block_s: f64, tuning: &TrackerTuning) {
-        if !(m.is_finite() && r.is_finite() && r > 0.0) {
-            return;
-        }
-        let t = block_s;
-        let c = -(0.5 * t + tuning.lag_s);
-        if !self.started {
-            self.start_at(m, r, -c, tuning);
-            return;
-        }
-        // Mixing (IMM step 1).
+    /// The models mixed for the next block (IMM step 1), and the predicted
+    /// probability of each.
+    fn mixed(&self, t: f64, tuning: &TrackerTuning) -> ([Gaussian; 2], [f64; 2]) {
         // Π[i][j]: probability of model i at the last block and j now.
         let to_trend = (tuning.to_trend_per_s * t).min(0.5);
         let to_level = (tuning.to_level_per_s * t).min(0.5);
@@ -212,18 +203,22 @@ impl Tracker {
             }
             *out = Gaussian { x, p };
         }
-        // Prediction of each model over the block.
-        let [l, tr] = &mut mixed;
-        l.x = [l.x[0], 0.0];
-        l.p = [l.p[0] + tuning.level_rate * t, 0.0, 0.0];
-        let q = tuning.acceleration_rate;
-        let [p11, p12, p22] = tr.p;
-        tr.x = [tr.x[0] + t * tr.x[1], tr.x[1]];
-        tr.p = [
-            p11 + 2.0 * t * p12 + t * t * p22 + q * t * t * t / 3.0,
-            p12 + t * p22 + q * t * t / 2.0,
-            p22 + q * t,
-        ];
+        (mixed, predicted_mu)
+    }
+
+    /// One block: mean `m` over `block_s` s, measurement variance `r`.
+    pub fn update(&mut self, m: f64, r: f64, block_s: f64, tuning: &TrackerTuning) {
+        if !(m.is_finite() && r.is_finite() && r > 0.0) {
+            return;
+        }
+        let t = block_s;
+        let c = -(0.5 * t + tuning.lag_s);
+        if !self.started {
+            self.start_at(m, r, -c, tuning);
+            return;
+        }
+        let (mut mixed, predicted_mu) = self.mixed(t, tuning);
+        predict(&mut mixed, t, tuning);
         // Update and likelihoods (IMM steps 3–4).
         let mut likelihood = [0.0; 2];
         let mut surprise = f64::INFINITY;
@@ -251,6 +246,22 @@ impl Tracker {
         self.modes = mixed;
         self.one_block = false;
     }
+}
+
+/// Each model's prediction over a block of `t` s (IMM step 2): the level
+/// held with its random walk, the trend carried with its acceleration.
+fn predict(mixed: &mut [Gaussian; 2], t: f64, tuning: &TrackerTuning) {
+    let [l, tr] = mixed;
+    l.x = [l.x[0], 0.0];
+    l.p = [l.p[0] + tuning.level_rate * t, 0.0, 0.0];
+    let q = tuning.acceleration_rate;
+    let [p11, p12, p22] = tr.p;
+    tr.x = [tr.x[0] + t * tr.x[1], tr.x[1]];
+    tr.p = [
+        p11 + 2.0 * t * p12 + t * t * p22 + q * t * t * t / 3.0,
+        p12 + t * p22 + q * t * t / 2.0,
+        p22 + q * t,
+    ];
 }
 
 #[cfg(test)]
