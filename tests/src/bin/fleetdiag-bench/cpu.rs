@@ -182,9 +182,9 @@ pub(super) async fn cpu_per_sample(
     rate: f64,
     telemetry: bool,
 ) -> CpuRun {
-    let shape = (batch, thrusters, rate, 2.0);
     let (service, service_lossless, samples) =
-        measure(&["service"], "cpu-", shape, true, telemetry).await;
+        service_cpu_per_sample(batch, thrusters, rate, telemetry).await;
+    let shape = (batch, thrusters, rate, 2.0);
     let count = thrusters.to_string();
     let sink = ["sink", "count", &count, "cpu-"];
     let (raw, _, _) = measure(&sink, "cpu-", shape, false, telemetry).await;
@@ -197,14 +197,13 @@ pub(super) async fn cpu_per_sample(
 }
 
 /// The service alone on a paced stream, steady or telemetry-like: its CPU
-/// per sample, and whether it took every sample.
+/// per sample, whether it took every sample, and the samples measured.
 pub(super) async fn service_cpu_per_sample(
     batch: usize,
     thrusters: usize,
     rate: f64,
     telemetry: bool,
-) -> (ClassCpu, bool) {
+) -> (ClassCpu, bool, u64) {
     let shape = (batch, thrusters, rate, 2.0);
-    let (service, lossless, _) = measure(&["service"], "cpu-", shape, true, telemetry).await;
-    (service, lossless)
+    measure(&["service"], "cpu-", shape, true, telemetry).await
 }

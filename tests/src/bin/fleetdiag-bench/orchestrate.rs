@@ -215,9 +215,9 @@ async fn cpu_figures(repeat: usize) -> Vec<cpu::CpuRun> {
 async fn telemetry_cpu_figures(repeat: usize) -> Vec<TelemetryPair> {
     let mut pairs = Vec::new();
     for _ in 0..repeat {
-        let (steady, steady_lossless) =
+        let (steady, steady_lossless, _) =
             cpu::service_cpu_per_sample(100, 1000, TELEMETRY_CPU_RATE, false).await;
-        let (telemetry, telemetry_lossless) =
+        let (telemetry, telemetry_lossless, _) =
             cpu::service_cpu_per_sample(100, 1000, TELEMETRY_CPU_RATE, true).await;
         println!(
             "  cpu run: steady {:.0} ns (workers {:.0}), telemetry-like {:.0} ns (workers {:.0}){}",
